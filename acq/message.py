@@ -1,0 +1,125 @@
+"""Decoded messages and framer statistics shared by every protocol.
+
+A framer turns bytes into :class:`Frame` objects: the exact bytes of one frame as they sat in
+the stream, plus the decoded :class:`Message`. Messages are immutable; their ``fields`` are
+SI values in polecal frames (DESIGN.md §3) under documented names, and ``raw`` keeps the
+values as the device sent them (vendor units and signs).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any, NamedTuple
+
+import numpy as np
+
+__all__ = ["Frame", "FramerStats", "Message", "jsonable"]
+
+
+class Message:
+    """One decoded frame: ``protocol`` (gx3, mip, nmea, stdbin, …), ``type`` and fields.
+
+    Fields are read as attributes (``msg.gyro_radps``) or with :meth:`to_dict`. Equality
+    compares protocol, type, fields and raw values.
+    """
+
+    __slots__ = ("protocol", "type", "fields", "raw")
+
+    def __init__(self, protocol: str, type: str, fields: dict[str, Any], raw: dict[str, Any] | None = None):
+        object.__setattr__(self, "protocol", protocol)
+        object.__setattr__(self, "type", type)
+        object.__setattr__(self, "fields", MappingProxyType(dict(fields)))
+        object.__setattr__(self, "raw", MappingProxyType(dict(raw or {})))
+
+    def __setattr__(self, name, value):
+        raise AttributeError(f"{type(self).__name__} is immutable")
+
+    def __getattr__(self, name: str):
+        try:
+            return object.__getattribute__(self, "fields")[name]
+        except KeyError:
+            raise AttributeError(f"{self.protocol} {self.type} message has no field {name!r}") from None
+
+    def __eq__(self, other) -> bool:
+        if not isinstance(other, Message):
+            return NotImplemented
+        return (self.protocol, self.type) == (other.protocol, other.type) and _equal(
+            dict(self.fields), dict(other.fields)) and _equal(dict(self.raw), dict(other.raw))
+
+    __hash__ = None  # fields may hold arrays
+
+    def __repr__(self) -> str:
+        body = ", ".join(f"{k}={_short(v)}" for k, v in self.fields.items())
+        return f"<{self.protocol} {self.type} {body}>"
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict: ``type`` (``protocol.type``), the SI fields, then ``raw``."""
+        out = {"type": f"{self.protocol}.{self.type}"}
+        out.update(jsonable(dict(self.fields)))
+        if self.raw:
+            out["raw"] = jsonable(dict(self.raw))
+        return out
+
+
+class Frame(NamedTuple):
+    """A frame as found in the stream: its exact bytes, its message, its stream offset."""
+
+    raw: bytes
+    message: Message
+    offset: int
+
+
+@dataclass
+class FramerStats:
+    """What a framer has seen: every input byte is in a frame or counted as skipped."""
+
+    bytes_in: int = 0
+    skipped_bytes: int = 0
+    bad_checksums: int = 0
+    frames: Counter = field(default_factory=Counter)
+
+    @property
+    def frame_count(self) -> int:
+        return sum(self.frames.values())
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"bytes_in": self.bytes_in, "skipped_bytes": self.skipped_bytes,
+                "bad_checksums": self.bad_checksums, "frames": dict(self.frames)}
+
+
+def _equal(a, b) -> bool:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_equal(a[k], b[k]) for k in a)
+    if isinstance(a, (np.ndarray, list, tuple)) or isinstance(b, (np.ndarray, list, tuple)):
+        try:
+            return bool(np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True))
+        except TypeError:
+            return bool(np.array_equal(np.asarray(a, dtype=object), np.asarray(b, dtype=object)))
+    if isinstance(a, float) and isinstance(b, float) and a != a and b != b:
+        return True
+    return a == b
+
+
+def _short(value) -> str:
+    if isinstance(value, np.ndarray):
+        return np.array2string(value, precision=6, separator=",")
+    return repr(value)
+
+
+def jsonable(value):
+    """Convert numpy values, tuples and bytes inside ``value`` to JSON types."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (bytes, bytearray)):
+        return bytes(value).hex()
+    if isinstance(value, float) and value != value:
+        return None
+    return value

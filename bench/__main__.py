@@ -1,0 +1,27 @@
+"""Run every benchmark (``python -m bench``) or those named (``python -m bench gx3 nmea``)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+
+import bench
+from bench.common import report
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__)
+    parser.add_argument("names", nargs="*", help="benchmark names (bench_<name>.py); default all")
+    parser.add_argument("--quick", action="store_true", help="smaller inputs, for a smoke run")
+    args = parser.parse_args()
+    names = args.names or sorted(m.name[6:] for m in pkgutil.iter_modules(bench.__path__)
+                                 if m.name.startswith("bench_"))
+    for name in names:
+        module = importlib.import_module(f"bench.bench_{name}")
+        print(f"== {name}", flush=True)
+        report(module.run(quick=args.quick))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,334 @@
+"""Geometry and sensor configuration: one documented TOML format, typed dataclasses.
+
+The format is the file :file:`calib/default_config.toml` (its comments document every key;
+its values are those of report AT26-17). A user file may give any subset of the keys; the
+rest keep their defaults. Each key is declared once, in the dataclasses below, by a
+:func:`_key` entry that carries its kind and bounds; the same declarations drive parsing,
+validation and :func:`dump_config`.
+
+Frames and units: DESIGN.md §3 (body FSD, scalar-first ``q_a_to_b``, SI units).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from calib.errors import ConfigError
+
+__all__ = [
+    "AdvConfig",
+    "Config",
+    "DvlConfig",
+    "MicrostrainConfig",
+    "MicrostrainNoise",
+    "PhinsConfig",
+    "PhinsNoise",
+    "SiteConfig",
+    "default_config_path",
+    "dump_config",
+    "load_config",
+]
+
+MAX_LEVER_ARM_M = 20.0
+UNIT_QUATERNION_TOLERANCE = 1e-6
+
+
+def _key(kind: str, *, low: float | None = None, high: float | None = None,
+         choices: tuple[str, ...] = (), optional: bool = False):
+    """Declare one config key: ``kind`` is float, int, str, vec3, quat, tol3 (3×[minus, plus]).
+
+    Values come from the packaged default file; an ``optional`` key may be absent (None).
+    """
+    meta = {"kind": kind, "low": low, "high": high, "choices": choices}
+    return field(default=None, metadata=meta) if optional else field(metadata=meta)
+
+
+def _section(cls):
+    """Declare a nested table holding dataclass ``cls``."""
+    return field(metadata={"kind": "table", "cls": cls})
+
+
+@dataclass(frozen=True)
+class MicrostrainNoise:
+    """GX3 noise spectral densities (report eq. 3.22–3.29)."""
+
+    gyro_white_radps_rthz: float = _key("float", low=0.0)
+    gyro_bias_instability_radps: float = _key("float", low=0.0)
+    gyro_bias_walk_radps2_rthz: float = _key("float", low=0.0)
+    accel_white_mps2_rthz: float = _key("float", low=0.0)
+    accel_bias_instability_mps2: float = _key("float", low=0.0)
+    accel_bias_walk_mps3_rthz: float = _key("float", low=0.0)
+
+
+@dataclass(frozen=True)
+class MicrostrainConfig:
+    """Pole IMU: lever arm and pivot in body FSD (m), mount rotation ``q_b_to_mu``."""
+
+    lever_arm_m: list = _key("vec3")
+    lever_arm_tolerance_m: list = _key("tol3")
+    mount_q_b_to_mu: list = _key("quat")
+    pivot_m: list = _key("vec3")
+    sample_rate_hz: float = _key("float", low=1.0, high=1000.0)
+    baud: int = _key("int", low=1200, high=921600)
+    noise: MicrostrainNoise = _section(MicrostrainNoise)
+
+    @property
+    def lever_arm(self) -> np.ndarray:
+        """Lever arm PHINS centre → Microstrain (3,), m, body FSD."""
+        return np.array(self.lever_arm_m)
+
+    @property
+    def pivot(self) -> np.ndarray:
+        """Pole pivot (3,), m, body FSD."""
+        return np.array(self.pivot_m)
+
+    @property
+    def q_b_to_mu(self) -> np.ndarray:
+        """Mount rotation (4,), scalar first, normalised."""
+        q = np.array(self.mount_q_b_to_mu)
+        return q / np.linalg.norm(q)
+
+
+@dataclass(frozen=True)
+class PhinsNoise:
+    """PHINS output noise (RMS) and inertial spectral densities."""
+
+    attitude_rad: float = _key("float", low=0.0)
+    velocity_mps: float = _key("float", low=0.0)
+    gyro_white_radps_rthz: float = _key("float", low=0.0)
+    accel_white_mps2_rthz: float = _key("float", low=0.0)
+
+
+@dataclass(frozen=True)
+class PhinsConfig:
+    """PHINS output settings."""
+
+    protocol: str = _key("str", choices=("nmea", "stdbin", "both"))
+    rate_hz: float = _key("float", low=0.1, high=200.0)
+    baud: int = _key("int", low=1200, high=921600)
+    latency_s: float = _key("float", low=0.0, high=1.0)
+    noise: PhinsNoise = _section(PhinsNoise)
+
+
+@dataclass(frozen=True)
+class AdvConfig:
+    """ADV sample volume: lever arm in body FSD (m), probe mount rotation ``q_b_to_adv``."""
+
+    lever_arm_m: list = _key("vec3")
+    lever_arm_tolerance_m: list = _key("tol3")
+    mount_q_b_to_adv: list = _key("quat")
+
+    @property
+    def lever_arm(self) -> np.ndarray:
+        """Lever arm PHINS centre → ADV sample volume (3,), m, body FSD."""
+        return np.array(self.lever_arm_m)
+
+    @property
+    def q_b_to_adv(self) -> np.ndarray:
+        """Probe mount rotation (4,), scalar first, normalised."""
+        q = np.array(self.mount_q_b_to_adv)
+        return q / np.linalg.norm(q)
+
+
+@dataclass(frozen=True)
+class DvlConfig:
+    """DVL lever arms in body FSD (m), for reference."""
+
+    forward_lever_arm_m: list = _key("vec3")
+    aft_lever_arm_m: list = _key("vec3")
+
+
+@dataclass(frozen=True)
+class SiteConfig:
+    """Where the vehicle works; the latitude enables earth-rate modelling (DESIGN.md §5.7)."""
+
+    latitude_deg: float | None = _key("float", low=-90.0, high=90.0, optional=True)
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration; ``source`` names the file it came from."""
+
+    microstrain: MicrostrainConfig = _section(MicrostrainConfig)
+    phins: PhinsConfig = _section(PhinsConfig)
+    adv: AdvConfig = _section(AdvConfig)
+    dvl: DvlConfig = _section(DvlConfig)
+    site: SiteConfig = _section(SiteConfig)
+    source: str = field(default="<defaults>", compare=False)
+
+    def replace(self, section: str, **changes) -> Config:
+        """A copy with keys of one section changed (validated like a file)."""
+        data = to_dict(self)
+        data[section] = _merged(data[section], changes)
+        return _build(Config, data, self.source, "")
+
+
+def default_config_path() -> Path:
+    """Path of the packaged default file (values of report AT26-17)."""
+    return Path(str(resources.files("calib").joinpath("default_config.toml")))
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Read and validate a config file; ``None`` gives the packaged defaults.
+
+    Raises :class:`ConfigError` naming file, key and value for an unknown key, a wrong
+    type or length, NaN/inf, a non-unit quaternion, a lever arm over 20 m, or a value out
+    of range; also for a missing or malformed file.
+    """
+    defaults = _read_toml(default_config_path())
+    if path is None:
+        return _build(Config, defaults, "<defaults>", "")
+    user = _read_toml(Path(path))
+    return _build(Config, _merged(defaults, user), str(path), "")
+
+
+def _read_toml(path: Path) -> dict:
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: config file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a directory, not a config file") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read config file ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+
+
+def _merged(defaults: dict, user: dict) -> dict:
+    """``defaults`` with ``user``'s keys laid over it, table by table."""
+    out = dict(defaults)
+    for key, value in user.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merged(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _build(cls, data: dict, source: str, prefix: str):
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: [{prefix.rstrip('.')}] must be a table, got {data!r}")
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.name != "source"}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ConfigError(f"{source}: unknown key {prefix}{unknown[0]} (known: {', '.join(sorted(fields))})")
+    values = {}
+    for name, f in fields.items():
+        key = prefix + name
+        if name not in data:
+            if f.default is dataclasses.MISSING:
+                raise ConfigError(f"{source}: missing key {key}")
+            continue
+        if f.metadata["kind"] == "table":
+            values[name] = _build(f.metadata["cls"], data[name], source, key + ".")
+        else:
+            values[name] = _check_value(f.metadata, data[name], source, key)
+    if cls is Config:
+        values["source"] = source
+    return cls(**values)
+
+
+def _finite_number(value, source: str, key: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{source}: {key} must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise ConfigError(f"{source}: {key} must be finite, got {value!r}")
+    return float(value)
+
+
+def _numbers(value, n: int, source: str, key: str) -> list[float]:
+    if not isinstance(value, list) or len(value) != n:
+        raise ConfigError(f"{source}: {key} must be a list of {n} numbers, got {value!r}")
+    return [_finite_number(v, source, f"{key}[{i}]") for i, v in enumerate(value)]
+
+
+def _check_value(meta, value, source: str, key: str):
+    kind = meta["kind"]
+    if kind == "str":
+        if not isinstance(value, str) or (meta["choices"] and value not in meta["choices"]):
+            raise ConfigError(f"{source}: {key} must be one of {', '.join(meta['choices'])}, got {value!r}")
+        return value
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{source}: {key} must be an integer, got {value!r}")
+        out = value
+    elif kind == "float":
+        out = _finite_number(value, source, key)
+    elif kind == "vec3":
+        out = _numbers(value, 3, source, key)
+        if key.endswith("lever_arm_m") and np.linalg.norm(out) > MAX_LEVER_ARM_M:
+            raise ConfigError(f"{source}: {key} = {value!r} is {np.linalg.norm(out):.1f} m long, "
+                              f"over the {MAX_LEVER_ARM_M:.0f} m limit (metres, not millimetres?)")
+        return out
+    elif kind == "quat":
+        out = _numbers(value, 4, source, key)
+        norm = math.sqrt(sum(v * v for v in out))
+        if abs(norm - 1.0) > UNIT_QUATERNION_TOLERANCE:
+            raise ConfigError(f"{source}: {key} = {value!r} is not a unit quaternion (norm {norm:.9f})")
+        return out
+    elif kind == "tol3":
+        if not isinstance(value, list) or len(value) != 3:
+            raise ConfigError(f"{source}: {key} must be 3 pairs [minus, plus], got {value!r}")
+        out = [_numbers(v, 2, source, f"{key}[{i}]") for i, v in enumerate(value)]
+        for i, (minus, plus) in enumerate(out):
+            if minus > 0.0 or plus < 0.0:
+                raise ConfigError(f"{source}: {key}[{i}] = {value[i]!r} must be [minus <= 0, plus >= 0]")
+        return out
+    else:  # pragma: no cover - a declaration error, not a user error
+        raise AssertionError(kind)
+    if meta["low"] is not None and out < meta["low"] or meta["high"] is not None and out > meta["high"]:
+        raise ConfigError(f"{source}: {key} = {value!r} is outside [{meta['low']}, {meta['high']}]")
+    return out
+
+
+def to_dict(obj) -> dict:
+    """Plain nested dict of a config (TOML-ready; ``None`` values dropped)."""
+    out = {}
+    for f in dataclasses.fields(obj):
+        if f.name == "source":
+            continue
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            out[f.name] = to_dict(value)
+        elif value is not None:
+            out[f.name] = value
+    return out
+
+
+def _toml_value(value) -> str:
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def dump_config(config: Config) -> str:
+    """TOML text of ``config`` that :func:`load_config` reads back to an equal ``Config``."""
+    lines: list[str] = []
+
+    def table(name: str, data: dict) -> None:
+        scalars = {k: v for k, v in data.items() if not isinstance(v, dict)}
+        lines.append(f"[{name}]")
+        lines.extend(f"{k} = {_toml_value(v)}" for k, v in scalars.items())
+        lines.append("")
+        for k, v in data.items():
+            if isinstance(v, dict):
+                table(f"{name}.{k}", v)
+
+    for section, data in to_dict(config).items():
+        table(section, data)
+    return "\n".join(lines)

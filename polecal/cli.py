@@ -1,0 +1,69 @@
+"""The ``polecal`` command: one entry point, one subcommand per job.
+
+Each subcommand is a module in :mod:`polecal.commands` with ``HELP`` (one line),
+``add_arguments(parser)`` and ``run(args) -> int``; this table names them. Command
+modules import their heavy dependencies inside ``run`` so ``polecal --help`` stays quick.
+
+Exit status: 0 success, 2 usage error (argparse), 1 failure with a one-line message
+naming the problem, 130 on Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from acq.errors import PolecalError
+from polecal import __version__
+
+COMMANDS: dict[str, str] = {
+    "simulate": "polecal.commands.simulate",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="polecal",
+        description="Acquire, calibrate and fuse a pole-mounted MicroStrain GX3 against a PHINS INS "
+        "to measure ocean currents with an ADV from a moving AUV.",
+    )
+    parser.add_argument("--version", action="version", version=f"polecal {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, module_name in COMMANDS.items():
+        module = importlib.import_module(module_name)
+        cmd = sub.add_parser(name, help=module.HELP, description=module.__doc__)
+        module.add_arguments(cmd)
+        cmd.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``polecal`` with ``argv`` (default: ``sys.argv[1:]``); return the exit status."""
+    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv:
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse: --help (0) or a usage error (2)
+        return int(exc.code or 0)
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except PolecalError as exc:
+        print(f"polecal {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"polecal {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # e.g. `polecal decode … | head`
+        sys.stderr.close()
+        return 0
+
+
+def entry_point() -> None:  # pragma: no cover - thin wrapper for console_scripts
+    sys.exit(main())

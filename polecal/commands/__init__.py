@@ -1,0 +1,1 @@
+"""Subcommands of ``polecal``: thin argument parsing around library functions."""
