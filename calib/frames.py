@@ -144,7 +144,9 @@ def rph_from_quat(q_bw) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         warnings.simplefilter("ignore", UserWarning)  # gimbal lock: scipy still returns a valid triple
         hpr = rotation(q_bw).as_euler("ZYX")
     hpr = _shape_back(hpr, q_bw.shape[:-1], (3,))
-    return hpr[..., 2], hpr[..., 1], np.mod(hpr[..., 0], 2.0 * np.pi)
+    heading = np.mod(hpr[..., 0], 2.0 * np.pi)
+    heading = np.where(heading >= 2.0 * np.pi, 0.0, heading)  # mod of −0.0…1 rounds up to 2π
+    return hpr[..., 2], hpr[..., 1], heading
 
 
 def skew(v) -> np.ndarray:

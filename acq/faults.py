@@ -1,0 +1,138 @@
+"""Byte-level fault injection between an emulated device and its serial port.
+
+A :class:`FaultInjector` sits on the device → host byte stream and damages it the way
+cables, USB bridges and devices do: dropped bytes, flipped bits, bursts of garbage, stalls
+(the device or bridge holds its output, then delivers it in one go) and device resets. It
+records which bytes of the *original* stream it damaged, so a test can tell exactly which
+frames should still arrive intact.
+
+Faults are described by a :class:`FaultPlan`, also written as text for ``--faults``:
+``drop=1e-3,flip=1e-3,garbage=0.5,stall=0.01,stall_s=0.1,reset=30,seed=1``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from acq.errors import PolecalError
+
+__all__ = ["FaultInjector", "FaultPlan"]
+
+
+@dataclass(frozen=True)
+class FaultPlan:
+    """What to inject. Probabilities are per byte (drop, flip) or per second (garbage, stall).
+
+    drop : probability that a byte is lost. flip : probability that a byte has one bit
+    flipped. garbage : garbage bursts per second (1–32 random bytes each). stall : stalls per
+    second, each holding the output for ``stall_s`` seconds. reset : device times (s since
+    start) at which the device resets. seed : random seed.
+    """
+
+    drop: float = 0.0
+    flip: float = 0.0
+    garbage: float = 0.0
+    stall: float = 0.0
+    stall_s: float = 0.1
+    reset: tuple[float, ...] = field(default=())
+    seed: int = 0
+
+    @classmethod
+    def parse(cls, text: str) -> FaultPlan:
+        """Plan from ``key=value,…`` text; ``reset`` may repeat (``reset=10,reset=20``)."""
+        if not text:
+            return cls()
+        values: dict = {}
+        names = {f.name for f in dataclasses.fields(cls)}
+        resets: list[float] = []
+        for item in text.split(","):
+            key, sep, raw = item.partition("=")
+            key = key.strip()
+            if not sep or key not in names:
+                raise PolecalError(f"--faults: bad item {item!r} (known: {', '.join(sorted(names))})")
+            try:
+                number = float(raw)
+            except ValueError:
+                raise PolecalError(f"--faults: {key} needs a number, got {raw!r}") from None
+            if number < 0:
+                raise PolecalError(f"--faults: {key} must be ≥ 0, got {raw!r}")
+            if key == "reset":
+                resets.append(number)
+            elif key == "seed":
+                values[key] = int(number)
+            else:
+                if key in ("drop", "flip") and number > 1:
+                    raise PolecalError(f"--faults: {key} is a probability per byte, got {raw!r}")
+                values[key] = number
+        return cls(reset=tuple(sorted(resets)), **values)
+
+    @property
+    def any(self) -> bool:
+        return bool(self.drop or self.flip or self.garbage or self.stall or self.reset)
+
+
+class FaultInjector:
+    """Apply a :class:`FaultPlan` to successive output chunks of one device.
+
+    ``damaged`` lists the offsets (in the original, undamaged stream) of every byte that was
+    dropped or flipped; ``counts`` totals each kind of fault.
+    """
+
+    def __init__(self, plan: FaultPlan):
+        self.plan = plan
+        self._rng = np.random.default_rng(plan.seed)
+        self._offset = 0
+        self._stall_until = -np.inf
+        self._held = bytearray()
+        self._last_now: float | None = None
+        self._resets = list(plan.reset)
+        self.damaged: list[int] = []
+        self.counts = {"dropped": 0, "flipped": 0, "garbage_bytes": 0, "stalls": 0, "resets": 0}
+
+    def due_resets(self, now_s: float) -> int:
+        """How many scheduled device resets have come by ``now_s`` (each reported once)."""
+        n = 0
+        while self._resets and self._resets[0] <= now_s:
+            self._resets.pop(0)
+            n += 1
+        self.counts["resets"] += n
+        return n
+
+    def apply(self, data: bytes, now_s: float) -> bytes:
+        """The bytes the host receives at ``now_s`` for device output ``data``."""
+        dt = 0.0 if self._last_now is None else max(0.0, now_s - self._last_now)
+        self._last_now = now_s
+        out = self._damage(data)
+        if self.plan.garbage and self._rng.random() < self.plan.garbage * dt:
+            burst = self._rng.integers(0, 256, int(self._rng.integers(1, 33)), dtype=np.uint8).tobytes()
+            self.counts["garbage_bytes"] += len(burst)
+            out = burst + out
+        if self.plan.stall and now_s >= self._stall_until and self._rng.random() < self.plan.stall * dt:
+            self._stall_until = now_s + self.plan.stall_s
+            self.counts["stalls"] += 1
+        self._held += out
+        if now_s < self._stall_until:
+            return b""
+        released, self._held = bytes(self._held), bytearray()
+        return released
+
+    def _damage(self, data: bytes) -> bytes:
+        n = len(data)
+        start = self._offset
+        self._offset += n
+        if n == 0 or not (self.plan.drop or self.plan.flip):
+            return data
+        buf = np.frombuffer(data, dtype=np.uint8).copy()
+        flips = np.flatnonzero(self._rng.random(n) < self.plan.flip) if self.plan.flip else np.empty(0, int)
+        if flips.size:
+            buf[flips] ^= (1 << self._rng.integers(0, 8, flips.size)).astype(np.uint8)
+        drops = np.flatnonzero(self._rng.random(n) < self.plan.drop) if self.plan.drop else np.empty(0, int)
+        keep = np.ones(n, bool)
+        keep[drops] = False
+        self.counts["flipped"] += int(flips.size)
+        self.counts["dropped"] += int(drops.size)
+        self.damaged.extend((start + np.union1d(flips, drops)).tolist())
+        return buf[keep].tobytes()

@@ -1,0 +1,229 @@
+"""Serial links: open a device by path or pyserial URL, read with bounded latency, reconnect.
+
+A :class:`SerialLink` is the only way polecal reaches a device (STYLE.md §"What polecal takes"
+item 3): ``serial.serial_for_url`` opens real ports, pseudo-terminals, ``loop://`` and
+``socket://`` alike. When the device disappears — pyserial raises ``SerialException``,
+``OSError`` or ``termios.error`` on unplug, or a read returns nothing although the port
+said it was readable — the link closes, reports a ``disconnect`` event and retries with
+exponential back-off; on return it reports ``connect`` and calls ``on_connect`` so the
+session can re-configure the device.
+"""
+
+from __future__ import annotations
+
+import errno
+import termios
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import serial
+
+from acq.errors import DeviceError
+
+__all__ = ["LinkEvent", "SerialLink", "autodetect_baud", "open_error_message"]
+
+LINK_ERRORS = (serial.SerialException, OSError, termios.error, ValueError)
+COMMON_BAUDS = (115200, 230400, 460800, 921600, 57600, 38400, 19200, 9600)
+
+
+@dataclass(frozen=True)
+class LinkEvent:
+    """Something that happened to a link: ``kind`` is connect, disconnect or open_failed."""
+
+    kind: str
+    url: str
+    detail: str = ""
+    host_time_s: float = 0.0
+
+
+def open_error_message(url: str, exc: BaseException) -> str:
+    """One line that says why ``url`` could not be opened and what to do."""
+    err = getattr(exc, "errno", None)
+    text = str(exc)
+    if err == errno.ENOENT or "No such file" in text or "could not open port" in text and "[Errno 2]" in text:
+        return f"{url}: no such device (is it plugged in? check the path or the udev link)"
+    if err == errno.EACCES or "Permission denied" in text or "[Errno 13]" in text:
+        return f"{url}: permission denied (add yourself to the dialout group, or install polecal's udev rules)"
+    if err in (errno.EBUSY, errno.EAGAIN) or "exclusively lock" in text or "busy" in text.lower():
+        return f"{url}: port is busy (another program has it open)"
+    if isinstance(exc, ValueError):
+        return f"{url}: invalid port settings ({text})"
+    return f"{url}: cannot open ({text})"
+
+
+class SerialLink:
+    """A reconnecting byte transport to one device.
+
+    Parameters
+    ----------
+    url : device path (``/dev/ttyUSB0``, ``/dev/polecal/gx3``) or pyserial URL.
+    baud : line speed (bit/s).
+    read_timeout_s : longest a :meth:`read` blocks when no byte arrives (bounded latency).
+    backoff_s : (first, longest) pause between reconnection attempts (s), doubling.
+    on_event : called with each :class:`LinkEvent`.
+    on_connect : called with the link after every (re)connection, e.g. to configure the device.
+    clock : monotonic host clock (s).
+    """
+
+    def __init__(self, url: str, baud: int = 115200, *, read_timeout_s: float = 0.01,
+                 backoff_s: tuple[float, float] = (0.05, 1.0),
+                 on_event: Callable[[LinkEvent], None] | None = None,
+                 on_connect: Callable[[SerialLink], None] | None = None,
+                 clock: Callable[[], float] = time.monotonic):
+        self.url = url
+        self.baud = baud
+        self.read_timeout_s = read_timeout_s
+        self.backoff_s = backoff_s
+        self.on_event = on_event
+        self.on_connect = on_connect
+        self.clock = clock
+        self.port: serial.SerialBase | None = None
+        self.connects = 0
+        self.disconnects = 0
+        self._next_try = 0.0
+        self._pause = backoff_s[0]
+
+    # -- opening ----------------------------------------------------------------------------
+    def open(self) -> None:
+        """Open now or raise :class:`DeviceError` with a message that names the problem."""
+        try:
+            self._open_port()
+        except LINK_ERRORS as exc:
+            raise DeviceError(open_error_message(self.url, exc)) from None
+        self._connected()
+
+    def _open_port(self) -> None:
+        port = serial.serial_for_url(self.url, do_not_open=True, baudrate=self.baud,
+                                     timeout=self.read_timeout_s, write_timeout=1.0)
+        if hasattr(port, "exclusive"):
+            try:
+                port.exclusive = True
+            except (ValueError, AttributeError):  # URL handlers without locking
+                pass
+        port.open()
+        self.port = port
+
+    def _connected(self) -> None:
+        self.connects += 1
+        self._pause = self.backoff_s[0]
+        self._emit("connect", f"{self.baud} baud")
+        if self.on_connect is not None:
+            self.on_connect(self)
+
+    @property
+    def is_open(self) -> bool:
+        return self.port is not None
+
+    def ensure_open(self) -> bool:
+        """Try to (re)open if closed and the back-off allows; True when the link is open."""
+        if self.port is not None:
+            return True
+        now = self.clock()
+        if now < self._next_try:
+            return False
+        try:
+            self._open_port()
+        except LINK_ERRORS as exc:
+            self._next_try = now + self._pause
+            self._pause = min(self._pause * 2.0, self.backoff_s[1])
+            self._emit("open_failed", open_error_message(self.url, exc))
+            return False
+        try:
+            self._connected()
+        except LINK_ERRORS as exc:  # the device vanished again while being configured
+            self._lost(exc)
+            return False
+        return True
+
+    # -- I/O --------------------------------------------------------------------------------
+    def read(self, max_bytes: int = 65536) -> bytes:
+        """Bytes available now, waiting at most ``read_timeout_s``; b"" when closed or lost."""
+        if self.port is None:
+            return b""
+        try:
+            waiting = self.port.in_waiting
+            return self.port.read(min(max(waiting, 1), max_bytes))
+        except LINK_ERRORS as exc:
+            self._lost(exc)
+            return b""
+
+    def write(self, data: bytes) -> None:
+        """Send bytes; a lost device raises :class:`DeviceError` (and the link reconnects later)."""
+        if self.port is None:
+            raise DeviceError(f"{self.url}: not connected")
+        try:
+            self.port.write(data)
+            self.port.flush()
+        except LINK_ERRORS as exc:
+            self._lost(exc)
+            raise DeviceError(f"{self.url}: write failed ({exc})") from None
+
+    def reset_input(self) -> None:
+        """Discard bytes received but not yet read."""
+        if self.port is not None:
+            try:
+                self.port.reset_input_buffer()
+            except LINK_ERRORS as exc:
+                self._lost(exc)
+
+    def set_baud(self, baud: int) -> None:
+        """Change the line speed of the open port (and of later reconnections)."""
+        self.baud = baud
+        if self.port is not None:
+            try:
+                self.port.baudrate = baud
+            except LINK_ERRORS as exc:
+                self._lost(exc)
+
+    def close(self) -> None:
+        if self.port is not None:
+            try:
+                self.port.close()
+            except LINK_ERRORS:
+                pass
+            self.port = None
+
+    def _lost(self, exc: BaseException) -> None:
+        self.close()
+        self.disconnects += 1
+        self._next_try = self.clock() + self._pause
+        self._emit("disconnect", str(exc) or type(exc).__name__)
+
+    def _emit(self, kind: str, detail: str) -> None:
+        if self.on_event is not None:
+            self.on_event(LinkEvent(kind, self.url, detail, self.clock()))
+
+    def __enter__(self) -> SerialLink:
+        self.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def autodetect_baud(url: str, looks_valid: Callable[[bytes], bool], *, probe: bytes = b"",
+                    candidates: tuple[int, ...] = COMMON_BAUDS, listen_s: float = 0.5) -> int:
+    """The first baud of ``candidates`` at which the device's bytes look valid.
+
+    At each speed the port is opened, ``probe`` is sent (e.g. a query the device answers;
+    empty for listen-only devices), and what arrives within ``listen_s`` is passed to
+    ``looks_valid`` (typically: a framer finds at least one frame with a good checksum).
+    """
+    for baud in candidates:
+        link = SerialLink(url, baud, read_timeout_s=0.02)
+        link.open()
+        try:
+            link.reset_input()
+            if probe:
+                link.write(probe)
+            got = bytearray()
+            end = time.monotonic() + listen_s
+            while time.monotonic() < end:
+                got += link.read()
+                if looks_valid(bytes(got)):
+                    return baud
+        finally:
+            link.close()
+    raise DeviceError(f"{url}: no valid data at any of {', '.join(map(str, candidates))} baud")
+
