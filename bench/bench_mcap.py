@@ -1,0 +1,231 @@
+"""MCAP log layer: write throughput, bytes per hour, read and recover speed.
+
+Workload (a realistic dive stream): a GX3 streaming 0xCC frames (79 bytes: accel, rate,
+mag, orientation matrix, timer, checksum — gx3.md table 1.2) at 100 Hz, read in chunks of
+1–4 frames, and a PHINS sending a 20 Hz NMEA burst (HEHDT, ATITUD, POSITI, SPEED_, HEAVE_,
+checksummed). Sensor values carry realistic noise so compression sees realistic entropy.
+Decoded channels add /gx3/imu (100 Hz), /phins/nav (20 Hz) and /<device>/clock (1 Hz) JSON.
+
+Logs are written with a simulated clock, so a chunk holds one simulated second (as in a
+real dive) however fast the benchmark runs; ``fsync`` is off for throughput and timed on
+its own. Baselines, in the same process: the same raw reads written to a plain binary file
+(``f.write`` per read); ``json.dumps`` + write for JSON; the mcap library's own reader for reads.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from functools import reduce
+from pathlib import Path
+
+import numpy as np
+
+from bench.common import Result, best_time
+
+T0_NS = 1_760_000_000_000_000_000
+_GX3 = np.dtype([("header", "u1"), ("accel", ">f4", 3), ("rate", ">f4", 3), ("mag", ">f4", 3),
+                 ("matrix", ">f4", 9), ("timer", ">u4"), ("checksum", ">u2")])
+
+
+def gx3_frames(n: int, rng: np.random.Generator) -> np.ndarray:
+    """n GX3 0xCC frames at 100 Hz, as bytes (n, 79)."""
+    rec = np.zeros(n, _GX3)
+    t = np.arange(n) / 100.0
+    rec["header"] = 0xCC
+    rec["accel"] = [0.00545, 0.00742, 0.99911] + rng.normal(0, 2e-3, (n, 3))
+    rec["rate"] = np.c_[0.02 * np.sin(0.3 * t), 0.01 * np.sin(0.5 * t), 0.005 * np.ones(n)] \
+        + rng.normal(0, 2e-3, (n, 3))
+    rec["mag"] = [0.3204, -0.5433, -0.3191] + rng.normal(0, 2e-3, (n, 3))
+    rec["matrix"] = [0.4921, -0.8705, -0.0063, -0.8705, -0.4919, -0.0192, 0.0136, 0.0149, -0.9998] \
+        + rng.normal(0, 1e-4, (n, 9))
+    rec["timer"] = (21_769_837 + np.arange(n) * 625) & 0xFFFFFFFF
+    raw = rec.view(np.uint8).reshape(n, _GX3.itemsize)
+    rec["checksum"] = raw[:, :77].sum(axis=1, dtype=np.uint32) & 0xFFFF  # gx3.md 1.1: sum mod 65536
+    return rec.view(np.uint8).reshape(n, _GX3.itemsize)
+
+
+def _nmea(body: str) -> str:
+    return f"${body}*{reduce(lambda a, c: a ^ ord(c), body, 0):02X}\r\n"
+
+
+def phins_burst(k: int, rng: np.random.Generator) -> bytes:
+    heading = (123.456 + 0.01 * k + rng.normal(0, 0.002)) % 360
+    roll, pitch = rng.normal(1.2, 0.05), rng.normal(-0.6, 0.05)
+    lat, lon, alt = 47.9 + 1e-7 * k, 186.22231161 + 1e-7 * k, -731.923 + rng.normal(0, 0.01)
+    ve, vn, vu = rng.normal([0.8, 0.3, 0.0], 0.003)
+    return "".join([
+        _nmea(f"HEHDT,{heading:.3f},T"), _nmea(f"PIXSE,ATITUD,{roll:.3f},{pitch:.3f}"),
+        _nmea(f"PIXSE,POSITI,{lat:.8f},{lon:.8f},{alt:.3f}"),
+        _nmea(f"PIXSE,SPEED_,{ve:.3f},{vn:.3f},{vu:.3f}"),
+        _nmea(f"PIXSE,HEAVE_,{rng.normal(0, 0.01):.3f},{rng.normal(0, 0.01):.3f},{rng.normal(0, 0.01):.3f}"),
+    ]).encode()
+
+
+def dive(seconds: int, seed: int = 0) -> list[tuple[str, bytes, int]]:
+    """Raw reads (device, bytes, host time ns) of ``seconds`` of a dive, in arrival order."""
+    rng = np.random.default_rng(seed)
+    frames = gx3_frames(100 * seconds, rng)
+    reads: list[tuple[str, bytes, int]] = []
+    i = 0
+    while i < len(frames):
+        k = int(rng.integers(1, 5))
+        t = T0_NS + (i + k - 1) * 10_000_000 + int(rng.integers(0, 3_000_000))
+        reads.append(("gx3", frames[i:i + k].tobytes(), t))
+        i += k
+    for k in range(20 * seconds):
+        t = T0_NS + k * 50_000_000 + int(rng.integers(2_000_000, 8_000_000))  # 2–8 ms after the epoch
+        reads.append(("phins", phins_burst(k, rng), t))
+    reads.sort(key=lambda r: r[2])
+    return reads
+
+
+def decoded(reads: list[tuple[str, bytes, int]]) -> list[tuple[str, dict, int]]:
+    """Decoded JSON messages of the dive (what a logger with decoders writes beside the raw)."""
+    out: list[tuple[str, dict, int]] = []
+    last_clock = {}
+    for device, data, t in reads:
+        if device == "gx3":
+            rec = np.frombuffer(data, _GX3)
+            for j, r in enumerate(rec):
+                out.append(("/gx3/imu", {"type": "gx3.accel_rate_mag_orient", "ticks": int(r["timer"]),
+                                         "accel_mps2": (r["accel"].astype(float) * 9.80665).tolist(),
+                                         "gyro_radps": r["rate"].astype(float).tolist(),
+                                         "mag_gauss": r["mag"].astype(float).tolist(),
+                                         "matrix": r["matrix"].astype(float).tolist()},
+                            t - (len(rec) - 1 - j) * 10_000_000))
+        else:
+            out.append(("/phins/nav", {"type": "nmea.nav", "utc_s": t / 1e9, "heading_rad": 2.154,
+                                       "roll_rad": 0.021, "pitch_rad": -0.0105,
+                                       "vel_ned_mps": [0.3, 0.8, 0.0], "lat_deg": 47.9,
+                                       "lon_deg": -173.77768839, "depth_m": 731.923}, t))
+        if t - last_clock.get(device, 0) >= 1_000_000_000:
+            last_clock[device] = t
+            out.append((f"/{device}/clock", {"device": device, "t0_s": 1.76e9, "skew": 3.2e-6,
+                                             "latency_floor_s": 0.0012, "residual_rms_s": 4.1e-4}, t))
+    return out
+
+
+def _items(reads, messages=()) -> list[tuple[float, int, int, str, object]]:
+    """Reads (kind 0) and decoded messages (kind 1) merged in time: (clock s, time ns, kind, name, value)."""
+    items = [(t, 0, device, data) for device, data, t in reads]
+    items += [(t, 1, topic, obj) for topic, obj, t in messages]
+    items.sort(key=lambda x: x[0])
+    return [((t - T0_NS) / 1e9, t, kind, name, value) for t, kind, name, value in items]
+
+
+def _write_log(path: Path, items) -> None:
+    """Write ``items`` as a logger would, the simulated clock driving the flushes."""
+    from acq.mcap_log import LogWriter
+
+    clock = [0.0]
+    with LogWriter(path, clock=lambda: clock[0], fsync=False, overwrite=True) as log:
+        for now, t, kind, name, value in items:
+            clock[0] = now
+            if kind == 0:
+                log.write_raw(name, value, t)
+            else:
+                log.write_json(name, value, t)
+
+
+def _write_plain(path: Path, reads) -> None:
+    with open(path, "wb") as f:
+        for _, data, _ in reads:
+            f.write(data)
+
+
+def run(quick: bool = False) -> list[Result]:
+    from mcap.reader import NonSeekingReader, make_reader
+
+    from acq.mcap_read import iter_raw, json_to_arrays
+    from acq.mcap_recover import recover
+
+    seconds = 300 if quick else 1800
+    reads = dive(seconds)
+    messages = decoded(reads)
+    raw_bytes = sum(len(d) for _, d, _ in reads)
+    results: list[Result] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        raw_log, full_log, plain = tmp / "raw.mcap", tmp / "full.mcap", tmp / "plain.bin"
+
+        raw_items, all_items = _items(reads), _items(reads, messages)
+        t_log = best_time(lambda: _write_log(raw_log, raw_items))
+        t_plain = best_time(lambda: _write_plain(plain, reads))
+        results.append(Result("raw write (GX3 1–4 frames/read + PHINS bursts)", len(reads) / t_log, "msg/s",
+                              len(reads) / t_plain, note=f"{len(reads) / seconds:.0f} reads/s needed"))
+        results.append(Result("raw write", raw_bytes / t_log / 1e6, "MB/s", raw_bytes / t_plain / 1e6))
+        results.append(Result("raw write, cost per read", t_log / len(reads) * 1e6, "µs",
+                              t_plain / len(reads) * 1e6, note="CPU per read at 60 reads/s: "
+                              f"{t_log / seconds * 100:.3f} % of one core"))
+
+        per_hour = 3600 / seconds
+        raw_mb_h = raw_bytes * per_hour / 1e6
+        results.append(Result("log size, raw channels only", os.path.getsize(raw_log) * per_hour / 1e6,
+                              "MB/h", raw_mb_h, note="baseline: the raw bytes in a plain file"))
+        t_full = best_time(lambda: _write_log(full_log, all_items), repeat=1)
+        full_mb_h = os.path.getsize(full_log) * per_hour / 1e6
+        results.append(Result("log size, raw + decoded JSON + clock", full_mb_h, "MB/h", raw_mb_h,
+                              note=f"{len(messages) / seconds:.0f} decoded msg/s"))
+
+        def plain_json():
+            with open(tmp / "plain.jsonl", "wb") as f:
+                for _, obj, _ in messages:
+                    f.write(json.dumps(obj, separators=(",", ":")).encode())
+        n_all = len(reads) + len(messages)
+        results.append(Result("write raw + decoded", n_all / t_full, "msg/s",
+                              len(messages) / best_time(plain_json, repeat=1),
+                              note="baseline: json.dumps + write of the decoded only"))
+
+        def flushes_with_fsync(fsync: bool) -> float:
+            from acq.mcap_log import LogWriter
+
+            with LogWriter(tmp / "fsync.mcap", fsync=fsync, overwrite=True) as log:
+                t0 = time.perf_counter()
+                for k, (device, data, t) in enumerate(reads[:60 * 50]):
+                    log.write_raw(device, data, t)
+                    if k % 60 == 59:  # one second of reads per flush
+                        log.flush()
+                return (time.perf_counter() - t0) / 50
+        results.append(Result("one second of reads + flush, fsync on", flushes_with_fsync(True) * 1e3, "ms",
+                              flushes_with_fsync(False) * 1e3, note="baseline: same without fsync"))
+
+        n_gx3 = sum(1 for r in reads if r[0] == "gx3")
+
+        def mcap_raw():
+            with open(raw_log, "rb") as f:
+                return sum(1 for _ in make_reader(f).iter_messages(topics=["/gx3/raw"], log_time_order=False))
+        t_read = best_time(lambda: sum(1 for _ in iter_raw(raw_log, "gx3")))
+        results.append(Result("read iter_raw(gx3)", n_gx3 / t_read, "msg/s", n_gx3 / best_time(mcap_raw),
+                              note="baseline: mcap make_reader, file order"))
+
+        n_imu = sum(1 for m in messages if m[0] == "/gx3/imu")
+        keys = ["ticks", "accel_mps2", "gyro_radps", "mag_gauss"]
+
+        def mcap_json():
+            with open(full_log, "rb") as f:
+                rows = [json.loads(m.data) for _, _, m in
+                        make_reader(f).iter_messages(topics=["/gx3/imu"], log_time_order=False)]
+            return {k: np.array([r[k] for r in rows]) for k in keys}
+        t_arrays = best_time(lambda: json_to_arrays(full_log, "/gx3/imu", keys), repeat=2)
+        results.append(Result("json_to_arrays(/gx3/imu, 4 keys)", n_imu / t_arrays, "msg/s",
+                              n_imu / best_time(mcap_json, repeat=2),
+                              note="baseline: mcap reader + json.loads + np.array"))
+
+        data = full_log.read_bytes()
+        (tmp / "cut.mcap").write_bytes(data[:len(data) - 1000])
+        t_rec = best_time(lambda: recover(tmp / "cut.mcap", tmp / "rec.mcap", overwrite=True), repeat=1)
+
+        def mcap_pass():
+            with open(tmp / "cut.mcap", "rb") as f:
+                try:
+                    for _ in NonSeekingReader(f).iter_messages(log_time_order=False):
+                        pass
+                except Exception:  # noqa: BLE001 - the cut file ends in an error by design
+                    pass
+        results.append(Result("recover (cut log)", len(data) / t_rec / 1e6, "MB/s",
+                              len(data) / best_time(mcap_pass, repeat=1) / 1e6,
+                              note=f"{n_all / t_rec:,.0f} msg/s; baseline: mcap NonSeekingReader pass"))
+    return results
