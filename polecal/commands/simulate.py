@@ -1,0 +1,67 @@
+"""Simulate a run with known truth and write it to an .npz file.
+
+One physically consistent world (DESIGN.md §6): the vehicle trajectory of a scenario
+(deck: hand rotations of the sensor cluster then crane swings; dive: descent, lawn-mower
+legs with 180° turns, pitch/roll/heave oscillation; flex: a dive with strong pole
+vibration; lawnmower: a dive with yaw-only attitude), a flexing pole, and from them the
+GX3, PHINS and ADV samples with noise, biases, clocks and host arrival times, together with
+the truth and the answer key (true mount, biases, time offsets). Read the file back with
+fusion.sim.load_npz.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from polecal.commands.options import non_negative_int, positive_float
+
+HELP = "simulate a dive or a deck calibration with known truth (writes .npz)"
+
+SCENARIO_CHOICES = ("deck", "dive", "flex", "lawnmower")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenario", choices=SCENARIO_CHOICES, default="dive",
+                        help="motion preset (default dive)")
+    parser.add_argument("--duration", type=positive_float, default=600.0, metavar="S",
+                        help="simulated time in seconds (default 600)")
+    parser.add_argument("--seed", type=non_negative_int, default=0, metavar="N",
+                        help="random seed (default 0)")
+    parser.add_argument("--out", required=True, metavar="PATH", help="output file (.npz)")
+    parser.add_argument("--config", metavar="CFG",
+                        help="geometry/sensor config TOML (default: packaged defaults)")
+    parser.add_argument("--gx3-rate", type=positive_float, metavar="HZ",
+                        help="GX3 sample rate (default: config microstrain.sample_rate_hz)")
+    parser.add_argument("--phins-rate", type=positive_float, metavar="HZ",
+                        help="PHINS output rate (default: config phins.rate_hz)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import math
+    import time
+
+    import numpy as np
+
+    from calib.config import load_config
+    from fusion.sim import simulate
+
+    config = load_config(args.config)
+    overrides = {}
+    if args.gx3_rate is not None:
+        overrides["gx3_rate_hz"] = args.gx3_rate
+    if args.phins_rate is not None:
+        overrides["phins_rate_hz"] = args.phins_rate
+    start = time.perf_counter()
+    result = simulate(args.scenario, args.duration, args.seed, config=config, **overrides)
+    path = result.save_npz(args.out)
+    p, d = result.params, result.derived
+    bias = np.degrees(np.array(p.gyro_bias_radps)) * 3600.0
+    elapsed = time.perf_counter() - start
+    print(f"{args.scenario}: {p.duration_s:g} s, seed {p.seed} -> {path} ({elapsed:.1f} s)")
+    print(f"  samples: gx3 {len(result.gx3)} @ {p.gx3_rate_hz:g} Hz, phins {len(result.phins)} @ "
+          f"{p.phins_rate_hz:g} Hz, adv {len(result.adv)} @ {p.adv_rate_hz:g} Hz")
+    bias_text = ", ".join(f"{b:.1f}" for b in bias)
+    print(f"  mount error {d['mount_error_deg']:.3f} deg, gyro bias [{bias_text}] deg/h, "
+          f"gx3 time offset {p.gx3_time_offset_s * 1e3:.2f} ms, drift {p.gx3_drift_ppm:+.1f} ppm, "
+          f"flex {math.degrees(d['flex_tilt_rms_rad']):.3f} deg RMS")
+    return 0
