@@ -24,7 +24,6 @@ docstring of the table says so.
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
-from functools import lru_cache
 from types import MappingProxyType
 
 __all__ = [
@@ -47,7 +46,7 @@ __all__ = [
 class BitTable:
     """Names of the bits of one 32-bit status word: ``name`` (for unnamed bits), bit → flag name."""
 
-    __slots__ = ("name", "bits", "_by_name")
+    __slots__ = ("name", "bits", "_by_name", "_by_byte")
 
     def __init__(self, name: str, bits: Mapping[int, str]):
         if any(not 0 <= b < 32 for b in bits):
@@ -55,6 +54,9 @@ class BitTable:
         self.name = name
         self.bits = MappingProxyType(dict(sorted(bits.items())))
         self._by_name = {v: k for k, v in self.bits.items()} | {f"{name}_BIT{b}": b for b in range(32)}
+        # flag names of every value of each of the 4 bytes of a word, for decode_bits
+        self._by_byte = tuple(tuple(tuple(self.flag(8 * k + b) for b in range(8) if v >> b & 1)
+                                    for v in range(256)) for k in range(4))
 
     def flag(self, bit: int) -> str:
         """Name of ``bit`` (published name, else ``<name>_BIT<bit>``)."""
@@ -145,13 +147,13 @@ HIGH_LEVEL = BitTable("HT", {
 })
 
 
-@lru_cache(maxsize=4096)  # status words change rarely: decoding a repeat is a dict lookup
 def decode_bits(word: int, table: BitTable) -> tuple[str, ...]:
     """Names of the bits set in the 32-bit ``word``, in ascending bit order."""
     word = int(word)
     if not 0 <= word <= 0xFFFFFFFF:
         raise ValueError(f"{table.name} status word {word:#x} does not fit in 32 bits")
-    return tuple(table.flag(b) for b in range(32) if word >> b & 1)
+    b0, b1, b2, b3 = table._by_byte
+    return b0[word & 0xFF] + b1[word >> 8 & 0xFF] + b2[word >> 16 & 0xFF] + b3[word >> 24]
 
 
 def encode_bits(flags: Iterable[str], table: BitTable) -> int:
