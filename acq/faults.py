@@ -2,12 +2,13 @@
 
 A :class:`FaultInjector` sits on the device → host byte stream and damages it the way
 cables, USB bridges and devices do: dropped bytes, flipped bits, bursts of garbage, stalls
-(the device or bridge holds its output, then delivers it in one go) and device resets. It
+(the device or bridge holds its output, then delivers it in one go), delivery jitter (each
+output is delayed by a uniform random time, order kept, like USB polling) and device resets. It
 records which bytes of the *original* stream it damaged, so a test can tell exactly which
 frames should still arrive intact.
 
 Faults are described by a :class:`FaultPlan`, also written as text for ``--faults``:
-``drop=1e-3,flip=1e-3,garbage=0.5,stall=0.01,stall_s=0.1,reset=30,seed=1``.
+``drop=1e-3,flip=1e-3,garbage=0.5,stall=0.01,stall_s=0.1,jitter=0.01,reset=30,seed=1``.
 """
 
 from __future__ import annotations
@@ -28,8 +29,9 @@ class FaultPlan:
 
     drop : probability that a byte is lost. flip : probability that a byte has one bit
     flipped. garbage : garbage bursts per second (1–32 random bytes each). stall : stalls per
-    second, each holding the output for ``stall_s`` seconds. reset : device times (s since
-    start) at which the device resets. seed : random seed.
+    second, each holding the output for ``stall_s`` seconds. jitter : each output chunk is
+    delivered uniform(0, jitter) seconds late, never before an earlier one. reset : device
+    times (s since start) at which the device resets. seed : random seed.
     """
 
     drop: float = 0.0
@@ -37,6 +39,7 @@ class FaultPlan:
     garbage: float = 0.0
     stall: float = 0.0
     stall_s: float = 0.1
+    jitter: float = 0.0
     reset: tuple[float, ...] = field(default=())
     seed: int = 0
 
@@ -71,7 +74,7 @@ class FaultPlan:
 
     @property
     def any(self) -> bool:
-        return bool(self.drop or self.flip or self.garbage or self.stall or self.reset)
+        return bool(self.drop or self.flip or self.garbage or self.stall or self.jitter or self.reset)
 
 
 class FaultInjector:
@@ -87,6 +90,7 @@ class FaultInjector:
         self._offset = 0
         self._stall_until = -np.inf
         self._held = bytearray()
+        self._delayed: list[tuple[float, bytes]] = []  # (release time, bytes), for jitter
         self._last_now: float | None = None
         self._resets = list(plan.reset)
         self.damaged: list[int] = []
@@ -113,6 +117,14 @@ class FaultInjector:
         if self.plan.stall and now_s >= self._stall_until and self._rng.random() < self.plan.stall * dt:
             self._stall_until = now_s + self.plan.stall_s
             self.counts["stalls"] += 1
+        if self.plan.jitter and out:
+            release = now_s + self._rng.uniform(0.0, self.plan.jitter)
+            if self._delayed:
+                release = max(release, self._delayed[-1][0])
+            self._delayed.append((release, out))
+            out = b""
+        while self._delayed and self._delayed[0][0] <= now_s:
+            out += self._delayed.pop(0)[1]
         self._held += out
         if now_s < self._stall_until:
             return b""

@@ -48,10 +48,14 @@ class PtyDevice:
         ``time_offset_s`` + seconds since :meth:`start`).
     speed : emulator seconds per wall second (replay faster than real time).
     link_dir : folder for the stable link (default: a fresh temporary folder).
+    record : keep a copy of everything the emulator sent, before faults, in :attr:`sent`
+        (with the emulator time of each chunk in :attr:`sent_times`) — the truth a test
+        compares a log against.
     """
 
     def __init__(self, emulator, name: str, *, faults: FaultPlan | None = None, period_s: float = 0.002,
-                 time_offset_s: float = 0.0, speed: float = 1.0, link_dir: str | os.PathLike | None = None):
+                 time_offset_s: float = 0.0, speed: float = 1.0, link_dir: str | os.PathLike | None = None,
+                 record: bool = False):
         self.emulator = emulator
         self.name = name
         self.injector = FaultInjector(faults) if faults is not None and faults.any else None
@@ -63,6 +67,9 @@ class PtyDevice:
         self.path = str(self.link_dir / name)
         self.bytes_sent = 0
         self.bytes_lost = 0
+        self.record = record
+        self.sent = bytearray()
+        self.sent_times: list[tuple[int, float]] = []  # (offset in sent, emulator time)
         self._master: int | None = None
         self._slave: int | None = None
         self._pending = bytearray()
@@ -101,6 +108,10 @@ class PtyDevice:
     def now_s(self) -> float:
         """Emulator time now (s)."""
         return self.time_offset_s + (time.monotonic() - self._t_start) * self.speed
+
+    def host_time_of(self, t_emulator_s):
+        """Host monotonic time (s) at which the emulator's clock reads ``t_emulator_s``."""
+        return self._t_start + (t_emulator_s - self.time_offset_s) / self.speed
 
     # -- hot plug ---------------------------------------------------------------------------
     def unplug(self) -> None:
@@ -181,6 +192,9 @@ class PtyDevice:
         if self.injector is not None and self.injector.due_resets(now) and hasattr(self.emulator, "reset"):
             self.emulator.reset()
         out = self.emulator.poll(now)
+        if self.record and out:
+            self.sent_times.append((len(self.sent), now))
+            self.sent += out
         if self.injector is not None:
             out = self.injector.apply(out, now)
         if mismatch:

@@ -127,6 +127,16 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "calibration": {"type": "object", "description": "calibration results in force, if any"},
             "source": {"type": "string", "description": "file the configuration was read from"},
         }),
+    "polecal.HostClock": _object(
+        "polecal.HostClock",
+        "The host's monotonic clock (every host time in the log) and its mapping to UTC.",
+        {
+            "clock": _STRING,
+            "mono_at_start_ns": {**_INTEGER, "description": "monotonic time of the mapping, ns"},
+            "utc_minus_mono_ns": {**_INTEGER, "description": "UTC − monotonic at start, ns"},
+            "uncertainty_ns": {**_INTEGER, "description": "uncertainty of the mapping, ns"},
+            "utc_minus_mono_now_ns": {**_INTEGER, "description": "UTC − monotonic when written, ns"},
+        }),
     "polecal.fusion.Motion": _object(
         "polecal.fusion.Motion",
         "Fusion state: motion of the pole tip relative to the vehicle (DESIGN.md §5).",
@@ -151,6 +161,7 @@ _FIXED_TOPICS = {
     "/phins/nav": "polecal.phins.Nav",
     "/adv/velocity": "polecal.adv.Velocity",
     "/polecal/config": "polecal.Config",
+    "/polecal/host_clock": "polecal.HostClock",
     "/fusion/motion": "polecal.fusion.Motion",
     "/fusion/current": "polecal.fusion.Current",
 }

@@ -131,7 +131,7 @@ class SerialLink:
             return False
         try:
             self._connected()
-        except LINK_ERRORS as exc:  # the device vanished again while being configured
+        except (*LINK_ERRORS, DeviceError) as exc:  # vanished again, or did not answer its configuration
             self._lost(exc)
             return False
         return True

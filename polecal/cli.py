@@ -19,6 +19,8 @@ from polecal import __version__
 
 COMMANDS: dict[str, str] = {
     "simulate": "polecal.commands.simulate",
+    "log": "polecal.commands.log",
+    "decode": "polecal.commands.decode",
     "recover": "polecal.commands.recover",
     "udev": "polecal.commands.udev",
 }

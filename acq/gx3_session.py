@@ -1,0 +1,130 @@
+"""Configure a GX3 when it connects: stop, identify, set the rate, start streaming, verify.
+
+Single-byte (reference/gx3.md §1.3): ``FA 75 B4`` stop (twice, as the WG driver does), the
+0xEA ID strings and 0xE9 firmware, 0xDB sampling settings with decimation = 1000/rate, then
+``C4 C1 29 cmd`` continuous mode, whose 8-byte echo must name ``cmd``.
+MIP (§2): idle, device info, IMU base rate, IMU message format (accel, gyro, internal
+timestamp at base/rate decimation), IMU stream enable, resume — each ACKed.
+
+Every byte read while configuring goes through ``log_read`` — into the raw log and the
+stream's framer, exactly like streamed bytes; replies come back through the stream's
+``replies`` queue, so there is one parse path.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+
+from acq import gx3_codec, mip_codec
+from acq.errors import DeviceError
+from acq.message import Message
+
+__all__ = ["configure_gx3"]
+
+REPLY_TIMEOUT_S = 0.5
+ATTEMPTS = 3
+MIP_FIELDS = (0x04, 0x05, 0x0E)  # scaled accel, scaled gyro, internal timestamp
+
+
+class _DeviceIO:
+    """Send commands and wait for the matching reply, logging every byte read."""
+
+    def __init__(self, link, log_read, replies: deque, name: str):
+        self.link, self.log_read, self.replies, self.name = link, log_read, replies, name
+
+    def send(self, data: bytes) -> None:
+        self.link.write(data)
+
+    def drain(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.log_read(self.link.read())
+        self.replies.clear()
+
+    def ask(self, data: bytes, reply_type: str, what: str, match=lambda m: True,
+            attempts: int = ATTEMPTS) -> Message:
+        for _ in range(attempts):
+            self.replies.clear()
+            self.send(data)
+            end = time.monotonic() + REPLY_TIMEOUT_S
+            while time.monotonic() < end:
+                self.log_read(self.link.read())
+                while self.replies:
+                    message = self.replies.popleft()
+                    if message.type == reply_type and match(message):
+                        return message
+        raise DeviceError(f"{self.name}: no reply to {what} after {attempts} attempts "
+                          "(wrong baud, wrong device, or the device is not powered?)")
+
+    def try_ask(self, data: bytes, reply_type: str, what: str) -> Message | None:
+        try:
+            return self.ask(data, reply_type, what, attempts=1)
+        except DeviceError:
+            return None
+
+
+def configure_gx3(link, log_read, replies: deque, use_protocol, *, name: str, protocol: str,
+                  rate_hz: float, data_command: int) -> dict:
+    """Configure the GX3 on ``link``; returns what it learned (protocol, ID, firmware, rate).
+
+    ``protocol`` is ``gx3``, ``mip`` or ``auto`` (try single-byte first: a MIP device ignores
+    its bytes, while MIP bytes are no single-byte command that changes anything).
+    ``use_protocol(name)`` makes the stream parse that protocol from now on.
+    """
+    io = _DeviceIO(link, log_read, replies, name)
+    if protocol in ("gx3", "auto"):
+        use_protocol("gx3")
+        io.send(gx3_codec.stop())
+        io.send(gx3_codec.stop())
+        io.drain(0.1)
+        if protocol == "gx3" or io.try_ask(gx3_codec.firmware(), "firmware_version", "firmware query"):
+            return _configure_single_byte(io, rate_hz, data_command)
+    use_protocol("mip")
+    return _configure_mip(io, rate_hz)
+
+
+def _configure_single_byte(io: _DeviceIO, rate_hz: float, data_command: int) -> dict:
+    ids = {}
+    for selector in range(4):
+        reply = io.ask(gx3_codec.device_id(selector), "device_id", f"device ID query {selector}",
+                       match=lambda m, s=selector: m.raw["selector"] == s)
+        ids[reply.kind] = reply.text
+    firmware = io.ask(gx3_codec.firmware(), "firmware_version", "firmware query").firmware
+    decimation = max(1, round(1000.0 / rate_hz))
+    settings = io.ask(gx3_codec.sampling_settings(1, decimation=decimation), "sampling_settings",
+                      "sampling settings")
+    if settings.raw["decimation"] != decimation:
+        raise DeviceError(f"{io.name}: asked for decimation {decimation}, device answered "
+                          f"{settings.raw['decimation']}")
+    io.ask(gx3_codec.set_continuous(data_command), "continuous_mode", "continuous mode",
+           match=lambda m: m.raw["data_command"] == data_command)
+    return {"protocol": "gx3", "firmware": firmware, **{f"id_{k}": v for k, v in ids.items()},
+            "rate_hz": settings.rate_hz, "data_command": f"0x{data_command:02X}"}
+
+
+def _mip(type: str, **fields) -> bytes:
+    return mip_codec.encode(mip_codec.build(type, **fields))
+
+
+def _acks(command: int):
+    """Matcher of the ACK/NACK that echoes MIP ``command``."""
+    return lambda m: m.command == command
+
+
+def _configure_mip(io: _DeviceIO, rate_hz: float) -> dict:
+    ack = _acks
+    io.ask(_mip("idle"), "ack", "idle", match=ack(0x02))
+    io.drain(0.05)
+    info = io.ask(_mip("get_device_info"), "device_info", "device info")
+    base = io.ask(_mip("get_imu_base_rate"), "imu_base_rate", "IMU base rate").imu_base_rate_hz
+    decimation = max(1, round(base / rate_hz))
+    fmt = tuple((d, decimation) for d in MIP_FIELDS)
+    reply = io.ask(_mip("imu_message_format", function=1, descriptors=fmt), "ack", "IMU message format",
+                   match=ack(0x08))
+    if reply.error_code:
+        raise DeviceError(f"{io.name}: device refused the IMU message format (error {reply.error_code})")
+    io.ask(_mip("stream_enable", function=1, device=1, enable=1), "ack", "stream enable", match=ack(0x11))
+    io.ask(_mip("resume"), "ack", "resume", match=ack(0x06))
+    return {"protocol": "mip", "firmware": info.firmware_version, "id_model": info.model_name.strip(),
+            "id_serial": info.serial_number.strip(), "rate_hz": base / decimation}

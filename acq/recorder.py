@@ -1,0 +1,173 @@
+"""One device, one thread: read its link, log raw bytes, decode, discipline time, log samples.
+
+A :class:`DeviceRecorder` owns a :class:`acq.serial_link.SerialLink` and a device stream
+(:mod:`acq.streams`) and writes into a shared :class:`acq.mcap_log.LogWriter`:
+
+* every read, exactly as received, on ``/<name>/raw`` at its host receive time (the contract
+  of DESIGN.md §7: everything else can be re-derived from these);
+* every decoded sample on its topic (``/gx3/imu``, ``/phins/nav``) at its disciplined time
+  (DESIGN.md §4: ``t_host ≈ t0 + (1+ε)·t_dev`` fitted from the lower envelope);
+* the clock model on ``/<name>/clock`` once a second, link and device events and framer
+  error counts on ``/<name>/events``.
+
+Each recorder runs in its own thread, so one device's trouble (unplugged, stalled,
+reconnecting) never stalls another's logging.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+
+from acq.clock import ClockDiscipline, HostClock
+from acq.errors import PolecalError
+from acq.serial_link import LinkEvent, SerialLink
+
+__all__ = ["DeviceRecorder", "RecorderStatus"]
+
+CLOCK_PUBLISH_S = 1.0
+IDLE_WAIT_S = 0.02
+
+
+@dataclass
+class RecorderStatus:
+    """What the live status line shows for one device."""
+
+    name: str
+    connected: bool = False
+    samples: int = 0
+    raw_bytes: int = 0
+    rate_hz: float = 0.0
+    bad_checksums: int = 0
+    skipped_bytes: int = 0
+    clock_state: str = "none"
+    skew_ppm: float = 0.0
+    reconnects: int = 0
+    info: dict = field(default_factory=dict)
+
+
+class DeviceRecorder:
+    """Record one device into ``writer`` until :meth:`stop`.
+
+    Parameters
+    ----------
+    stream : device stream (``name``, ``feed(data) -> list[Sample]``, ``on_connect(link,
+        log_read)``, ``stats``).
+    link : the device's serial link (not yet open).
+    writer : shared log writer (thread-safe).
+    host : the process host clock.
+    fatal : event set when the log cannot be written; every recorder then stops.
+    """
+
+    def __init__(self, stream, link: SerialLink, writer, host: HostClock, fatal: threading.Event):
+        self.stream = stream
+        self.link = link
+        self.writer = writer
+        self.host = host
+        self.fatal = fatal
+        self.name = stream.name
+        self.discipline = ClockDiscipline()
+        self.status = RecorderStatus(self.name)
+        self.error: BaseException | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"record-{self.name}", daemon=True)
+        self._last_clock_publish = 0.0
+        self._last_counts = (0, 0)
+        self._rate_window: list[tuple[float, int]] = []
+        self._clock_events_logged = 0
+        self._last_open_failure = ""
+        link.on_event = self._on_link_event
+        link.on_connect = self._on_connect
+
+    # -- control ----------------------------------------------------------------------------
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def join(self, timeout: float | None = None) -> None:
+        self._thread.join(timeout)
+        self.link.close()
+
+    # -- the loop ---------------------------------------------------------------------------
+    def _run(self) -> None:
+        try:
+            while not (self._stop.is_set() or self.fatal.is_set()):
+                if not self.link.ensure_open():
+                    self.status.connected = False
+                    self._stop.wait(IDLE_WAIT_S)
+                    self._periodic()
+                    continue
+                data = self.link.read()
+                if data:
+                    self._handle(data, self.host.now_s())
+                self._periodic()
+        except PolecalError as exc:  # the log cannot be written (disk full, …)
+            self.error = exc
+            self.fatal.set()
+
+    def log_read(self, data: bytes, t_host_s: float | None = None) -> None:
+        """Log and decode bytes read outside the loop (e.g. replies during configuration)."""
+        if data:
+            self._handle(data, self.host.now_s() if t_host_s is None else t_host_s)
+
+    def _handle(self, data: bytes, t_host: float) -> None:
+        self.writer.write_raw(self.name, data, self.host.to_utc_ns(t_host))
+        self.status.raw_bytes += len(data)
+        for sample in self.stream.feed(data):
+            if sample.t_dev_s is None:  # no device clock in this frame: host time is all we have
+                t = t_host
+            else:
+                t = self.discipline.update(sample.t_dev_s, t_host, reset=sample.reset)
+            payload = dict(sample.payload)
+            payload["t_host_s"] = t_host
+            self.writer.write_json(sample.topic, payload, self.host.to_utc_ns(t), sample.schema)
+            self.status.samples += 1
+
+    def _periodic(self) -> None:
+        now = self.host.now_s()
+        self.writer.maybe_flush()
+        if now - self._last_clock_publish < CLOCK_PUBLISH_S:
+            return
+        self._last_clock_publish = now
+        self._rate_window.append((now, self.status.samples))
+        self._rate_window = self._rate_window[-6:]
+        (t0, n0), (t1, n1) = self._rate_window[0], self._rate_window[-1]
+        self.status.rate_hz = (n1 - n0) / (t1 - t0) if t1 > t0 else 0.0
+        if self.discipline.n_updates:
+            model = self.discipline.model()
+            self.status.clock_state, self.status.skew_ppm = model.state, model.skew_ppm
+            self.writer.write_clock(self.name, model.to_dict(), self.host.to_utc_ns(now))
+            for event in self.discipline.events[self._clock_events_logged:]:
+                self.writer.write_event(self.name, f"clock_{event.kind}", log_time_ns=self.host.to_utc_ns(now),
+                                        **event.to_dict())
+            self._clock_events_logged = len(self.discipline.events)
+        stats = self.stream.stats
+        counts = (stats.bad_checksums, stats.skipped_bytes)
+        self.status.bad_checksums, self.status.skipped_bytes = counts
+        if counts != self._last_counts:
+            self._last_counts = counts
+            self.writer.write_event(self.name, "framer_errors", log_time_ns=self.host.to_utc_ns(now),
+                                    **stats.as_dict())
+
+    # -- link callbacks ---------------------------------------------------------------------
+    def _on_link_event(self, event: LinkEvent) -> None:
+        if event.kind == "open_failed":  # retried every back-off period: log each new reason once
+            if event.detail == self._last_open_failure:
+                return
+            self._last_open_failure = event.detail
+        else:
+            self._last_open_failure = ""
+        self.status.connected = event.kind == "connect"
+        if event.kind == "disconnect":
+            self.status.reconnects += 1
+        self.writer.write_event(self.name, event.kind, log_time_ns=self.host.to_utc_ns(event.host_time_s),
+                                url=event.url, detail=event.detail)
+
+    def _on_connect(self, link: SerialLink) -> None:
+        info = self.stream.on_connect(link, self.log_read) or {}
+        self.status.info = info
+        self.writer.write_event(self.name, "configuration", log_time_ns=self.host.to_utc_ns(self.host.now_s()),
+                                **info)
+

@@ -1,0 +1,86 @@
+"""Log the GX3 and PHINS into one timestamp-disciplined MCAP file until Ctrl-C / SIGTERM.
+
+Every serial read is kept exactly as received on /<device>/raw at its host receive time;
+decoded samples (/gx3/imu, /phins/nav) carry disciplined device times; clock models,
+device events and the configuration in force are logged beside them. Unplugged devices are
+reconnected (and re-configured) as soon as they return; the file is flushed every second,
+so a power loss costs at most the last second (polecal recover mends the file).
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+
+from polecal.commands.options import add_device_arguments, positive_float
+
+HELP = "record the devices into an MCAP log (runs until Ctrl-C)"
+
+
+def add_arguments(parser) -> None:
+    add_device_arguments(parser)
+    parser.add_argument("--config", metavar="FILE", help="geometry/sensor config (default: the built-in one)")
+    parser.add_argument("--out", metavar="PATH", required=True, help="the MCAP log to write (must not exist)")
+    parser.add_argument("--rate", type=positive_float, default=None, metavar="HZ",
+                        help="GX3 output rate (default: the config's microstrain.sample_rate_hz)")
+    parser.add_argument("--split-size", type=positive_float, default=None, metavar="MB",
+                        help="start a new file after this many megabytes")
+    parser.add_argument("--split-duration", type=positive_float, default=None, metavar="S",
+                        help="start a new file after this many seconds")
+    parser.add_argument("--duration", type=positive_float, default=None, metavar="S",
+                        help="stop by itself after this many seconds")
+
+
+def install_stop_signals(stop: threading.Event) -> None:
+    """SIGINT and SIGTERM set ``stop`` (the log is then finalised, not cut)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+
+
+class StatusPrinter:
+    """Live status on stderr: rewritten in place on a terminal, a line every 10 s otherwise."""
+
+    def __init__(self, stream=sys.stderr, period_s: float = 10.0):
+        self.stream, self.period_s, self._last = stream, period_s, 0.0
+        self.tty = stream.isatty()
+
+    def __call__(self, line: str) -> None:
+        if self.tty:
+            self.stream.write("\r\033[K" + line)
+            self.stream.flush()
+        elif time.monotonic() - self._last >= self.period_s:
+            self._last = time.monotonic()
+            print(line, file=self.stream, flush=True)
+
+    def done(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+
+
+def run(args) -> int:
+    from acq.device_setup import device_specs
+    from acq.logger import run_logger
+    from calib.config import load_config, to_dict
+
+    config = load_config(args.config)
+    specs = device_specs(
+        gx3=args.gx3, phins=args.phins,
+        gx3_baud=args.gx3_baud or config.microstrain.baud, phins_baud=args.phins_baud or config.phins.baud,
+        gx3_protocol=args.gx3_protocol, phins_protocol=args.phins_protocol or config.phins.protocol,
+        configure=not args.no_configure, gx3_rate_hz=args.rate or config.microstrain.sample_rate_hz)
+    stop = threading.Event()
+    install_stop_signals(stop)
+    if args.duration:
+        timer = threading.Timer(args.duration, stop.set)
+        timer.daemon = True
+        timer.start()
+    status = StatusPrinter()
+    summary = run_logger(specs, args.out, config={**to_dict(config), "source": config.source}, stop=stop,
+                         on_status=status,
+                         split_bytes=int(args.split_size * 1e6) if args.split_size else None,
+                         split_seconds=args.split_duration)
+    status.done()
+    print("\n".join(summary.lines()))
+    return 0
