@@ -64,6 +64,7 @@ class PtyDevice:
         self.speed = speed
         self._own_dir = link_dir is None
         self.link_dir = Path(link_dir) if link_dir is not None else Path(tempfile.mkdtemp(prefix="polecal-pty-"))
+        self.link_dir.mkdir(parents=True, exist_ok=True)
         self.path = str(self.link_dir / name)
         self.bytes_sent = 0
         self.bytes_lost = 0
@@ -134,7 +135,7 @@ class PtyDevice:
         master, slave = os.openpty()
         tty.setraw(slave)
         attrs = termios.tcgetattr(slave)
-        baud = getattr(self.emulator, "baud", 115200)
+        baud = getattr(self.emulator, "baud", None) or 115200
         constant = next((c for c, b in _BAUD_CONSTANTS.items() if b == baud), termios.B115200)
         attrs[4] = attrs[5] = constant
         termios.tcsetattr(slave, termios.TCSANOW, attrs)

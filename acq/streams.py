@@ -90,7 +90,7 @@ class Gx3Stream:
     configure: bool = True
     rate_hz: float = 100.0
     data_command: int = 0xCC
-    replies: deque = field(default_factory=deque)
+    replies: deque = field(default_factory=lambda: deque(maxlen=64))  # control replies, newest kept
 
     def __post_init__(self):
         self.framer = ImuPortFramer(self.protocol)

@@ -21,6 +21,9 @@ COMMANDS: dict[str, str] = {
     "simulate": "polecal.commands.simulate",
     "log": "polecal.commands.log",
     "decode": "polecal.commands.decode",
+    "mock": "polecal.commands.mock",
+    "replay": "polecal.commands.replay",
+    "demo": "polecal.commands.demo",
     "recover": "polecal.commands.recover",
     "udev": "polecal.commands.udev",
 }

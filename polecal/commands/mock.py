@@ -1,0 +1,65 @@
+"""Run emulated devices on pseudo-terminals, fed by the truth simulator, and print their paths.
+
+polecal log — or any serial program — can then open the paths as if they were the real GX3
+and PHINS. Faults can be injected into a device's byte stream, e.g.
+--faults gx3:flip=1e-4,jitter=0.01 --faults phins:stall=0.05 (see acq/faults.py for every key).
+Runs until Ctrl-C or the end of the simulated duration.
+"""
+
+from __future__ import annotations
+
+import threading
+
+from polecal.commands.options import non_negative_int, positive_float
+
+HELP = "emulated GX3 and PHINS on pseudo-terminals (no hardware needed)"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--scenario", choices=("deck", "dive", "flex", "lawnmower"), default="dive")
+    parser.add_argument("--duration", type=positive_float, default=3600.0, metavar="S",
+                        help="simulated seconds to serve (default 3600)")
+    parser.add_argument("--seed", type=non_negative_int, default=1)
+    parser.add_argument("--config", metavar="FILE", help="geometry/sensor config for the simulation")
+    parser.add_argument("--gx3-protocol", choices=("gx3", "mip"), default="gx3",
+                        help="single-byte (3DM-GX3-25 firmware 1.x) or MIP")
+    parser.add_argument("--phins-protocol", choices=("nmea", "stdbin", "both"), default="nmea")
+    parser.add_argument("--faults", action="append", default=[], metavar="DEVICE:PLAN",
+                        help="faults for one device, e.g. gx3:drop=1e-4,flip=1e-4,jitter=0.01,reset=60")
+    parser.add_argument("--speed", type=positive_float, default=1.0, help="simulated seconds per second")
+    parser.add_argument("--link-dir", metavar="DIR", help="folder for the device links (default: a temporary one)")
+
+
+def parse_faults(items: list[str]) -> dict:
+    """``DEVICE:PLAN`` items → device name → FaultPlan."""
+    from acq.errors import PolecalError
+    from acq.faults import FaultPlan
+
+    plans = {}
+    for item in items:
+        device, sep, plan = item.partition(":")
+        if not sep or device not in ("gx3", "phins"):
+            raise PolecalError(f"--faults {item!r}: expected gx3:PLAN or phins:PLAN")
+        plans[device] = FaultPlan.parse(plan)
+    return plans
+
+
+def run(args) -> int:
+    from calib.config import load_config
+    from polecal.commands.log import install_stop_signals
+    from polecal.mock_devices import MockDevices
+
+    faults = parse_faults(args.faults)
+    config = load_config(args.config)
+    print(f"simulating {args.duration:g} s of '{args.scenario}' (seed {args.seed}) …", flush=True)
+    mock = MockDevices.from_scenario(args.scenario, args.duration, args.seed, config=config,
+                                     gx3_protocol=args.gx3_protocol, phins_protocol=args.phins_protocol,
+                                     faults=faults, speed=args.speed, link_dir=args.link_dir)
+    stop = threading.Event()
+    install_stop_signals(stop)
+    with mock:
+        for name, path in mock.paths.items():
+            print(f"{name}: {path}", flush=True)
+        print(f"e.g.  polecal log --gx3 {mock.paths['gx3']} --phins {mock.paths['phins']} --out dive.mcap", flush=True)
+        stop.wait(args.duration / args.speed)
+    return 0

@@ -1,0 +1,55 @@
+"""Serve a log's recorded raw bytes on pseudo-terminals at their recorded pacing.
+
+Each device with a /<device>/raw channel gets a pty (paths printed, like polecal mock);
+replaying into `polecal log --no-configure` reproduces the original decoded channels, so a
+better decoder or clock model can be checked on old dives through the live code path.
+"""
+
+from __future__ import annotations
+
+import threading
+
+from polecal.commands.options import positive_float
+
+HELP = "replay a log's raw device bytes on pseudo-terminals"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("log", metavar="LOG", help="a polecal MCAP log")
+    parser.add_argument("--speed", type=positive_float, default=1.0, metavar="X",
+                        help="replay X times faster than recorded (default 1)")
+    parser.add_argument("--devices", nargs="+", metavar="NAME", help="devices to replay (default: all raw channels)")
+    parser.add_argument("--start-delay", type=float, default=2.0, metavar="S",
+                        help="seconds between printing the paths and the first byte (time to start a logger)")
+    parser.add_argument("--link-dir", metavar="DIR", help="folder for the device links (default: a temporary one)")
+
+
+def run(args) -> int:
+    import tempfile
+
+    from acq.mcap_read import open_log
+    from acq.pty_device import PtyDevice
+    from acq.replay import ReplayEmulator, load_raw_reads, raw_devices
+    from polecal.commands.log import install_stop_signals
+
+    open_log(args.log)  # a clear error for a missing, foreign or truncated file
+    devices = args.devices or raw_devices(args.log)
+    reads = load_raw_reads(args.log, devices)
+    t0 = min(times[0] for times, _, _ in reads.values()) - args.start_delay * args.speed
+    link_dir = args.link_dir or tempfile.mkdtemp(prefix="polecal-replay-")
+    ptys = {d: PtyDevice(ReplayEmulator(*reads[d]), d, time_offset_s=t0, speed=args.speed, link_dir=link_dir)
+            for d in devices}
+    duration = (max(times[-1] for times, _, _ in reads.values()) - t0) / args.speed
+    stop = threading.Event()
+    install_stop_signals(stop)
+    for pty in ptys.values():
+        pty.start()
+    try:
+        for name, pty in ptys.items():
+            print(f"{name}: {pty.path}", flush=True)
+        print(f"replaying {duration:.1f} s at ×{args.speed:g}", flush=True)
+        stop.wait(duration + 0.5)
+    finally:
+        for pty in ptys.values():
+            pty.stop()
+    return 0
