@@ -1,0 +1,127 @@
+"""Nortek Vector: streaming framer + decode, and batch decode, against a naive per-byte framer.
+
+Streams (from :class:`acq.nortek_emulator.VectorEmulator`, 64 Hz, random velocities; every
+record valid, back to back, fed in 64 KiB chunks):
+
+* ``velocity``: configuration records, then velocity data (24 B) with system data once a
+  second — a plain Vector;
+* ``velocity + IMU``: the same with an IMU record (86 B, GX3 0xCC reply) after each velocity
+  record — a Vector with the IMU option.
+
+Rates are records per CPU second of this process (best of 3, ``time.process_time``). Baseline,
+in the same process: a naive framer that takes one byte at a time into a buffer (state machine
+on sync, id and size), sums the 16-bit words in a Python loop, and decodes each record with
+:func:`acq.nortek_codec.decode_unchecked` (the per-record decoder). "framing only" compares the
+framer's :func:`~acq.nortek_framer.scan` with the same naive framer without decoding.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from acq.message import FramerStats
+from acq.nortek_batch import decode_capture
+from acq.nortek_codec import VelocityContext, decode_unchecked
+from acq.nortek_emulator import VectorEmulator
+from acq.nortek_framer import NortekFramer, scan
+from acq.nortek_table import RECORDS
+from acq.samples import AdvSamples
+from bench.common import Result
+
+CHUNK = 65536
+RATE_HZ = 64.0
+
+
+def _stream(n: int, with_imu: bool, seed: int = 0) -> bytes:
+    rng = np.random.default_rng(seed)
+    samples = AdvSamples(np.arange(n) / RATE_HZ, rng.uniform(-2.0, 2.0, (n, 3)), rng.uniform(0, 100, (n, 3)),
+                         rng.uniform(0, 100, n))
+    return VectorEmulator(samples, rate_hz=RATE_HZ, with_imu=with_imu).poll(n / RATE_HZ + 1.0)
+
+
+def naive_records(stream: bytes, decode: bool = True) -> list:
+    """Baseline: byte-at-a-time framing, Python word sum, the codec's decode (or the raw bytes)."""
+    out, buf, length = [], bytearray(), 0
+    ctx = VelocityContext()
+    for byte in stream:
+        buf.append(byte)
+        k = len(buf)
+        if k == 1 and byte != 0xA5 or k == 2 and byte not in RECORDS:
+            buf.clear()
+            continue
+        if k == 2 and byte == 0x10:
+            length = 24
+        elif k == 4 and buf[1] != 0x10:
+            length = 2 * (buf[2] | buf[3] << 8)
+            spec = RECORDS[buf[1]]
+            if spec.length not in (None, length) or length < 4:
+                buf.clear()
+                continue
+        if length and k == length:
+            total = 0xB58C
+            for i in range(0, length - 2, 2):
+                total += buf[i] | buf[i + 1] << 8
+            if total & 0xFFFF == buf[-2] | buf[-1] << 8:
+                if not decode:
+                    out.append(bytes(buf))
+                else:
+                    msg = decode_unchecked(bytes(buf), ctx)
+                    if msg.type == "user_config":
+                        ctx = VelocityContext.from_user_config(msg)
+                    out.append(msg)
+            buf.clear()
+            length = 0
+    return out
+
+
+def best_cpu_time(fn, repeat: int = 3) -> float:
+    """Fewest CPU seconds of this process over ``repeat`` calls of ``fn``."""
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.process_time()
+        fn()
+        best = min(best, time.process_time() - t0)
+    return best
+
+
+def _framing(stream: bytes) -> int:
+    """The framer's scan alone over 64 KiB chunks (records found, not decoded)."""
+    stats, buf, count = FramerStats(), bytearray(), 0
+    for i in range(0, len(stream), CHUNK):
+        buf += stream[i:i + CHUNK]
+        found, pos = scan(buf, 0, stats, final=False)
+        count += len([bytes(buf[s:s + n]) for s, n in found])
+        del buf[:pos]
+    return count
+
+
+def _streaming(stream: bytes) -> int:
+    framer = NortekFramer()
+    return sum(len(framer.feed(stream[i:i + CHUNK])) for i in range(0, len(stream), CHUNK))
+
+
+def run(quick: bool = False) -> list[Result]:
+    n = 10_000 if quick else 50_000
+    results = []
+    for name, with_imu in (("velocity", False), ("velocity + IMU", True)):
+        stream = _stream(n, with_imu)
+        records = _streaming(stream)
+        base_stream = stream[: len(stream) // 10]
+        base_records = len(naive_records(base_stream))
+        assert base_records == _streaming(base_stream)  # the same records, whole stream and tenth
+        t_stream = best_cpu_time(lambda s=stream: _streaming(s))
+        t_naive = best_cpu_time(lambda s=base_stream: naive_records(s), repeat=1)
+        t_batch = best_cpu_time(lambda s=stream: decode_capture(s))
+        assert _framing(stream) == records and len(naive_records(base_stream, decode=False)) == base_records
+        t_scan = best_cpu_time(lambda s=stream: _framing(s))
+        t_naive_scan = best_cpu_time(lambda s=base_stream: naive_records(s, decode=False), repeat=1)
+        rate_naive = base_records / t_naive
+        results.append(Result(f"nortek framer+decode, {name}", records / t_stream, "records/s", rate_naive,
+                              note=f"{t_stream / records * 1e6:.1f} µs/record, 64 KiB chunks"))
+        results.append(Result(f"nortek decode_capture, {name}", records / t_batch, "records/s", rate_naive,
+                              note=f"{len(stream) / t_batch / 1e6:.0f} MB/s"))
+        results.append(Result(f"nortek framing only (scan), {name}", records / t_scan, "records/s",
+                              base_records / t_naive_scan, note="baseline: naive framing only"))
+    return results
