@@ -24,6 +24,8 @@ from acq.streams import make_stream
 __all__ = ["DeviceSpec", "LogSummary", "run_logger", "status_line"]
 
 STATUS_PERIOD_S = 0.5
+READ_COALESCE_S = 0.008  # a read waits about this long after its first byte: ~1 frame per read at 100 Hz
+READ_TIMEOUT_S = 0.05  # an idle read returns after this long (status and flushes keep their pace)
 
 
 @dataclass(frozen=True)
@@ -77,7 +79,7 @@ def run_logger(devices: list[DeviceSpec], out: str | Path, *, config: dict | Non
     host = host or host_clock()
     links = []
     for spec in devices:
-        link = SerialLink(spec.url, spec.baud)
+        link = SerialLink(spec.url, spec.baud, read_timeout_s=READ_TIMEOUT_S, coalesce_s=READ_COALESCE_S)
         link.open()   # DeviceError with a clear message if missing / busy / not permitted
         link.close()  # the recorder opens it again and configures it on connect
         links.append(link)

@@ -48,6 +48,7 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from mcap.data_stream import RecordBuilder
 from mcap.records import DataEnd, Footer
 from mcap.well_known import MessageEncoding, SchemaEncoding
@@ -453,12 +454,17 @@ def _json_bytes(obj: dict[str, Any]) -> bytes:
     """Compact JSON of ``obj``; NaN and ±inf become null (JSON has no such numbers)."""
     if not isinstance(obj, dict):
         raise TypeError(f"a decoded message must be a dict, got {type(obj).__name__}")
-    value = jsonable(obj)
-    try:
-        text = json.dumps(value, separators=(",", ":"), allow_nan=False)
-    except ValueError:
-        text = json.dumps(_finite(value), separators=(",", ":"), allow_nan=False)
+    try:  # fast path: plain values, numpy arrays through the default hook
+        text = json.dumps(obj, separators=(",", ":"), allow_nan=False, default=_json_default)
+    except ValueError:  # NaN or ±inf somewhere
+        text = json.dumps(_finite(jsonable(obj)), separators=(",", ":"), allow_nan=False)
     return text.encode()
+
+
+def _json_default(value):
+    if isinstance(value, (np.ndarray, np.generic, bytes, bytearray)):
+        return jsonable(value)
+    raise TypeError(f"cannot log a {type(value).__name__} as JSON: {value!r}")
 
 
 def _finite(value):

@@ -113,6 +113,8 @@ def jsonable(value):
     if isinstance(value, dict):
         return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, np.ndarray):
+        if value.dtype.kind in "iub" or value.dtype.kind == "f" and np.isfinite(value).all():
+            return value.tolist()  # plain numbers already: no walk needed
         return jsonable(value.tolist())
     if isinstance(value, (list, tuple)):
         return [jsonable(v) for v in value]

@@ -115,15 +115,21 @@ class DeviceRecorder:
     def _handle(self, data: bytes, t_host: float) -> None:
         self.writer.write_raw(self.name, data, self.host.to_utc_ns(t_host))
         self.status.raw_bytes += len(data)
-        for sample in self.stream.feed(data):
-            if sample.t_dev_s is None:  # no device clock in this frame: host time is all we have
-                t = t_host
-            else:
-                t = self.discipline.update(sample.t_dev_s, t_host, reset=sample.reset)
+        samples = self.stream.feed(data)
+        if not samples:
+            return
+        for sample, t in zip(samples, self._disciplined(samples, t_host), strict=True):
             payload = dict(sample.payload)
             payload["t_host_s"] = t_host
             self.writer.write_json(sample.topic, payload, self.host.to_utc_ns(t), sample.schema)
-            self.status.samples += 1
+        self.status.samples += len(samples)
+
+    def _disciplined(self, samples: list, t_host: float) -> list[float]:
+        """Disciplined host times of the samples of one read (all received at ``t_host``)."""
+        if all(s.t_dev_s is not None and not s.reset for s in samples):  # the usual case: one batch
+            return self.discipline.update_many([s.t_dev_s for s in samples], [t_host] * len(samples)).tolist()
+        return [t_host if s.t_dev_s is None  # no device clock in this frame: host time is all we have
+                else self.discipline.update(s.t_dev_s, t_host, reset=s.reset) for s in samples]
 
     def _periodic(self) -> None:
         now = self.host.now_s()
@@ -140,8 +146,9 @@ class DeviceRecorder:
             self.status.clock_state, self.status.skew_ppm = model.state, model.skew_ppm
             self.writer.write_clock(self.name, model.to_dict(), self.host.to_utc_ns(now))
             for event in self.discipline.events[self._clock_events_logged:]:
+                details = {k: v for k, v in event.to_dict().items() if k != "kind"}
                 self.writer.write_event(self.name, f"clock_{event.kind}", log_time_ns=self.host.to_utc_ns(now),
-                                        **event.to_dict())
+                                        **details)
             self._clock_events_logged = len(self.discipline.events)
         stats = self.stream.stats
         counts = (stats.bad_checksums, stats.skipped_bytes)

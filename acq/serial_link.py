@@ -12,6 +12,7 @@ session can re-configure the device.
 from __future__ import annotations
 
 import errno
+import random
 import termios
 import time
 from collections.abc import Callable
@@ -60,13 +61,14 @@ class SerialLink:
     url : device path (``/dev/ttyUSB0``, ``/dev/polecal/gx3``) or pyserial URL.
     baud : line speed (bit/s).
     read_timeout_s : longest a :meth:`read` blocks when no byte arrives (bounded latency).
+    coalesce_s : after the first byte, how long a read waits for the rest (s); 0 reads at once.
     backoff_s : (first, longest) pause between reconnection attempts (s), doubling.
     on_event : called with each :class:`LinkEvent`.
     on_connect : called with the link after every (re)connection, e.g. to configure the device.
     clock : monotonic host clock (s).
     """
 
-    def __init__(self, url: str, baud: int = 115200, *, read_timeout_s: float = 0.01,
+    def __init__(self, url: str, baud: int = 115200, *, read_timeout_s: float = 0.01, coalesce_s: float = 0.0,
                  backoff_s: tuple[float, float] = (0.05, 1.0),
                  on_event: Callable[[LinkEvent], None] | None = None,
                  on_connect: Callable[[SerialLink], None] | None = None,
@@ -74,6 +76,7 @@ class SerialLink:
         self.url = url
         self.baud = baud
         self.read_timeout_s = read_timeout_s
+        self.coalesce_s = coalesce_s
         self.backoff_s = backoff_s
         self.on_event = on_event
         self.on_connect = on_connect
@@ -138,12 +141,25 @@ class SerialLink:
 
     # -- I/O --------------------------------------------------------------------------------
     def read(self, max_bytes: int = 65536) -> bytes:
-        """Bytes available now, waiting at most ``read_timeout_s``; b"" when closed or lost."""
+        """Bytes received, waiting at most ``read_timeout_s`` for the first; b"" when closed or lost.
+
+        Once a byte has come, the link waits about ``coalesce_s`` more so that one read returns
+        several frames instead of a few bytes: this bounds the reads per second (the cost of
+        logging) while the latency stays ≤ 1.5 ``coalesce_s`` and never negative, because the
+        caller stamps the read when it returns. The wait is dithered (uniform 0.5–1.5 ×):
+        fixed windows would lock in phase with a periodic device, and the lower envelope of
+        the latency (DESIGN.md §4) would then follow the slow phase walk instead of the clock.
+        """
         if self.port is None:
             return b""
         try:
+            first = self.port.read(1)
+            if not first:
+                return b""
+            if self.coalesce_s:
+                time.sleep(self.coalesce_s * (0.5 + random.random()))
             waiting = self.port.in_waiting
-            return self.port.read(min(max(waiting, 1), max_bytes))
+            return first + self.port.read(min(waiting, max_bytes - 1)) if waiting else first
         except LINK_ERRORS as exc:
             self._lost(exc)
             return b""

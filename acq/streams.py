@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 from acq.gx3_session import configure_gx3
 from acq.imu_framer import ImuPortFramer
-from acq.message import Message, jsonable
+from acq.message import Message
 from acq.nmea_epoch import EpochAssembler
 from acq.phins_framer import PhinsPortFramer
 from acq.tick_unwrap import TickUnwrapper
@@ -58,8 +58,9 @@ def make_stream(kind: str, name: str, **options):
 
 
 def _payload(message: Message, drop: tuple[str, ...] = ()) -> dict:
+    """The message's SI fields as a dict (the log writer turns arrays into JSON)."""
     out = {"type": message.type}
-    out.update(jsonable({k: v for k, v in message.fields.items() if k not in drop}))
+    out.update((k, v) for k, v in message.fields.items() if k not in drop)
     return out
 
 

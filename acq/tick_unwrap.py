@@ -104,8 +104,30 @@ class TickUnwrapper:
         return t
 
     def update(self, ticks: int) -> float:
-        """Seconds of the current epoch for one raw counter value."""
-        return float(self.update_many(np.array([ticks]))[0])
+        """Seconds of the current epoch for one raw counter value (same rules as :meth:`update_many`)."""
+        if not isinstance(ticks, (int, np.integer)) or not 0 <= ticks < self.modulus:
+            return float(self.update_many(np.array([ticks]))[0])  # the array path names the problem
+        v = int(ticks)
+        prev = v if self._prev is None else self._prev
+        step = v - prev
+        kinds = []
+        if step < 0:
+            if step + self.modulus <= self._wrap_window:
+                kinds.append("wrap")
+                self._base += self.modulus
+                self.n_wraps += 1
+                if step + self.modulus > self._gap:
+                    kinds.append("gap")
+            else:
+                kinds.append("reset")
+                self._base = 0
+                self.epoch += 1
+        elif step > self._gap:
+            kinds.append("gap")
+        self.events.extend(TickEvent(kind, self._count, prev, v) for kind in kinds)
+        self._prev = v
+        self._count += 1
+        return (v + self._base) / self.ticks_per_s
 
     def update_many(self, ticks: ArrayLike) -> np.ndarray:
         """Seconds of the current epoch for raw counter values in arrival order.

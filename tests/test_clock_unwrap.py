@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from acq.errors import ProtocolError
 from acq.tick_unwrap import TickUnwrapper
@@ -103,3 +105,12 @@ def test_bad_parameters_are_named():
         TickUnwrapper(wrap_window_s=1e6)
     with pytest.raises(ValueError, match="gap_s"):
         TickUnwrapper(gap_s=-1)
+
+
+@given(st.lists(st.integers(0, 2**32 - 1), min_size=1, max_size=60), st.integers(0, 2**32 - 1))
+def test_scalar_update_equals_update_many(values, start):
+    seq = [start] + values
+    one, many = TickUnwrapper(62_500), TickUnwrapper(62_500)
+    scalar = [one.update(v) for v in seq]
+    np.testing.assert_array_equal(scalar, many.update_many(np.array(seq)))
+    assert one.events == many.events and (one.epoch, one.n_wraps) == (many.epoch, many.n_wraps)
