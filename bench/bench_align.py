@@ -1,0 +1,221 @@
+"""Fine alignment of the report's 5-hour batch size: polecal against the report's formulation.
+
+Data: 90 409 PHINS attitude intervals (5 h at 5 Hz, as the report's BATCH_SIZE = 90409) and
+GX3 rates at 100 Hz from the independent test generator (tests/test_fine_align_sim.py): AUV
+survey motion, mount 3° off the coarse quaternion of eq. 1.1, the report's gyro bias, GX3
+time offset 30 ms (at mid-window) and clock skew +50 ppm, reference noise levels.
+
+* polecal: :func:`calib.fine_align.fine_align` end to end (rates from attitude, data
+  selection, coarse time offset, closed form, robust least squares with analytic Jacobian,
+  covariance, observability checks).
+* baseline, in the same process: the report's own formulation (1.4.1), as its lsqnonlin
+  would solve it — rates from attitude by eq. 1.5 (first order, end-stamped), GX3 sampled at
+  the PHINS stamps (sample pairs), parameters Θ = [ΔΨ (Euler ZYX on top of the coarse
+  quaternion), Δω (bias)], residual eq. 1.4, no time offset or skew,
+  :func:`scipy.optimize.least_squares` (trust-region reflective, like lsqnonlin's default)
+  with a finite-difference Jacobian, ``max_nfev`` = 600 (lsqnonlin's MaxFunEvals default).
+
+Both are scored against the truth: rotation error (deg) and gyro bias error (rad/s).
+
+A third line isolates the analytic Jacobian: polecal's own 8-parameter rate model
+(:class:`calib.fine_align_model.RateMatchModel`, Huber loss) solved by least_squares from the
+closed-form start, once with the analytic Jacobian and once with a 2-point finite-difference
+one, same tolerances.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from bench.common import Result
+from calib import frames
+from calib.fine_align import fine_align
+from calib.fine_align_data import gyro_run, phins_intervals, select_intervals
+from calib.fine_align_init import coarse_time_offset, robust_closed_form, robust_sigma
+from calib.fine_align_model import RateMatchModel
+from calib.rates import rates_from_attitude_first_order
+from tests.test_fine_align_sim import Q_COARSE, REPORT_BIAS, Truth, dive_motion, simulate
+
+INTERVALS = 90_409
+PHINS_HZ = 5.0
+GX3_HZ = 100.0
+BASELINE_MAX_NFEV = 600
+
+
+def make_data(intervals: int, seed: int = 275):
+    rng = np.random.default_rng(seed)
+    duration = intervals / PHINS_HZ
+    axis = rng.normal(size=3)
+    off = Rotation.from_rotvec(np.radians(3.0) * axis / np.linalg.norm(axis))
+    q_true = (Rotation.from_quat(Q_COARSE, scalar_first=True) * off).as_quat(scalar_first=True)
+    start = 1000.0
+    truth = Truth(q_true, REPORT_BIAS, 0.030, 50.0, start + duration / 2)
+    data = simulate(dive_motion(rng, duration), truth, duration, rng, start=start, gx3_hz=GX3_HZ,
+                    phins_hz=PHINS_HZ)
+    return data, truth
+
+
+def baseline_report(data):
+    """The report's eq. 1.3–1.5 pipeline; returns (q_b_to_mu, bias, least_squares result)."""
+    t_end, omega_b = rates_from_attitude_first_order(data.t_phins, data.q_b_to_w)
+    nearest = np.clip(np.searchsorted(data.t_gx3, t_end), 1, data.t_gx3.size - 1)
+    nearest -= (t_end - data.t_gx3[nearest - 1]) < (data.t_gx3[nearest] - t_end)
+    omega_mu = data.gyro[nearest]
+    R_coarse = frames.quat_to_matrix(Q_COARSE)
+    v = omega_b @ R_coarse.T
+
+    def residual(theta):
+        R = Rotation.from_euler("ZYX", theta[2::-1]).as_matrix()
+        return (v @ R.T - (omega_mu - theta[3:])).ravel()
+
+    fit = least_squares(residual, np.zeros(6), jac="2-point", method="trf", max_nfev=BASELINE_MAX_NFEV)
+    R = Rotation.from_euler("ZYX", fit.x[2::-1]).as_matrix() @ R_coarse
+    return frames.matrix_to_quat(R), fit.x[3:], fit
+
+
+def model_solves(data) -> tuple[float, float, int, int]:
+    """Time one robust least-squares solve of polecal's rate model: analytic vs finite-difference J."""
+    phins, gyro = phins_intervals(data.t_phins, data.q_b_to_w), gyro_run(data.t_gx3, data.gyro)
+    keep = select_intervals(phins, gyro, window=None, time_offset_s=0.0, margin_s=0.6)
+    t_s, t_e, w_b, a_b = phins.t_start[keep], phins.t_end[keep], phins.omega_b[keep], phins.alpha_b[keep]
+    tau, _ = coarse_time_offset(gyro.integral, t_s, t_e, w_b)
+    t_ref = 0.5 * (t_s[0] + t_e[-1])
+    probe = RateMatchModel(gyro.integral, t_s, t_e, w_b, a_b, np.eye(3), t_ref, np.ones(3), (tau, 0.0))
+    R, bias, res = robust_closed_form(w_b, probe.gyro_means, 2.5)
+    model = probe.with_anchor(R, robust_sigma(res))
+    x0 = np.concatenate([np.zeros(3), bias, [tau, 0.0]])
+    out = []
+    for jac in (model.jacobian, "2-point"):
+        t0 = time.perf_counter()
+        fit = least_squares(model.residuals, x0, jac=jac, method="trf", loss="huber", f_scale=2.5,
+                            x_scale="jac", ftol=1e-10, xtol=1e-10, gtol=1e-10, tr_solver="lsmr", max_nfev=50)
+        out.append((time.perf_counter() - t0, fit.nfev))
+    return out[0][0], out[1][0], out[0][1], out[1][1]
+
+
+def _errors(q, bias, truth):
+    rot = np.degrees(frames.angle_between(q, truth.q_b_to_mu))
+    return float(rot), float(np.abs(np.asarray(bias) - truth.bias).max())
+
+
+def run(quick: bool = False) -> list[Result]:
+    intervals = 9_000 if quick else INTERVALS
+    data, truth = make_data(intervals)
+    samples = data.t_phins.size - 1
+
+    def polecal():
+        return fine_align(data.t_gx3, data.gyro, data.t_phins, data.q_b_to_w, q_b_to_mu_coarse=Q_COARSE)
+
+    result = polecal()
+    times = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        polecal()
+        times.append(time.perf_counter() - t0)
+    t_polecal = min(times)
+    t0 = time.perf_counter()
+    q_base, b_base, fit = baseline_report(data)
+    t_base = time.perf_counter() - t0
+
+    t_analytic, t_fd, nfev_analytic, nfev_fd = model_solves(data)
+
+    rot_p, bias_p = _errors(result.q_b_to_mu, result.gyro_bias_radps, truth)
+    rot_b, bias_b = _errors(q_base, b_base, truth)
+    tau_err = abs(result.time_offset_s - truth.tau_at(result.reference_epoch_s))
+    skew_err = abs(result.clock_skew_ppm - truth.skew_ppm)
+    converged = "converged" if fit.status > 0 else "NOT converged (max_nfev)"
+    return [
+        Result(f"fine align {samples} intervals, end to end", samples / t_polecal, "intervals/s",
+               baseline=samples / t_base, target="< 1 s",
+               note=f"polecal {t_polecal:.3f} s, baseline {t_base:.3f} s, baseline nfev {fit.nfev}, {converged}"),
+        Result("  polecal rotation error", rot_p * 1e3, "mdeg",
+               note=f"1σ {np.linalg.norm(result.sigma['rotation_mrad']) * 0.0573:.4f}°, "
+                    f"bias err {bias_p:.2e} rad/s, τ err {tau_err * 1e3:.3f} ms, skew err {skew_err:.2f} ppm"),
+        Result("  baseline (report eq. 1.3-1.5) rotation error", rot_b * 1e3, "mdeg",
+               note=f"bias err {bias_b:.2e} rad/s; no time offset/skew"),
+        Result("rate-model solve, analytic vs finite-diff. J", 1.0 / t_analytic, "solves/s", baseline=1.0 / t_fd,
+               note=f"analytic {t_analytic:.3f} s ({nfev_analytic} nfev), 2-point {t_fd:.3f} s ({nfev_fd} nfev)"),
+    ]
+
+
+def sweep(seeds: int = 10) -> str:
+    """Accuracy against the issue's limits over seeded deck (5 min) and dive (30 min) runs (markdown)."""
+    from tests.test_fine_align_sim import deck_motion, random_truth
+
+    rows = []
+    for kind in ("deck", "dive"):
+        err = []
+        for seed in range(seeds):
+            rng = np.random.default_rng(500 + seed)
+            truth = random_truth(rng)
+            duration = 300.0 if kind == "deck" else 1800.0
+            motion = deck_motion(rng) if kind == "deck" else dive_motion(rng, duration)
+            d = simulate(motion, truth, duration, rng)
+            r = fine_align(d.t_gx3, d.gyro, d.t_phins, d.q_b_to_w)
+            s = r.sigma
+            err.append([_errors(r.q_b_to_mu, r.gyro_bias_radps, truth)[0],
+                        _errors(r.q_b_to_mu, r.gyro_bias_radps, truth)[1],
+                        abs(r.time_offset_s - truth.tau_at(r.reference_epoch_s)) * 1e3,
+                        abs(r.clock_skew_ppm - truth.skew_ppm),
+                        np.linalg.norm(s["rotation_mrad"]) * 0.0573, max(s["gyro_bias_radps"]),
+                        s["time_offset_s"] * 1e3, s["clock_skew_ppm"]])
+        e = np.array(err)
+        med = np.median(e[:, 4:], axis=0)
+        rows.append(f"| {kind} | {seeds} | {e[:, 0].max():.4f} ({med[0]:.4f}) | {e[:, 1].max():.2e} ({med[1]:.1e}) | "
+                    f"{e[:, 2].max():.3f} ({med[2]:.3f}) | {e[:, 3].max():.2f} ({med[3]:.2f}) |")
+    head = ("| preset | runs | max rotation error ° (median 1σ) | max bias error rad/s (median 1σ) | "
+            "max τ error ms (median 1σ) | max skew error ppm (median 1σ) |\n|---|---|---|---|---|---|")
+    return "\n".join([head, *rows])
+
+
+def sim_check(seeds: tuple[int, ...] = (1, 2, 3, 4, 5)) -> str:
+    """The same against the truth simulator's deck (600 s) and dive (1800 s) presets (markdown).
+
+    GX3 times from its ticks; the pole flex modelled with the configured lever arm and pivot;
+    the bias truth is the mean of (GX3 − perfect GX3) over the window (the simulator's bias
+    wanders: Gauss–Markov instability and random walk).
+    """
+    from fusion.sim.simulator import simulate as simulate_truth
+
+    rows = []
+    for scenario, duration in (("deck", 600.0), ("dive", 1800.0)):
+        for seed in seeds:
+            res = simulate_truth(scenario, duration_s=duration, seed=seed)
+            p, g, ph = res.params, res.gx3, res.phins
+            ticks = np.asarray(g.ticks).astype(np.int64)
+            t_gx3 = p.gx3_clock_offset_s + np.concatenate([[0], np.cumsum(np.diff(ticks) % 2**32)]) / 62_500.0
+            q = frames.quat_from_rph(ph.roll_rad, ph.pitch_rad, ph.heading_rad)
+            pole = np.asarray(p.lever_arm_m) - np.asarray(p.pivot_m)
+            r = fine_align(t_gx3, g.gyro_radps, ph.t_s, q, latitude_deg=p.latitude_deg, pole_b=pole)
+            q_true = np.asarray(res.derived["q_b_to_mu_true"])
+            e = frames.log_map(frames.compose(frames.conjugate(r.q_b_to_mu), q_true))
+            inside = (g.t_s >= r.window[0]) & (g.t_s <= r.window[1])
+            bias_true = (g.gyro_radps - res.gx3_clean.gyro_radps)[inside].mean(axis=0)
+            tau_true = r.reference_epoch_s - np.interp(r.reference_epoch_s, g.t_s, t_gx3)
+            s = r.sigma
+            z_rot = np.abs(e * 1e3 / np.array(s["rotation_mrad"])).max()
+            rows.append(f"| {scenario} | {seed} | {np.degrees(np.linalg.norm(e)):.4f} ({z_rot:.1f}) | "
+                        f"{np.abs(r.gyro_bias_radps - bias_true).max():.1e} | "
+                        f"{abs(r.time_offset_s - tau_true) * 1e3:.3f} ({s['time_offset_s'] * 1e3:.3f}) | "
+                        f"{abs(r.clock_skew_ppm - p.gx3_drift_ppm):.2f} ({s['clock_skew_ppm']:.2f}) | "
+                        f"{r.samples_used} |")
+    head = ("| preset | seed | rotation error ° (max abs z) | bias error rad/s | τ error ms (1σ) | "
+            "skew error ppm (1σ) | intervals |\n|---|---|---|---|---|---|---|")
+    return "\n".join([head, *rows])
+
+
+if __name__ == "__main__":
+    import sys
+
+    from bench.common import report
+
+    if "--sweep" in sys.argv:
+        print(sweep())
+    elif "--sim" in sys.argv:
+        print(sim_check())
+    else:
+        report(run())
