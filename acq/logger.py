@@ -24,7 +24,7 @@ from acq.streams import make_stream
 __all__ = ["DeviceSpec", "LogSummary", "run_logger", "status_line"]
 
 STATUS_PERIOD_S = 0.5
-READ_COALESCE_S = 0.008  # a read waits about this long after its first byte: ~1 frame per read at 100 Hz
+READ_COALESCE_S = 0.0  # reads return as bytes arrive: best stamps (a wait would add a second random delay)
 READ_TIMEOUT_S = 0.05  # an idle read returns after this long (status and flushes keep their pace)
 
 

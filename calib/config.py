@@ -24,6 +24,7 @@ from calib.errors import ConfigError
 
 __all__ = [
     "AdvConfig",
+    "CalibrationConfig",
     "Config",
     "DvlConfig",
     "MicrostrainConfig",
@@ -153,6 +154,21 @@ class SiteConfig:
 
 
 @dataclass(frozen=True)
+class CalibrationConfig:
+    """Fine-alignment results in force besides the mount (``polecal align fine --write-config``).
+
+    gyro_bias_radps : GX3 gyro bias, μ, rad/s. time_offset_s : add to GX3 times to align them
+    with PHINS times, s. clock_skew_ppm : GX3 clock rate relative to the PHINS. produced_by : what
+    produced them (log and date).
+    """
+
+    gyro_bias_radps: list | None = _key("vec3", optional=True)
+    time_offset_s: float | None = _key("float", low=-10.0, high=10.0, optional=True)
+    clock_skew_ppm: float | None = _key("float", low=-1000.0, high=1000.0, optional=True)
+    produced_by: str | None = _key("str", optional=True)
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration; ``source`` names the file it came from."""
 
@@ -161,6 +177,7 @@ class Config:
     adv: AdvConfig = _section(AdvConfig)
     dvl: DvlConfig = _section(DvlConfig)
     site: SiteConfig = _section(SiteConfig)
+    calibration: CalibrationConfig = _section(CalibrationConfig)
     source: str = field(default="<defaults>", compare=False)
 
     def replace(self, section: str, **changes) -> Config:
@@ -255,6 +272,8 @@ def _check_value(meta, value, source: str, key: str):
     kind = meta["kind"]
     if kind == "str":
         if not isinstance(value, str) or (meta["choices"] and value not in meta["choices"]):
+            if not meta["choices"]:
+                raise ConfigError(f"{source}: {key} must be a string, got {value!r}")
             raise ConfigError(f"{source}: {key} must be one of {', '.join(meta['choices'])}, got {value!r}")
         return value
     if kind == "int":

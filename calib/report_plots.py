@@ -3,6 +3,9 @@
 :func:`plot_axis_check` draws the axis-check figure after the report's Fig. 1.2: the rates of
 each axis against time, one panel per axis, with every detected rotation shaded on the panel
 of the axis it was measured on and labelled with what was intended and how it read.
+:func:`plot_fine_align` draws the fine-alignment figure after the report's Fig. 1.1: PHINS body
+rates from attitude, the raw GX3 rates, the GX3 rates rotated into the body frame with the
+fitted mount, bias and time model, and the norm of their difference, with the batch shaded.
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ from matplotlib.figure import Figure
 from calib.axis_check import AXES, AxisCheckResult, parse_axis_label
 from calib.errors import CalibrationError
 
-__all__ = ["plot_axis_check"]
+__all__ = ["plot_axis_check", "plot_fine_align"]
 
 COLOURS = {"ok": "tab:green", "wrong": "tab:red", "impure": "tab:orange", "not-found": "tab:gray",
            "no-response": "tab:red", "extra": "lightgray"}
@@ -84,4 +87,50 @@ def plot_axis_check(result: AxisCheckResult, t_s, omega, path) -> Path:
         fig.savefig(path, format="png")
     except OSError as exc:
         raise CalibrationError(f"{path}: cannot write the axis-check figure ({exc.strerror})") from None
+    return path
+
+
+def plot_fine_align(result, t_gx3, gyro_mu, t_phins, q_b_to_w, path) -> Path:
+    """Write the fine-alignment figure (report Fig. 1.1) of ``result`` to ``path`` (PNG).
+
+    t_gx3 : (M,) s, GX3 times; gyro_mu : (M, 3) rad/s, μ. t_phins : (N,) s; q_b_to_w : (N, 4)
+    PHINS attitude. The aligned GX3 rates are ``R_bμᵀ (ω̃_μ − b_g)`` on the PHINS time base, averaged
+    over the same attitude intervals as the PHINS rates (delta-angle matching).
+    """
+    from calib import frames
+    from calib.rates import integrate_rates_over_intervals, rates_from_attitude
+
+    t_mid, omega_b = rates_from_attitude(t_phins, q_b_to_w)
+    t_g = result.gx3_to_phins_time(t_gx3)
+    inside = (t_phins[:-1] >= t_g[0]) & (t_phins[1:] <= t_g[-1])
+    edges = np.concatenate([t_phins[:-1][inside], t_phins[1:][inside][-1:]])
+    aligned_mu = integrate_rates_over_intervals(t_g, np.asarray(gyro_mu) - result.gyro_bias_radps, edges)
+    aligned_b = frames.rotate(frames.conjugate(result.q_b_to_mu), aligned_mu)
+    t_in, omega_in = t_mid[inside], omega_b[inside]
+    t0 = t_in[0]
+    fig = Figure(figsize=(11, 9))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(4, 1, sharex=True)
+    labels = ("x", "y", "z")
+    panels = ((axes[0], t_in, omega_in, "PHINS body rates from attitude (°/s)"),
+              (axes[1], np.asarray(t_gx3), np.asarray(gyro_mu), "GX3 raw rates, μ (°/s)"),
+              (axes[2], t_in, aligned_b, "GX3 rates aligned into b (°/s)"))
+    for ax, t, w, title in panels:
+        for i in range(3):
+            ax.plot(t - t0, np.degrees(w[:, i]), lw=0.6, label=labels[i])
+        ax.set_title(title, fontsize=9)
+        ax.legend(loc="upper right", fontsize=7, ncol=3)
+    residual = np.degrees(np.linalg.norm(aligned_b - omega_in, axis=1))
+    axes[3].plot(t_in - t0, residual, lw=0.6, color="k")
+    axes[3].set_title(f"|aligned GX3 − PHINS| (°/s), RMS of the fit {np.degrees(result.residual_rms_radps):.4f} °/s",
+                      fontsize=9)
+    axes[3].set_xlabel("time (s)")
+    for ax in axes:
+        ax.axvspan(result.window[0] - t0, result.window[1] - t0, color="tab:blue", alpha=0.08, lw=0)
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"fine alignment: {result.angle_from_coarse_deg or 0:.3f}° from coarse, "
+                 f"time offset {result.time_offset_s * 1e3:.2f} ms, skew {result.clock_skew_ppm:+.1f} ppm", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
     return path

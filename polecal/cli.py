@@ -24,6 +24,8 @@ COMMANDS: dict[str, str] = {
     "mock": "polecal.commands.mock",
     "replay": "polecal.commands.replay",
     "demo": "polecal.commands.demo",
+    "axis-check": "polecal.commands.axis_check",
+    "align": "polecal.commands.align",
     "recover": "polecal.commands.recover",
     "udev": "polecal.commands.udev",
 }

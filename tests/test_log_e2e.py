@@ -28,7 +28,7 @@ from polecal.mock_devices import MockDevices
 pytestmark = pytest.mark.timeout(400)
 
 LOG_S = 75.0
-GX3_FAULTS = FaultPlan(flip=1e-4, drop=5e-5, jitter=0.010, stall=1.0, stall_s=0.1, seed=7)
+GX3_FAULTS = FaultPlan(flip=1e-4, drop=5e-5, jitter=0.010, stall=0.1, stall_s=0.1, seed=7)  # 1 % of time stalled
 
 
 def polecal(*args, **kw) -> subprocess.Popen:
@@ -122,9 +122,9 @@ def test_disciplined_gx3_time_error_and_drift(dive_log):
     # the constant left is the unobservable minimum latency: 79 bytes at 115 200 baud (6.9 ms) + the pty pump
     assert 0.0 <= np.median(err[late]) < 12e-3
     _, clock = mono_times(out, "/gx3/clock")
-    # GX3 timer fast by 50 ppm → host ≈ (1 − 50 ppm) · device: skew −50 ppm. A 75 s fit through 100 ms
-    # stalls pins the sign and size; the 1 ppm-after-10-minutes target is tests/test_clock.py's.
-    assert clock[-1]["skew_ppm"] == pytest.approx(-50.0, abs=15.0)
+    # GX3 timer fast by 50 ppm → host ≈ (1 − 50 ppm) · device: skew −50 ppm. After 75 s the fit pins the
+    # sign and size; the 1 ppm-after-10-minutes target is tests/test_clock.py's.
+    assert clock[-1]["skew_ppm"] == pytest.approx(-50.0, abs=5.0)
 
 
 def test_unplug_and_replug_one_device(tmp_path):

@@ -1,4 +1,5 @@
-"""Simulate a run with known truth and write it to an .npz file.
+"""Simulate a run with known truth and write it to an .npz file — or, with --out NAME.mcap, as a
+polecal log holding the bytes the devices would have sent at their simulated arrival times.
 
 One physically consistent world (DESIGN.md §6): the vehicle trajectory of a scenario
 (deck: hand rotations of the sensor cluster then crane swings; dive: descent, lawn-mower
@@ -6,7 +7,7 @@ legs with 180° turns, pitch/roll/heave oscillation; flex: a dive with strong po
 vibration; lawnmower: a dive with yaw-only attitude), a flexing pole, and from them the
 GX3, PHINS and ADV samples with noise, biases, clocks and host arrival times, together with
 the truth and the answer key (true mount, biases, time offsets). Read the file back with
-fusion.sim.load_npz.
+fusion.sim.load_npz; a .mcap log is read by every offline command like a recorded dive.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import argparse
 
 from polecal.commands.options import non_negative_int, positive_float
 
-HELP = "simulate a dive or a deck calibration with known truth (writes .npz)"
+HELP = "simulate a dive or a deck calibration with known truth (writes .npz, or an .mcap log)"
 
 SCENARIO_CHOICES = ("deck", "dive", "flex", "lawnmower")
 
@@ -27,7 +28,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="simulated time in seconds (default 600)")
     parser.add_argument("--seed", type=non_negative_int, default=0, metavar="N",
                         help="random seed (default 0)")
-    parser.add_argument("--out", required=True, metavar="PATH", help="output file (.npz)")
+    parser.add_argument("--out", required=True, metavar="PATH",
+                        help="output file: .npz (truth and samples) or .mcap (a raw-channel polecal log)")
+    parser.add_argument("--phins-protocol", choices=("nmea", "stdbin", "both"), default="nmea",
+                        help="for an .mcap log: what the PHINS port carries (default nmea)")
     parser.add_argument("--config", metavar="CFG",
                         help="geometry/sensor config TOML (default: packaged defaults)")
     parser.add_argument("--gx3-rate", type=positive_float, metavar="HZ",
@@ -53,7 +57,14 @@ def run(args: argparse.Namespace) -> int:
         overrides["phins_rate_hz"] = args.phins_rate
     start = time.perf_counter()
     result = simulate(args.scenario, args.duration, args.seed, config=config, **overrides)
-    path = result.save_npz(args.out)
+    if str(args.out).endswith(".mcap"):
+        from calib.config import to_dict
+        from polecal.sim_log import write_sim_log
+
+        path = write_sim_log(result, args.out, phins_protocol=args.phins_protocol,
+                             config={**to_dict(config), "source": config.source})
+    else:
+        path = result.save_npz(args.out)
     p, d = result.params, result.derived
     bias = np.degrees(np.array(p.gyro_bias_radps)) * 3600.0
     elapsed = time.perf_counter() - start

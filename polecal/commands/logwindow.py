@@ -1,0 +1,39 @@
+"""Shared options of the offline commands that read a log: the log itself and a time window."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+
+def window(text: str) -> tuple[float, float]:
+    """argparse type: ``T0:T1`` seconds from the start of the log (either side may be empty)."""
+    start, sep, end = text.partition(":")
+    try:
+        t0 = float(start) if start else 0.0
+        t1 = float(end) if end else np.inf
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"window must be T0:T1 in seconds, got {text!r}") from None
+    if not sep or t1 <= t0:
+        raise argparse.ArgumentTypeError(f"window must be T0:T1 with T1 > T0, got {text!r}")
+    return t0, t1
+
+
+def add_log_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("log", metavar="LOG", help="a polecal MCAP log (its raw channels are enough)")
+    parser.add_argument("--window", type=window, metavar="T0:T1",
+                        help="use only this span, in seconds from the start of the log")
+
+
+def log_start(arrays) -> float:
+    """Earliest sample time of the log (s), the origin of --window."""
+    return min(s.t_s[0] for s in (arrays.gx3, arrays.phins) if s is not None)
+
+
+def absolute(arrays, span: tuple[float, float] | None) -> tuple[float, float] | None:
+    """A --window span in the log's own time (s since the Unix epoch)."""
+    if span is None:
+        return None
+    t0 = log_start(arrays)
+    return t0 + span[0], t0 + min(span[1], 1e12)
