@@ -24,7 +24,7 @@ from acq.streams import make_stream
 __all__ = ["DeviceSpec", "LogSummary", "run_logger", "status_line"]
 
 STATUS_PERIOD_S = 0.5
-READ_COALESCE_S = 0.0  # reads return as bytes arrive: best stamps (a wait would add a second random delay)
+READ_QUIET_S = 0.0025  # a read ends when the line has been quiet this long: ~1 read per frame or burst
 READ_TIMEOUT_S = 0.05  # an idle read returns after this long (status and flushes keep their pace)
 
 
@@ -79,7 +79,7 @@ def run_logger(devices: list[DeviceSpec], out: str | Path, *, config: dict | Non
     host = host or host_clock()
     links = []
     for spec in devices:
-        link = SerialLink(spec.url, spec.baud, read_timeout_s=READ_TIMEOUT_S, coalesce_s=READ_COALESCE_S)
+        link = SerialLink(spec.url, spec.baud, read_timeout_s=READ_TIMEOUT_S, quiet_s=READ_QUIET_S)
         link.open()   # DeviceError with a clear message if missing / busy / not permitted
         link.close()  # the recorder opens it again and configures it on connect
         links.append(link)

@@ -26,6 +26,7 @@ from acq.serial_link import LinkEvent, SerialLink
 __all__ = ["DeviceRecorder", "RecorderStatus"]
 
 CLOCK_PUBLISH_S = 1.0
+BATCH_MIN = 16  # a read with this many samples goes through the vectorised clock update
 IDLE_WAIT_S = 0.02
 
 
@@ -126,7 +127,7 @@ class DeviceRecorder:
 
     def _disciplined(self, samples: list, t_host: float) -> list[float]:
         """Disciplined host times of the samples of one read (all received at ``t_host``)."""
-        if all(s.t_dev_s is not None and not s.reset for s in samples):  # the usual case: one batch
+        if len(samples) >= BATCH_MIN and all(s.t_dev_s is not None and not s.reset for s in samples):
             return self.discipline.update_many([s.t_dev_s for s in samples], [t_host] * len(samples)).tolist()
         return [t_host if s.t_dev_s is None  # no device clock in this frame: host time is all we have
                 else self.discipline.update(s.t_dev_s, t_host, reset=s.reset) for s in samples]

@@ -12,7 +12,9 @@ session can re-configure the device.
 from __future__ import annotations
 
 import errno
+import os
 import random
+import select
 import termios
 import time
 from collections.abc import Callable
@@ -62,6 +64,8 @@ class SerialLink:
     baud : line speed (bit/s).
     read_timeout_s : longest a :meth:`read` blocks when no byte arrives (bounded latency).
     coalesce_s : after the first byte, how long a read waits for the rest (s); 0 reads at once.
+    quiet_s : on POSIX ports, a read goes on until no byte has come for this long (s);
+        ``max_read_s`` bounds it.
     backoff_s : (first, longest) pause between reconnection attempts (s), doubling.
     on_event : called with each :class:`LinkEvent`.
     on_connect : called with the link after every (re)connection, e.g. to configure the device.
@@ -69,6 +73,7 @@ class SerialLink:
     """
 
     def __init__(self, url: str, baud: int = 115200, *, read_timeout_s: float = 0.01, coalesce_s: float = 0.0,
+                 quiet_s: float = 0.0, max_read_s: float = 0.05,
                  backoff_s: tuple[float, float] = (0.05, 1.0),
                  on_event: Callable[[LinkEvent], None] | None = None,
                  on_connect: Callable[[SerialLink], None] | None = None,
@@ -77,6 +82,8 @@ class SerialLink:
         self.baud = baud
         self.read_timeout_s = read_timeout_s
         self.coalesce_s = coalesce_s
+        self.quiet_s = quiet_s
+        self.max_read_s = max_read_s
         self.backoff_s = backoff_s
         self.on_event = on_event
         self.on_connect = on_connect
@@ -152,6 +159,13 @@ class SerialLink:
         """
         if self.port is None:
             return b""
+        fd = getattr(self.port, "fd", None)
+        if fd is not None and not self.coalesce_s:
+            return self._read_fd(fd, max_bytes)
+        return self._read_pyserial(max_bytes)
+
+    def _read_pyserial(self, max_bytes: int) -> bytes:
+        """Any pyserial port (URL handlers included): first byte, then the rest after ``coalesce_s``."""
         try:
             first = self.port.read(1)
             if not first:
@@ -163,6 +177,34 @@ class SerialLink:
         except LINK_ERRORS as exc:
             self._lost(exc)
             return b""
+
+    def _read_fd(self, fd: int, max_bytes: int) -> bytes:
+        """The POSIX fast path: select and read until the line is quiet for ``quiet_s``.
+
+        A read ends ``quiet_s`` after the last byte (or after ``max_read_s``), so one read
+        holds a whole frame or burst while its stamp is late by about ``quiet_s`` — a
+        near-constant delay, which the lower envelope of DESIGN.md §4 absorbs, unlike a
+        fixed wait, whose delay is random for each frame.
+        """
+        try:
+            ready, _, _ = select.select([fd], [], [], self.read_timeout_s)
+            if not ready:
+                return b""
+            data = os.read(fd, max_bytes)
+            if not data:  # readable but empty: the device went away (as pyserial reports it)
+                raise serial.SerialException("device reports readiness to read but returned no data")
+            if self.quiet_s:
+                deadline = time.monotonic() + self.max_read_s
+                while len(data) < max_bytes and time.monotonic() < deadline \
+                        and select.select([fd], [], [], self.quiet_s)[0]:
+                    more = os.read(fd, max_bytes - len(data))
+                    if not more:
+                        raise serial.SerialException("device reports readiness to read but returned no data")
+                    data += more
+        except (*LINK_ERRORS, OSError) as exc:
+            self._lost(exc)
+            return b""
+        return data
 
     def write(self, data: bytes) -> None:
         """Send bytes; a lost device raises :class:`DeviceError` (and the link reconnects later)."""
