@@ -19,8 +19,6 @@ the same); polecal and the baseline are timed alike.
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from acq.message import Frame
@@ -28,19 +26,10 @@ from acq.nmea_codec import decode_body
 from acq.nmea_framer import NmeaFramer, decode_capture
 from acq.phins_emulator_nmea import PhinsNmeaEmulator, nmea_burst
 from acq.samples import NavSamples
-from bench.common import Result
+from bench.common import Result, best_cpu_time
 
 CHUNK = 64 * 1024
 
-
-def best_cpu_time(fn, repeat: int = 3) -> float:
-    """Smallest CPU time of this process over ``repeat`` calls of ``fn`` (s)."""
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.process_time()
-        fn()
-        best = min(best, time.process_time() - t0)
-    return best
 SENTENCES_PER_BURST = 13
 
 

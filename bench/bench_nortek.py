@@ -17,8 +17,6 @@ framer's :func:`~acq.nortek_framer.scan` with the same naive framer without deco
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from acq.message import FramerStats
@@ -28,7 +26,7 @@ from acq.nortek_emulator import VectorEmulator
 from acq.nortek_framer import NortekFramer, scan
 from acq.nortek_table import RECORDS
 from acq.samples import AdvSamples
-from bench.common import Result
+from bench.common import Result, best_cpu_time
 
 CHUNK = 65536
 RATE_HZ = 64.0
@@ -75,15 +73,6 @@ def naive_records(stream: bytes, decode: bool = True) -> list:
             length = 0
     return out
 
-
-def best_cpu_time(fn, repeat: int = 3) -> float:
-    """Fewest CPU seconds of this process over ``repeat`` calls of ``fn``."""
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.process_time()
-        fn()
-        best = min(best, time.process_time() - t0)
-    return best
 
 
 def _framing(stream: bytes) -> int:

@@ -17,7 +17,6 @@ and one conversion per field) into the same fields and raw dicts.
 from __future__ import annotations
 
 import struct
-import time
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +27,7 @@ from acq.stdbin_batch import decode_capture
 from acq.stdbin_codec import encode_raw, utc_seconds
 from acq.stdbin_framer import StdbinFramer
 from acq.stdbin_table import HEADERS, TICKS_PER_S, layout, layout_for_blocks
-from bench.common import Result
+from bench.common import Result, best_cpu_time
 
 CHUNK = 65536
 V3_LOG = Path(__file__).resolve().parent.parent / "tests" / "data" / "stdbin" / "log_STDBIN_V3.log"
@@ -99,15 +98,6 @@ def naive_frames(stream: bytes) -> list[Message]:
             header = size = None
     return out
 
-
-def best_cpu_time(fn, repeat: int = 3) -> float:
-    """Fewest CPU seconds of this process over ``repeat`` calls of ``fn``."""
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.process_time()
-        fn()
-        best = min(best, time.process_time() - t0)
-    return best
 
 
 def _streaming(stream: bytes) -> int:

@@ -38,6 +38,16 @@ def best_time(fn: Callable[[], object], repeat: int = 3) -> float:
     return best
 
 
+def best_cpu_time(fn: Callable[[], object], repeat: int = 3) -> float:
+    """Fewest CPU seconds of this process over ``repeat`` calls of ``fn`` (robust on a shared machine)."""
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.process_time()
+        fn()
+        best = min(best, time.process_time() - t0)
+    return best
+
+
 def peak_python_memory(fn: Callable[[], object]) -> tuple[object, float]:
     """Result of ``fn`` and the peak memory it allocated through Python/numpy (bytes)."""
     tracemalloc.start()
