@@ -71,8 +71,13 @@ def status_line(statuses: list[RecorderStatus], file_bytes: int) -> str:
 def run_logger(devices: list[DeviceSpec], out: str | Path, *, config: dict | None = None,
                stop: threading.Event, on_status: Callable[[str], None] | None = None,
                split_bytes: int | None = None, split_seconds: float | None = None,
-               host: HostClock | None = None) -> LogSummary:
+               host: HostClock | None = None, on_samples=None,
+               on_start: Callable[[list[DeviceRecorder]], None] | None = None) -> LogSummary:
     """Log ``devices`` into ``out`` until ``stop`` is set; return the summary.
+
+    ``on_samples(name, samples, times)`` taps every device's decoded samples live (see
+    :class:`acq.recorder.DeviceRecorder`); ``on_start(recorders)`` is called once they run,
+    e.g. for a UI that shows their status and links.
 
     Every port is opened before the log file is created, so a bad port leaves no empty log.
     """
@@ -93,9 +98,11 @@ def run_logger(devices: list[DeviceSpec], out: str | Path, *, config: dict | Non
             writer.write_config(config, host.to_utc_ns(t_start))
         for spec, link in zip(devices, links, strict=True):
             stream = make_stream(spec.kind, spec.name, configure=spec.configure, **spec.options)
-            recorders.append(DeviceRecorder(stream, link, writer, host, fatal))
+            recorders.append(DeviceRecorder(stream, link, writer, host, fatal, on_samples))
         for r in recorders:
             r.start()
+        if on_start is not None:
+            on_start(recorders)
         while not stop.is_set() and not fatal.is_set():
             if on_status is not None:
                 on_status(status_line([r.status for r in recorders], writer.stats.bytes_flushed))

@@ -17,6 +17,7 @@ reconnecting) never stalls another's logging.
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from acq.clock import ClockDiscipline, HostClock
@@ -58,14 +59,19 @@ class DeviceRecorder:
     writer : shared log writer (thread-safe).
     host : the process host clock.
     fatal : event set when the log cannot be written; every recorder then stops.
+    on_samples : called (in the recorder's thread) with the device name, the decoded samples of
+        each read and their disciplined times (s, host monotonic) — the live tap for the deck UI
+        and live fusion; it must return quickly.
     """
 
-    def __init__(self, stream, link: SerialLink, writer, host: HostClock, fatal: threading.Event):
+    def __init__(self, stream, link: SerialLink, writer, host: HostClock, fatal: threading.Event,
+                 on_samples: Callable[[str, list, list[float]], None] | None = None):
         self.stream = stream
         self.link = link
         self.writer = writer
         self.host = host
         self.fatal = fatal
+        self.on_samples = on_samples
         self.name = stream.name
         self.discipline = ClockDiscipline()
         self.status = RecorderStatus(self.name)
@@ -119,11 +125,14 @@ class DeviceRecorder:
         samples = self.stream.feed(data)
         if not samples:
             return
-        for sample, t in zip(samples, self._disciplined(samples, t_host), strict=True):
+        times = self._disciplined(samples, t_host)
+        for sample, t in zip(samples, times, strict=True):
             payload = dict(sample.payload)
             payload["t_host_s"] = t_host
             self.writer.write_json(sample.topic, payload, self.host.to_utc_ns(t), sample.schema)
         self.status.samples += len(samples)
+        if self.on_samples is not None:
+            self.on_samples(self.name, samples, times)
 
     def _disciplined(self, samples: list, t_host: float) -> list[float]:
         """Disciplined host times of the samples of one read (all received at ``t_host``)."""
