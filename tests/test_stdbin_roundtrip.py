@@ -120,6 +120,8 @@ def test_si_fields_survive_float32_quantisation(data):
         got = message.fields[name]
         if name == "validity_time_s":
             assert got == pytest.approx(value, abs=5.1e-5)
+        elif name == "lon_deg":  # sent as 0–360° east: −1e-33° wraps to 360° − 1e-33° = 360.0 → 0°
+            assert got == pytest.approx(value, rel=1e-7, abs=1e-12)
         elif isinstance(value, tuple):
             assert got == pytest.approx(value, rel=1e-7, abs=1e-37)
         else:
