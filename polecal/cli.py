@@ -26,6 +26,7 @@ COMMANDS: dict[str, str] = {
     "demo": "polecal.commands.demo",
     "axis-check": "polecal.commands.axis_check",
     "align": "polecal.commands.align",
+    "deck": "polecal.commands.deck",
     "recover": "polecal.commands.recover",
     "udev": "polecal.commands.udev",
 }

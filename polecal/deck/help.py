@@ -1,0 +1,40 @@
+"""The help screen: every key of the deck, per screen (a modal; Escape or ? closes it)."""
+
+from __future__ import annotations
+
+from textual.app import ComposeResult
+from textual.containers import VerticalScroll
+from textual.screen import ModalScreen
+from textual.widgets import Static
+
+HELP_TEXT = """\
+[b]polecal deck[/b] — keyboard first; the footer shows the keys of the screen in view.
+
+[b]Everywhere[/b]
+  d  Devices          a  Axis check        c  Coarse alignment
+  l  start / stop logging (each start writes a new MCAP log)
+  ?  this help        q  quit (the log is finalised)
+
+[b]Devices[/b]
+  r  reconnect the selected device now     ↑ ↓  select a device
+  A red device is disconnected; it reconnects by itself when it returns.
+
+[b]Axis check[/b]
+  Follow the prompt: each step is detected when the rotation out and back is done.
+  ↑ ↓  select a step   r  retry the selected step   s  save summary (log + report)
+
+[b]Coarse alignment[/b]
+  e  estimate the mount from the two AHRS (GX3 orientation vs PHINS attitude)
+  h  toggle: use the GX3 heading, or roll/pitch only
+  enter  accept the estimate into the config file
+"""
+
+
+class HelpScreen(ModalScreen):
+    """Key reference."""
+
+    BINDINGS = [("escape", "app.pop_screen", "Close"), ("question_mark", "app.pop_screen", "Close")]
+
+    def compose(self) -> ComposeResult:
+        with VerticalScroll(id="help"):
+            yield Static(HELP_TEXT)

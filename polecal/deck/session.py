@@ -1,0 +1,153 @@
+"""The deck session: one :func:`acq.logger.run_logger` run and a live window of what it decoded.
+
+The UI owns one :class:`DeckSession`. :meth:`DeckSession.run` blocks (the app calls it from a
+thread worker) while the logger writes every device into the session's MCAP log; the
+recorders' live tap fills bounded buffers that the screens read with :meth:`gx3_rates`,
+:meth:`gx3_orientation` and :meth:`phins_attitude`. Times are the recorders' disciplined
+sample times (s, host monotonic clock).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+
+from acq.logger import DeviceSpec, run_logger
+from acq.recorder import RecorderStatus
+
+__all__ = ["DeckSession", "next_log_path"]
+
+BUFFER_S = 600.0  # seconds of decoded samples kept for the wizards
+
+
+def next_log_path(out: Path) -> Path:
+    """``out`` if free, else ``<stem>-2<suffix>``, ``-3`` …: each logging run gets its own file."""
+    if not out.exists():
+        return out
+    n = 2
+    while (candidate := out.with_name(f"{out.stem}-{n}{out.suffix}")).exists():
+        n += 1
+    return candidate
+
+
+class DeckSession:
+    """Devices, log and live buffers of one deck session.
+
+    Parameters
+    ----------
+    specs : devices to record (:func:`acq.device_setup.device_specs`).
+    out : the MCAP log of the first logging run; later runs get ``-2``, ``-3`` … suffixes.
+    config : the configuration in force, as a dict (written into each log).
+    max_rate_hz : the highest sample rate expected, to size the buffers (BUFFER_S of it).
+    """
+
+    def __init__(self, specs: list[DeviceSpec], out: str | Path, *, config: dict | None = None,
+                 max_rate_hz: float = 1000.0):
+        self.specs = specs
+        self.out = Path(out)
+        self.config = config
+        self.recorders: list = []
+        self.paths: list[Path] = []
+        self.error: str | None = None
+        self._stop = threading.Event()
+        self._running = threading.Event()
+        self._lock = threading.Lock()
+        n = int(BUFFER_S * max_rate_hz)
+        self._gx3: deque = deque(maxlen=n)    # (t_s, gyro (3,), orientation matrix (3, 3) or None)
+        self._phins: deque = deque(maxlen=n)  # (t_s, roll, pitch, heading)
+
+    # -- logging ---------------------------------------------------------------------------
+    @property
+    def logging(self) -> bool:
+        """True while a logging run is recording."""
+        return self._running.is_set()
+
+    def run(self) -> None:
+        """Record into a new log until :meth:`stop`; blocks. A failure is kept in :attr:`error`."""
+        from acq.errors import PolecalError
+
+        self._stop.clear()
+        self.recorders = []
+        path = next_log_path(self.out)
+        self.paths.append(path)
+        self._running.set()
+        try:
+            run_logger(self.specs, path, config=self.config, stop=self._stop, on_samples=self._on_samples,
+                       on_start=self._on_start)
+            self.error = None
+        except PolecalError as exc:
+            self.error = str(exc)
+        finally:
+            self._running.clear()
+
+    def stop(self) -> None:
+        """Ask the running :meth:`run` to finalise its log and return."""
+        self._stop.set()
+
+    def statuses(self) -> list[RecorderStatus]:
+        """Live status of each device (empty until the recorders run)."""
+        return [r.status for r in self.recorders]
+
+    def retry_now(self, name: str) -> bool:
+        """Let a disconnected device's link try to reopen at once instead of after its back-off."""
+        for r in self.recorders:
+            if r.name == name and not r.status.connected:
+                r.link._next_try = 0.0  # noqa: SLF001 — SerialLink has no public "retry now"
+                r.link._pause = r.link.backoff_s[0]  # noqa: SLF001
+                return True
+        return False
+
+    def write_json(self, topic: str, obj: dict, schema_name: str | None = None) -> bool:
+        """Log ``obj`` on ``topic`` now (host clock); False when no log is being written."""
+        if not self.recorders or not self.logging:
+            return False
+        r = self.recorders[0]
+        r.writer.write_json(topic, obj, r.host.to_utc_ns(r.host.now_s()), schema_name)
+        return True
+
+    def _on_start(self, recorders) -> None:
+        self.recorders = list(recorders)
+
+    def _on_samples(self, name: str, samples, times) -> None:
+        kind = next((s.kind for s in self.specs if s.name == name), None)
+        with self._lock:
+            for sample, t in zip(samples, times, strict=True):
+                p = sample.payload
+                if kind == "gx3" and "gyro_radps" in p:
+                    self._gx3.append((t, p["gyro_radps"], p.get("orientation_matrix")))
+                elif name == "phins" and "roll_rad" in p and p.get("heading_rad") is not None:
+                    self._phins.append((t, p["roll_rad"], p["pitch_rad"], p["heading_rad"]))
+
+    # -- live buffers ----------------------------------------------------------------------
+    def now_s(self) -> float | None:
+        """The latest GX3 sample time (s), or None before the first."""
+        with self._lock:
+            return self._gx3[-1][0] if self._gx3 else None
+
+    def gx3_rates(self, since_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(t (N,) s, ω (N, 3) rad/s in μ) of the GX3 since ``since_s`` (all kept if None)."""
+        with self._lock:
+            rows = [(t, g) for t, g, _ in self._gx3 if since_s is None or t >= since_s]
+        if not rows:
+            return np.empty(0), np.empty((0, 3))
+        return np.array([r[0] for r in rows]), np.array([r[1] for r in rows], dtype=float)
+
+    def gx3_orientation(self, since_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(t (N,) s, M (N, 3, 3)) GX3 orientation matrices M = R_wμ since ``since_s``."""
+        with self._lock:
+            rows = [(t, m) for t, _, m in self._gx3 if m is not None and (since_s is None or t >= since_s)]
+        if not rows:
+            return np.empty(0), np.empty((0, 3, 3))
+        return np.array([r[0] for r in rows]), np.array([r[1] for r in rows], dtype=float).reshape(-1, 3, 3)
+
+    def phins_attitude(self, since_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(t (N,) s, roll/pitch/heading (N, 3) rad) of the first PHINS since ``since_s``."""
+        with self._lock:
+            rows = [r for r in self._phins if since_s is None or r[0] >= since_s]
+        if not rows:
+            return np.empty(0), np.empty((0, 3))
+        arr = np.array(rows, dtype=float)
+        return arr[:, 0], arr[:, 1:]

@@ -1,0 +1,172 @@
+"""The deck UI driven with textual's Pilot against emulated devices on pseudo-terminals.
+
+Each test runs the real logger on the GX3/PHINS emulators (``deck`` scenario of the truth
+simulator, at 1× wall time) and writes its screens as SVG into docs/screens/.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+
+from acq.device_setup import device_specs
+from calib.coarse_align import angle_between_deg
+from calib.config import load_config, to_dict
+from fusion.sim import simulate
+from polecal.deck.app import DeckApp
+from polecal.deck.session import DeckSession
+from polecal.mock_devices import MockDevices
+
+SCREENS = Path(__file__).resolve().parents[1] / "docs" / "screens"
+# fast hand rotations so the six steps fit in ~40 s: 60° at 3 rad/s peak (0.8 s each way)
+FAST_HAND = {"hand_angle_rad": np.radians(60.0), "hand_peak_rate_radps": 3.0}
+
+
+def _trimmed(samples, t_start: float):
+    """``samples`` (ImuSamples / NavSamples) from ``t_start`` on: the scenario's 10 s rest shortened."""
+    keep = samples.t_s >= t_start
+    n = len(samples.t_s)
+    changes = {f.name: getattr(samples, f.name)[keep] for f in dataclasses.fields(samples)
+               if isinstance(getattr(samples, f.name), np.ndarray) and len(getattr(samples, f.name)) == n}
+    return dataclasses.replace(samples, **changes)
+
+
+def deck_sim(duration_s: float, *, negate_y: bool = False, rest_s: float = 4.0):
+    sim = simulate("deck", duration_s, 3, **FAST_HAND)
+    t_start = float(sim.gx3.t_s[0]) + 10.0 - rest_s
+    gx3 = _trimmed(sim.gx3, t_start)
+    if negate_y:
+        gx3 = dataclasses.replace(gx3, gyro_radps=gx3.gyro_radps * [1.0, -1.0, 1.0])
+    return dataclasses.replace(sim, gx3=gx3, gx3_clean=_trimmed(sim.gx3_clean, t_start),
+                               phins=_trimmed(sim.phins, t_start))
+
+
+def make_app(mock: MockDevices, tmp_path: Path) -> DeckApp:
+    config = load_config()
+    specs = device_specs(gx3=mock.paths["gx3"], phins=[mock.paths["phins"]], gx3_baud=115200,
+                         phins_baud=115200, gx3_protocol="gx3", phins_protocol="nmea", configure=True,
+                         gx3_rate_hz=100.0)
+    session = DeckSession(specs, tmp_path / "deck.mcap", config=to_dict(config))
+    return DeckApp(session, config, tmp_path / "deck.toml")
+
+
+async def wait_for(pilot, condition, timeout_s: float, what: str) -> None:
+    """Let the app run until ``condition()`` holds; fail naming ``what`` after ``timeout_s``."""
+    end = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < end, f"timed out waiting for {what}"
+        await pilot.pause(0.2)
+
+
+def _status(app, name):
+    return next((s for s in app.session.statuses() if s.name == name), None)
+
+
+def test_devices_unplug_help_and_coarse(tmp_path):
+    SCREENS.mkdir(parents=True, exist_ok=True)
+    sim = deck_sim(40.0, rest_s=10.0)
+
+    async def main():
+        with MockDevices(sim) as mock:
+            app = make_app(mock, tmp_path)
+            async with app.run_test(size=(80, 24)) as pilot:
+                await wait_for(pilot, lambda: (s := _status(app, "gx3")) is not None and s.connected
+                               and s.samples > 100 and (p := _status(app, "phins")) is not None
+                               and p.samples > 10, 10.0, "both devices streaming")
+                await pilot.pause(0.6)
+                assert "connected" in str(app.screen.query_one("#devices").get_cell("gx3", "state"))
+                app.save_screenshot("devices.svg", str(SCREENS))
+                # coarse alignment while the GX3 rests in its mount (the hand rotations start at 10 s)
+                await pilot.press("c", "e")
+                await pilot.pause(0.3)
+                screen = app.screen
+                assert screen.estimate is not None, "no coarse estimate"
+                app.save_screenshot("coarse.svg", str(SCREENS))
+                await pilot.press("enter")
+                await pilot.pause(0.2)
+                await pilot.press("d")
+                await pilot.pause(0.2)
+                await pilot.press("question_mark")
+                await pilot.pause(0.2)
+                assert type(app.screen).__name__ == "HelpScreen"
+                app.save_screenshot("help.svg", str(SCREENS))
+                await pilot.press("escape")
+
+                mock.devices["gx3"].unplug()  # mid-session: status turns red, the UI keeps running
+                await wait_for(pilot, lambda: not _status(app, "gx3").connected, 5.0, "gx3 disconnected")
+                await pilot.pause(0.6)
+                assert app.screen.has_class("device-down")
+                assert "DISCONNECTED" in str(app.screen.query_one("#devices").get_cell("gx3", "state"))
+                assert _status(app, "phins").connected
+                app.save_screenshot("devices_unplugged.svg", str(SCREENS))
+                mock.devices["gx3"].replug()
+                await pilot.press("r")
+                await wait_for(pilot, lambda: _status(app, "gx3").connected, 8.0, "gx3 reconnected")
+                assert _status(app, "gx3").reconnects >= 1
+                n = _status(app, "gx3").samples
+                await wait_for(pilot, lambda: _status(app, "gx3").samples > n + 50, 5.0, "gx3 samples again")
+                await pilot.pause(0.6)
+                assert not app.screen.has_class("device-down")
+
+                await pilot.press("q")
+            accepted = load_config(tmp_path / "deck.toml")
+            return screen.estimate, accepted, app.session.paths
+
+    estimate, accepted, paths = asyncio.run(main())
+    # the emulated vehicle is still: the AHRS mount equals the simulated true mount to ~0.5°
+    assert np.allclose(np.abs(np.dot(accepted.microstrain.mount_q_b_to_mu, estimate.q_b_to_mu)), 1.0, atol=1e-6)
+    assert angle_between_deg(sim.params.q_b_to_mu_true, estimate.q_b_to_mu) < 1.0
+    assert paths and paths[0].exists() and paths[0].stat().st_size > 10_000
+
+
+def run_wizard(tmp_path: Path, *, negate_y: bool, screenshot: str | None):
+    """Drive the axis-check wizard through all six steps; return (result, report text, prompts seen)."""
+    sim = deck_sim(56.0, negate_y=negate_y)
+
+    async def main():
+        with MockDevices(sim) as mock:
+            app = make_app(mock, tmp_path)
+            async with app.run_test(size=(80, 24)) as pilot:
+                await pilot.press("a")
+                await wait_for(pilot, lambda: app.session.now_s() is not None, 10.0, "GX3 samples")
+                screen = app.screen
+                prompts = set()
+
+                def finished():
+                    prompts.add(str(screen.query_one("#prompt").render()))
+                    return screen.wizard.result is not None and screen.saved
+
+                await wait_for(pilot, finished, 55.0, "all six axis-check steps")
+                await pilot.pause(0.3)
+                if screenshot:
+                    app.save_screenshot(screenshot, str(SCREENS))
+                await pilot.press("q")
+            report = (tmp_path / "deck.mcap.axis_check.txt").read_text()
+            return screen.wizard, report, prompts
+
+    return asyncio.run(main())
+
+
+def test_axis_wizard_passes_a_correct_sensor(tmp_path):
+    wizard, report, prompts = run_wizard(tmp_path, negate_y=False, screenshot="axis_check.svg")
+    assert [s.label for s in wizard.steps] == ["+X", "-X", "+Y", "-Y", "+Z", "-Z"]
+    assert all(s.done for s in wizard.steps)
+    assert any("rotate the sensor about +X" in p for p in prompts)
+    assert any("about −Z" in p for p in prompts)
+    assert wizard.result.passed, wizard.result.summary_text()
+    assert all(v.ok for v in wizard.result.axes.values())
+    assert wizard.result.summary_text() in report
+
+
+def test_axis_wizard_names_a_negated_y_axis(tmp_path):
+    wizard, report, _ = run_wizard(tmp_path, negate_y=True, screenshot=None)
+    result = wizard.result
+    assert not result.passed
+    assert result.axes["X"].ok and result.axes["Z"].ok
+    assert not result.axes["Y"].ok
+    assert "negated" in result.axes["Y"].message.lower()
+    assert result.axes["Y"].message in report
