@@ -22,9 +22,15 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", metavar="PATH", default="demo.mcap", help="the log to write (replaced)")
     parser.add_argument("--gx3-protocol", choices=("gx3", "mip"), default="gx3")
     parser.add_argument("--phins-protocol", choices=("nmea", "stdbin", "both"), default="nmea")
+    parser.add_argument("--deck", action="store_true",
+                        help="open the deck terminal UI on simulated devices instead (polecal deck --mock)")
 
 
 def run(args) -> int:
+    if args.deck:
+        from polecal.cli import main
+
+        return main(["deck", "--mock", "--out", str(args.out)])
     from acq.logger import DeviceSpec, run_logger
     from acq.mcap_read import topics
     from acq.streams import make_stream
