@@ -1,0 +1,204 @@
+"""Fusion: motion-delta accuracy against the baselines, offline throughput and memory, live latency (issue 6).
+
+1. Error table — simulated dives (fusion.sim, reference noise levels, true mount and the true
+   constant gyro bias as the alignment prior) with pole flex 0.1–0.5° RMS at 1–5 Hz and the
+   ``dive`` preset, several seeds: 3-D RMS of the Δv_b error (m/s) after a 60 s start-up, for
+   no correction, gyro-only, accelerometer-only, dolfyn-style, ``seed`` (forward and smoothed)
+   and ``full`` (forward and smoothed); the NEES of ``full``. Targets: ``full`` smoothed ≤ 5 % of
+   the uncorrected error and ≤ half the best of gyro-only, dolfyn-style and ``seed``; ``full``
+   forward ≤ 3 mm/s on ``dive``.
+2. Offline throughput and peak memory: 12 hours at 100 Hz streamed through
+   :func:`fusion.filters.iter_offline` (three forward passes and the fixed-lag RTS smoother) in
+   chunks from a generator — a simulated 1-hour dive played 12 times back to back (each join
+   is a jump in every signal: the monitor catches it and the filter restarts its covariance).
+   Baseline in the same process: the textbook per-sample Kalman filter (the live filter).
+3. Live latency: :class:`fusion.filters.live.LiveFilter` ``step`` per GX3 sample.
+
+Writes bench/results_fusion.md (not with ``--quick``).
+"""
+
+from __future__ import annotations
+
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import chi2
+
+from bench.common import Result, max_rss_bytes
+from fusion import baselines
+from fusion.filters import iter_offline, make_filter, run_offline
+from fusion.inputs import FIELDS, FusionInputs
+from tests.test_fusion_cases import make_case
+
+RESULTS = Path(__file__).with_name("results_fusion.md")
+FLEX_GRID = [(0.1, 1.0), (0.1, 3.0), (0.1, 5.0), (0.3, 1.0), (0.3, 3.0), (0.3, 5.0), (0.5, 1.0), (0.5, 3.0),
+             (0.5, 5.0)]
+SEEDS = (1, 2, 3)
+METHODS = ("none", "gyro", "accel", "dolfyn", "seed fwd", "seed smooth", "full fwd", "full smooth")
+
+
+def _nees(case, dv: np.ndarray, cov: np.ndarray) -> tuple[float, float]:
+    """Time-averaged NEES of Δv and the fraction of samples inside the per-sample 95 % χ²₃ interval."""
+    keep = case.keep
+    e = dv[keep] - case.dv_true[keep]
+    nees = np.einsum("ni,nij,nj->n", e, np.linalg.inv(cov[keep]), e)
+    lo, hi = chi2.ppf([0.025, 0.975], 3)
+    return float(nees.mean()), float(np.mean((nees >= lo) & (nees <= hi)))
+
+
+def evaluate(case) -> dict[str, float]:
+    """Error of every method on one case (and the full model's NEES)."""
+    inp, geo = case.inputs, case.geometry
+    seed = run_offline(inp, "seed", geo, case.noise)
+    full = run_offline(inp, "full", geo, case.noise)
+    row = {
+        "none": case.rms(baselines.no_correction(inp)),
+        "gyro": case.rms(baselines.gyro_only(inp, geo)),
+        "accel": case.rms(baselines.accel_only(inp, geo)),
+        "dolfyn": case.rms(baselines.dolfyn_delta_v(inp, geo)),
+        "seed fwd": case.rms(seed.dv_b_forward_mps),
+        "seed smooth": case.rms(seed.dv_b_mps),
+        "full fwd": case.rms(full.dv_b_forward_mps),
+        "full smooth": case.rms(full.dv_b_mps),
+    }
+    row["nees fwd"], row["in95 fwd"] = _nees(case, full.dv_b_forward_mps, full.cov_dv_b_forward)
+    row["nees smooth"], row["in95 smooth"] = _nees(case, full.dv_b_mps, full.cov_dv_b)
+    return row
+
+
+def error_table(quick: bool) -> list[tuple[str, dict[str, float]]]:
+    grid = FLEX_GRID[::4] if quick else FLEX_GRID
+    seeds = SEEDS[:1] if quick else SEEDS
+    duration = 300.0 if quick else 600.0
+    rows = []
+    for rms_deg, hz in grid:
+        for seed in seeds:
+            rows.append((f"flex {rms_deg}° @ {hz:g} Hz, seed {seed}",
+                         evaluate(make_case("dive", duration, seed, flex_rms_deg=rms_deg, flex_hz=hz))))
+    for seed in seeds:
+        rows.append((f"dive preset, seed {seed}", evaluate(make_case("dive", duration, seed))))
+    return rows
+
+
+def _tiles(tile: FusionInputs, repeats: int, chunk: int):
+    """``repeats`` copies of ``tile`` back to back in time, in chunks (views plus a shifted clock)."""
+    span = tile.t_s[-1] - tile.t_s[0] + float(np.median(np.diff(tile.t_s)))
+    for k in range(repeats):
+        for start in range(0, len(tile), chunk):
+            part = tile.slice(start, min(start + chunk, len(tile)))
+            yield FusionInputs(**{name: (getattr(part, name) + k * span if name == "t_s" else getattr(part, name))
+                                  for name in FIELDS})
+
+
+def throughput(quick: bool) -> tuple[float, tuple[float, float], int, float, list]:
+    """(samples/s, peak traced bytes of a 1-tile and of the full stream, samples, wall s, divergence
+    events) of the 12-hour stream (1 hour when quick). Timed once as is, then run again under
+    tracemalloc for the peak memory (tracing slows the allocations down, so it is kept out of the
+    timing)."""
+    case = make_case("dive", 600.0 if quick else 3600.0, 1)
+    repeats = 6 if quick else 12
+    tile, geo, noise = case.inputs, case.geometry, case.noise
+    del case
+
+    def stream(n: int) -> tuple[int, list]:
+        count, events = 0, []
+        for part in iter_offline(_tiles(tile, n, 131_072), "full", geo, noise, lag_s=300.0):
+            count += len(part)
+            events.extend(e for e in part.events if e.kind == "divergence")
+        return count, events
+
+    start = time.perf_counter()
+    count, events = stream(repeats)
+    wall = time.perf_counter() - start
+    peaks = []
+    for n in (1, repeats):  # bounded: the peak must not grow with the length of the log
+        tracemalloc.start()
+        stream(n)
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+    return count / wall, (float(peaks[0]), float(peaks[1])), count, wall, events
+
+
+def _samples(inputs: FusionInputs, n: int):
+    for k in range(n):
+        yield {name: getattr(inputs, name)[k] for name in FIELDS}
+
+
+def live(quick: bool) -> tuple[float, float, float, float]:
+    """Live filter: median, 99th percentile and max step time (s), and samples/s."""
+    case = make_case("dive", 120.0, 2)
+    n = 2000 if quick else 10_000
+    n = min(n, len(case.inputs))
+    filt = make_filter("full", case.geometry, case.noise, dt=0.01)
+    times = np.empty(n)
+    for k, sample in enumerate(_samples(case.inputs, n)):
+        t0 = time.perf_counter()
+        filt.step(sample)
+        times[k] = time.perf_counter() - t0
+    steady = times[200:]
+    return float(np.median(steady)), float(np.percentile(steady, 99)), float(steady.max()), 1.0 / float(steady.mean())
+
+
+def _markdown(rows, thr, lat) -> str:
+    rate, peak, count, wall, events = thr
+    med, p99, worst, live_rate = lat
+    out = ["# Fusion benchmark (`python -m bench fusion`)", "",
+           "Machine: the 2-core container (shared). Written by bench/bench_fusion.py.", "",
+           "## Δv_b error, 3-D RMS after a 60 s start-up (mm/s)", "",
+           "Simulated 600 s dives (fusion.sim) at the reference noise levels; the alignment is taken as "
+           "perfect (true mount, true constant gyro bias as prior, σ 2e-4 rad/s). `seed` and `full` run "
+           "with their defaults (α from 10, R × 1.5, adapted); smoothed = RTS.", "",
+           "| case | " + " | ".join(METHODS) + " | full/none | full/best | NEES fwd (in 95 %) "
+           "| NEES smooth (in 95 %) |",
+           "|---|" + "---|" * (len(METHODS) + 4)]
+    ok = True
+    for name, r in rows:
+        best = min(r["gyro"], r["dolfyn"], r["seed fwd"], r["seed smooth"])
+        ratio_none, ratio_best = r["full smooth"] / r["none"], r["full smooth"] / best
+        flex = name.startswith("flex")
+        ok &= (not flex) or (ratio_none <= 0.05 and ratio_best <= 0.5)
+        ok &= flex or r["full fwd"] <= 3e-3
+        cells = " | ".join(f"{1e3 * r[m]:.2f}" for m in METHODS)
+        out.append(f"| {name} | {cells} | {100 * ratio_none:.1f} % | {100 * ratio_best:.0f} % | "
+                   f"{r['nees fwd']:.2f} ({100 * r['in95 fwd']:.0f} %) | "
+                   f"{r['nees smooth']:.2f} ({100 * r['in95 smooth']:.0f} %) |")
+    out += ["", f"Targets (flex rows: full smoothed ≤ 5 % of none and ≤ 50 % of the best of gyro, dolfyn, "
+                 f"seed; dive rows: full forward ≤ 3 mm/s): {'all met' if ok else 'NOT all met'}. "
+                 "NEES of a consistent 3-D estimate averages 3; 95 % of samples fall inside the per-sample "
+                 "χ²₃ interval.", "",
+            "## Offline throughput, 12 h at 100 Hz (full, 3 passes + fixed-lag RTS smoother, lag 300 s)", "",
+            f"- {count:,} samples in {wall:.1f} s: {rate:,.0f} samples/s (target ≥ 200 000, 12 h in < 22 s)",
+            f"- peak traced memory of the fusion (tracemalloc): {peak[1] / 2**20:.0f} MB for the 12 hours, "
+            f"{peak[0] / 2**20:.0f} MB for one hour (bounded); process peak RSS {max_rss_bytes() / 2**20:.0f} MB "
+            "(includes the simulated 1-hour tile and the error-table runs)",
+            f"- divergence restarts at the 11 tile joins (each a jump in every signal): {len(events)}",
+            "",
+            "## Live latency (full, per GX3 sample)", "",
+            f"- median {1e3 * med:.2f} ms, 99th percentile {1e3 * p99:.2f} ms, max {1e3 * worst:.2f} ms "
+            f"(target ≤ 5 ms); {live_rate:,.0f} samples/s", ""]
+    return "\n".join(out)
+
+
+def run(quick: bool = False) -> list[Result]:
+    rows = error_table(quick)
+    thr = throughput(quick)
+    lat = live(quick)
+    rate, peak, count, wall, _ = thr
+    med, p99, worst, live_rate = lat
+    results = []
+    for name, r in rows:
+        results.append(Result(f"Δv err full smoothed, {name}", 1e3 * r["full smooth"], "mm/s",
+                              note=f"none {1e3 * r['none']:.1f}, gyro {1e3 * r['gyro']:.1f}, "
+                                   f"dolfyn {1e3 * r['dolfyn']:.1f}, seed {1e3 * r['seed smooth']:.1f}, "
+                                   f"full fwd {1e3 * r['full fwd']:.2f}"))
+    results.append(Result("offline fusion (12 h stream)" if not quick else "offline fusion (6 × 10 min)", rate,
+                          "samples/s", baseline=live_rate, target="≥ 200 000 samples/s",
+                          note=f"{count} samples in {wall:.1f} s, peak {peak[1] / 2**20:.0f} MB traced "
+                               f"({peak[0] / 2**20:.0f} MB for one tile)"))
+    results.append(Result("live step latency (median)", 1e3 * med, "ms", target="≤ 5 ms",
+                          note=f"p99 {1e3 * p99:.2f} ms, max {1e3 * worst:.2f} ms"))
+    if not quick:
+        RESULTS.write_text(_markdown(rows, thr, lat))
+    return results

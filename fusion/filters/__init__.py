@@ -1,0 +1,114 @@
+"""Kalman fusion of the pole IMU with the PHINS (issue 6 §2; report ch. 3; DESIGN.md §5.4–5.8).
+
+Models: ``seed`` — the report's 9-state LTI filter with the measurement fixed
+(:mod:`~fusion.filters.seed`); ``full`` (default) — flex, gravity, lever-arm, transport, pivot
+and earth-rate terms with a zero-mean prior on the pole's displacement (:mod:`~fusion.filters.full`).
+
+* offline: :func:`run_offline` (arrays in, :class:`FusionResult` out; forward filter and RTS
+  smoother) and :func:`iter_offline` (chunks in, result chunks out, bounded memory with a
+  fixed-lag smoother) — :mod:`~fusion.filters.engine`;
+* live: :func:`make_filter` → :class:`~fusion.filters.live.LiveFilter`, ``step(sample)`` per GX3 sample.
+
+Common pieces: :mod:`~fusion.filters.kalman` (predict, Joseph update, NIS, steady state,
+fast recursion), :mod:`~fusion.filters.smoother` (RTS), :mod:`~fusion.filters.monitor`
+(innovation monitoring, α/β adaptation, divergence), :mod:`~fusion.filters.result`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+
+import numpy as np
+
+from fusion.errors import FusionError
+from fusion.filters.engine import EngineOptions, Pipeline
+from fusion.filters.full import FullModel, FullOptions
+from fusion.filters.live import LiveFilter
+from fusion.filters.monitor import MonitorOptions
+from fusion.filters.result import RECORD_KEYS, FusionEvent, FusionResult
+from fusion.filters.seed import SeedModel
+from fusion.inputs import FusionInputs, Geometry
+from fusion.noise import ImuNoise
+
+__all__ = ["MODELS", "RECORD_KEYS", "EngineOptions", "FullOptions", "FusionEvent", "FusionResult", "LiveFilter",
+           "MonitorOptions", "build_model", "iter_offline", "make_filter", "nominal_step", "run_offline"]
+
+MODELS = ("full", "seed")
+"""Selectable models; the first is the default."""
+
+ITERATIONS = {"full": 3, "seed": 1}
+"""Default forward passes offline: the full model is re-linearised at the previous pass's estimate."""
+
+BLOCK = 16384
+"""Samples the engine works on at a time (large arrays cost page faults; these stay in cache)."""
+
+
+def _blocks(chunks: Iterable[FusionInputs], size: int) -> Iterator[FusionInputs]:
+    for chunk in chunks:
+        yield from chunk.chunks(size)
+
+
+def build_model(model: str, geometry: Geometry, noise: ImuNoise, dt: float, *, full_options: FullOptions | None = None,
+                seed_p0: str = "prior"):
+    """The ``model`` (one of :data:`MODELS`) for ``geometry``, ``noise`` and nominal GX3 step ``dt`` s."""
+    if model == "full":
+        return FullModel(geometry, noise, dt, full_options)
+    if model == "seed":
+        return SeedModel(geometry, noise, dt, p0=seed_p0)
+    raise FusionError(f"unknown fusion model {model!r} (known: {', '.join(MODELS)})")
+
+
+def nominal_step(t_s: np.ndarray) -> float:
+    """Nominal GX3 step (s): the median sample interval of ``t_s`` (N,)."""
+    if len(t_s) < 3:
+        raise FusionError(f"need at least 3 samples to find the sample interval, got {len(t_s)}")
+    return float(np.median(np.diff(t_s)))
+
+
+def make_filter(model: str = "full", geometry: Geometry | None = None, noise: ImuNoise | None = None, *,
+                dt: float = 0.01, options: EngineOptions | None = None, full_options: FullOptions | None = None
+                ) -> LiveFilter:
+    """A live filter (``step(sample)`` per GX3 sample); geometry and noise default to the packaged config."""
+    model_obj = build_model(model, geometry or Geometry.from_config(), noise or ImuNoise.from_config(), dt,
+                            full_options=full_options)
+    return LiveFilter(model_obj, options)
+
+
+def iter_offline(chunks: Iterable[FusionInputs], model: str = "full", geometry: Geometry | None = None,
+                 noise: ImuNoise | None = None, *, smooth: bool = True, lag_s: float | None = 300.0,
+                 iterations: int | None = None, dt: float | None = None, options: EngineOptions | None = None,
+                 full_options: FullOptions | None = None) -> Iterator[FusionResult]:
+    """Fuse consecutive input chunks, yielding result chunks as they are final.
+
+    ``lag_s``: fixed-lag smoothing — a sample is emitted once at least ``lag_s`` of later data
+    has been filtered (memory: a chunk, the lag and :data:`~fusion.filters.engine.EMIT_MIN`
+    samples); None: exact RTS, everything held to the end. ``dt``: the
+    nominal step (default: from the first chunk). Chunks of any size are worked through in
+    blocks of :data:`BLOCK` samples, and results come in blocks too.
+    """
+    pipeline = None
+    for chunk in _blocks(chunks, BLOCK):
+        if pipeline is None:
+            step = dt if dt is not None else nominal_step(chunk.t_s)
+            obj = build_model(model, geometry or Geometry.from_config(), noise or ImuNoise.from_config(), step,
+                              full_options=full_options)
+            lag = None if lag_s is None or not smooth else max(1, int(round(lag_s / step)))
+            pipeline = Pipeline(obj, smooth=smooth, iterations=iterations or ITERATIONS[model], lag=lag,
+                                options=options)
+        yield from pipeline.push(chunk)
+    if pipeline is not None:
+        yield from pipeline.flush()
+
+
+def run_offline(inputs: FusionInputs, model: str = "full", geometry: Geometry | None = None,
+                noise: ImuNoise | None = None, *, smooth: bool = True, chunk: int = 65536,
+                lag_s: float | None = None, iterations: int | None = None, options: EngineOptions | None = None,
+                full_options: FullOptions | None = None) -> FusionResult:
+    """Fuse a whole run held in memory: forward filter (and, with ``smooth``, the RTS smoother —
+    exact unless ``lag_s`` is given); returns one :class:`FusionResult`."""
+    if len(inputs) < 3:
+        raise FusionError(f"need at least 3 samples to fuse, got {len(inputs)}")
+    parts = list(iter_offline(inputs.chunks(chunk), model, geometry, noise, smooth=smooth, lag_s=lag_s,
+                              iterations=iterations, dt=nominal_step(inputs.t_s), options=options,
+                              full_options=full_options))
+    return FusionResult.concatenate(parts)

@@ -1,0 +1,160 @@
+"""The full fusion model (default): flex, gravity, lever-arm, transport, pivot and earth-rate terms.
+
+States (12): ``x = [Δv_b (m/s, b), s (m, b), δb_g (rad/s, μ), δb_a (m/s², μ)]`` where
+``s = Exp(δθ) r − r`` is the pole tip's displacement from its unflexed position (``r = l − p``,
+DESIGN.md §5.6): the flex tilt is the smallest rotation taking ``r`` to ``r + s``
+(:func:`fusion.rowwise.tilt_from_displacement`; to first order ``δθ = r × s / |r|²``, no torsion).
+Carrying the tilt as the displacement keeps the gyro out of the propagation: it enters once,
+as the measurement, so process and measurement noise stay independent.
+
+Dynamics (DESIGN.md §5.5, exact kinematics of :mod:`fusion.deltas`):
+
+    d/dt Δv_b = Exp(δθ) R_μb (f̃_μ − b_a) − f_b − α_b × l − ω_b × (ω_b × l) − ω_b × Δv_b
+    d/dt s    = Δv_b − ω_b × s
+
+Measurements per GX3 sample: the gyro motion delta, exact with the flex (module
+:mod:`fusion.deltas`),
+
+    0 = Δv_b − (w × e − ω_b × r) + ν,   w = Exp(δθ) R_μb (ω̃_μ − b_g) − R_bwᵀ ω_ie,   e = Exp(δθ) r
+
+and the spring-like prior that the pole's displacement is zero-mean: a pseudo-measurement
+``0 = s + ν_s`` of variance ``σ_s² T_c/Δt`` at every sample — a stationary displacement of RMS
+``σ_s`` and correlation time ``T_c/2`` carries that much information about its mean per sample
+(spectral density ``σ_s² T_c`` at low frequency). Frozen Jacobians (at zero flex, level trim
+and rest): ``∂Δv̇/∂s = −[f̄×][r×]/|r|²`` (gravity through the tilt, ``f̄ = [0, 0, −g]``),
+``∂Δv̇/∂δb_a = −R_μb``, ``∂ṡ/∂Δv = I``, gyro row ``H = [I, 0, −[r×] R_μb, 0]``; the rest of each
+term is evaluated at the linearisation point (:mod:`fusion.filters.model`). Noise: accelerometer
+and PHINS specific-force white noise into Δv, bias intensities (:class:`fusion.noise.ImuNoise`)
+with reversion to the prior over ``2σ_prior²/q``, ``R_g = (N_g² + N_ph²)/Δt · [r×][r×]ᵀ + σ_floor² I`` (plus
+the unresolved-motion jitter the monitor estimates, :mod:`fusion.filters.model`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from calib.frames import skew
+from fusion.errors import FusionError
+from fusion.filters.model import LinearModel, across
+from fusion.filters.seed import GRAVITY_MPS2, bias_time_constant
+from fusion.inputs import FusionInputs, Geometry
+from fusion.noise import ImuNoise
+from fusion.rowwise import cross, cross_matrix_t, matvec_t, quat_matrix, rotate_by, tilt_from_displacement
+
+__all__ = ["FullModel", "FullOptions"]
+
+SLICES = {"dv": slice(0, 3), "s": slice(3, 6), "bg": slice(6, 9), "ba": slice(9, 12)}
+
+
+@dataclass(frozen=True)
+class FullOptions:
+    """Tuning of the full model.
+
+    flex_tilt_rms_rad : expected RMS flex tilt |δθ| of the pole (prior; generous by default).
+    flex_correlation_s : ``T_c`` of the displacement prior (twice the displacement's correlation time).
+    floor_mps : measurement-noise floor σ_floor per sample, m/s: the along-pole component of the
+        gyro delta is second order (``(w × s)·r̂``) and known only to ~0.1 mm/s, an error
+        correlated over seconds; as white noise at the GX3 rate that is ~0.3 mm/s per sample.
+    earth_rate : model the earth rate when the geometry has a latitude (DESIGN.md §5.7).
+    """
+
+    flex_tilt_rms_rad: float = math.radians(0.5)
+    flex_correlation_s: float = 10.0
+    floor_mps: float = 3e-4
+    earth_rate: bool = True
+
+    def __post_init__(self):
+        for name in ("flex_tilt_rms_rad", "flex_correlation_s", "floor_mps"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
+                raise FusionError(f"full-model option {name} must be positive, got {value!r}")
+
+
+class FullModel:
+    """The full model (module docstring) for ``geometry``, ``noise`` and the nominal GX3 step ``dt`` s."""
+
+    name = "full"
+
+    def __init__(self, geometry: Geometry, noise: ImuNoise, dt: float, options: FullOptions | None = None):
+        self.options = options = options or FullOptions()
+        self.geometry = g = geometry if options.earth_rate else geometry.replace(latitude_deg=None)
+        self.noise = noise
+        self.R_mu_b = R = g.R_mu_b
+        self.pole = r = g.pole_m
+        self.lever = g.lever_arm_m
+        r2 = float(r @ r)
+        Lr = skew(r)
+        f_bar = np.array([0.0, 0.0, -GRAVITY_MPS2])
+        self.C_s = -skew(f_bar) @ Lr / r2
+        tau_g = bias_time_constant(g.gyro_bias_sigma_radps, noise.gyro_bias_intensity)
+        tau_a = bias_time_constant(g.accel_bias_sigma_mps2, noise.accel_bias_intensity)
+        F = np.zeros((12, 12))
+        F[0:3, 3:6] = self.C_s
+        F[0:3, 9:12] = -R
+        F[3:6, 0:3] = np.eye(3)
+        F[6:9, 6:9] = -np.diag(1.0 / tau_g)
+        F[9:12, 9:12] = -np.diag(1.0 / tau_a)
+        q_dv = noise.accel_white_mps2_rthz**2 + noise.phins_accel_white_mps2_rthz**2
+        Qc = np.diag(np.concatenate([np.full(3, q_dv), np.full(3, 1e-14), np.full(3, noise.gyro_bias_intensity),
+                                     np.full(3, noise.accel_bias_intensity)]))
+        H = np.zeros((6, 12))
+        H[0:3, 0:3] = np.eye(3)
+        H[0:3, 6:9] = -Lr @ R
+        H[3:6, 3:6] = np.eye(3)
+        var_g = (noise.gyro_white_radps_rthz**2 + noise.phins_gyro_white_radps_rthz**2) / dt
+        self.sigma_s = options.flex_tilt_rms_rad * math.sqrt(r2) / math.sqrt(2.0)  # per axis
+        Rm = np.zeros((6, 6))
+        Rm[0:3, 0:3] = var_g * (Lr @ Lr.T) + options.floor_mps**2 * np.eye(3)
+        Rm[3:6, 3:6] = self.sigma_s**2 * options.flex_correlation_s / dt * np.eye(3)
+        P0 = np.diag(np.concatenate([np.full(3, 100.0), np.full(3, self.sigma_s**2), g.gyro_bias_sigma_radps**2,
+                                     g.accel_bias_sigma_mps2**2]))
+        self.linear = LinearModel("full", F, Qc, H, Rm, P0, dt, across(r, 6), SLICES, 6, 3)
+
+    def prepare(self, chunk: FusionInputs) -> dict[str, np.ndarray]:
+        """The parts of :meth:`inputs` that do not depend on the linearisation point (reused by
+        every pass over the chunk)."""
+        g, R, r, lever = self.geometry, self.R_mu_b, self.pole, self.lever
+        w_b = chunk.omega_b_radps
+        w = (chunk.omega_mu_radps - g.gyro_bias_radps) @ R.T
+        if g.latitude_deg is not None:
+            w = w - matvec_t(quat_matrix(chunk.q_b_to_w), g.earth_rate_ned_radps)
+        f_tip = (chunk.f_mu_mps2 - g.accel_bias_mps2) @ R.T
+        # α × l + ω × (ω × l) = α × l + ω (ω·l) − l |ω|²
+        rigid = chunk.f_b_mps2 + chunk.alpha_b_radps2 @ cross_matrix_t(lever) + w_b * (w_b @ lever)[:, None] \
+            - np.einsum("ij,ij->i", w_b, w_b)[:, None] * lever
+        return {"w": w, "f_tip": f_tip, "rigid": rigid, "wb_r": w_b @ cross_matrix_t(r)}
+
+    def inputs(self, chunk: FusionInputs, x_lin: np.ndarray | None = None,
+               prepared: dict[str, np.ndarray] | None = None) -> tuple[np.ndarray, None, np.ndarray]:
+        """Input rates ``u`` (N, 12) and measurements ``y`` (N, 6) at the linearisation point
+        ``x_lin`` (N, 12) (default: zero — no flex, prior biases, Δv = 0); ``prepared``: the
+        output of :meth:`prepare` for the chunk."""
+        R, r = self.R_mu_b, self.pole
+        pre = prepared if prepared is not None else self.prepare(chunk)
+        n = len(chunk)
+        w_b = chunk.omega_b_radps
+        f_tip, w = pre["f_tip"], pre["w"]
+        u = np.zeros((n, 12))
+        y = np.zeros((n, 6))
+        if x_lin is None:
+            e = r
+        else:
+            dv, s, dbg, dba = x_lin[:, 0:3], x_lin[:, 3:6], x_lin[:, 6:9], x_lin[:, 9:12]
+            f_tip, w, e = rotate_by(tilt_from_displacement(s, r), f_tip - dba @ R.T, w - dbg @ R.T, r)
+            u[:, 0:3] = -cross(w_b, dv) - s @ self.C_s.T + dba @ R.T
+            u[:, 3:6] = -cross(w_b, s)
+            y[:, 0:3] = dbg @ (R.T @ cross_matrix_t(r))  # (R δb_g) × r = −r × (R δb_g)
+        u[:, 0:3] += f_tip - pre["rigid"]
+        y[:, 0:3] += cross(w, e) - pre["wb_r"]
+        return u, None, y
+
+    def state_parts(self, x: np.ndarray) -> dict[str, np.ndarray]:
+        """Physical quantities of states ``x`` (N, 12): Δv, displacement, tilt, absolute biases."""
+        g = self.geometry
+        s = x[:, 3:6]
+        return {"dv": x[:, 0:3], "gyro_bias": g.gyro_bias_radps + x[:, 6:9],
+                "accel_bias": g.accel_bias_mps2 + x[:, 9:12], "displacement": s,
+                "tilt": tilt_from_displacement(s, self.pole)}
