@@ -27,6 +27,7 @@ COMMANDS: dict[str, str] = {
     "axis-check": "polecal.commands.axis_check",
     "align": "polecal.commands.align",
     "deck": "polecal.commands.deck",
+    "allan": "polecal.commands.allan",
     "recover": "polecal.commands.recover",
     "udev": "polecal.commands.udev",
 }

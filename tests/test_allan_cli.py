@@ -1,0 +1,52 @@
+"""`polecal allan` on a static GX3 log with known white-noise densities (written byte for byte)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from acq.gx3_batch import encode_frames
+from acq.mcap_log import LogWriter
+from calib.config import load_config
+from polecal.cli import main
+
+RATE_HZ = 100.0
+GYRO_WHITE = np.radians(0.03)      # rad/s/√Hz (the GX3 reference level)
+ACCEL_WHITE = 80e-6 * 9.80665      # m/s²/√Hz
+
+
+def static_log(path, seconds: float = 600.0, seed: int = 4):
+    rng = np.random.default_rng(seed)
+    n = int(seconds * RATE_HZ)
+    gyro = GYRO_WHITE * np.sqrt(RATE_HZ) * rng.standard_normal((n, 3)) + [1e-3, -2e-3, 5e-4]
+    accel = ACCEL_WHITE * np.sqrt(RATE_HZ) * rng.standard_normal((n, 3)) + [0.0, 0.0, -9.80665]
+    data = encode_frames("accel_rate_mag_orient", accel_mps2=accel, gyro_radps=gyro,
+                         orientation_matrix=np.tile(np.eye(3), (n, 1, 1)),
+                         ticks=(np.arange(n) * 625).astype(np.uint32))
+    size = len(data) // n
+    t0 = 1.7e9
+    with LogWriter(path, fsync=False) as writer:
+        for k in range(n):  # one read per frame, 1.5 ms after the sample
+            writer.write_raw("gx3", data[k * size:(k + 1) * size], int((t0 + k / RATE_HZ + 0.0015) * 1e9))
+    return path
+
+
+def test_allan_recovers_the_white_noise_densities(tmp_path, capsys):
+    log = static_log(tmp_path / "static.mcap")
+    cfg = tmp_path / "polecal.toml"
+    cfg.write_text("")
+    code = main(["allan", str(log), "--json", str(tmp_path / "a.json"), "--plot", str(tmp_path / "a.png"),
+                 "--config", str(cfg), "--write-config"])
+    out = capsys.readouterr().out
+    assert code == 0 and "gyro x" in out
+    noise = json.loads((tmp_path / "a.json").read_text())["noise"]
+    assert noise["gyro_white_radps_rthz"] == pytest.approx(GYRO_WHITE, rel=0.1)
+    assert noise["accel_white_mps2_rthz"] == pytest.approx(ACCEL_WHITE, rel=0.1)
+    assert load_config(cfg).microstrain.noise.gyro_white_radps_rthz == pytest.approx(noise["gyro_white_radps_rthz"])
+    assert (tmp_path / "a.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_allan_refuses_a_short_log(tmp_path, capsys):
+    log = static_log(tmp_path / "short.mcap", seconds=5.0)
+    assert main(["allan", str(log)]) == 1
+    assert "needs minutes" in capsys.readouterr().err
