@@ -28,24 +28,19 @@ class Result:
         return f"{self.name:<48} {self.value:>14,.1f} {self.unit}{ratio}{target}{note}"
 
 
-def best_time(fn: Callable[[], object], repeat: int = 3) -> float:
-    """Fastest wall time of ``repeat`` calls of ``fn`` (s)."""
+def best_time(fn: Callable[[], object], repeat: int = 3, clock: Callable[[], float] = time.perf_counter) -> float:
+    """Shortest time of ``repeat`` calls of ``fn`` (s) by ``clock`` (default: wall time)."""
     best = float("inf")
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, clock() - t0)
     return best
 
 
 def best_cpu_time(fn: Callable[[], object], repeat: int = 3) -> float:
     """Fewest CPU seconds of this process over ``repeat`` calls of ``fn`` (robust on a shared machine)."""
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.process_time()
-        fn()
-        best = min(best, time.process_time() - t0)
-    return best
+    return best_time(fn, repeat, time.process_time)
 
 
 def peak_python_memory(fn: Callable[[], object]) -> tuple[object, float]:
