@@ -57,7 +57,7 @@ def _disciplined(host: np.ndarray, dev: np.ndarray) -> np.ndarray:
 
 def _column(payloads: list[dict], key: str, width: int | None = None) -> np.ndarray:
     fill = np.full(width, np.nan) if width else np.nan
-    return np.array([p.get(key, fill) if p.get(key) is not None else fill for p in payloads], dtype=float)
+    return np.array([fill if p.get(key) is None else p[key] for p in payloads], dtype=float)
 
 
 def _gx3(path, device: str) -> ImuSamples | None:
@@ -89,15 +89,13 @@ def _phins(path, device: str) -> tuple[NavSamples | None, bool]:
     payloads = [payloads[i] for i in keep]
     t = _disciplined(host[keep], dev[keep])
     rates = _column(payloads, "rates_b_radps", 3)
-    n = len(payloads)
-    depth = _column(payloads, "depth_m")
     return NavSamples(t_s=t, utc_s=_column(payloads, "utc_s") if "utc_s" in payloads[0] else t,
                       roll_rad=_column(payloads, "roll_rad"), pitch_rad=_column(payloads, "pitch_rad"),
                       heading_rad=_column(payloads, "heading_rad"), rates_b_radps=rates,
                       vel_ned_mps=_column(payloads, "vel_ned_mps", 3),
                       accel_b_mps2=_column(payloads, "accel_b_mps2", 3),
                       lat_deg=_column(payloads, "lat_deg"), lon_deg=_column(payloads, "lon_deg"),
-                      depth_m=depth if depth.size == n else np.full(n, np.nan)), bool(np.isfinite(rates).all())
+                      depth_m=_column(payloads, "depth_m")), bool(np.isfinite(rates).all())
 
 
 def load_log_arrays(path, *, gx3: str = "gx3", phins: str = "phins") -> LogArrays:

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import errno
 import os
-import random
 import select
 import termios
 import time
@@ -63,7 +62,6 @@ class SerialLink:
     url : device path (``/dev/ttyUSB0``, ``/dev/polecal/gx3``) or pyserial URL.
     baud : line speed (bit/s).
     read_timeout_s : longest a :meth:`read` blocks when no byte arrives (bounded latency).
-    coalesce_s : after the first byte, how long a read waits for the rest (s); 0 reads at once.
     quiet_s : on POSIX ports, a read goes on until no byte has come for this long (s);
         ``max_read_s`` bounds it.
     backoff_s : (first, longest) pause between reconnection attempts (s), doubling.
@@ -72,7 +70,7 @@ class SerialLink:
     clock : monotonic host clock (s).
     """
 
-    def __init__(self, url: str, baud: int = 115200, *, read_timeout_s: float = 0.01, coalesce_s: float = 0.0,
+    def __init__(self, url: str, baud: int = 115200, *, read_timeout_s: float = 0.01,
                  quiet_s: float = 0.0, max_read_s: float = 0.05,
                  backoff_s: tuple[float, float] = (0.05, 1.0),
                  on_event: Callable[[LinkEvent], None] | None = None,
@@ -81,7 +79,6 @@ class SerialLink:
         self.url = url
         self.baud = baud
         self.read_timeout_s = read_timeout_s
-        self.coalesce_s = coalesce_s
         self.quiet_s = quiet_s
         self.max_read_s = max_read_s
         self.backoff_s = backoff_s
@@ -150,28 +147,23 @@ class SerialLink:
     def read(self, max_bytes: int = 65536) -> bytes:
         """Bytes received, waiting at most ``read_timeout_s`` for the first; b"" when closed or lost.
 
-        Once a byte has come, the link waits about ``coalesce_s`` more so that one read returns
-        several frames instead of a few bytes: this bounds the reads per second (the cost of
-        logging) while the latency stays ≤ 1.5 ``coalesce_s`` and never negative, because the
-        caller stamps the read when it returns. The wait is dithered (uniform 0.5–1.5 ×):
-        fixed windows would lock in phase with a periodic device, and the lower envelope of
-        the latency (DESIGN.md §4) would then follow the slow phase walk instead of the clock.
+        The caller stamps a read when it returns, so its latency is never negative. A read never
+        waits a fixed time for more bytes: that would add a random delay to every frame and make
+        the latency floor that the clock discipline's lower envelope needs (DESIGN.md §4) rare.
         """
         if self.port is None:
             return b""
         fd = getattr(self.port, "fd", None)
-        if fd is not None and not self.coalesce_s:
+        if fd is not None:
             return self._read_fd(fd, max_bytes)
         return self._read_pyserial(max_bytes)
 
     def _read_pyserial(self, max_bytes: int) -> bytes:
-        """Any pyserial port (URL handlers included): first byte, then the rest after ``coalesce_s``."""
+        """Any pyserial port (URL handlers included): the first byte, then what is waiting."""
         try:
             first = self.port.read(1)
             if not first:
                 return b""
-            if self.coalesce_s:
-                time.sleep(self.coalesce_s * (0.5 + random.random()))
             waiting = self.port.in_waiting
             return first + self.port.read(min(waiting, max_bytes - 1)) if waiting else first
         except LINK_ERRORS as exc:

@@ -42,7 +42,7 @@ class _Tee:
 
     def __init__(self, *emulators):
         self.emulators = emulators
-        self.baud = emulators[0].baud if hasattr(emulators[0], "baud") else 115200
+        self.baud = getattr(emulators[0], "baud", 115200)  # the NMEA emulator has no UART model
 
     def receive(self, data: bytes, now_s: float) -> None:
         for e in self.emulators:
