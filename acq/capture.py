@@ -2,9 +2,9 @@
 
 A capture is the bytes of one serial port as a file (what a terminal program or ``cat``
 records). Its protocol is detected from its first bytes unless given: the framer that
-finds the most frame bytes there wins; a PHINS port that carries both NMEA and Std Bin is
-decoded with both. An MCAP log is recognised by its magic and decoded from its
-``/<device>/raw`` channel(s), exactly as logged.
+finds the most frame bytes there wins (GX3, MIP, NMEA, Std Bin, Nortek Vector); a PHINS port
+that carries both NMEA and Std Bin is decoded with both. An MCAP log is recognised by its
+magic and decoded from its ``/<device>/raw`` channel(s), exactly as logged.
 """
 
 from __future__ import annotations
@@ -17,27 +17,28 @@ from acq.gx3_framer import Gx3Framer
 from acq.message import Frame, FramerStats
 from acq.mip_framer import MipFramer
 from acq.nmea_framer import NmeaFramer
+from acq.nortek_framer import NortekFramer
 from acq.phins_framer import PhinsPortFramer
 from acq.stdbin_framer import StdbinFramer
 
 __all__ = ["PROTOCOLS", "Capture", "detect_protocol", "make_framer"]
 
-PROTOCOLS = ("auto", "gx3", "mip", "nmea", "stdbin", "phins")
+PROTOCOLS = ("auto", "gx3", "mip", "nmea", "stdbin", "phins", "nortek")
 SNIFF_BYTES = 1 << 16
 CHUNK_BYTES = 1 << 20
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
 def make_framer(protocol: str):
-    """A streaming framer for ``protocol`` (gx3 single-byte, mip, nmea, stdbin, phins = both)."""
+    """A streaming framer for ``protocol`` (gx3 single-byte, mip, nmea, stdbin, phins = both, nortek)."""
     return {"gx3": Gx3Framer, "mip": MipFramer, "nmea": NmeaFramer, "stdbin": StdbinFramer,
-            "phins": lambda: PhinsPortFramer("both")}[protocol]()
+            "phins": lambda: PhinsPortFramer("both"), "nortek": NortekFramer}[protocol]()
 
 
 def detect_protocol(head: bytes) -> str | None:
     """The protocol whose frames cover most of ``head``, or None if no framer finds a frame."""
     covered = {}
-    for name in ("gx3", "mip", "nmea", "stdbin"):
+    for name in ("gx3", "mip", "nmea", "stdbin", "nortek"):
         framer = make_framer(name)
         covered[name] = sum(len(f.raw) for f in framer.feed(head))
     if covered["nmea"] and covered["stdbin"]:
@@ -72,7 +73,7 @@ class Capture:
         if not self.is_log:
             self.protocol = detect_protocol(head) if protocol == "auto" else protocol
             if self.protocol is None:
-                raise LogFileError(f"{self.path}: no GX3, MIP, NMEA or Std Bin frame in its first "
+                raise LogFileError(f"{self.path}: no GX3, MIP, NMEA, Std Bin or Nortek frame in its first "
                                    f"{len(head)} bytes — not a raw capture of a polecal device")
         self.stats: dict[str, FramerStats] = {}
 

@@ -32,6 +32,7 @@ __all__ = ["STREAMS", "Gx3Stream", "PhinsStream", "Sample", "make_stream"]
 STREAMS: dict[str, tuple[str, str]] = {
     "gx3": ("acq.streams", "Gx3Stream"),
     "phins": ("acq.streams", "PhinsStream"),
+    "adv": ("acq.adv_stream", "AdvStream"),
 }
 
 SECONDS_PER_DAY = 86_400

@@ -1,8 +1,9 @@
 """Simulated devices on pseudo-terminals: the truth simulator behind the byte-level emulators.
 
 :class:`MockDevices` runs one simulated world (:func:`fusion.sim.simulate`) and serves it
-through the GX3 (single-byte or MIP) and PHINS (NMEA, Std Bin or both) emulators on ptys,
-with optional fault injection per device. ``polecal mock``, ``polecal demo``, ``polecal deck
+through the GX3 (single-byte or MIP) and PHINS (NMEA, Std Bin or both) emulators on ptys, and
+optionally the Nortek Vector ADV emulator (fed by the simulation's ADV samples), with optional
+fault injection per device. ``polecal mock``, ``polecal demo``, ``polecal deck
 --mock`` and the end-to-end tests all use it, so every one of them exercises the live code
 path unchanged. The simulation's answer key stays available as :attr:`MockDevices.sim`.
 """
@@ -19,6 +20,7 @@ import numpy as np
 from acq.faults import FaultPlan
 from acq.gx3_emulator import Gx3Emulator
 from acq.mip_emulator import MipEmulator
+from acq.nortek_emulator import VectorEmulator
 from acq.phins_emulator_nmea import PhinsNmeaEmulator
 from acq.phins_emulator_stdbin import PhinsStdbinEmulator
 from acq.pty_device import PtyDevice
@@ -59,24 +61,33 @@ def _phins_emulator(sim, protocol: str):
     return {"nmea": nmea, "stdbin": stdbin, "both": lambda: _Tee(nmea(), stdbin())}[protocol]()
 
 
+def _adv_emulator(sim, coord_system: str, baud: int) -> VectorEmulator:
+    """The Vector streaming the simulation's ADV samples at the simulated rate (probe XYZ truth)."""
+    return VectorEmulator(sim.adv, rate_hz=sim.params.adv_rate_hz, coord_system=coord_system, baud=baud)
+
+
 class MockDevices:
-    """Emulated GX3 and PHINS on ptys, serving one simulation in real time (× ``speed``).
+    """Emulated GX3, PHINS and (with ``with_adv``) ADV on ptys, serving one simulation in real time (× ``speed``).
 
     Parameters
     ----------
     sim : a :class:`fusion.sim.SimResult` (or build one with :meth:`from_scenario`).
     gx3_protocol : ``gx3`` (single-byte) or ``mip``. phins_protocol : nmea, stdbin or both.
-    faults : device name (``gx3``, ``phins``) → :class:`acq.faults.FaultPlan`.
+    faults : device name (``gx3``, ``phins``, ``adv``) → :class:`acq.faults.FaultPlan`.
     speed : simulated seconds per wall second. link_dir : folder of the stable device links.
     record : keep what each emulator sent (:attr:`acq.pty_device.PtyDevice.sent`), for tests.
+    with_adv : also serve a Nortek Vector (:class:`acq.nortek_emulator.VectorEmulator`) at
+        ``paths["adv"]``, at ``adv_baud``, reporting velocity in ``adv_coord_system`` (xyz or beam).
     """
 
     def __init__(self, sim, *, gx3_protocol: str = "gx3", phins_protocol: str = "nmea",
                  faults: dict[str, FaultPlan] | None = None, speed: float = 1.0, link_dir=None,
-                 gx3_baud: int = 115200, record: bool = False):
+                 gx3_baud: int = 115200, record: bool = False, with_adv: bool = False, adv_baud: int = 115200,
+                 adv_coord_system: str = "xyz"):
         self.sim = sim
         faults = faults or {}
-        t0 = float(min(sim.gx3.t_s[0], sim.phins.t_s[0]))
+        starts = [sim.gx3.t_s[0], sim.phins.t_s[0]] + ([sim.adv.t_s[0]] if with_adv else [])
+        t0 = float(min(starts))
         self._own_dir = link_dir is None
         self.link_dir = Path(tempfile.mkdtemp(prefix="polecal-mock-") if link_dir is None else link_dir)
         link_dir = self.link_dir
@@ -86,6 +97,10 @@ class MockDevices:
             "phins": PtyDevice(_phins_emulator(sim, phins_protocol), "phins", faults=faults.get("phins"),
                                time_offset_s=t0, speed=speed, link_dir=link_dir, record=record),
         }
+        if with_adv:
+            self.devices["adv"] = PtyDevice(_adv_emulator(sim, adv_coord_system, adv_baud), "adv",
+                                            faults=faults.get("adv"), time_offset_s=t0, speed=speed,
+                                            link_dir=link_dir, record=record)
 
     @classmethod
     def from_scenario(cls, scenario: str, duration_s: float, seed: int, *, config=None, sim_overrides=None,

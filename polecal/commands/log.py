@@ -1,7 +1,7 @@
-"""Log the GX3 and PHINS into one timestamp-disciplined MCAP file until Ctrl-C / SIGTERM.
+"""Log the GX3, PHINS and ADV into one timestamp-disciplined MCAP file until Ctrl-C / SIGTERM.
 
 Every serial read is kept exactly as received on /<device>/raw at its host receive time;
-decoded samples (/gx3/imu, /phins/nav) carry disciplined device times; clock models,
+decoded samples (/gx3/imu, /phins/nav, /adv/velocity, …) carry disciplined device times; clock models,
 device events and the configuration in force are logged beside them. Unplugged devices are
 reconnected (and re-configured) as soon as they return; the file is flushed every second,
 so a power loss costs at most the last second (polecal recover mends the file).
@@ -69,7 +69,8 @@ def run(args) -> int:
         gx3=args.gx3, phins=args.phins,
         gx3_baud=args.gx3_baud or config.microstrain.baud, phins_baud=args.phins_baud or config.phins.baud,
         gx3_protocol=args.gx3_protocol, phins_protocol=args.phins_protocol or config.phins.protocol,
-        configure=not args.no_configure, gx3_rate_hz=args.rate or config.microstrain.sample_rate_hz)
+        configure=not args.no_configure, gx3_rate_hz=args.rate or config.microstrain.sample_rate_hz,
+        adv=args.adv, adv_baud=args.adv_baud, adv_rate_hz=args.adv_rate, adv_coord=args.adv_coord)
     stop = threading.Event()
     install_stop_signals(stop)
     if args.duration:

@@ -1,7 +1,7 @@
 """Run emulated devices on pseudo-terminals, fed by the truth simulator, and print their paths.
 
-polecal log — or any serial program — can then open the paths as if they were the real GX3
-and PHINS. Faults can be injected into a device's byte stream, e.g.
+polecal log — or any serial program — can then open the paths as if they were the real GX3,
+PHINS and Nortek Vector ADV (leave the ADV out with --no-adv). Faults can be injected into a device's byte stream, e.g.
 --faults gx3:flip=1e-4,jitter=0.01 --faults phins:stall=0.05 (see acq/faults.py for every key).
 Runs until Ctrl-C or the end of the simulated duration.
 """
@@ -12,7 +12,7 @@ import threading
 
 from polecal.commands.options import non_negative_int, positive_float
 
-HELP = "emulated GX3 and PHINS on pseudo-terminals (no hardware needed)"
+HELP = "emulated GX3, PHINS and ADV on pseudo-terminals (no hardware needed)"
 
 
 def add_arguments(parser) -> None:
@@ -24,6 +24,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--gx3-protocol", choices=("gx3", "mip"), default="gx3",
                         help="single-byte (3DM-GX3-25 firmware 1.x) or MIP")
     parser.add_argument("--phins-protocol", choices=("nmea", "stdbin", "both"), default="nmea")
+    parser.add_argument("--no-adv", action="store_true", help="leave out the emulated Nortek Vector ADV")
+    parser.add_argument("--adv-coord", choices=("xyz", "beam"), default="xyz",
+                        help="coordinate system the emulated ADV reports velocity in (default xyz)")
     parser.add_argument("--faults", action="append", default=[], metavar="DEVICE:PLAN",
                         help="faults for one device, e.g. gx3:drop=1e-4,flip=1e-4,jitter=0.01,reset=60")
     parser.add_argument("--speed", type=positive_float, default=1.0, help="simulated seconds per second")
@@ -38,8 +41,8 @@ def parse_faults(items: list[str]) -> dict:
     plans = {}
     for item in items:
         device, sep, plan = item.partition(":")
-        if not sep or device not in ("gx3", "phins"):
-            raise PolecalError(f"--faults {item!r}: expected gx3:PLAN or phins:PLAN")
+        if not sep or device not in ("gx3", "phins", "adv"):
+            raise PolecalError(f"--faults {item!r}: expected gx3:PLAN, phins:PLAN or adv:PLAN")
         plans[device] = FaultPlan.parse(plan)
     return plans
 
@@ -54,12 +57,15 @@ def run(args) -> int:
     print(f"simulating {args.duration:g} s of '{args.scenario}' (seed {args.seed}) …", flush=True)
     mock = MockDevices.from_scenario(args.scenario, args.duration, args.seed, config=config,
                                      gx3_protocol=args.gx3_protocol, phins_protocol=args.phins_protocol,
-                                     faults=faults, speed=args.speed, link_dir=args.link_dir)
+                                     faults=faults, speed=args.speed, link_dir=args.link_dir,
+                                     with_adv=not args.no_adv, adv_coord_system=args.adv_coord)
     stop = threading.Event()
     install_stop_signals(stop)
     with mock:
         for name, path in mock.paths.items():
             print(f"{name}: {path}", flush=True)
-        print(f"e.g.  polecal log --gx3 {mock.paths['gx3']} --phins {mock.paths['phins']} --out dive.mcap", flush=True)
+        adv = f" --adv {mock.paths['adv']}" if "adv" in mock.paths else ""
+        print(f"e.g.  polecal log --gx3 {mock.paths['gx3']} --phins {mock.paths['phins']}{adv} --out dive.mcap",
+              flush=True)
         stop.wait(args.duration / args.speed)
     return 0

@@ -47,10 +47,17 @@ def add_device_arguments(parser: argparse.ArgumentParser, *, required: bool = Fa
     group.add_argument("--gx3", metavar="PORT", required=required, help="the MicroStrain GX3 port")
     group.add_argument("--phins", metavar="PORT", action="append", default=[], required=required,
                        help="a PHINS port (repeat for more than one: logged as phins, phins2, …)")
+    group.add_argument("--adv", metavar="PORT", help="the Nortek Vector ADV port (listen only)")
     group.add_argument("--gx3-baud", type=baud, default=None, metavar="BAUD",
                        help="GX3 speed in bit/s or 'auto' (default: the config's microstrain.baud)")
     group.add_argument("--phins-baud", type=baud, default=None, metavar="BAUD",
                        help="PHINS speed in bit/s or 'auto' (default: the config's phins.baud)")
+    group.add_argument("--adv-baud", type=baud, default=None, metavar="BAUD",
+                       help="ADV speed in bit/s or 'auto' (default 115200)")
+    group.add_argument("--adv-rate", type=positive_float, default=None, metavar="HZ",
+                       help="ADV sampling rate until its user configuration is seen (default 16)")
+    group.add_argument("--adv-coord", choices=("xyz", "beam", "enu"), default=None,
+                       help="ADV velocity coordinates until its user configuration is seen (default unknown)")
     group.add_argument("--gx3-protocol", choices=("auto", "gx3", "mip"), default="auto",
                        help="GX3 protocol: single-byte (gx3), MIP, or detect (default)")
     group.add_argument("--phins-protocol", choices=("nmea", "stdbin", "both"), default=None,
