@@ -81,14 +81,6 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "lon_deg": _number("deg", "longitude, east positive"),
             "depth_m": _number("m", "depth, positive down"),
         }),
-    "polecal.adv.Velocity": _object(
-        "polecal.adv.Velocity", "One ADV sample: water velocity relative to the probe, probe XYZ frame.",
-        {
-            "type": _TYPE,
-            "vel_xyz_mps": _vector(3, "m/s", "water velocity, probe XYZ"),
-            "correlation_pct": _vector(3, "%", "beam correlations"),
-            "pressure_dbar": _number("dbar", "pressure"),
-        }),
     "polecal.nortek.Velocity": _object(
         "polecal.nortek.Velocity",
         "One Nortek Vector velocity data record (0xA5 0x10) as the instrument reports it (reference/phins.md §4.1).",
@@ -207,7 +199,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
 _FIXED_TOPICS = {
     "/gx3/imu": "polecal.gx3.Imu",
     "/phins/nav": "polecal.phins.Nav",
-    "/adv/velocity": "polecal.adv.Velocity",
+    "/adv/velocity": "polecal.nortek.Velocity",
     "/adv/system": "polecal.nortek.System",
     "/adv/imu": "polecal.nortek.Imu",
     "/adv/config": "polecal.nortek.Config",
