@@ -120,11 +120,16 @@ class PhinsConfig:
 
 @dataclass(frozen=True)
 class AdvConfig:
-    """ADV sample volume: lever arm in body FSD (m), probe mount rotation ``q_b_to_adv``."""
+    """ADV sample volume: lever arm in body FSD (m), probe mount rotation ``q_b_to_adv``; the
+    Vector's output rate (Hz), serial speed and velocity coordinates, which hold until the
+    instrument's own configuration record is seen in the stream."""
 
     lever_arm_m: list = _key("vec3")
     lever_arm_tolerance_m: list = _key("tol3")
     mount_q_b_to_adv: list = _key("quat")
+    sample_rate_hz: float = _key("float", low=0.1, high=64.0)
+    baud: int = _key("int", low=1200, high=921600)
+    coord_system: str = _key("str", choices=("xyz", "beam", "enu"))
 
     @property
     def lever_arm(self) -> np.ndarray:

@@ -70,7 +70,8 @@ def run(args) -> int:
         gx3_baud=args.gx3_baud or config.microstrain.baud, phins_baud=args.phins_baud or config.phins.baud,
         gx3_protocol=args.gx3_protocol, phins_protocol=args.phins_protocol or config.phins.protocol,
         configure=not args.no_configure, gx3_rate_hz=args.rate or config.microstrain.sample_rate_hz,
-        adv=args.adv, adv_baud=args.adv_baud, adv_rate_hz=args.adv_rate, adv_coord=args.adv_coord)
+        adv=args.adv, adv_baud=args.adv_baud or config.adv.baud, adv_rate_hz=args.adv_rate or config.adv.sample_rate_hz,
+        adv_coord=args.adv_coord or config.adv.coord_system)
     stop = threading.Event()
     install_stop_signals(stop)
     if args.duration:

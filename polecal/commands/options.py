@@ -53,11 +53,11 @@ def add_device_arguments(parser: argparse.ArgumentParser, *, required: bool = Fa
     group.add_argument("--phins-baud", type=baud, default=None, metavar="BAUD",
                        help="PHINS speed in bit/s or 'auto' (default: the config's phins.baud)")
     group.add_argument("--adv-baud", type=baud, default=None, metavar="BAUD",
-                       help="ADV speed in bit/s or 'auto' (default 115200)")
+                       help="ADV speed in bit/s or 'auto' (default: the config's adv.baud)")
     group.add_argument("--adv-rate", type=positive_float, default=None, metavar="HZ",
-                       help="ADV sampling rate until its user configuration is seen (default 16)")
+                       help="ADV sampling rate until its user configuration is seen (default: adv.sample_rate_hz)")
     group.add_argument("--adv-coord", choices=("xyz", "beam", "enu"), default=None,
-                       help="ADV velocity coordinates until its user configuration is seen (default unknown)")
+                       help="ADV velocity coordinates until its user configuration is seen (default: adv.coord_system)")
     group.add_argument("--gx3-protocol", choices=("auto", "gx3", "mip"), default="auto",
                        help="GX3 protocol: single-byte (gx3), MIP, or detect (default)")
     group.add_argument("--phins-protocol", choices=("nmea", "stdbin", "both"), default=None,
