@@ -21,6 +21,10 @@ A third line isolates the analytic Jacobian: polecal's own 8-parameter rate mode
 (:class:`calib.fine_align_model.RateMatchModel`, Huber loss) solved by least_squares from the
 closed-form start, once with the analytic Jacobian and once with a 2-point finite-difference
 one, same tolerances.
+
+Accuracy runs (``PYTHONPATH=. python bench/bench_align.py --sweep | --honesty``): :func:`sweep`
+on the test generator; :func:`honesty` on the truth simulator through the log path, with the
+white-noise Cramér–Rao floors (:func:`white_noise_floor`) beside the reported 1σ.
 """
 
 from __future__ import annotations
@@ -172,40 +176,103 @@ def sweep(seeds: int = 10) -> str:
     return "\n".join([head, *rows])
 
 
-def sim_check(seeds: tuple[int, ...] = (1, 2, 3, 4, 5)) -> str:
-    """The same against the truth simulator's deck (600 s) and dive (1800 s) presets (markdown).
+def white_noise_floor(sim, window_true: tuple[float, float], t_ref: float, white_radps_rthz: float):
+    """Lower bounds on the 1σ of any unbiased estimator: rotation (3,) rad per body axis, τ (s), skew (ppm).
 
-    GX3 times from its ticks; the pole flex modelled with the configured lever arm and pivot;
-    the bias truth is the mean of (GX3 − perfect GX3) over the window (the simulator's bias
-    wanders: Gauss–Markov instability and random walk).
+    Cramér–Rao with the GX3 white noise alone (density ``white_radps_rthz``), from the true
+    body rates and angular accelerations of the PHINS epochs in the window (true time), the
+    bias free and everything else (PHINS noise, flex, wander) known. Rotation alone:
+    ``I = ∫ [ω_c×]ᵀ[ω_c×] dt / N²`` (calib/excitation.py). Time offset at ``t_ref`` and skew
+    together: a shift τ changes the rate by ``α τ``, a skew by ``α (t − t_ref) ε``, so
+    ``I = ∫ α_cᵀα_c [1, t − t_ref; t − t_ref, (t − t_ref)²] dt / N²``.
     """
-    from fusion.sim.simulator import simulate as simulate_truth
+    t, w = sim.phins_clean.t_s, sim.phins_clean.rates_b_radps
+    inside = (t >= window_true[0]) & (t <= window_true[1])
+    dt = float(np.median(np.diff(t)))
+    wc = w[inside] - w[inside].mean(axis=0)
+    S = wc.T @ wc * dt
+    info = (np.trace(S) * np.eye(3) - S) / white_radps_rthz**2
+    t_truth = sim.truth["t_s"]
+    alpha = np.stack([np.interp(t[inside], t_truth, sim.truth["alpha_b_radps2"][:, i]) for i in range(3)], axis=1)
+    a2 = np.sum((alpha - alpha.mean(axis=0)) ** 2, axis=1)
+    lever = t[inside] - t_ref
+    time_info = np.array([[a2.sum(), (a2 * lever).sum()], [(a2 * lever).sum(), (a2 * lever**2).sum()]])
+    time_cov = np.linalg.inv(time_info * dt / white_radps_rthz**2)
+    return np.sqrt(np.diag(np.linalg.inv(info))), float(np.sqrt(time_cov[0, 0])), float(np.sqrt(time_cov[1, 1]) * 1e6)
 
-    rows = []
-    for scenario, duration in (("deck", 600.0), ("dive", 1800.0)):
-        for seed in seeds:
-            res = simulate_truth(scenario, duration_s=duration, seed=seed)
-            p, g, ph = res.params, res.gx3, res.phins
-            ticks = np.asarray(g.ticks).astype(np.int64)
-            t_gx3 = p.gx3_clock_offset_s + np.concatenate([[0], np.cumsum(np.diff(ticks) % 2**32)]) / 62_500.0
-            q = frames.quat_from_rph(ph.roll_rad, ph.pitch_rad, ph.heading_rad)
-            pole = np.asarray(p.lever_arm_m) - np.asarray(p.pivot_m)
-            r = fine_align(t_gx3, g.gyro_radps, ph.t_s, q, latitude_deg=p.latitude_deg, pole_b=pole)
-            q_true = np.asarray(res.derived["q_b_to_mu_true"])
-            e = frames.log_map(frames.compose(frames.conjugate(r.q_b_to_mu), q_true))
-            inside = (g.t_s >= r.window[0]) & (g.t_s <= r.window[1])
-            bias_true = (g.gyro_radps - res.gx3_clean.gyro_radps)[inside].mean(axis=0)
-            tau_true = r.reference_epoch_s - np.interp(r.reference_epoch_s, g.t_s, t_gx3)
-            s = r.sigma
-            z_rot = np.abs(e * 1e3 / np.array(s["rotation_mrad"])).max()
-            rows.append(f"| {scenario} | {seed} | {np.degrees(np.linalg.norm(e)):.4f} ({z_rot:.1f}) | "
-                        f"{np.abs(r.gyro_bias_radps - bias_true).max():.1e} | "
-                        f"{abs(r.time_offset_s - tau_true) * 1e3:.3f} ({s['time_offset_s'] * 1e3:.3f}) | "
-                        f"{abs(r.clock_skew_ppm - p.gx3_drift_ppm):.2f} ({s['clock_skew_ppm']:.2f}) | "
-                        f"{r.samples_used} |")
-    head = ("| preset | seed | rotation error ° (max abs z) | bias error rad/s | τ error ms (1σ) | "
-            "skew error ppm (1σ) | intervals |\n|---|---|---|---|---|---|---|")
-    return "\n".join([head, *rows])
+
+def _pass_probability(sigma_axes: np.ndarray, limit_rad: float, draws: int = 20_000) -> float:
+    """P(|e| < limit) for e ~ N(0, diag(σ²)) (3-D), by Monte Carlo with a fixed seed."""
+    e = np.random.default_rng(0).normal(size=(draws, 3)) * sigma_axes
+    return float(np.mean(np.linalg.norm(e, axis=1) < limit_rad))
+
+
+def honesty(deck_seeds=range(1, 21), dive_seeds=range(1, 13), deck_s: float = 600.0,
+            dive_s: float = 1800.0) -> str:
+    """The issue's limits and the 1σ's honesty on the truth simulator, through the log path (markdown).
+
+    Each run: fusion/sim → raw-only log (polecal.sim_log) → decode and clock discipline →
+    `polecal align fine` (variant "cli") and the same arrays with the PHINS velocity
+    ("velocity"); the truth of tests/test_fine_align_honesty.py. Also the white-noise
+    Cramér–Rao floors (:func:`white_noise_floor`; bias: N/√T), and the
+    probability that an ideal estimator at that floor meets the rotation limit.
+    """
+    import tempfile
+    from pathlib import Path
+
+    from calib.config import load_config
+    from tests.test_fine_align_honesty import through_log
+
+    white = load_config().microstrain.noise.gyro_white_radps_rthz
+    limits = {"deck": {"rot": 0.02}, "dive": {"rot": 0.1, "bias": 2e-5, "tau": 0.5e-3, "skew": 2.0}}
+    rows, summary = [], []
+    head = ("| preset | seed | variant | rotation error mdeg | 1σ per axis mdeg | floor per axis mdeg | "
+            "bias error (max axis) rad/s | 1σ | τ error ms | 1σ (floor) | skew error ppm | 1σ (floor) | max abs z |\n"
+            + "|---" * 13 + "|")
+    with tempfile.TemporaryDirectory() as folder:
+        for scenario, seeds, duration in (("deck", deck_seeds, deck_s), ("dive", dive_seeds, dive_s)):
+            z = {"cli": [], "velocity": []}
+            meets = {"cli": [], "velocity": []}
+            ideal = []
+            for seed in seeds:
+                run_folder = Path(folder) / f"{scenario}{seed}"
+                run_folder.mkdir()
+                sim, runs = through_log(scenario, duration, seed, run_folder, variants=("cli", "velocity"))
+                cli = runs["cli"][2]
+                t_ref = float(np.interp(cli["reference_epoch_s"], cli["window_s"], cli["window_true_s"]))
+                floor, tau_floor, skew_floor = white_noise_floor(sim, cli["window_true_s"], t_ref, white)
+                ideal.append(_pass_probability(floor, np.radians(limits[scenario]["rot"])))
+                for variant, (err, sig, _) in runs.items():
+                    zz = err / sig
+                    z[variant].append(zz)
+                    rot = np.degrees(np.linalg.norm(err[:3]))
+                    ok = [rot < limits[scenario]["rot"]]
+                    if scenario == "dive":
+                        ok += [np.abs(err[3:6]).max() < limits["dive"]["bias"], abs(err[6]) < limits["dive"]["tau"],
+                               abs(err[7]) < limits["dive"]["skew"]]
+                    meets[variant].append(ok)
+                    rows.append(
+                        f"| {scenario} | {seed} | {variant} | {rot * 1e3:.1f} | "
+                        f"{'/'.join(f'{np.degrees(v) * 1e3:.1f}' for v in sig[:3])} | "
+                        f"{'/'.join(f'{np.degrees(v) * 1e3:.1f}' for v in floor)} | "
+                        f"{np.abs(err[3:6]).max():.2e} | {sig[3:6].max():.1e} | {abs(err[6]) * 1e3:.3f} | "
+                        f"{sig[6] * 1e3:.3f} ({tau_floor * 1e3:.3f}) | {abs(err[7]):.2f} | "
+                        f"{sig[7]:.2f} ({skew_floor:.2f}) | "
+                        f"{np.abs(zz).max():.1f} |")
+            for variant in ("cli", "velocity"):
+                zz, ok = np.array(z[variant]), np.array(meets[variant])
+                names = ["rotation"] + (["bias", "τ", "skew"] if scenario == "dive" else [])
+                counts = ", ".join(f"{name} {int(ok[:, i].sum())}/{len(ok)}" for i, name in enumerate(names))
+                rms = "/".join(f"{v:.2f}" for v in np.sqrt(np.mean(zz**2, axis=0)))
+                summary.append(f"| {scenario} | {variant} | {len(ok)} | {counts} | {np.mean(np.abs(zz) <= 3):.1%} | "
+                               f"{rms} | {sum(ideal):.1f} |")
+    bias_floor = {name: white / np.sqrt(t) for name, t in (("deck", deck_s), ("dive", dive_s))}
+    summary_head = ("| preset | variant | runs | meet the issue's limit | normalised errors within 3σ | RMS z "
+                    "(rot x/y/z, bias x/y/z, τ, skew) | expected rotation passes of an ideal estimator at the "
+                    "floor |\n|---|---|---|---|---|---|---|")
+    floor_text = (f"White-noise floor of the bias per axis, N/√T: deck {bias_floor['deck']:.2e} rad/s, "
+                  f"dive {bias_floor['dive']:.2e} rad/s (N = {white:.3e} rad/s/√Hz).")
+    return "\n".join([summary_head, *summary, "", floor_text, "", head, *rows])
 
 
 if __name__ == "__main__":
@@ -215,7 +282,7 @@ if __name__ == "__main__":
 
     if "--sweep" in sys.argv:
         print(sweep())
-    elif "--sim" in sys.argv:
-        print(sim_check())
+    elif "--honesty" in sys.argv:
+        print(honesty())
     else:
         report(run())

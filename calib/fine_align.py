@@ -2,7 +2,8 @@
 
 Model (:mod:`calib.fine_align_model`): over each PHINS attitude interval the mean GX3 rate is
 ``ω̄_μ = R_bμ ω_b + b_g`` (``+ R_bμ R_bwᵀ ω_ie`` with a latitude, ``+ c R_bμ u`` for the
-quasi-static flex of a pole given by ``pole_b``), the GX3 interval being the PHINS one mapped
+quasi-static flex of a pole given by ``pole_b``, bent by gravity and, with the PHINS
+``velocity_ned``, by the linear acceleration), the GX3 interval being the PHINS one mapped
 through ``t_gx3 = t_ref − τ + (1 + ε)(t_phins − t_ref)``.
 
 Steps:
@@ -33,7 +34,9 @@ Conventions of the result:
 * ``gyro_bias_radps``: in μ, the mean GX3 bias over the window used (a wandering bias is
   averaged, not modelled);
 * ``time_offset_s`` = τ: add it to GX3 times to get PHINS times *at the reference epoch*
-  ``reference_epoch_s`` (PHINS time, the middle of the window used); elsewhere
+  ``reference_epoch_s`` (PHINS time: the centroid of the window weighted by the squared
+  angular acceleration, :func:`_reference_epoch`, where τ is best determined and uncorrelated
+  with ε); elsewhere
   ``t_phins = t_ref + (t_gx3 − t_ref + τ)/(1 + ε)`` (:meth:`FineAlignResult.gx3_to_phins_time`);
 * ``clock_skew_ppm`` = ε·1e6: positive when the GX3 clock runs fast against the PHINS clock.
 """
@@ -243,10 +246,12 @@ def _solve(model: RateMatchModel, x0: np.ndarray, options: FineAlignOptions):
     return fit, (float(np.sqrt(max(cov[6, 6], 0.0))), float(np.sqrt(max(cov[7, 7], 0.0))))
 
 
-def _phins(t_phins, q_b_to_w, rates_b, rates_inertial, latitude_deg, options) -> tuple[PhinsIntervals, bool]:
+def _phins(t_phins, q_b_to_w, rates_b, rates_inertial, latitude_deg, velocity_ned,
+           options) -> tuple[PhinsIntervals, bool]:
     """PHINS intervals, with the earth rate added to their body rates when it is modelled."""
-    phins = phins_intervals(t_phins, q_b_to_w, rates_b, gap_factor=options.phins_gap_factor,
-                            coning=options.coning, accel_window_s=options.accel_window_s)
+    phins = phins_intervals(t_phins, q_b_to_w, rates_b, velocity_ned=velocity_ned,
+                            gap_factor=options.phins_gap_factor, coning=options.coning,
+                            accel_window_s=options.accel_window_s, velocity_window_s=options.flex_window_s)
     earth = latitude_deg is not None and not (rates_b is not None and rates_inertial)
     if earth:
         if phins.q_mid is None:
@@ -277,6 +282,22 @@ def _usable(phins: PhinsIntervals, gyro: GyroRun, window, tau: float, margin: fl
     return data
 
 
+def _reference_epoch(data: _Intervals) -> float:
+    """PHINS time (s) at which the time offset is referred: ``Σ|α_c,k|² t_k / Σ|α_c,k|²``.
+
+    A shift τ changes interval k's rate by ``α_k τ`` and a skew ε by ``α_k (t_k − t_ref) ε``
+    (:mod:`calib.fine_align_model`); their information matrix is diagonal when ``t_ref`` is
+    the centroid of the squared (centred) angular acceleration ``α_c``. Anywhere else τ is an
+    extrapolation of the line — on deck, where the lively swings come late, the middle of the
+    window would give τ twice the 1σ. The middle of the window when there is no acceleration.
+    """
+    t_mid = 0.5 * (data.t_start + data.t_end)
+    weight = np.sum((data.alpha_b - data.alpha_b.mean(axis=0)) ** 2, axis=1)
+    if not np.isfinite(weight).all() or weight.sum() <= 0.0:
+        return float(0.5 * (data.t_start[0] + data.t_end[-1]))
+    return float(t_mid[0] + np.sum(weight * (t_mid - t_mid[0])) / weight.sum())
+
+
 def _usable_count(data: _Intervals, options: FineAlignOptions, context: str = "") -> None:
     if data.t_start.size < options.min_intervals:
         raise CalibrationError(
@@ -300,7 +321,7 @@ class _Intervals:
 
 
 def fine_align(t_gx3, gyro_mu, t_phins, q_b_to_w=None, *, rates_b=None, rates_inertial: bool = False,
-               latitude_deg: float | None = None, pole_b=None, q_b_to_mu_coarse=None,
+               latitude_deg: float | None = None, pole_b=None, velocity_ned=None, q_b_to_mu_coarse=None,
                window: tuple[float, float] | None = None,
                options: FineAlignOptions | None = None) -> FineAlignResult:
     """Fine alignment of GX3 rates against PHINS attitude (or rates); see the module notes.
@@ -317,6 +338,10 @@ def fine_align(t_gx3, gyro_mu, t_phins, q_b_to_w=None, *, rates_b=None, rates_in
         quasi-static pole flex under gravity (:func:`calib.fine_align_model.flex_term`, needs
         the attitude); None leaves it out — on a flexible pole a roll then looks like a mount
         rotation.
+    velocity_ned : (N, 3) m/s, NED, PHINS velocity, with ``pole_b``: the pole-flex term then
+        feels the linear acceleration as well as gravity (a crane lift, a vehicle swaying on
+        deck, heave); None: gravity only. Taken at the PHINS centre, i.e. the pivot there
+        (the configured default).
     q_b_to_mu_coarse : (4,) coarse mount (report eq. 1.1), only to report the angle to it.
     window : (t0, t1) PHINS time to use; default: all usable data.
     options : :class:`FineAlignOptions`.
@@ -332,12 +357,13 @@ def fine_align(t_gx3, gyro_mu, t_phins, q_b_to_w=None, *, rates_b=None, rates_in
         (named) or the time offset; residuals too large for the motion.
     """
     options = options or FineAlignOptions()
-    phins, earth = _phins(t_phins, q_b_to_w, rates_b, rates_inertial, latitude_deg, options)
+    phins, earth = _phins(t_phins, q_b_to_w, rates_b, rates_inertial, latitude_deg,
+                          None if pole_b is None else velocity_ned, options)
     gyro = gyro_run(t_gx3, gyro_mu, options.gx3_gap_factor)
     time0 = (options.time_offset_guess_s, options.clock_skew_guess_ppm)
     search = options.time_search_s if options.estimate_time else 0.0
     data = _usable(phins, gyro, window, time0[0], search + 0.1, pole_b, options)
-    t_ref = 0.5 * (data.t_start[0] + data.t_end[-1])
+    t_ref = _reference_epoch(data)
     notes = [f"GX3 time went backwards {gyro.backward_steps} times; used its longest monotonic run"] \
         if gyro.backward_steps else []
     if search > 0:

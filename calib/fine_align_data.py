@@ -8,7 +8,8 @@
   kept samples and is dropped when it is longer than ``gap_factor`` × the median interval or
   spans a dropped sample. Rates come from attitude (:func:`calib.rates.rates_from_attitude`,
   per contiguous run so the coning term never looks across a gap) or from PHINS body rates
-  (:func:`calib.rates.interval_means_from_rates`).
+  (:func:`calib.rates.interval_means_from_rates`). With the PHINS velocity, the specific-force
+  change used by the pole-flex term includes the linear acceleration (:func:`phins_intervals`).
 * Selection: an interval is used when it lies in the user window (if any) and its image in
   GX3 time, widened by a margin that covers the time-offset search, lies inside the GX3 run
   and away from its gaps.
@@ -19,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from calib.errors import CalibrationError
 from calib.rates import (
@@ -52,8 +54,9 @@ class GyroRun:
 class PhinsIntervals:
     """PHINS intervals: edges (K,) s, mean body rates (K, 3) rad/s b, their smoothed derivative
     ``alpha_b`` (K, 3) rad/s² b; from the attitude (else None): mid attitude ``q_mid`` (K, 4),
-    the gravity specific force ``gravity_b`` (K, 3) m/s² in b minus its level value
-    ``[0, 0, −g]`` (mean of the edges); ``run`` (K,) the index of the gap-free run of each."""
+    the specific force ``gravity_b`` (K, 3) m/s² in b minus its level value ``[0, 0, −g]``
+    (mean of the edges) — gravity alone, or ``R_bwᵀ(a − g)`` with the linear acceleration ``a``
+    when the velocity was given; ``run`` (K,) the index of the gap-free run of each."""
 
     t_start: np.ndarray
     t_end: np.ndarray
@@ -108,19 +111,26 @@ def gyro_run(t_gx3, gyro_mu, gap_factor: float = 2.5) -> GyroRun:
                    int(backward.size))
 
 
-def phins_intervals(t_phins, q_b_to_w=None, rates_b=None, *, gap_factor: float = 1.5,
-                    coning: bool = True, accel_window_s: float = 0.5) -> PhinsIntervals:
+def phins_intervals(t_phins, q_b_to_w=None, rates_b=None, *, velocity_ned=None, gap_factor: float = 1.5,
+                    coning: bool = True, accel_window_s: float = 0.5,
+                    velocity_window_s: float = 1.5) -> PhinsIntervals:
     """PHINS intervals from attitude ``q_b_to_w`` (N, 4) or body rates ``rates_b`` (N, 3) rad/s.
 
     With both given, the rates are used and the attitude only for the mid-interval attitude.
     ``alpha_b`` is :func:`calib.rates.smoothed_rate_derivative` over ``accel_window_s`` per run.
+    ``velocity_ned`` (N, 3) m/s, NED, of the PHINS centre (with the attitude): its local
+    quadratic-fit derivative over ``velocity_window_s`` is the linear acceleration ``a``, and
+    ``gravity_b`` becomes the full specific-force change ``R_bwᵀ(a − g) − [0, 0, −g]``; a crane
+    lift or the sway of a vehicle hanging on deck bends the pole as gravity does
+    (:func:`calib.fine_align_model.flex_term`). Epochs with a non-finite velocity are dropped.
     """
     if q_b_to_w is None and rates_b is None:
         raise CalibrationError("PHINS data: give attitude (q_b_to_w) or body rates (rates_b)")
     t = np.asarray(t_phins, dtype=float)
     q = None if q_b_to_w is None else _as_series(t, q_b_to_w, "PHINS attitude", 4)[1]
     r = None if rates_b is None else _as_series(t, rates_b, "PHINS rates", 3)[1]
-    finite = _finite_rows(t, *(v for v in (q, r) if v is not None))
+    v = None if velocity_ned is None or q is None else _as_series(t, velocity_ned, "PHINS velocity", 3)[1]
+    finite = _finite_rows(t, *(x for x in (q, r, v) if x is not None))
     finite = np.ones(t.size, dtype=bool) if finite is None else finite
     running_max = np.maximum.accumulate(np.where(finite, t, -np.inf))
     keep = finite & np.concatenate([[True], t[1:] > running_max[:-1]])
@@ -149,6 +159,9 @@ def phins_intervals(t_phins, q_b_to_w=None, rates_b=None, *, gap_factor: float =
         if q is not None:
             mids.append(mid_attitudes(q[idx[a:b]]))
             f = gravity_body(q[idx[a:b]])
+            if v is not None:
+                accel = smoothed_rate_derivative(ts, v[idx[a:b]], velocity_window_s, polyorder=4)
+                f += Rotation.from_quat(q[idx[a:b]], scalar_first=True).inv().apply(accel)
             grav.append(0.5 * (f[1:] + f[:-1]) - [0.0, 0.0, -GRAVITY_MPS2])
     if not starts:
         raise CalibrationError("PHINS data: no two consecutive samples without a gap")

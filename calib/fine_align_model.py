@@ -232,8 +232,10 @@ def flex_term(pole_b, t_mid, gravity_b, omega_b, run, window_s: float) -> np.nda
 
         T = d̂ × Δf + L (α − (α·d̂) d̂) + L (ω·d̂)(d̂ × ω),
 
-    the torque of the change ``Δf`` (gravity_b, (K, 3) m/s²) of the specific force from its
-    level value (the level sag belongs to the mount), of the angular acceleration α across
+    the torque of the change ``Δf`` (gravity_b, (K, 3) m/s²) of the specific force at the pivot
+    from its level value (the level sag belongs to the mount) — gravity, plus the linear
+    acceleration when the PHINS velocity is given (:func:`calib.fine_align_data.phins_intervals`)
+    —, of the angular acceleration α across
     the pole and of the centripetal term (ω = omega_b, rad/s). The GX3 then turns at
     ``ω_b + δθ̇`` in a frame tilted by ``δθ``: ``R_bμ Exp(−δθ)(ω_b + δθ̇) ≈
     R_bμ (ω_b + δθ̇ − δθ × ω_b)``. Returns ``u = Ṫ − T × ω_b`` (so that term is ``c u``), with

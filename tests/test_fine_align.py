@@ -15,6 +15,7 @@ from tests.test_fine_align_sim import (
     Q_COARSE,
     AxisMotion,
     EulerMotion,
+    Sway,
     Truth,
     deck_motion,
     dive_motion,
@@ -88,10 +89,11 @@ def test_signs_of_time_offset_and_skew():
     """GX3 stamps 40 ms late and a GX3 clock 80 ppm fast → τ = +40 ms, ε = +80 ppm; the map inverts."""
     rng = np.random.default_rng(3)
     truth = Truth(frames.compose(Q_COARSE, frames.exp_map([0.02, -0.01, 0.03])), np.zeros(3), 0.040, 80.0, 250.0)
-    data = simulate(deck_motion(rng), truth, 300.0, rng)
+    motion = deck_motion(rng)
+    data = simulate(motion, truth, 300.0, rng)
     result = align(data)
-    assert result.reference_epoch_s == pytest.approx(250.0, abs=0.1)
-    assert result.time_offset_s == pytest.approx(0.040, abs=1e-4)
+    assert result.time_offset_s == pytest.approx(truth.tau_at(result.reference_epoch_s), abs=1e-4)
+    assert result.time_offset_s == pytest.approx(0.040, abs=2e-4)  # the epoch is near the clock epoch
     assert result.clock_skew_ppm == pytest.approx(80.0, abs=1.0)
     t_true = truth.clock_epoch + (data.t_gx3 - truth.clock_epoch + truth.tau) / (1 + truth.skew_ppm * 1e-6)
     np.testing.assert_allclose(result.gx3_to_phins_time(data.t_gx3), t_true, atol=2e-4)
@@ -142,6 +144,37 @@ def test_reported_sigma_is_honest():
     assert np.all((rms > 0.6) & (rms < 1.4)), rms
 
 
+def test_time_offset_referred_to_the_angular_acceleration_centroid():
+    """τ is reported where the motion fixes it (τ and ε then nearly uncorrelated): at
+    Σ|α_c|² t / Σ|α_c|², here from the generator's analytic rates; rocking that starts late
+    in the window pulls it late."""
+    rng = np.random.default_rng(8)
+    truth = random_truth(rng)
+    calm = EulerMotion(np.radians(np.full((3, 1), 2.0)), np.full((3, 1), 0.05), rng.uniform(0, 6, (3, 1)))
+    lively = deck_motion(rng)
+
+    def angles(t):  # calm, then rocking from t = 300 s (smooth 20 s blend of the Euler angles)
+        x = np.clip((t - 300.0) / 20.0, 0.0, 1.0)[:, None]
+        return (1 - x) * calm(t)[2] + x * lively(t)[2]
+
+    def motion(t):  # attitude and body rates by the Euler kinematics of the generator
+        rph, h = angles(t), 1e-4
+        d = (angles(t + h) - angles(t - h)) / (2 * h)
+        r, p = rph[:, 0], rph[:, 1]
+        w = np.stack([d[:, 0] - d[:, 2] * np.sin(p), d[:, 1] * np.cos(r) + d[:, 2] * np.sin(r) * np.cos(p),
+                      -d[:, 1] * np.sin(r) + d[:, 2] * np.cos(r) * np.cos(p)], 1)
+        return Rotation.from_euler("ZYX", rph[:, ::-1]).as_quat(scalar_first=True), w, rph
+
+    data = simulate(motion, truth, 300.0, rng, start=100.0)
+    result = align(data)
+    t, h = np.arange(100.0, 400.0, 0.05) + 0.025, 1e-3
+    alpha = (motion(t + h)[1] - motion(t - h)[1]) / (2 * h)
+    weight = np.sum((alpha - alpha.mean(axis=0)) ** 2, axis=1)
+    assert result.reference_epoch_s == pytest.approx(np.sum(weight * t) / weight.sum(), abs=1.0)
+    assert result.reference_epoch_s > 330.0
+    assert abs(z_scores(result, truth)[6]) < 3.5
+
+
 def test_robust_to_one_percent_outliers():
     """1 % of GX3 samples hit by ±0.3 rad/s spikes: Huber keeps the deck accuracy, least squares does not."""
     rng = np.random.default_rng(4)
@@ -185,6 +218,27 @@ def test_pole_flex_modelled():
     assert result.flex_compliance_rad_per_mps2 == pytest.approx(compliance, rel=0.05)
     assert result.to_json_dict()["flex"]["compliance_rad_per_mps2"] == result.flex_compliance_rad_per_mps2
     assert rotation_error_deg(align(data), truth) > 0.1
+
+
+def test_pole_flex_under_linear_acceleration_needs_the_velocity():
+    """A vehicle swaying on a crane (0.2–0.3 m/s at 0.1–0.3 Hz) bends the pole as gravity does
+    (tests/test_fine_align_sim.py, ``sway``). Noise-free, so only the model is tested: with the
+    PHINS velocity the flex term holds it; with gravity alone it shows as a mount error."""
+    rng = np.random.default_rng(42)
+    truth = random_truth(rng)
+    motion = EulerMotion(np.radians(rng.uniform(5, 10, (3, 2))), rng.uniform(0.1, 0.25, (3, 2)),
+                         rng.uniform(0, 2 * np.pi, (3, 2)))
+    sway = Sway(rng.uniform(0.2, 0.3, (3, 2)), rng.uniform(0.1, 0.3, (3, 2)), rng.uniform(0, 2 * np.pi, (3, 2)))
+    pole = np.array([1.958, 0.408, 0.731])
+    compliance = -1.0 / (np.linalg.norm(pole) * (2 * np.pi * 3.0) ** 2)
+    data = simulate(motion, truth, 300.0, rng, pole_b=pole, compliance=compliance, sway=sway,
+                    gyro_noise=False, attitude_noise=False)
+    result = align(data, pole_b=pole, velocity_ned=data.vel_ned)
+    assert rotation_error_deg(result, truth) < 0.002
+    assert result.flex_compliance_rad_per_mps2 == pytest.approx(compliance, rel=0.01)
+    assert rotation_error_deg(align(data, pole_b=pole), truth) > 0.01
+    with pytest.raises(CalibrationError, match="PHINS velocity"):
+        align(data, pole_b=pole, velocity_ned=data.vel_ned[:-1])
 
 
 def test_earth_rate_modelled_with_latitude():

@@ -12,12 +12,14 @@ Sensors (reference noise levels of calib/default_config.toml):
   (τ > 0: GX3 times lag PHINS times; ε > 0: the GX3 clock runs fast), measuring
   ``R_bμ (ω_b + R_bwᵀ ω_ie) + b_g + white noise`` (0.03 °/s/√Hz) at true time ``t``;
 * PHINS at ``phins_hz`` in true time: roll, pitch, heading + 0.002° noise, quantised to
-  0.001°; its body rates too (exact, for the direct-rate mode);
+  0.001°; its body rates too (exact, for the direct-rate mode); with ``sway`` its NED
+  velocity + 3 mm/s noise;
 * optionally hand rotations of the GX3 about its own axis ``e`` (there and back,
   ``θ = A sin²(π (t − t0)/(t1 − t0))``), ``R_μb(t) = R_μb Exp(θ e)`` as on deck;
 * optionally a quasi-static pole flex: the pole (pivot → GX3 along ``pole_b``, length L)
-  tilts by ``δθ = c [d̂ × Δf + L α⊥ + L (ω·d̂)(d̂ × ω)]`` (gravity change, angular acceleration
-  across the pole, centripetal), so the GX3 measures ``R_bμ Exp(−δθ)(ω_b + ω_f)`` with the
+  tilts by ``δθ = c [d̂ × Δf + L α⊥ + L (ω·d̂)(d̂ × ω)]`` (specific-force change — gravity,
+  and with ``sway`` the linear acceleration ``R_bwᵀ a`` of a vehicle swaying on a crane —,
+  angular acceleration across the pole, centripetal), so the GX3 measures ``R_bμ Exp(−δθ)(ω_b + ω_f)`` with the
   flex rate ``ω_f`` from ``Exp(δθ(t+h)) Exp(δθ(t−h))ᵀ`` — every derivative by central
   differences of the analytic motion.
 
@@ -35,6 +37,7 @@ from scipy.spatial.transform import Rotation
 GYRO_WHITE = np.radians(0.03)  # rad/s/√Hz
 ATT_NOISE = np.radians(0.002)  # rad RMS
 ATT_QUANTUM = np.radians(0.001)  # rad
+VEL_NOISE = 0.003  # m/s RMS, PHINS velocity
 EARTH_RATE = 7.292115e-5
 GRAVITY = 9.80665
 REPORT_BIAS = np.array([0.002988978228068, -0.001049076133330, 0.000014999841264])  # report 1.4.3
@@ -140,6 +143,29 @@ class Dataset:
     q_b_to_w: np.ndarray
     rates_b: np.ndarray
     truth: Truth
+    vel_ned: np.ndarray | None = None
+
+
+@dataclass
+class Sway:
+    """NED velocity of the PHINS centre as sinusoid sums (arrays (3, n) per axis): (v, a) of t."""
+
+    amps: np.ndarray
+    freqs: np.ndarray
+    phases: np.ndarray
+
+    def __call__(self, t):
+        parts = [_sines(t, self.amps[i], self.freqs[i], self.phases[i]) for i in range(3)]
+        v = np.stack([p[0] for p in parts], 1)
+        w = 2 * np.pi * self.freqs
+        a = np.stack([(self.amps[i][:, None] * w[i][:, None]
+                       * np.cos(w[i][:, None] * t[None, :] + self.phases[i][:, None])).sum(0) for i in range(3)], 1)
+        return v, a
+
+
+def crane_sway(rng) -> Sway:
+    """A vehicle hanging on a crane: 0.05–0.1 m/s sway at 0.05–0.3 Hz per NED axis."""
+    return Sway(rng.uniform(0.05, 0.1, (3, 2)), rng.uniform(0.05, 0.3, (3, 2)), rng.uniform(0, 2 * np.pi, (3, 2)))
 
 
 def random_truth(rng, max_mount_deg=3.0, bias=REPORT_BIAS, tau_range=(0.0, 0.05), skew_ppm=100.0,
@@ -152,11 +178,12 @@ def random_truth(rng, max_mount_deg=3.0, bias=REPORT_BIAS, tau_range=(0.0, 0.05)
                  float(rng.uniform(-skew_ppm, skew_ppm)), 0.0)
 
 
-def flex_tilt(motion, t, pole_b, compliance, h=1e-4):
+def flex_tilt(motion, t, pole_b, compliance, h=1e-4, sway=None):
     """Quasi-static pole tilt δθ(t) (N, 3) rad, b (module notes)."""
     q, w, _ = motion(t)
     alpha = (motion(t + h)[1] - motion(t - h)[1]) / (2 * h)
-    df = Rotation.from_quat(q, scalar_first=True).inv().apply([0.0, 0.0, -GRAVITY]) - [0.0, 0.0, -GRAVITY]
+    accel = np.zeros((t.size, 3)) if sway is None else sway(t)[1]
+    df = Rotation.from_quat(q, scalar_first=True).inv().apply(accel + [0.0, 0.0, -GRAVITY]) - [0.0, 0.0, -GRAVITY]
     length = np.linalg.norm(pole_b)
     d = np.asarray(pole_b) / length
     across = alpha - np.outer(alpha @ d, d)
@@ -165,11 +192,12 @@ def flex_tilt(motion, t, pole_b, compliance, h=1e-4):
 
 def simulate(motion, truth: Truth, duration: float, rng, *, start=100.0, gx3_hz=100.0, phins_hz=20.0,
              gyro_noise=True, attitude_noise=True, latitude_deg=None, pole_b=None, compliance=0.0,
-             hand=()) -> Dataset:
+             hand=(), sway=None) -> Dataset:
     """PHINS epochs over ``[start, start + duration]`` (true time) and GX3 samples 1 s beyond.
 
     ``hand`` : (t0, t1, axis, angle) hand rotations of the GX3; ``pole_b``, ``compliance``: the
-    pole flex (module notes); ``latitude_deg``: earth rate in the GX3 rates.
+    pole flex (module notes); ``sway`` (:class:`Sway`): linear motion of the vehicle, felt by
+    the pole and given as the PHINS velocity; ``latitude_deg``: earth rate in the GX3 rates.
     """
     t_phins = start + np.arange(0.0, duration + 1e-9, 1.0 / phins_hz)
     q_true, w_phins, rph = motion(t_phins)
@@ -190,9 +218,9 @@ def simulate(motion, truth: Truth, duration: float, rng, *, start=100.0, gx3_hz=
         w_b = w_b + Rotation.from_quat(q_b, scalar_first=True).inv().apply(w_ie)
     if compliance:
         h = 1e-3
-        tilt = Rotation.from_rotvec(flex_tilt(motion, t_true, pole_b, compliance))
-        step = Rotation.from_rotvec(flex_tilt(motion, t_true + h, pole_b, compliance)) * \
-            Rotation.from_rotvec(flex_tilt(motion, t_true - h, pole_b, compliance)).inv()
+        tilt = Rotation.from_rotvec(flex_tilt(motion, t_true, pole_b, compliance, sway=sway))
+        step = Rotation.from_rotvec(flex_tilt(motion, t_true + h, pole_b, compliance, sway=sway)) * \
+            Rotation.from_rotvec(flex_tilt(motion, t_true - h, pole_b, compliance, sway=sway)).inv()
         w_b = tilt.inv().apply(w_b + step.as_rotvec() / (2 * h))
     gyro = Rotation.from_quat(truth.q_b_to_mu, scalar_first=True).apply(w_b) + truth.bias
     for t0, t1, axis, angle in hand:  # R_μb(t) = R_μb H(t), H = Exp(θ e) there and back: ω_μ = Hᵀ R_bμ ω_b + θ̇ e
@@ -203,7 +231,9 @@ def simulate(motion, truth: Truth, duration: float, rng, *, start=100.0, gx3_hz=
             + theta_dot[:, None] * e
     if gyro_noise:
         gyro = gyro + rng.normal(0.0, GYRO_WHITE * np.sqrt(gx3_hz), gyro.shape)
-    return Dataset(t_gx3, gyro, t_phins, q_phins, w_phins, truth)
+    vel = None if sway is None else sway(t_phins)[0] + (rng.normal(0.0, VEL_NOISE, (t_phins.size, 3))
+                                                         if attitude_noise else 0.0)
+    return Dataset(t_gx3, gyro, t_phins, q_phins, w_phins, truth, vel)
 
 
 # ---- the generator checked against closed forms ------------------------------------------
@@ -252,6 +282,21 @@ def test_flex_tilt_closed_form():
     tilt = flex_tilt(held, np.array([0.0]), [2.0, 0.0, 0.0], c)[0]
     np.testing.assert_allclose(tilt, c * GRAVITY * np.array([0.0, np.cos(roll) - 1.0, -np.sin(roll)]), atol=1e-9)
     assert tilt[2] > 0.0  # +z turns the tip from x towards +y, the low side
+
+
+def test_sway_acceleration_is_the_velocity_derivative():
+    sway = crane_sway(np.random.default_rng(4))
+    t, h = np.linspace(0.0, 60.0, 50), 1e-5
+    np.testing.assert_allclose((sway(t + h)[0] - sway(t - h)[0]) / (2 * h), sway(t)[1], atol=1e-8)
+
+
+def test_flex_tilt_under_lateral_acceleration():
+    """Level, accelerating to starboard at a: a pole along x lags to port, δθ = c (0, 0, a) (here c < 0)."""
+    still = EulerMotion(np.zeros((3, 1)), np.full((3, 1), 0.1), np.zeros((3, 1)), heading0=0.0)
+    push = Sway(np.array([[0.0], [1.0], [0.0]]), np.array([[0.5 / np.pi], [0.5 / np.pi], [0.5 / np.pi]]),
+                np.zeros((3, 1)))  # v_e = sin(t): a_e = 1 m/s² at t = 0
+    tilt = flex_tilt(still, np.array([0.0]), [2.0, 0.0, 0.0], -1e-3, sway=push)[0]
+    np.testing.assert_allclose(tilt, -1e-3 * np.array([0.0, 0.0, 1.0]), atol=1e-12)
 
 
 def test_phins_quantised():
