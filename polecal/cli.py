@@ -28,6 +28,7 @@ COMMANDS: dict[str, str] = {
     "align": "polecal.commands.align",
     "deck": "polecal.commands.deck",
     "allan": "polecal.commands.allan",
+    "fuse": "polecal.commands.fuse",
     "recover": "polecal.commands.recover",
     "udev": "polecal.commands.udev",
 }

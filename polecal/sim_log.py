@@ -2,7 +2,10 @@
 the simulated host arrival times — no pseudo-terminals, no waiting in real time.
 
 The log holds what ``polecal log`` would have recorded of the same world (``/gx3/raw`` with
-0xCC frames, ``/phins/raw`` with NMEA bursts and/or Std Bin telegrams, ``/polecal/config``),
+0xCC frames, ``/phins/raw`` with NMEA bursts and/or Std Bin telegrams, ``/adv/raw`` with the
+Nortek Vector's binary records from :class:`acq.nortek_emulator.VectorEmulator` — its
+power-up configuration, then a velocity record per sample and a system record each second —
+read at the simulated ADV arrival times, ``/polecal/config``),
 so every offline command can be run on hours of simulated dive in seconds. A stall in the
 simulated delivery makes several frames arrive together: they become one read, as on a port.
 Log times are the simulated host times shifted onto the PHINS UTC epoch.
@@ -16,6 +19,7 @@ import numpy as np
 
 from acq.gx3_batch import encode_frames
 from acq.mcap_log import LogWriter
+from acq.nortek_emulator import VectorEmulator
 from acq.phins_emulator_nmea import PhinsNmeaEmulator, nmea_burst
 from acq.phins_emulator_stdbin import PhinsStdbinEmulator
 from calib import frames
@@ -59,14 +63,28 @@ def _phins_chunks(sim, protocol: str) -> list[bytes]:
     return chunks
 
 
+def _adv_reads(sim, epoch_s: float):
+    """(host time, bytes) of each read of the Vector's port: the emulator polled at every arrival
+    time of an ADV sample (several samples held by a stall come out in one read)."""
+    emulator = VectorEmulator(sim.adv, rate_hz=sim.params.adv_rate_hz, clock_epoch_s=epoch_s)
+    for t in np.unique(sim.host_time_s["adv"]):
+        data = emulator.poll(float(t))
+        if data:
+            yield float(t), data
+
+
 def write_sim_log(sim, path: str | Path, *, phins_protocol: str = "nmea", config: dict | None = None,
-                  overwrite: bool = False) -> Path:
-    """Write ``sim`` (a :class:`fusion.sim.SimResult`) as a raw-channel polecal log at ``path``."""
+                  overwrite: bool = False, adv: bool = True) -> Path:
+    """Write ``sim`` (a :class:`fusion.sim.SimResult`) as a raw-channel polecal log at ``path``
+    (``adv``: with the ADV's ``/adv/raw``; its rate must be 512 / n Hz, as a Vector's is)."""
     epoch_s = float(sim.phins.utc_s[0] - sim.phins.t_s[0])
     to_ns = lambda t: int(round((t + epoch_s) * 1e9))  # noqa: E731
     streams = [("gx3", sim.host_time_s["gx3"], _gx3_chunks(sim)),
                ("phins", sim.host_time_s["phins"], _phins_chunks(sim, phins_protocol))]
-    reads = sorted((t, device, data) for device, host, chunks in streams for t, data in _reads(host, chunks))
+    reads = [(t, device, data) for device, host, chunks in streams for t, data in _reads(host, chunks)]
+    if adv and len(sim.adv):
+        reads += [(t, "adv", data) for t, data in _adv_reads(sim, epoch_s)]
+    reads.sort()
     with LogWriter(path, overwrite=overwrite, fsync=False) as writer:
         if config is not None:
             writer.write_config(config, to_ns(reads[0][0]))

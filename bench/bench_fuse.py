@@ -1,0 +1,94 @@
+"""`polecal fuse`: throughput and peak memory against the log's duration (issue 6 §4).
+
+Input: simulated ``dive`` runs (seed 7, 100 Hz GX3, 20 Hz Std Bin PHINS, 16 Hz ADV) written as
+raw-channel logs by :func:`polecal.sim_log.write_sim_log`, of 20 min and 2 h (``--quick``:
+10 min). Each measurement runs in a fresh child process, so its peak RSS (``ru_maxrss``,
+interpreter and imports included) is its own:
+
+* ``polecal fuse LOG --out FUSED.mcap`` — windowed reading, full model, fixed-lag smoother,
+  current, MCAP output (:mod:`fusion.fuse_log`);
+* baseline, timed in the same benchmark run: the in-memory path on the same log —
+  :func:`acq.log_arrays.load_log_arrays`, :func:`fusion.inputs.align_inputs`,
+  :func:`fusion.filters.run_offline` (exact RTS) and :func:`fusion.current.current_ned`,
+  without writing anything.
+
+Throughput is GX3 samples per wall-clock second of the whole command (start-up included).
+Bounded memory shows as a peak RSS that stays flat from 20 min to 2 h, where the in-memory
+path grows with the duration.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from bench.common import Result
+
+_FUSE = """
+import json, resource, sys, time
+from polecal.cli import main
+t = time.perf_counter()
+code = main(["fuse", sys.argv[1], "--out", sys.argv[2]])
+wall = time.perf_counter() - t
+print(json.dumps({"code": code, "wall_s": wall, "rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}))
+"""
+
+_MEMORY = """
+import json, resource, sys, time
+t = time.perf_counter()
+from acq.log_arrays import load_log_arrays
+from calib.config import load_config
+from fusion.current import current_ned
+from fusion.filters import run_offline
+from fusion.inputs import Geometry, align_inputs
+from fusion.noise import ImuNoise
+a = load_log_arrays(sys.argv[1])
+config = load_config()
+geometry = Geometry.from_config(config)
+inputs = align_inputs(a.gx3, a.phins)
+result = run_offline(inputs, "full", geometry, ImuNoise.from_config(config))
+current_ned(result, inputs.q_b_to_w, a.adv, geometry.q_b_to_adv)
+wall = time.perf_counter() - t
+print(json.dumps({"code": 0, "wall_s": wall, "rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+                  "samples": len(result)}))
+"""
+
+_MAKE = """
+import sys
+from fusion.sim import simulate
+from polecal.sim_log import write_sim_log
+write_sim_log(simulate("dive", float(sys.argv[1]), 7), sys.argv[2], phins_protocol="stdbin", overwrite=True)
+"""
+
+
+def _child(script: str, *args) -> dict:
+    out = subprocess.run([sys.executable, "-c", script, *map(str, args)], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def run(quick: bool = False) -> list[Result]:
+    durations = (600.0,) if quick else (1200.0, 7200.0)
+    results = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for duration in durations:
+            log = Path(tmp) / f"dive{duration:.0f}.mcap"
+            subprocess.run([sys.executable, "-c", _MAKE, str(duration), str(log)], check=True)
+            base = _child(_MEMORY, log)
+            fused = _child(_FUSE, log, Path(tmp) / "fused.mcap")
+            n = base["samples"]
+            label = f"{duration / 60:.0f} min"
+            results.append(Result(f"fuse {label} log: throughput", n / fused["wall_s"], "samples/s",
+                                  baseline=n / base["wall_s"], note="baseline: in-memory, no output"))
+            results.append(Result(f"fuse {label} log: peak RSS", fused["rss"] / 2**20, "MiB",
+                                  baseline=base["rss"] / 2**20, note="baseline: in-memory"))
+            log.unlink()
+    return results
+
+
+if __name__ == "__main__":  # pragma: no cover
+    from bench.common import report
+
+    report(run("--quick" in sys.argv))

@@ -1,0 +1,309 @@
+"""Outputs of ``polecal fuse``, written as results come: the fused MCAP log, the motion CSV, and
+the current resolved and averaged chunk by chunk without seams, and its CSV / NetCDF product.
+
+Fused log (:class:`FusedLogWriter`, an :class:`acq.mcap_log.LogWriter`; JSON with JSON Schema,
+``log_time`` = the sample's time on the PHINS clock, ns since the Unix epoch):
+
+=======================  =========================  ==================================================
+topic                    one message per            keys
+=======================  =========================  ==================================================
+``/fusion/motion``       GX3 sample                 :data:`~fusion.filters.RECORD_KEYS` (``dv_b_mps``,
+                                                    ``v_mu_ned_mps``, ``v_adv_ned_mps``,
+                                                    ``sigma_dv_b_mps``, ``gyro_bias_radps``,
+                                                    ``accel_bias_mps2``, each [3]) + :data:`MOTION_EXTRA`
+``/fusion/current``      ADV sample                 ``current_ned_mps`` [3], ``sigma_current_ned_mps``
+                                                    [3], ``v_adv_ned_mps`` [3] (head velocity used)
+``/fusion/current_1s``   1 s bin ``[k, k+1)`` s     ``current_ned_mps`` (mean), ``sigma_current_ned_mps``
+``/fusion/current_1min`` 60 s bin                   (uncertainty of the mean), ``std_current_ned_mps``
+                                                    (spread), ``count``, ``width_s``, ``start_s``;
+                                                    ``log_time`` = bin centre (:mod:`fusion.current`)
+``/fusion/events``       filter event               ``device`` "fusion", ``kind``, ``message``, ``t_s``
+``/polecal/config``      once                       configuration, alignment and options used
+=======================  =========================  ==================================================
+
+The bins are aligned to multiples of their width in absolute time, so they do not depend on
+where the input was cut into chunks (:class:`CurrentStream`).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+
+from acq.errors import LogFileError
+from acq.mcap_log import LogWriter
+from acq.samples import AdvSamples
+from fusion.current import CurrentResult, current_ned
+from fusion.errors import FusionError
+from fusion.filters.result import RECORD_KEYS, FusionEvent, FusionResult
+
+__all__ = ["AVERAGE_TOPICS", "MOTION_EXTRA", "SPAN_S", "CurrentBatch", "CurrentExport", "CurrentStream",
+           "FusedLogWriter", "MotionCsv"]
+
+MOTION_EXTRA = ("sigma_v_adv_ned_mps", "flex_tilt_rad", "nis", "alpha")
+"""Motion keys beyond the contract: ADV head velocity 1σ [3], flex tilt [3] rad (b), the gyro
+measurement's normalised innovation squared (≈ 3 when healthy) and the process-noise scale α."""
+AVERAGE_TOPICS = {1.0: "/fusion/current_1s", 60.0: "/fusion/current_1min"}
+"""Bin width (s) → topic of the current averages."""
+SPAN_S = 60.0
+"""The current is resolved in spans cut at multiples of this (s): a multiple of both bin widths
+and the quality screen's window."""
+_CURRENT_SCHEMA = "polecal.fusion.Current"
+_VECTORS = RECORD_KEYS + ("sigma_v_adv_ned_mps", "flex_tilt_rad")
+
+
+def _ns(t_s: np.ndarray) -> list[int]:
+    return np.round(np.asarray(t_s) * 1e9).astype(np.int64).tolist()
+
+
+class FusedLogWriter:
+    """The fused MCAP log at ``path`` (module docstring); overwrites it. Close it (or use ``with``):
+    whatever was written until then is a valid log, also after Ctrl-C."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self._log = LogWriter(self.path, overwrite=True, fsync=False, flush_interval_s=2.0)
+
+    def write_config(self, config: dict, t_s: float) -> None:
+        self._log.write_config(config, int(round(t_s * 1e9)))
+
+    def write_motion(self, result: FusionResult) -> None:
+        """One ``/fusion/motion`` message per sample of ``result``."""
+        names = _VECTORS + ("nis", "alpha")
+        columns = [getattr(result, k).tolist() for k in names]
+        write = self._log.write_json
+        for t, *row in zip(_ns(result.t_s), *columns, strict=True):
+            write("/fusion/motion", dict(zip(names, row, strict=True)), t)
+        self.write_events(result.events)
+
+    def write_events(self, events: list[FusionEvent]) -> None:
+        for e in events:
+            self._log.write_json("/fusion/events", {"device": "fusion", "kind": e.kind, "message": e.message,
+                                                    "t_s": e.t_s}, int(round(e.t_s * 1e9)))
+
+    def write_current(self, current: CurrentResult) -> None:
+        """Per-sample current and the 1 s and 1 min averages of ``current``."""
+        names = ("current_ned_mps", "sigma_current_ned_mps", "v_adv_ned_mps")
+        columns = [getattr(current, k).tolist() for k in names]
+        for t, *row in zip(_ns(current.t_s), *columns, strict=True):
+            self._log.write_json("/fusion/current", dict(zip(names, row, strict=True)), t)
+        for avg in (current.avg_1s, current.avg_1min):
+            topic = AVERAGE_TOPICS[avg.width_s]
+            for t, mean, sigma, std, n in zip(avg.t_s.tolist(), avg.mean_mps.tolist(), avg.sigma_mps.tolist(),
+                                              avg.std_mps.tolist(), avg.count.tolist(), strict=True):
+                self._log.write_json(topic, {"current_ned_mps": mean, "sigma_current_ned_mps": sigma,
+                                             "std_current_ned_mps": std, "count": n, "width_s": avg.width_s,
+                                             "start_s": t - 0.5 * avg.width_s},
+                                     int(round(t * 1e9)), schema_name=_CURRENT_SCHEMA)
+
+    def close(self) -> None:
+        self._log.close()
+
+    def __enter__(self) -> FusedLogWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _columns(key: str) -> list[str]:
+    """CSV column names of a vector key: the axis before the unit (``dv_b_mps`` → ``dv_b_x_mps``)."""
+    stem, _, unit = key.rpartition("_")
+    axes = ("n", "e", "d") if "_ned" in key else ("x", "y", "z")
+    return [f"{stem}_{a}_{unit}" for a in axes]
+
+
+def _open_text(path: str | Path) -> IO[str]:
+    try:
+        return open(path, "w", newline="")
+    except OSError as exc:
+        raise LogFileError(f"cannot write {path}: {exc.strerror or exc}") from None
+
+
+class MotionCsv:
+    """Motion per GX3 sample as CSV: ``t_s`` (s since the Unix epoch, PHINS clock), then the
+    vectors of :data:`~fusion.filters.RECORD_KEYS` and :data:`MOTION_EXTRA` per axis (units in
+    the column names: ``_mps`` m/s, ``_radps`` rad/s, ``_mps2`` m/s², ``_rad`` rad; axes x y z
+    in b or μ as the key says, n e d in NED), ``nis``, ``alpha``."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self._fh = _open_text(path)
+        header = ["t_s"] + [c for k in _VECTORS for c in _columns(k)] + ["nis", "alpha"]
+        self._fh.write(",".join(header) + "\n")
+
+    def write(self, result: FusionResult) -> None:
+        block = np.column_stack([result.t_s] + [getattr(result, k) for k in _VECTORS] + [result.nis, result.alpha])
+        np.savetxt(self._fh, block, fmt=["%.6f"] + ["%.9g"] * (block.shape[1] - 1), delimiter=",")
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+@dataclass(frozen=True)
+class CurrentBatch:
+    """The ADV samples ``adv`` of one span ``[start_s, stop_s)`` (multiples of 60 s, PHINS clock),
+    their current ``current`` (None when no fusion covers them; samples outside the fusion
+    span are left out of it, its 1 s and 1 min averages are complete bins) and the fusion
+    result around them ``fusion`` (≥ ``margin_s`` beyond each end, for quality flags)."""
+
+    start_s: float
+    stop_s: float
+    adv: AdvSamples
+    current: CurrentResult | None
+    fusion: FusionResult
+
+
+class CurrentStream:
+    """The current (:func:`fusion.current.current_ned`) of ADV samples as fusion results arrive.
+
+    Feed the attitude of each fusion input chunk (:meth:`add_attitude`), the ADV samples
+    (:meth:`add_adv`, times on the PHINS clock) and then each fusion result (:meth:`push`);
+    :meth:`flush` at the end. ADV samples are resolved in spans cut at multiples of
+    :data:`SPAN_S` (60 s) once ``margin_s`` of fusion results follow the span, with
+    ``margin_s`` before it: the interpolating splines never see a chunk edge, the 1 s and
+    1 min bins are never cut, and the quality flags' windows (:mod:`fusion.quality`: NIS over
+    5 s, spectral screen over 60 s) see what they would see over the whole log.
+    """
+
+    def __init__(self, q_b_to_adv: np.ndarray, *, adv_noise_mps: float = 0.01, head_correlation_s: float = 2.0,
+                 margin_s: float = 3.0):
+        self.q_b_to_adv = np.asarray(q_b_to_adv, dtype=float)
+        self.adv_noise_mps = adv_noise_mps
+        self.head_correlation_s = head_correlation_s
+        self.margin_s = margin_s
+        self._att: deque[tuple[np.ndarray, np.ndarray]] = deque()
+        self._adv: list[AdvSamples] = []
+        self._tail: tuple[FusionResult, np.ndarray] | None = None
+        self._done = -np.inf
+
+    def add_attitude(self, t_s: np.ndarray, q_b_to_w: np.ndarray) -> None:
+        """Attitude (N, 4) at the fusion input times ``t_s`` (N,)."""
+        self._att.append((np.asarray(t_s), np.asarray(q_b_to_w)))
+
+    def add_adv(self, adv: AdvSamples) -> None:
+        if len(adv):
+            self._adv.append(adv)
+
+    def _attitude(self, t: np.ndarray) -> np.ndarray:
+        out = np.empty((len(t), 4))
+        done = 0
+        while done < len(t):
+            ta, qa = self._att[0]
+            i = int(np.searchsorted(ta, t[done]))
+            n = min(len(ta) - i, len(t) - done)
+            if n <= 0 or ta[i] != t[done]:
+                raise FusionError("fusion result times do not match the input times")
+            out[done:done + n] = qa[i:i + n]
+            done += n
+            if i + n == len(ta):
+                self._att.popleft()
+            else:
+                self._att[0] = (ta[i + n:], qa[i + n:])
+        return out
+
+    def push(self, result: FusionResult | None, final: bool = False) -> CurrentBatch | None:
+        """The batch of ADV samples this result (with the ones before) makes resolvable, if any."""
+        if result is not None and len(result):
+            q = self._attitude(result.t_s)
+            if self._tail is not None:
+                result = FusionResult.concatenate([self._tail[0], result])
+                q = np.concatenate([self._tail[1], q])
+            self._tail = (result, q)
+        if self._tail is None:
+            return None
+        fused, q = self._tail
+        stop = np.inf if final else np.floor((fused.t_s[-1] - self.margin_s) / SPAN_S) * SPAN_S
+        if stop <= self._done:
+            return None
+        adv = _adv_concat(self._adv)
+        self._adv = []
+        if adv is None:
+            adv = AdvSamples(np.empty(0), np.empty((0, 3)), np.empty((0, 3)), np.empty(0))
+        later = adv.t_s >= stop
+        if later.any():
+            self._adv = [_adv_rows(adv, later)]
+        adv = _adv_rows(adv, (~later) & (adv.t_s >= self._done))
+        start, self._done = self._done, stop
+        covered = (adv.t_s >= fused.t_s[0]) & (adv.t_s <= fused.t_s[-1])
+        current = None
+        if covered.any() and len(fused) >= 4:
+            current = current_ned(fused, q, _adv_rows(adv, covered), self.q_b_to_adv,
+                                  adv_noise_mps=self.adv_noise_mps, head_correlation_s=self.head_correlation_s)
+        batch = CurrentBatch(start, stop, adv, current, fused)
+        keep = int(np.searchsorted(fused.t_s, stop - self.margin_s)) if np.isfinite(stop) else len(fused)
+        self._tail = (fused.slice(keep, len(fused)), q[keep:])
+        return batch if len(adv) else None
+
+    def flush(self) -> CurrentBatch | None:
+        """The end of the data: every ADV sample left."""
+        return self.push(None, final=True)
+
+
+class CurrentExport:
+    """The current product files of :mod:`fusion.export` — CSV (``csv_path``) and/or NetCDF
+    (``netcdf_path``, ``<stem>.nc`` with the averages and ``<stem>.samples.NNNN.nc`` per batch) —
+    with the quality flags of :mod:`fusion.quality`, a :class:`CurrentBatch` at a time. ADV
+    samples without fused head motion are kept, NaN and flagged ``fusion_missing``; a batch with
+    no fused sample at all is skipped."""
+
+    def __init__(self, csv_path: str | Path | None = None, netcdf_path: str | Path | None = None,
+                 attrs: dict | None = None):
+        if netcdf_path is not None and Path(netcdf_path).suffix != ".nc":
+            raise LogFileError(f"--netcdf {netcdf_path}: the file name must end in .nc")
+        self.csv_path, self.netcdf_path, self.attrs = csv_path, netcdf_path, attrs or {}
+        self._csv = self._nc = None
+        self.samples = 0
+
+    def _open(self, utc_offset_s: float) -> None:
+        from fusion.export import CurrentCsvWriter, NetcdfWindowWriter
+
+        if self.csv_path is not None:
+            try:
+                self._csv = CurrentCsvWriter(self.csv_path, utc_offset_s=utc_offset_s)
+            except FusionError as exc:
+                raise LogFileError(str(exc)) from None
+        if self.netcdf_path is not None:
+            self._nc = NetcdfWindowWriter(Path(self.netcdf_path).with_suffix(""), self.attrs,
+                                          utc_offset_s=utc_offset_s)
+
+    def __call__(self, batch: CurrentBatch, events: list[FusionEvent], utc_offset_s: float) -> None:
+        """Flag and write one batch (``events``: all fusion events so far; UTC = t + ``utc_offset_s``)."""
+        from fusion.quality import fill_missing, quality_flags
+
+        if batch.current is None:
+            return
+        if self._csv is None and self._nc is None:
+            self._open(utc_offset_s)
+        current = fill_missing(batch.current, batch.adv.t_s)
+        flags = quality_flags(current, batch.adv, batch.fusion, events=events)
+        if self._csv is not None:
+            self._csv.append(current, flags)
+        if self._nc is not None:
+            self._nc.append(current, flags)
+        self.samples += len(current.t_s)
+
+    def close(self) -> None:
+        """Close the CSV and write the NetCDF averages file (if anything was written)."""
+        if self._csv is not None:
+            self._csv.close()
+        if self._nc is not None:
+            self._nc.close()
+        self._csv = self._nc = None
+
+
+def _adv_rows(adv: AdvSamples, rows: np.ndarray) -> AdvSamples:
+    return AdvSamples(adv.t_s[rows], adv.vel_xyz_mps[rows], adv.correlation_pct[rows], adv.pressure_dbar[rows])
+
+
+def _adv_concat(parts: list[AdvSamples]) -> AdvSamples | None:
+    if not parts:
+        return None
+    if len(parts) == 1:
+        return parts[0]
+    return AdvSamples(*(np.concatenate([getattr(p, n) for p in parts])
+                        for n in ("t_s", "vel_xyz_mps", "correlation_pct", "pressure_dbar")))

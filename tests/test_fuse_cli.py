@@ -1,0 +1,280 @@
+"""`polecal fuse` on simulated dives written byte for byte (raw channels only), read back with the
+mcap library and checked against the simulator's truth and against the in-memory fusion.
+
+Truth: the simulator's motion delta and current at each output time. The output times are
+disciplined host times (true time + the 2 ms base latency of the simulated host, DESIGN.md §4),
+so the truth is evaluated at ``t − epoch − 2 ms``. The calibration given is the simulator's
+answer key (true mount and gyro bias; time offset 0: both clocks are disciplined to the host).
+"""
+
+import json
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from acq.log_arrays import load_log_arrays
+from acq.mcap_log import LogWriter
+from acq.mcap_read import iter_raw, open_log
+from calib.config import load_config
+from fusion.current import current_ned
+from fusion.deltas import truth_delta_v
+from fusion.filters import RECORD_KEYS, run_offline
+from fusion.fuse_log import Alignment, fuse_log
+from fusion.fused_log import CurrentStream, FusedLogWriter
+from fusion.inputs import Geometry, align_inputs
+from fusion.noise import ImuNoise
+from fusion.sim import simulate
+from fusion.sim.world import World, chunked
+from polecal.cli import main
+from polecal.sim_log import write_sim_log
+
+BURN_IN_S = 60.0
+
+
+@pytest.fixture(scope="module")
+def dive(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("fuse")
+    sim = simulate("dive", 120.0, 3)
+    log = write_sim_log(sim, tmp / "dive.mcap", phins_protocol="stdbin")
+    p = sim.params
+    calib = tmp / "align.json"
+    calib.write_text(json.dumps({"q_b_to_mu": list(p.q_b_to_mu_true), "gyro_bias_radps": list(p.gyro_bias_radps),
+                                 "time_offset_s": 0.0, "clock_skew_ppm": 0.0}))
+    out = tmp / "fused.mcap"
+    code = main([str(a) for a in ("fuse", log, "--calib", calib, "--out", out, "--csv", tmp / "motion.csv",
+                                  "--current-csv", tmp / "current.csv", "--netcdf", tmp / "current.nc")])
+    assert code == 0
+    return sim, log, calib, out, tmp
+
+
+def read_topic(path, topic):
+    """(log_time ns (N,), decoded dicts) of a JSON topic, with the mcap library."""
+    times, rows = [], []
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for schema, channel, message in reader.iter_messages(topics=[topic]):
+            assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
+            times.append(message.log_time)
+            rows.append(json.loads(message.data))
+    return np.array(times, dtype=np.int64), rows
+
+
+def stack(rows, key):
+    return np.array([r[key] for r in rows], dtype=float)
+
+
+def true_time(sim, t_ns):
+    return t_ns * 1e-9 - float(sim.phins.utc_s[0] - sim.phins.t_s[0]) - sim.params.host_base_latency_s
+
+
+@pytest.fixture(scope="module")
+def in_memory(dive):
+    """The same log through load_log_arrays → align_inputs → run_offline (exact RTS) → current_ned."""
+    sim, log, _, _, _ = dive
+    p = sim.params
+    arrays = load_log_arrays(log)
+    config = load_config()
+    alignment = Alignment(np.array(p.q_b_to_mu_true), np.array(p.gyro_bias_radps), 0.0, 0.0, None, "truth")
+    geometry = Geometry.from_config(config, q_b_to_mu=alignment.q_b_to_mu, gyro_bias_radps=alignment.gyro_bias_radps)
+    inputs = align_inputs(arrays.gx3, arrays.phins, time_map=alignment.time_map(arrays.phins.t_s[0]))
+    result = run_offline(inputs, "full", geometry, ImuNoise.from_config(config))
+    current = current_ned(result, inputs.q_b_to_w, arrays.adv, geometry.q_b_to_adv)
+    return arrays, alignment, geometry, inputs, result, current
+
+
+def test_motion_channel_has_the_contract_keys_one_message_per_gx3_sample(dive, in_memory):
+    _, _, _, out, _ = dive
+    t, rows = read_topic(out, "/fusion/motion")
+    assert len(rows) == len(in_memory[3])  # every aligned GX3 sample
+    assert np.all(np.diff(t) > 0)
+    for key in RECORD_KEYS:
+        assert stack(rows, key).shape == (len(rows), 3)
+    assert np.isfinite(stack(rows, "nis")).all()
+    _, config = read_topic(out, "/polecal/config")
+    assert config[0]["fusion"]["model"] == "full" and config[0]["alignment"]["source"].endswith("align.json")
+    kinds = {e["kind"] for e in read_topic(out, "/fusion/events")[1]}
+    assert "start" in kinds
+
+
+def test_motion_delta_against_the_simulator_truth(dive):
+    sim, _, _, out, _ = dive
+    t, rows = read_topic(out, "/fusion/motion")
+    truth = chunked(World(sim.params).truth, true_time(sim, t))
+    dv_true = truth_delta_v(truth["q_b_to_w"], truth["vel_ned_mps"], truth["v_mu_ned_mps"], truth["omega_b_radps"],
+                            np.array(sim.params.lever_arm_m))
+    keep = t * 1e-9 > t[0] * 1e-9 + BURN_IN_S
+    err = (stack(rows, "dv_b_mps") - dv_true)[keep]
+    rms = np.sqrt(np.mean(np.sum(err**2, axis=1)))
+    truth_rms = np.sqrt(np.mean(np.sum(dv_true[keep] ** 2, axis=1)))
+    assert rms < 2e-3 and rms < 0.15 * truth_rms  # the fusion resolves the pole motion
+    z = err / stack(rows, "sigma_dv_b_mps")[keep]
+    assert np.all(np.sqrt(np.mean(z**2, axis=0)) < 1.5)  # its 1σ is not optimistic
+
+
+def test_streamed_equals_in_memory(dive, in_memory):
+    _, _, _, out, _ = dive
+    _, _, _, inputs, result, current = in_memory
+    t, rows = read_topic(out, "/fusion/motion")
+    np.testing.assert_allclose(t * 1e-9, result.t_s, atol=1e-6, rtol=0)
+    np.testing.assert_allclose(stack(rows, "dv_b_mps"), result.dv_b_mps, atol=1e-7, rtol=0)
+    np.testing.assert_allclose(stack(rows, "v_adv_ned_mps"), result.v_adv_ned_mps, atol=1e-7, rtol=0)
+    tc, crow = read_topic(out, "/fusion/current")
+    np.testing.assert_allclose(stack(crow, "current_ned_mps"), current.current_ned_mps, atol=1e-7, rtol=0)
+    _, bins = read_topic(out, "/fusion/current_1min")
+    np.testing.assert_array_equal(stack(bins, "count"), current.avg_1min.count)
+    np.testing.assert_allclose(stack(bins, "sigma_current_ned_mps"), current.avg_1min.sigma_mps, rtol=1e-9)
+
+
+def test_short_windows_leave_no_seams(dive, in_memory, tmp_path):
+    """Windows of 20 s (seams every 20 s, each disciplined on its own): the result is the
+    in-memory one to well below its noise, at the seams as elsewhere."""
+    sim, log, _, _, _ = dive
+    _, alignment, _, _, result, current = in_memory
+    out = tmp_path / "short.mcap"
+    summary = fuse_log(log, out, config=load_config(), alignment=alignment, window_s=20.0)
+    assert summary.windows >= 3 and summary.skipped_windows == 0
+    t, rows = read_topic(out, "/fusion/motion")
+    assert len(t) == len(result)
+    diff = np.abs(stack(rows, "dv_b_mps") - result.dv_b_mps).max(axis=1)
+    assert diff.max() < 1e-6  # vs σ(Δv) ≈ 1 mm/s
+    _, crow = read_topic(out, "/fusion/current")
+    np.testing.assert_allclose(stack(crow, "current_ned_mps"), current.current_ned_mps, atol=1e-6, rtol=0)
+
+
+def test_current_stream_does_not_depend_on_how_results_are_cut(in_memory):
+    _, _, geometry, inputs, result, current = in_memory
+    stream = CurrentStream(geometry.q_b_to_adv)
+    arrays = in_memory[0]
+    stream.add_adv(arrays.adv)
+    batches = []
+    for start in range(0, len(result), 3001):
+        stop = min(start + 3001, len(result))
+        stream.add_attitude(inputs.t_s[start:stop], inputs.q_b_to_w[start:stop])
+        batches.append(stream.push(result.slice(start, stop)))
+    batches.append(stream.flush())
+    parts = [b.current for b in batches if b is not None and b.current is not None]
+    assert len(parts) >= 2
+    np.testing.assert_array_equal(np.concatenate([p.t_s for p in parts]), current.t_s)
+    np.testing.assert_allclose(np.concatenate([p.current_ned_mps for p in parts]), current.current_ned_mps,
+                               atol=1e-12, rtol=0)
+    for name in ("avg_1s", "avg_1min"):
+        counts = np.concatenate([getattr(p, name).count for p in parts])
+        np.testing.assert_array_equal(counts, getattr(current, name).count)  # no bin cut in two
+
+
+def test_current_against_the_simulator_current(dive):
+    sim, _, _, out, _ = dive
+    t, rows = read_topic(out, "/fusion/current")
+    world = World(sim.params)
+    tt = true_time(sim, t)
+    keep = tt > BURN_IN_S
+    z = (stack(rows, "current_ned_mps") - world.current(tt))[keep] / stack(rows, "sigma_current_ned_mps")[keep]
+    assert np.all(np.abs(np.sqrt(np.mean(z**2, axis=0)) - 1.0) < 0.2)
+    tb, bins = read_topic(out, "/fusion/current_1s")
+    width = stack(bins, "width_s")
+    assert np.all(width == 1.0) and np.all(np.abs(tb * 1e-9 - np.round(tb * 1e-9 - 0.5) - 0.5) < 1e-6)
+    centre = true_time(sim, tb)
+    inner = (centre > BURN_IN_S) & (stack(bins, "count") == 16)
+    zb = (stack(bins, "current_ned_mps") - world.current(centre))[inner] / stack(bins, "sigma_current_ned_mps")[inner]
+    assert np.sqrt(np.mean(zb**2)) < 1.5  # the truth's own turbulence within a second is small
+
+
+def test_csv_outputs_parse(dive):
+    _, _, _, out, tmp = dive
+    table = np.genfromtxt(tmp / "motion.csv", delimiter=",", names=True)
+    t, rows = read_topic(out, "/fusion/motion")
+    assert len(table) == len(rows)
+    assert {"t_s", "dv_b_x_mps", "v_adv_ned_d_mps", "gyro_bias_z_radps", "accel_bias_y_mps2"} <= set(table.dtype.names)
+    np.testing.assert_allclose(table["dv_b_y_mps"], stack(rows, "dv_b_mps")[:, 1], rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(table["t_s"], t * 1e-9, atol=2e-6, rtol=0)
+    current = np.genfromtxt(tmp / "current.csv", delimiter=",", comments="#", skip_header=3)
+    _, crow = read_topic(out, "/fusion/current")
+    valid = np.isfinite(current[:, 2])
+    assert valid.sum() == len(crow)
+    np.testing.assert_allclose(current[valid, 3], stack(crow, "current_ned_mps")[:, 0], atol=1e-5)  # north
+
+
+def test_netcdf_product(dive):
+    xr = pytest.importorskip("xarray")
+    _, _, _, out, tmp = dive
+    with xr.open_dataset(tmp / "current.nc") as ds:
+        assert int(ds["count_1min"].sum()) > 0
+        names = ds.attrs["sample_files"].split()
+    assert names and all((tmp / n).exists() for n in names)
+
+
+def test_ctrl_c_leaves_a_valid_partial_log(dive, tmp_path, monkeypatch):
+    sim, log, _, _, _ = dive
+    monkeypatch.setattr("fusion.filters.BLOCK", 4096)  # results come in blocks of 4096 samples
+    write = FusedLogWriter.write_motion
+    calls = []
+
+    def write_then_interrupt(self, result):  # Ctrl-C while the second block is being written
+        calls.append(len(result))
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        write(self, result)
+
+    monkeypatch.setattr(FusedLogWriter, "write_motion", write_then_interrupt)
+    out = tmp_path / "partial.mcap"
+    with pytest.raises(KeyboardInterrupt):
+        fuse_log(log, out, config=load_config(), smooth=False)
+    info = open_log(out)  # a complete MCAP with its summary
+    assert info.topics["/fusion/motion"].message_count == 4096 and "/polecal/config" in info.topics
+
+
+def test_seed_model_forward_only_in_a_window(dive, tmp_path, capsys):
+    _, log, calib, _, _ = dive
+    out = tmp_path / "seed.mcap"
+    assert main(["fuse", str(log), "--calib", str(calib), "--model", "seed", "--no-smooth", "--window", "10:50",
+                 "--out", str(out)]) == 0
+    assert "fused" in capsys.readouterr().err  # the one-line summary (stderr is not a terminal)
+    t, rows = read_topic(out, "/fusion/motion")
+    start = open_log(log).start_ns
+    assert 9.9 < (t[0] - start) * 1e-9 and (t[-1] - start) * 1e-9 < 50.1
+    _, config = read_topic(out, "/polecal/config")
+    assert config[0]["fusion"] == {"model": "seed", "smooth": False, "lag_s": None, "window_s": 180.0}
+
+
+def _run(capsys, *args):
+    code = main([str(a) for a in args])
+    return code, capsys.readouterr().err
+
+
+def test_errors_name_the_problem(dive, tmp_path, capsys):
+    sim, log, calib, _, _ = dive
+    out = tmp_path / "o.mcap"
+    code, err = _run(capsys, "fuse", tmp_path / "missing.mcap", "--out", out)
+    assert code == 1 and "missing.mcap does not exist" in err
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"q_b_to_mu": [1, 0, 0, 0], "gyro_bias_radps": [0, 0], "time_offset_s": 0,
+                               "clock_skew_ppm": 0}))
+    code, err = _run(capsys, "fuse", log, "--calib", bad, "--out", out)
+    assert code == 1 and "'gyro_bias_radps' must be 3 numbers" in err and "bad.json" in err
+    bad.write_text(json.dumps({"q_b_to_mu": [1, 0, 0, 0], "gyro_bias_radps": [0, 0, 0], "clock_skew_ppm": 0}))
+    code, err = _run(capsys, "fuse", log, "--calib", bad, "--out", out)
+    assert code == 1 and "'time_offset_s' is missing" in err
+    code, err = _run(capsys, "fuse", log, "--out", tmp_path / "no" / "such" / "dir.mcap")
+    assert code == 1 and "cannot create" in err and "dir.mcap" in err
+    code, err = _run(capsys, "fuse", log, "--out", log)
+    assert code == 1 and "input log itself" in err
+
+
+def test_logs_the_fusion_cannot_use(tmp_path, capsys):
+    sim = simulate("dive", 20.0, 1)
+    nmea = write_sim_log(sim, tmp_path / "nmea.mcap", phins_protocol="nmea")
+    code, err = _run(capsys, "fuse", nmea, "--out", tmp_path / "o.mcap")
+    assert code == 1 and "no body rates" in err and "Std Bin" in err
+    no_phins = tmp_path / "gx3only.mcap"
+    with LogWriter(no_phins, fsync=False) as writer:
+        for t, data in iter_raw(nmea, "gx3"):
+            writer.write_raw("gx3", data, t)
+    code, err = _run(capsys, "fuse", no_phins, "--out", tmp_path / "o.mcap")
+    assert code == 1 and "no /phins/raw" in err
+    no_gx3 = tmp_path / "phinsonly.mcap"
+    with LogWriter(no_gx3, fsync=False) as writer:
+        for t, data in iter_raw(nmea, "phins"):
+            writer.write_raw("phins", data, t)
+    code, err = _run(capsys, "fuse", no_gx3, "--out", tmp_path / "o.mcap")
+    assert code == 1 and "no /gx3/raw" in err
