@@ -9,6 +9,7 @@ and on ``stop`` (SIGINT/SIGTERM in the command) finalises the file and returns a
 
 from __future__ import annotations
 
+import gc
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -26,6 +27,7 @@ __all__ = ["DeviceSpec", "LogSummary", "run_logger", "status_line"]
 STATUS_PERIOD_S = 0.5
 READ_QUIET_S = 0.0025  # a read ends when the line has been quiet this long: ~1 read per frame or burst
 READ_TIMEOUT_S = 0.05  # an idle read returns after this long (status and flushes keep their pace)
+FLUSH_S = 0.5  # flush period; with the recorders' batches (≤ 0.25 s, flushed at the next batch) a kill costs ≤ 1 s
 
 
 @dataclass(frozen=True)
@@ -90,7 +92,7 @@ def run_logger(devices: list[DeviceSpec], out: str | Path, *, config: dict | Non
         links.append(link)
     fatal = threading.Event()
     t_start = host.now_s()
-    writer = LogWriter(out, split_bytes=split_bytes, split_seconds=split_seconds)
+    writer = LogWriter(out, split_bytes=split_bytes, split_seconds=split_seconds, flush_interval_s=FLUSH_S)
     recorders: list[DeviceRecorder] = []
     try:
         writer.write_json("/polecal/host_clock", host.mapping(), host.to_utc_ns(t_start))
@@ -99,6 +101,7 @@ def run_logger(devices: list[DeviceSpec], out: str | Path, *, config: dict | Non
         for spec, link in zip(devices, links, strict=True):
             stream = make_stream(spec.kind, spec.name, configure=spec.configure, **spec.options)
             recorders.append(DeviceRecorder(stream, link, writer, host, fatal, on_samples))
+        gc.freeze()  # what start-up built lives for the whole run: keep it out of every collection
         for r in recorders:
             r.start()
         if on_start is not None:

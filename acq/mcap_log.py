@@ -282,6 +282,11 @@ class LogWriter:
         """
         self._write_json(topic, _json_bytes(obj), log_time_ns, schema_name)
 
+    def write_encoded(self, topic: str, data: bytes, log_time_ns: int, schema_name: str | None = None) -> None:
+        """Log ``data``, one JSON object already encoded (UTF-8, no NaN / ±inf: ``null``), as
+        :meth:`write_json` would log it — for writers that format many rows at once."""
+        self._write_json(topic, data, log_time_ns, schema_name)
+
     def write_event(self, device: str, kind: str, *, log_time_ns: int | None = None, **details: Any) -> None:
         """Log a device event (connect, disconnect, reset, configuration, checksum_errors, …)."""
         obj = {"device": _check_device(device), "kind": kind, **details}
@@ -455,16 +460,22 @@ def _json_bytes(obj: dict[str, Any]) -> bytes:
     if not isinstance(obj, dict):
         raise TypeError(f"a decoded message must be a dict, got {type(obj).__name__}")
     try:  # fast path: plain values, numpy arrays through the default hook
-        text = json.dumps(obj, separators=(",", ":"), allow_nan=False, default=_json_default)
+        text = _ENCODER.encode(obj)
     except ValueError:  # NaN or ±inf somewhere
-        text = json.dumps(_finite(jsonable(obj)), separators=(",", ":"), allow_nan=False)
+        text = _PLAIN_ENCODER.encode(_finite(jsonable(obj)))
     return text.encode()
 
 
 def _json_default(value):
+    if type(value) is np.ndarray:
+        return value.tolist()  # non-finite floats raise in the encoder and take the slow path
     if isinstance(value, (np.ndarray, np.generic, bytes, bytearray)):
         return jsonable(value)
     raise TypeError(f"cannot log a {type(value).__name__} as JSON: {value!r}")
+
+
+_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False, default=_json_default)
+_PLAIN_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
 
 
 def _finite(value):

@@ -1,4 +1,4 @@
-"""One device, one thread: read its link, log raw bytes, decode, discipline time, log samples.
+"""One device, one thread: read its link, stamp each read, then log, decode and discipline in batches.
 
 A :class:`DeviceRecorder` owns a :class:`acq.serial_link.SerialLink` and a device stream
 (:mod:`acq.streams`) and writes into a shared :class:`acq.mcap_log.LogWriter`:
@@ -12,6 +12,16 @@ A :class:`DeviceRecorder` owns a :class:`acq.serial_link.SerialLink` and a devic
 
 Each recorder runs in its own thread, so one device's trouble (unplugged, stalled,
 reconnecting) never stalls another's logging.
+
+The thread's loop only reads and stamps: each read is queued with its host receive time
+(monotonic ns, taken as the read returns). In batches the queued reads are processed in
+order, each with its own stamp — raw message, decoding, clock discipline, JSON, live tap — so
+the stamps and everything derived from them are the same as if each read were processed at
+once, while the decoding runs on warm caches many reads at a time instead of cold after every
+wake-up (a cold frame costs about four warm ones). A batch is processed at most ``BATCH_S``
+after its first read returned when a live tap is attached (the latency it adds), otherwise
+after ``LOG_BATCH_S``; and always before anything else touches the stream (a reconnection,
+bytes read while configuring the device, the end of the run).
 """
 
 from __future__ import annotations
@@ -28,6 +38,8 @@ __all__ = ["DeviceRecorder", "RecorderStatus"]
 
 CLOCK_PUBLISH_S = 1.0
 BATCH_MIN = 16  # a read with this many samples goes through the vectorised clock update
+BATCH_S = 0.04  # with a live tap: queued reads are processed at most this long (s) after the first was read
+LOG_BATCH_S = 0.25  # without one (nothing waits for the samples but the file): longer batches, warmer caches
 IDLE_WAIT_S = 0.02
 
 
@@ -60,8 +72,9 @@ class DeviceRecorder:
     host : the process host clock.
     fatal : event set when the log cannot be written; every recorder then stops.
     on_samples : called (in the recorder's thread) with the device name, the decoded samples of
-        each read and their disciplined times (s, host monotonic) — the live tap for the deck UI
-        and live fusion; it must return quickly.
+        a batch of reads (in order) and their disciplined times (s, host monotonic), at most
+        ``BATCH_S`` (40 ms) after the first of them was read — the live tap for the deck UI and live
+        fusion; it must return quickly.
     """
 
     def __init__(self, stream, link: SerialLink, writer, host: HostClock, fatal: threading.Event,
@@ -77,6 +90,8 @@ class DeviceRecorder:
         self.status = RecorderStatus(self.name)
         self.error: BaseException | None = None
         self._stop = threading.Event()
+        self._reconnect = threading.Event()
+        self._queue: list[tuple[bytes, int]] = []  # reads not yet processed: (bytes, host receive time ns)
         self._thread = threading.Thread(target=self._run, name=f"record-{self.name}", daemon=True)
         self._last_clock_publish = 0.0
         self._last_counts = (0, 0)
@@ -93,46 +108,88 @@ class DeviceRecorder:
     def stop(self) -> None:
         self._stop.set()
 
+    def reconnect(self) -> None:
+        """Ask the recorder to close and reopen its link now (it re-configures the device).
+
+        Safe from any thread; the recorder's own thread does it within one read timeout, with the
+        usual ``disconnect``, ``connect`` and ``configuration`` events.
+        """
+        self._reconnect.set()
+
     def join(self, timeout: float | None = None) -> None:
         self._thread.join(timeout)
         self.link.close()
 
     # -- the loop ---------------------------------------------------------------------------
     def _run(self) -> None:
+        link, queue, now_ns = self.link, self._queue, self.host.now_ns
+        batch_ns = round((BATCH_S if self.on_samples is not None else LOG_BATCH_S) * 1e9)
         try:
             while not (self._stop.is_set() or self.fatal.is_set()):
-                if not self.link.ensure_open():
+                if self._reconnect.is_set():
+                    self._reconnect.clear()
+                    self._process()
+                    link.reconnect()
+                if not link.ensure_open():
                     self.status.connected = False
+                    self._process()
                     self._stop.wait(IDLE_WAIT_S)
                     self._periodic()
                     continue
-                data = self.link.read()
+                if queue:
+                    wait_ns = queue[0][1] + batch_ns - now_ns()
+                    data = link.read(timeout_s=wait_ns * 1e-9) if wait_ns > 0 else b""
+                else:
+                    data = link.read()
                 if data:
-                    self._handle(data, self.host.now_s())
+                    queue.append((data, now_ns()))
+                    if queue[0][1] + batch_ns > queue[-1][1]:
+                        continue
+                self._process()
                 self._periodic()
+            self._process()
         except PolecalError as exc:  # the log cannot be written (disk full, …)
             self.error = exc
             self.fatal.set()
 
     def log_read(self, data: bytes, t_host_s: float | None = None) -> None:
-        """Log and decode bytes read outside the loop (e.g. replies during configuration)."""
+        """Log and decode bytes read outside the loop (e.g. replies during configuration) now."""
         if data:
-            self._handle(data, self.host.now_s() if t_host_s is None else t_host_s)
+            self._queue.append((data, self.host.now_ns() if t_host_s is None else round(t_host_s * 1e9)))
+        self._process()
 
-    def _handle(self, data: bytes, t_host: float) -> None:
-        self.writer.write_raw(self.name, data, self.host.to_utc_ns(t_host))
+    def _process(self) -> None:
+        """Log and decode the queued reads in order, each at its own receive time; one live tap call."""
+        queue = self._queue
+        if not queue:
+            return
+        reads = queue[:]
+        queue.clear()
+        tap_samples: list = []
+        tap_times: list[float] = []
+        for data, t_ns in reads:
+            self._handle(data, t_ns, tap_samples, tap_times)
+        if tap_samples and self.on_samples is not None:
+            self.on_samples(self.name, tap_samples, tap_times)
+
+    def _handle(self, data: bytes, t_ns: int, tap_samples: list, tap_times: list[float]) -> None:
+        """One read received at host monotonic time ``t_ns`` (ns): raw message, samples, their times."""
+        utc_minus_mono_ns = self.host.utc_minus_mono_ns
+        self.writer.write_raw(self.name, data, t_ns + utc_minus_mono_ns)
         self.status.raw_bytes += len(data)
         samples = self.stream.feed(data)
         if not samples:
             return
+        t_host = t_ns * 1e-9
         times = self._disciplined(samples, t_host)
+        write_json = self.writer.write_json
         for sample, t in zip(samples, times, strict=True):
             payload = dict(sample.payload)
             payload["t_host_s"] = t_host
-            self.writer.write_json(sample.topic, payload, self.host.to_utc_ns(t), sample.schema)
+            write_json(sample.topic, payload, round(t * 1e9) + utc_minus_mono_ns, sample.schema)
         self.status.samples += len(samples)
-        if self.on_samples is not None:
-            self.on_samples(self.name, samples, times)
+        tap_samples.extend(samples)
+        tap_times.extend(times)
 
     def _disciplined(self, samples: list, t_host: float) -> list[float]:
         """Disciplined host times of the samples of one read (all received at ``t_host``)."""

@@ -6,7 +6,11 @@ item 3): ``serial.serial_for_url`` opens real ports, pseudo-terminals, ``loop://
 ``OSError`` or ``termios.error`` on unplug, or a read returns nothing although the port
 said it was readable — the link closes, reports a ``disconnect`` event and retries with
 exponential back-off; on return it reports ``connect`` and calls ``on_connect`` so the
-session can re-configure the device.
+session can re-configure the device. :meth:`SerialLink.reconnect` does the same on request.
+
+Thread safety: one lock serialises opening, closing, reading and writing, so another thread
+may call :meth:`SerialLink.reconnect` while the owner reads — the port is never closed under a
+read in progress. Callbacks run in the thread that (re)opened the link.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import errno
 import os
 import select
 import termios
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -90,15 +95,17 @@ class SerialLink:
         self.disconnects = 0
         self._next_try = 0.0
         self._pause = backoff_s[0]
+        self._lock = threading.RLock()
 
     # -- opening ----------------------------------------------------------------------------
     def open(self) -> None:
         """Open now or raise :class:`DeviceError` with a message that names the problem."""
-        try:
-            self._open_port()
-        except LINK_ERRORS as exc:
-            raise DeviceError(open_error_message(self.url, exc)) from None
-        self._connected()
+        with self._lock:
+            try:
+                self._open_port()
+            except LINK_ERRORS as exc:
+                raise DeviceError(open_error_message(self.url, exc)) from None
+            self._connected()
 
     def _open_port(self) -> None:
         port = serial.serial_for_url(self.url, do_not_open=True, baudrate=self.baud,
@@ -126,7 +133,28 @@ class SerialLink:
         """Try to (re)open if closed and the back-off allows; True when the link is open."""
         if self.port is not None:
             return True
-        now = self.clock()
+        with self._lock:
+            return self._try_open(self.clock())
+
+    def reconnect(self) -> bool:
+        """Close (reporting ``disconnect``) and reopen now, ignoring the back-off; True when open.
+
+        Like a reconnection after an unplug, a successful reopen reports ``connect`` and calls
+        ``on_connect``; a failed one reports ``open_failed`` and later attempts follow the
+        back-off from its first step. Safe to call from another thread than the reader's.
+        """
+        with self._lock:
+            if self.port is not None:
+                self.close()
+                self.disconnects += 1
+                self._emit("disconnect", "reconnect requested")
+            self._pause = self.backoff_s[0]
+            self._next_try = 0.0
+            return self._try_open(self.clock())
+
+    def _try_open(self, now: float) -> bool:
+        if self.port is not None:
+            return True
         if now < self._next_try:
             return False
         try:
@@ -144,19 +172,22 @@ class SerialLink:
         return True
 
     # -- I/O --------------------------------------------------------------------------------
-    def read(self, max_bytes: int = 65536) -> bytes:
-        """Bytes received, waiting at most ``read_timeout_s`` for the first; b"" when closed or lost.
+    def read(self, max_bytes: int = 65536, timeout_s: float | None = None) -> bytes:
+        """Bytes received, waiting at most ``timeout_s`` for the first; b"" when closed or lost.
 
-        The caller stamps a read when it returns, so its latency is never negative. A read never
-        waits a fixed time for more bytes: that would add a random delay to every frame and make
-        the latency floor that the clock discipline's lower envelope needs (DESIGN.md §4) rare.
+        ``timeout_s`` defaults to ``read_timeout_s`` (ports without a file descriptor, such as
+        ``loop://``, always wait ``read_timeout_s``). The caller stamps a read when it returns,
+        so its latency is never negative. A read never waits a fixed time for more bytes: that
+        would add a random delay to every frame and make the latency floor that the clock
+        discipline's lower envelope needs (DESIGN.md §4) rare.
         """
-        if self.port is None:
-            return b""
-        fd = getattr(self.port, "fd", None)
-        if fd is not None:
-            return self._read_fd(fd, max_bytes)
-        return self._read_pyserial(max_bytes)
+        with self._lock:
+            if self.port is None:
+                return b""
+            fd = getattr(self.port, "fd", None)
+            if fd is not None:
+                return self._read_fd(fd, max_bytes, self.read_timeout_s if timeout_s is None else timeout_s)
+            return self._read_pyserial(max_bytes)
 
     def _read_pyserial(self, max_bytes: int) -> bytes:
         """Any pyserial port (URL handlers included): the first byte, then what is waiting."""
@@ -170,7 +201,7 @@ class SerialLink:
             self._lost(exc)
             return b""
 
-    def _read_fd(self, fd: int, max_bytes: int) -> bytes:
+    def _read_fd(self, fd: int, max_bytes: int, timeout_s: float) -> bytes:
         """The POSIX fast path: select and read until the line is quiet for ``quiet_s``.
 
         A read ends ``quiet_s`` after the last byte (or after ``max_read_s``), so one read
@@ -179,20 +210,21 @@ class SerialLink:
         fixed wait, whose delay is random for each frame.
         """
         try:
-            ready, _, _ = select.select([fd], [], [], self.read_timeout_s)
-            if not ready:
+            if not select.select((fd,), (), (), timeout_s)[0]:
                 return b""
             data = os.read(fd, max_bytes)
             if not data:  # readable but empty: the device went away (as pyserial reports it)
                 raise serial.SerialException("device reports readiness to read but returned no data")
-            if self.quiet_s:
+            quiet = self.quiet_s
+            if quiet:
                 deadline = time.monotonic() + self.max_read_s
-                while len(data) < max_bytes and time.monotonic() < deadline \
-                        and select.select([fd], [], [], self.quiet_s)[0]:
+                while select.select((fd,), (), (), quiet)[0]:
                     more = os.read(fd, max_bytes - len(data))
                     if not more:
                         raise serial.SerialException("device reports readiness to read but returned no data")
                     data += more
+                    if len(data) >= max_bytes or time.monotonic() >= deadline:
+                        break
         except (*LINK_ERRORS, OSError) as exc:
             self._lost(exc)
             return b""
@@ -200,39 +232,43 @@ class SerialLink:
 
     def write(self, data: bytes) -> None:
         """Send bytes; a lost device raises :class:`DeviceError` (and the link reconnects later)."""
-        if self.port is None:
-            raise DeviceError(f"{self.url}: not connected")
-        try:
-            self.port.write(data)
-            self.port.flush()
-        except LINK_ERRORS as exc:
-            self._lost(exc)
-            raise DeviceError(f"{self.url}: write failed ({exc})") from None
+        with self._lock:
+            if self.port is None:
+                raise DeviceError(f"{self.url}: not connected")
+            try:
+                self.port.write(data)
+                self.port.flush()
+            except LINK_ERRORS as exc:
+                self._lost(exc)
+                raise DeviceError(f"{self.url}: write failed ({exc})") from None
 
     def reset_input(self) -> None:
         """Discard bytes received but not yet read."""
-        if self.port is not None:
-            try:
-                self.port.reset_input_buffer()
-            except LINK_ERRORS as exc:
-                self._lost(exc)
+        with self._lock:
+            if self.port is not None:
+                try:
+                    self.port.reset_input_buffer()
+                except LINK_ERRORS as exc:
+                    self._lost(exc)
 
     def set_baud(self, baud: int) -> None:
         """Change the line speed of the open port (and of later reconnections)."""
-        self.baud = baud
-        if self.port is not None:
-            try:
-                self.port.baudrate = baud
-            except LINK_ERRORS as exc:
-                self._lost(exc)
+        with self._lock:
+            self.baud = baud
+            if self.port is not None:
+                try:
+                    self.port.baudrate = baud
+                except LINK_ERRORS as exc:
+                    self._lost(exc)
 
     def close(self) -> None:
-        if self.port is not None:
-            try:
-                self.port.close()
-            except LINK_ERRORS:
-                pass
-            self.port = None
+        with self._lock:
+            if self.port is not None:
+                try:
+                    self.port.close()
+                except LINK_ERRORS:
+                    pass
+                self.port = None
 
     def _lost(self, exc: BaseException) -> None:
         self.close()

@@ -2,9 +2,14 @@
 
 Both run as child processes reading the same emulated devices (pseudo-terminals fed by the truth
 simulator) for the same time; their CPU time comes from the kernel's accounting (user + system
-time of the child). The baseline reads both ports with pyserial and appends the bytes to a file:
-the least any logger can do (it runs second, so the GX3 is still streaming as polecal configured
-it). Bytes per hour are scaled from the log written.
+time of the child), so other processes on the machine do not count. The baseline reads both
+ports with pyserial and appends the bytes to a file: the least any logger can do (it runs last,
+so the GX3 is still streaming as polecal configured it). Bytes per hour are scaled from the log
+written.
+
+Two figures for polecal: the whole run (start-up — imports, opening and configuring the
+devices — included), and the cost while logging: the CPU of the full run minus that of a short
+run (same start-up), over the difference of their wall times.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from acq.mcap_read import topics
 from bench.common import Result
 from polecal.mock_devices import MockDevices
 
@@ -40,25 +46,46 @@ def _child_cpu(args: list[str]) -> float:
     return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
+def _timed_log(mock: MockDevices, out: Path, seconds: float) -> tuple[float, float]:
+    """(CPU s, wall s) of `polecal log` recording the mock devices into ``out`` for ``seconds``."""
+    t0 = time.monotonic()
+    cpu = _child_cpu([sys.executable, "-m", "polecal", "log", "--gx3", mock.paths["gx3"], "--phins",
+                      mock.paths["phins"], "--out", str(out), "--duration", str(seconds)])
+    return cpu, time.monotonic() - t0
+
+
 def run(quick: bool = False) -> list[Result]:
     seconds = 15.0 if quick else 60.0
+    short = 3.0
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "bench.mcap"
+        # each log gets freshly started devices: re-configuring a GX3 emulator that another run left
+        # streaming fails now and then, and a log without the GX3 would be a cheap, wrong number
+        with MockDevices.from_scenario("dive", short + 20, 1) as mock:
+            cpu_short, wall_short = _timed_log(mock, Path(tmp) / "short.mcap", short)
         with MockDevices.from_scenario("dive", 2 * seconds + 30, 1) as mock:
-            t0 = time.monotonic()
-            cpu_log = _child_cpu([sys.executable, "-m", "polecal", "log", "--gx3", mock.paths["gx3"],
-                                  "--phins", mock.paths["phins"], "--out", str(out), "--duration", str(seconds)])
-            wall_log = time.monotonic() - t0
+            cpu_log, wall_log = _timed_log(mock, out, seconds)
             size = os.path.getsize(out)
             t0 = time.monotonic()
             cpu_base = _child_cpu([sys.executable, "-c", BASELINE, str(seconds), mock.paths["gx3"],
                                    mock.paths["phins"], str(Path(tmp) / "plain")])
             wall_base = time.monotonic() - t0
+        counts = {name: topics(path).get("/gx3/imu", 0) for name, path in
+                  (("short", Path(tmp) / "short.mcap"), ("full", out))}
+    if counts["full"] < 0.9 * 100 * seconds or counts["short"] < 0.5 * 100 * short:
+        raise RuntimeError(f"the GX3 was not logged at 100 Hz ({counts} /gx3/imu samples): no measurement")
     per_hour = size / seconds * 3600.0
+    base = 100.0 * cpu_base / wall_base
+    total = 100.0 * cpu_log / wall_log
+    logging = 100.0 * (cpu_log - cpu_short) / (wall_log - wall_short)
     return [
-        Result("polecal log CPU, % of one core", 100.0 * cpu_log / wall_log, "%", target="< 3 %",
-               note=f"{cpu_log:.2f} s CPU over {wall_log:.1f} s, incl. start-up"),
-        Result("plain pyserial → file CPU, % of one core", 100.0 * cpu_base / wall_base, "%",
+        Result("polecal log CPU while logging, % of one core", logging, "%", base, target="< 3 %",
+               note=f"({cpu_log:.2f} − {cpu_short:.2f}) s CPU over ({wall_log:.1f} − {wall_short:.1f}) s; "
+                    f"×{logging / base:.1f} the baseline"),
+        Result("polecal log CPU incl. start-up, % of one core", total, "%", base,
+               note=f"{cpu_log:.2f} s CPU over {wall_log:.1f} s, start-up ≈ {cpu_short - short * logging / 100:.2f} s; "
+                    f"×{total / base:.1f} the baseline"),
+        Result("plain pyserial → file CPU, % of one core", base, "%",
                note="baseline: the least a logger can do"),
         Result("polecal log bytes per hour", per_hour / 1e6, "MB/h", note="raw + decoded + clock + events"),
     ]
