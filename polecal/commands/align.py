@@ -94,8 +94,7 @@ def run_fine(args) -> int:
     from acq.log_arrays import load_log_arrays
     from calib import frames
     from calib.config import dump_config, load_config
-    from calib.fine_align import FineAlignOptions, fine_align
-    from polecal.commands.logwindow import absolute
+    from polecal.fine_run import accepted_config, solve_fine_arrays
 
     config = load_config(args.config)
     if args.write_config and not args.config:
@@ -104,13 +103,7 @@ def run_fine(args) -> int:
         raise PolecalError("--write-config needs --config FILE (the file to update)")
     arrays = load_log_arrays(args.log)
     imu, nav = _gx3_phins(arrays)
-    q_b_to_w = frames.quat_from_rph(nav.roll_rad, nav.pitch_rad, nav.heading_rad)
-    ms = config.microstrain
-    options = FineAlignOptions(estimate_time=False) if args.no_time else FineAlignOptions()
-    result = fine_align(imu.t_s, imu.gyro_radps, nav.t_s, q_b_to_w,
-                        rates_b=nav.rates_b_radps if arrays.phins_has_rates else None,
-                        latitude_deg=config.site.latitude_deg, pole_b=ms.lever_arm - ms.pivot,
-                        q_b_to_mu_coarse=ms.q_b_to_mu, window=absolute(arrays, args.window), options=options)
+    result = solve_fine_arrays(arrays, config, args.window, estimate_time=not args.no_time)
     out = result.to_json_dict()
     with open(args.json, "w") as fh:
         json.dump(out, fh, indent=2)
@@ -127,13 +120,12 @@ def run_fine(args) -> int:
     if args.plot:
         from calib.report_plots import plot_fine_align
 
+        q_b_to_w = frames.quat_from_rph(nav.roll_rad, nav.pitch_rad, nav.heading_rad)
         plot_fine_align(result, imu.t_s, imu.gyro_radps, nav.t_s, q_b_to_w, args.plot)
         print(f"  figure: {args.plot}")
     if args.write_config:
         when = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
-        updated = config.replace("microstrain", mount_q_b_to_mu=frames.canonical(result.q_b_to_mu).tolist()).replace(
-            "calibration", gyro_bias_radps=result.gyro_bias_radps.tolist(), time_offset_s=result.time_offset_s,
-            clock_skew_ppm=result.clock_skew_ppm, produced_by=f"polecal align fine {args.log} on {when}")
+        updated = accepted_config(config, result, f"polecal align fine {args.log} on {when}")
         with open(args.config, "w") as fh:
             fh.write(dump_config(updated))
         print(f"  written into {args.config}")

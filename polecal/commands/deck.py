@@ -1,9 +1,11 @@
-"""The deck terminal UI: devices, axis-check wizard and coarse alignment, keyboard first.
+"""The deck terminal UI: devices, axis-check wizard, coarse and fine alignment, live fusion.
 
 Everything the session sees goes into its MCAP log (``--out``; each restart of logging with
 ``l`` writes a new file ``<out>-2.mcap`` …). Accepted calibrations are written to the
-``--config`` file (or ``polecal-deck.toml`` beside the log when none was given). ``--mock``
-runs against the GX3 and PHINS emulators on pseudo-terminals (the ``deck`` scenario).
+``--config`` file (or ``polecal-deck.toml`` beside the log when none was given). ``--adv PORT``
+adds the Nortek Vector (its water velocity gives the live current). ``--mock`` runs against the
+GX3, PHINS (Std Bin unless ``--phins-protocol`` says otherwise: live fusion needs its body rates
+and specific force) and ADV emulators on pseudo-terminals (the ``deck`` scenario).
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from pathlib import Path
 
 from polecal.commands.options import add_device_arguments, positive_float
 
-HELP = "terminal UI for deck checks: devices, axis check, coarse alignment"
+HELP = "terminal UI for deck checks: devices, axis check, coarse and fine alignment, live fusion"
 
 
 def add_arguments(parser) -> None:
@@ -25,7 +27,7 @@ def add_arguments(parser) -> None:
                         help="length of the simulated deck session for --mock (default 600 s)")
 
 
-def build_app(args, *, gx3: str | None, phins: list[str]):
+def build_app(args, *, gx3: str | None, phins: list[str], adv: str | None = None):
     """The :class:`polecal.deck.app.DeckApp` for parsed ``args`` and device ports."""
     from acq.device_setup import device_specs
     from calib.config import load_config, to_dict
@@ -37,7 +39,9 @@ def build_app(args, *, gx3: str | None, phins: list[str]):
         gx3=gx3, phins=phins,
         gx3_baud=args.gx3_baud or config.microstrain.baud, phins_baud=args.phins_baud or config.phins.baud,
         gx3_protocol=args.gx3_protocol, phins_protocol=args.phins_protocol or config.phins.protocol,
-        configure=not args.no_configure, gx3_rate_hz=config.microstrain.sample_rate_hz)
+        configure=not args.no_configure, gx3_rate_hz=config.microstrain.sample_rate_hz, adv=adv,
+        **({} if args.adv_baud is None else {"adv_baud": args.adv_baud}), adv_rate_hz=args.adv_rate,
+        adv_coord=args.adv_coord)
     out = Path(args.out or time.strftime("deck-%Y%m%dT%H%M%SZ.mcap", time.gmtime()))
     session = DeckSession(specs, out, config={**to_dict(config), "source": config.source})
     config_out = args.config or out.with_name("polecal-deck.toml")
@@ -48,11 +52,16 @@ def run(args) -> int:
     if args.mock:
         from polecal.mock_devices import MockDevices
 
-        with MockDevices.from_scenario("deck", args.mock_duration, 1) as mock:
-            app = build_app(args, gx3=mock.paths["gx3"], phins=[mock.paths["phins"]])
+        args.phins_protocol = args.phins_protocol or "stdbin"
+        if args.phins_protocol == "stdbin" and args.phins_baud is None:
+            args.phins_baud = 460800  # the Std Bin emulator's UART
+        args.adv_coord = args.adv_coord or "xyz"  # what the emulated Vector reports
+        with MockDevices.from_scenario("deck", args.mock_duration, 1, phins_protocol=args.phins_protocol,
+                                       with_adv=True) as mock:
+            app = build_app(args, gx3=mock.paths["gx3"], phins=[mock.paths["phins"]], adv=mock.paths["adv"])
             app.run()
     else:
-        app = build_app(args, gx3=args.gx3, phins=args.phins)
+        app = build_app(args, gx3=args.gx3, phins=args.phins, adv=args.adv)
         app.run()
     for path in app.session.paths:
         print(f"log: {path}")

@@ -1,7 +1,8 @@
 """``polecal deck``: the keyboard-first terminal UI for deck checks (textual).
 
 :class:`polecal.deck.app.DeckApp` shows one screen per job — devices, axis-check wizard,
-coarse alignment — over one :class:`polecal.deck.session.DeckSession`, which runs the
-acquisition logger (:func:`acq.logger.run_logger`) in a thread worker; the calibration
-itself is :mod:`calib.axis_check` and :mod:`calib.coarse_align`, unchanged.
+coarse alignment, fine alignment, live fusion — over one :class:`polecal.deck.session.DeckSession`,
+which runs the acquisition logger (:func:`acq.logger.run_logger`) in a thread worker and live
+fusion (:mod:`fusion.live_feed`) in a thread of its own; the calibration itself is
+:mod:`calib.axis_check`, :mod:`calib.coarse_align` and :mod:`calib.fine_align`, unchanged.
 """

@@ -1,8 +1,9 @@
 """The deck app: one :class:`DeckSession`, a screen per job, keyboard first (footer + help).
 
-Modes: ``devices`` (start), ``axis`` (axis-check wizard), ``coarse`` (coarse alignment).
-The logger runs in a thread worker (:meth:`DeckApp.run_session`); screens poll the session
-on timers, so a blocked or unplugged device never blocks the UI.
+Modes: ``devices`` (start), ``axis`` (axis-check wizard), ``coarse`` (coarse alignment),
+``fine`` (fine alignment), ``fusion`` (live fusion plots). The logger runs in a thread worker
+(:meth:`DeckApp.run_session`), live fusion in the session's fusion thread, solvers in thread
+workers; screens poll on timers, so a blocked or unplugged device never blocks the UI.
 """
 
 from __future__ import annotations
@@ -11,13 +12,19 @@ from pathlib import Path
 
 from textual import work
 from textual.app import App
+from textual.binding import Binding
 
 from calib.config import Config, dump_config, to_dict
 from polecal.deck.axis_screen import AxisCheckScreen
 from polecal.deck.coarse import CoarseScreen
 from polecal.deck.devices import DevicesScreen
+from polecal.deck.fine import FineScreen
+from polecal.deck.fusion_screen import FusionScreen
 from polecal.deck.help import HelpScreen
 from polecal.deck.session import DeckSession
+
+SCREENS = Binding.Group("screens")
+"""The footer shows the screen keys as one group: ``d a c f v screens``."""
 
 
 class DeckApp(App):
@@ -32,10 +39,12 @@ class DeckApp(App):
 
     CSS_PATH = "deck.tcss"
     TITLE = "polecal deck"
-    MODES = {"devices": DevicesScreen, "axis": AxisCheckScreen, "coarse": CoarseScreen}
-    BINDINGS = [("d", "switch_mode('devices')", "Devices"), ("a", "switch_mode('axis')", "Axis check"),
-                ("c", "switch_mode('coarse')", "Coarse"), ("l", "toggle_logging", "Log on/off"),
-                ("question_mark", "help", "Help"), ("q", "quit", "Quit")]
+    MODES = {"devices": DevicesScreen, "axis": AxisCheckScreen, "coarse": CoarseScreen, "fine": FineScreen,
+             "fusion": FusionScreen}
+    BINDINGS = [*(Binding(key, f"switch_mode('{mode}')", label, group=SCREENS) for key, mode, label in (
+                    ("d", "devices", "Devices"), ("a", "axis", "Axis check"), ("c", "coarse", "Coarse alignment"),
+                    ("f", "fine", "Fine alignment"), ("v", "fusion", "Live fusion"))),
+                ("l", "toggle_logging", "Log on/off"), ("question_mark", "help", "Help"), ("q", "quit", "Quit")]
 
     def __init__(self, session: DeckSession, config: Config, config_out: str | Path, *, log_on_start: bool = True):
         super().__init__()
@@ -74,10 +83,31 @@ class DeckApp(App):
         await self.workers.wait_for_complete()
         self.exit()
 
+    def start_fusion(self, *, restart: bool = False) -> None:
+        """Attach a live fusion feed (full model, the configuration in force) to the session, once
+        (``restart``: a fresh filter, e.g. after accepting a new alignment)."""
+        if self.session.feed is not None and not restart:
+            return
+        from fusion.filters import make_filter
+        from fusion.inputs import Geometry
+        from fusion.live_feed import LiveFeed
+        from fusion.noise import ImuNoise
+
+        cfg = self.config
+        bias = cfg.calibration.gyro_bias_radps
+        geometry = Geometry.from_config(cfg, **({} if bias is None else {"gyro_bias_radps": bias}))
+        tau = cfg.calibration.time_offset_s or 0.0
+        live = make_filter("full", geometry, ImuNoise.from_config(cfg), dt=1.0 / cfg.microstrain.sample_rate_hz)
+        self.session.fusion_error = None
+        self.session.feed = LiveFeed(live, time_map=(lambda t: t + tau) if tau else None)
+
     def accept_config(self, config: Config) -> Path:
-        """Make ``config`` the one in force and write it to :attr:`config_out`; return the path."""
+        """Make ``config`` the one in force (also for the live filter, restarted) and write it to
+        :attr:`config_out`; return the path."""
         self.config_out.write_text(dump_config(config))
         self.config = config
         self.session.write_json("/polecal/config", {**to_dict(config), "source": str(self.config_out)})
+        if self.session.feed is not None:
+            self.start_fusion(restart=True)  # the live filter uses the new mount and bias from now on
         return self.config_out
 

@@ -48,7 +48,7 @@ class AxisCheckScreen(Screen):
         yield Static(id="gauges")
         yield Static(id="steps")
         yield Static(id="verdict")
-        yield Footer()
+        yield Footer(compact=True, show_command_palette=False)
 
     def on_mount(self) -> None:
         self.set_interval(0.25, self.tick)

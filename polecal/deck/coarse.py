@@ -35,7 +35,7 @@ def quat_text(q) -> str:
 class CoarseScreen(Screen):
     """Configured vs AHRS-estimated mount ``q_b_to_mu``."""
 
-    BINDINGS = [("e", "estimate", "Estimate"), ("h", "toggle_heading", "Heading on/off"),
+    BINDINGS = [("e", "estimate", "Estimate"), ("h", "toggle_heading", "Heading"),
                 ("enter", "accept", "Accept")]
 
     def __init__(self):
@@ -46,7 +46,7 @@ class CoarseScreen(Screen):
     def compose(self) -> ComposeResult:
         yield Header()
         yield Static(id="coarse")
-        yield Footer()
+        yield Footer(compact=True, show_command_palette=False)
 
     def on_mount(self) -> None:
         self.show()

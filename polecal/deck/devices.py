@@ -36,7 +36,7 @@ class DevicesScreen(Screen):
         yield Static(id="log-state")
         yield DataTable(id="devices", cursor_type="row", zebra_stripes=True)
         yield Static(id="device-note")
-        yield Footer()
+        yield Footer(compact=True, show_command_palette=False)
 
     def on_mount(self) -> None:
         table = self.query_one(DataTable)
@@ -65,7 +65,7 @@ class DevicesScreen(Screen):
     def action_reconnect(self) -> None:
         table = self.query_one(DataTable)
         name = self.app.session.specs[table.cursor_row].name
-        if self.app.session.retry_now(name):
+        if self.app.session.reconnect(name):
             self.notify(f"{name}: reconnecting now")
         else:
-            self.notify(f"{name} is connected" if self.app.session.logging else "not logging: press l")
+            self.notify("not logging: press l")

@@ -8,25 +8,36 @@ from textual.screen import ModalScreen
 from textual.widgets import Static
 
 HELP_TEXT = """\
-[b]polecal deck[/b] — keyboard first; the footer shows the keys of the screen in view.
+[b]polecal deck[/b] — keyboard first; the footer shows the keys of the screen
+in view (↑ ↓ scroll this help).
 
 [b]Everywhere[/b]
-  d  Devices          a  Axis check        c  Coarse alignment
+  d Devices  a Axis check  c Coarse  f Fine alignment  v Live fusion
   l  start / stop logging (each start writes a new MCAP log)
   ?  this help        q  quit (the log is finalised)
 
 [b]Devices[/b]
-  r  reconnect the selected device now     ↑ ↓  select a device
-  A red device is disconnected; it reconnects by itself when it returns.
+  r  reconnect the selected device now (reopen, re-configure)
+  ↑ ↓  select a device. A red device is disconnected; it reconnects
+  by itself when it returns.
 
 [b]Axis check[/b]
-  Follow the prompt: each step is detected when the rotation out and back is done.
-  ↑ ↓  select a step   r  retry the selected step   s  save summary (log + report)
+  Follow the prompt: each step is detected when the rotation out and
+  back is done.
+  ↑ ↓  select a step   r  retry the selected step
+  s  save summary (log + report)
 
 [b]Coarse alignment[/b]
-  e  estimate the mount from the two AHRS (GX3 orientation vs PHINS attitude)
+  e  estimate the mount from the two AHRS (GX3 orientation vs PHINS)
   h  toggle: use the GX3 heading, or roll/pitch only
   enter  accept the estimate into the config file
+
+[b]Fine alignment[/b]  move the vehicle about all axes while the bar fills
+  b  begin collecting again   s  solve (polecal align fine on the log)
+  t  toggle time-offset/skew estimation   enter  accept into the config
+
+[b]Live fusion[/b]  Δv, ADV-head velocity, current, NIS and biases
+  r  restart the filter (after accepting an alignment)   p  pause plots
 """
 
 

@@ -5,6 +5,12 @@ thread worker) while the logger writes every device into the session's MCAP log;
 recorders' live tap fills bounded buffers that the screens read with :meth:`gx3_rates`,
 :meth:`gx3_orientation` and :meth:`phins_attitude`. Times are the recorders' disciplined
 sample times (s, host monotonic clock).
+
+With a :class:`fusion.live_feed.LiveFeed` attached (:attr:`DeckSession.feed`), the tap also
+queues every GX3 and PHINS sample into it, and a fusion thread of the session (started and
+joined by :meth:`DeckSession.run`, never the UI thread) filters them as they become
+processable. :meth:`snapshot_log` gives a complete copy of the log being written, for the
+offline solvers.
 """
 
 from __future__ import annotations
@@ -58,6 +64,9 @@ class DeckSession:
         n = int(BUFFER_S * max_rate_hz)
         self._gx3: deque = deque(maxlen=n)    # (t_s, gyro (3,), orientation matrix (3, 3) or None)
         self._phins: deque = deque(maxlen=n)  # (t_s, roll, pitch, heading)
+        self.feed = None  # a fusion.live_feed.LiveFeed, fed by the tap while attached
+        self.fusion_error: str | None = None
+        self.adv_note: str | None = None  # why the ADV velocity cannot give a current, if it cannot
 
     # -- logging ---------------------------------------------------------------------------
     @property
@@ -74,6 +83,8 @@ class DeckSession:
         path = next_log_path(self.out)
         self.paths.append(path)
         self._running.set()
+        fusion = threading.Thread(target=self._fuse, name="deck-fusion", daemon=True)
+        fusion.start()
         try:
             run_logger(self.specs, path, config=self.config, stop=self._stop, on_samples=self._on_samples,
                        on_start=self._on_start)
@@ -81,7 +92,25 @@ class DeckSession:
         except PolecalError as exc:
             self.error = str(exc)
         finally:
+            self._stop.set()
+            fusion.join()
             self._running.clear()
+
+    def _fuse(self) -> None:
+        """The fusion thread: process the attached feed's queue as samples arrive, until :meth:`stop`."""
+        from fusion.errors import FusionError
+
+        while not self._stop.is_set():
+            feed = self.feed
+            if feed is None:
+                self._stop.wait(0.1)
+                continue
+            feed.wait(0.1)
+            try:
+                feed.process()
+            except (FusionError, ValueError, np.linalg.LinAlgError) as exc:
+                self.fusion_error = f"live fusion stopped: {exc}"
+                self.feed = None
 
     def stop(self) -> None:
         """Ask the running :meth:`run` to finalise its log and return."""
@@ -91,14 +120,43 @@ class DeckSession:
         """Live status of each device (empty until the recorders run)."""
         return [r.status for r in self.recorders]
 
-    def retry_now(self, name: str) -> bool:
-        """Let a disconnected device's link try to reopen at once instead of after its back-off."""
+    def reconnect(self, name: str) -> bool:
+        """Close and reopen device ``name``'s link now (:meth:`acq.recorder.DeviceRecorder.reconnect`:
+        no back-off wait, the device is re-configured); False when it is not being recorded."""
         for r in self.recorders:
-            if r.name == name and not r.status.connected:
-                r.link._next_try = 0.0  # noqa: SLF001 — SerialLink has no public "retry now"
-                r.link._pause = r.link.backoff_s[0]  # noqa: SLF001
+            if r.name == name and self.logging:
+                r.reconnect()
                 return True
         return False
+
+    @property
+    def has_adv(self) -> bool:
+        """True when an ADV is among the devices."""
+        return any(s.kind == "adv" for s in self.specs)
+
+    def snapshot_log(self, dest: str | Path) -> Path:
+        """A complete MCAP copy of the current log at ``dest`` (the last log as-is when not logging).
+
+        While logging, the writer is flushed and the file rewritten by :func:`acq.mcap_recover.recover`
+        (every record up to the flush), exactly what ``polecal recover`` would give.
+        """
+        from acq.errors import LogFileError
+        from acq.mcap_recover import recover
+
+        if not self.paths:
+            raise LogFileError("no log yet: start logging (l) first")
+        if not self.logging or not self.recorders:
+            return self.paths[-1]
+        self.recorders[0].writer.flush()
+        recover(self.paths[-1], dest, overwrite=True)
+        return Path(dest)
+
+    def to_log_time(self, t_s: float) -> float | None:
+        """Session time ``t_s`` (s, host monotonic) as log time (s since the Unix epoch), None before logging."""
+        if not self.recorders:
+            return None
+        host = self.recorders[0].host
+        return host.to_utc_ns(t_s) * 1e-9
 
     def write_json(self, topic: str, obj: dict, schema_name: str | None = None) -> bool:
         """Log ``obj`` on ``topic`` now (host clock); False when no log is being written."""
@@ -118,8 +176,19 @@ class DeckSession:
                 p = sample.payload
                 if kind == "gx3" and "gyro_radps" in p:
                     self._gx3.append((t, p["gyro_radps"], p.get("orientation_matrix")))
+                    if self.feed is not None and p.get("accel_mps2") is not None:
+                        self.feed.add_gx3(t, p["gyro_radps"], p["accel_mps2"])
                 elif name == "phins" and "roll_rad" in p and p.get("heading_rad") is not None:
                     self._phins.append((t, p["roll_rad"], p["pitch_rad"], p["heading_rad"]))
+                    if self.feed is not None:
+                        self.feed.add_phins(t, p["roll_rad"], p["pitch_rad"], p["heading_rad"], p.get("rates_b_radps"),
+                                            p.get("accel_b_mps2"), p.get("vel_ned_mps"))
+                elif kind == "adv" and "vel_mps" in p:
+                    if p.get("vel_xyz_mps") is None:
+                        self.adv_note = f"ADV velocity in {p.get('coord_system', '?')} coordinates, not XYZ"
+                    elif self.feed is not None:
+                        self.adv_note = None
+                        self.feed.add_adv(t, p["vel_xyz_mps"])
 
     # -- live buffers ----------------------------------------------------------------------
     def now_s(self) -> float | None:

@@ -1,0 +1,105 @@
+"""The live fusion feed against the batch interpolation and the truth simulator.
+
+Samples of a simulated dive are pushed in their simulated host-arrival order (GX3 and PHINS
+interleaved, as the recorders deliver them); the feed must give the estimates of the same
+filter stepped on :func:`fusion.inputs.align_inputs` of the whole record, the ADV-head
+velocity of the truth, and a per-sample processing cost within the 5 ms budget.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fusion.filters import make_filter
+from fusion.inputs import FIELDS, Geometry, align_inputs
+from fusion.live_feed import LiveFeed
+from fusion.sim import simulate
+
+
+@pytest.fixture(scope="module")
+def dive():
+    sim = simulate("dive", 30.0, 3)
+    geometry = Geometry.from_config(None, q_b_to_mu=sim.params.q_b_to_mu_true)
+    feed = LiveFeed(make_filter("full", geometry, dt=0.01))
+    g, p, a = sim.gx3, sim.phins, sim.adv
+    events = sorted([(h, 0, i) for i, h in enumerate(sim.host_time_s["gx3"])]
+                    + [(h, 1, i) for i, h in enumerate(sim.host_time_s["phins"])]
+                    + [(h, 2, i) for i, h in enumerate(sim.host_time_s["adv"])])
+    pending_at_epoch = []
+    for _, kind, i in events:
+        if kind == 0:
+            feed.add_gx3(g.t_s[i], g.gyro_radps[i], g.accel_mps2[i])
+        elif kind == 2:
+            feed.add_adv(a.t_s[i], a.vel_xyz_mps[i])
+        else:
+            feed.add_phins(p.t_s[i], p.roll_rad[i], p.pitch_rad[i], p.heading_rad[i], p.rates_b_radps[i],
+                           p.accel_b_mps2[i], p.vel_ned_mps[i])
+        feed.process()
+        if kind == 1 and feed.estimates:
+            pending_at_epoch.append((p.t_s[i], feed.estimates[-1].t_s))
+    return sim, geometry, feed, pending_at_epoch
+
+
+def test_live_equals_filter_on_batch_inputs(dive):
+    sim, geometry, feed, _ = dive
+    inputs = align_inputs(sim.gx3, sim.phins)
+    reference = make_filter("full", geometry, dt=0.01)
+    ref = np.array([reference.step({n: getattr(inputs, n)[k] for n in FIELDS})["dv_b_mps"] for k in range(len(inputs))])
+    t_live = np.array([e.t_s for e in feed.estimates])
+    idx = np.searchsorted(inputs.t_s, t_live)
+    assert np.array_equal(inputs.t_s[idx], t_live)  # every sample once, in order, none skipped inside
+    assert len(t_live) >= len(inputs) - 2 * 5  # only the last PHINS intervals are still pending
+    dv_live = np.array([e.dv_b_mps for e in feed.estimates])
+    assert np.abs(dv_live - ref[idx]).max() < 1e-4  # m/s: window splines vs whole-record splines
+
+
+def test_live_adv_velocity_follows_the_truth(dive):
+    sim, _, feed, _ = dive
+    t = np.array([e.t_s for e in feed.estimates])
+    v = np.array([e.v_adv_ned_mps for e in feed.estimates])
+    truth = np.column_stack([np.interp(t, sim.truth["t_s"], sim.truth["v_adv_ned_mps"][:, i]) for i in range(3)])
+    settled = t > t[0] + 10.0
+    err = np.abs(v - truth)[settled]
+    assert np.median(err) < 0.005 and err.max() < 0.03  # m/s
+    nis = np.array([e.nis for e in feed.estimates])[settled]
+    assert 0.5 < np.median(nis) < 5.0  # a healthy filter: NIS near its 3 degrees of freedom (median ≈ 2.4)
+
+
+def test_live_current_follows_the_truth(dive):
+    sim, _, feed, _ = dive
+    t = np.array([c.t_s for c in feed.currents])
+    assert len(t) > 0.9 * np.sum(sim.adv.t_s > feed.estimates[0].t_s + 1.0)  # nearly every ADV sample
+    c = np.array([c.current_ned_mps for c in feed.currents])
+    truth = np.column_stack([np.interp(t, sim.truth["t_s"], sim.truth["current_ned_mps"][:, i]) for i in range(3)])
+    settled = t > t[0] + 10.0
+    err = np.abs(c - truth)[settled]
+    assert np.median(err) < 0.01, np.median(err, axis=0)  # m/s: the ADV noise is ~1 cm/s
+
+
+def test_lag_behind_the_newest_phins_epoch_is_at_most_two_intervals(dive):
+    _, _, feed, pending = dive
+    lag = np.array([t_phins - t_est for t_phins, t_est in pending])
+    dt_phins = 0.05
+    assert lag.min() >= feed.lookahead * dt_phins - 0.011  # never interpolated past the lookahead
+    assert lag.max() <= (feed.lookahead + 1) * dt_phins + 0.011
+
+
+def test_per_sample_processing_cost_within_budget(dive):
+    _, _, feed, _ = dive
+    stats = feed.stats.summary()
+    assert stats["dropped"] == 0 and stats["processed"] == len(feed.estimates)
+    assert stats["cost_ms_p99"] < 5.0, stats
+
+
+def test_nmea_phins_marks_the_feed_unavailable():
+    feed = LiveFeed(make_filter("seed", Geometry.from_config(), dt=0.01))
+    feed.add_phins(0.0, 0.0, 0.0, 0.0, None, None, np.zeros(3))
+    assert feed.process() == [] and "Std Bin" in feed.unavailable
+
+
+def test_negative_lookahead_is_refused():
+    from fusion.errors import FusionError
+
+    with pytest.raises(FusionError, match="lookahead"):
+        LiveFeed(make_filter("seed", Geometry.from_config(), dt=0.01), lookahead=-1)
