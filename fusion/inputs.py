@@ -20,7 +20,9 @@ vel_ned_mps         (N, 3)    PHINS-centre velocity v_b, m/s, NED
 ==================  ========  ========================================================
 
 :func:`align_inputs` builds them from decoded samples (:class:`acq.samples.ImuSamples`,
-:class:`acq.samples.NavSamples`) given the GX3 → PHINS time mapping of the fine alignment.
+:class:`acq.samples.NavSamples`) given the GX3 → PHINS time mapping of the fine alignment. For a
+PHINS that sends no rates or specific force (NMEA only), ω_b, α_b and f_b are derived from its
+attitude and velocity (:mod:`fusion.nav_derived`).
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ from acq.samples import ImuSamples, NavSamples
 from calib import frames
 from calib.config import Config, load_config
 from fusion.errors import FusionError
+from fusion.nav_derived import DerivedNavSamples, derive_body_kinematics, needs_derivation, phins_spans
 
 __all__ = ["EARTH_RATE_RADPS", "FIELDS", "FusionInputs", "Geometry", "align_inputs"]
 
@@ -211,14 +214,6 @@ class FusionInputs:
         return cls(**{name: np.concatenate([getattr(p, name) for p in parts]) for name in FIELDS})
 
 
-def _phins_spans(t: np.ndarray, max_gap_s: float) -> list[tuple[int, int]]:
-    """Index ranges [i, j] (inclusive) of the PHINS series without a step longer than ``max_gap_s``."""
-    breaks = np.flatnonzero(np.diff(t) > max_gap_s)
-    starts = np.concatenate([[0], breaks + 1])
-    ends = np.concatenate([breaks, [len(t) - 1]])
-    return [(int(a), int(b)) for a, b in zip(starts, ends, strict=True) if b > a]
-
-
 def align_inputs(gx3: ImuSamples, phins: NavSamples, *, time_map: Callable[[np.ndarray], np.ndarray] | None = None,
                  alpha_smoothing_s: float = 0.0, max_gap_s: float = 1.0) -> FusionInputs:
     """Interpolate the PHINS quantities to the GX3 sample times.
@@ -235,6 +230,11 @@ def align_inputs(gx3: ImuSamples, phins: NavSamples, *, time_map: Callable[[np.n
     Attitude is SLERP-interpolated; ω_b, f_b and v_b by cubic splines; α_b is the derivative
     of the ω_b spline (error O(h³) for smooth motion). GX3 samples outside the PHINS coverage
     are dropped. Raises :class:`FusionError` when fewer than two samples overlap.
+
+    A PHINS without body rates or specific force (NaN: NMEA only) gets them derived from its
+    attitude and velocity first (:func:`fusion.nav_derived.derive_body_kinematics`, default
+    windows); α_b is then the derived one, interpolated. Their noise is larger than the PHINS'
+    own: widen the filter's noise with :func:`fusion.nav_derived.derived_noise`.
     """
     t_g = np.asarray(gx3.t_s, dtype=float)
     if time_map is not None:
@@ -244,9 +244,12 @@ def align_inputs(gx3: ImuSamples, phins: NavSamples, *, time_map: Callable[[np.n
         raise FusionError(f"PHINS times must increase and hold ≥ 4 epochs (got {len(t_p)})")
     if alpha_smoothing_s < 0.0 or not math.isfinite(alpha_smoothing_s):
         raise FusionError(f"alpha_smoothing_s must be ≥ 0, got {alpha_smoothing_s!r}")
+    if needs_derivation(phins):
+        phins = derive_body_kinematics(phins, max_gap_s=max_gap_s)
+    derived_alpha = phins.alpha_b_radps2 if isinstance(phins, DerivedNavSamples) else None
     q_p = frames.quat_from_rph(phins.roll_rad, phins.pitch_rad, phins.heading_rad)
     parts: dict[str, list[np.ndarray]] = {name: [] for name in FIELDS}
-    for i, j in _phins_spans(t_p, max_gap_s):
+    for i, j in phins_spans(t_p, max_gap_s):
         if j - i < 3:
             continue
         tp = t_p[i:j + 1]
@@ -255,12 +258,12 @@ def align_inputs(gx3: ImuSamples, phins: NavSamples, *, time_map: Callable[[np.n
             continue
         tk = t_g[keep]
         rates = CubicSpline(tp, phins.rates_b_radps[i:j + 1], axis=0)
+        alpha_p = None if derived_alpha is None else derived_alpha[i:j + 1]
         if alpha_smoothing_s > 0.0:
             width = 2 * int(round(0.5 * alpha_smoothing_s / float(np.median(np.diff(tp))))) + 1  # odd: centred
-            alpha_p = uniform_filter1d(rates.derivative()(tp), size=width, axis=0, mode="nearest")
-            alpha = CubicSpline(tp, alpha_p, axis=0)(tk)
-        else:
-            alpha = rates.derivative()(tk)
+            alpha_p = uniform_filter1d(rates.derivative()(tp) if alpha_p is None else alpha_p, size=width, axis=0,
+                                       mode="nearest")
+        alpha = rates.derivative()(tk) if alpha_p is None else CubicSpline(tp, alpha_p, axis=0)(tk)
         slerp = Slerp(tp, Rotation.from_quat(q_p[i:j + 1], scalar_first=True))
         parts["t_s"].append(tk)
         parts["omega_mu_radps"].append(np.asarray(gx3.gyro_radps, dtype=float)[keep])

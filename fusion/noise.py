@@ -57,6 +57,8 @@ class ImuNoise:
     bias_instability_tau_s : correlation time of the bias instability.
     phins_gyro_white_radps_rthz, phins_accel_white_mps2_rthz : PHINS rate and specific-force densities.
     phins_velocity_mps : PHINS velocity noise, RMS per sample.
+    phins_attitude_rad : PHINS attitude noise, RMS per angle and sample (sets the noise of body rates and
+        specific force derived from an NMEA PHINS, :func:`fusion.nav_derived.derived_noise`).
     """
 
     gyro_white_radps_rthz: float
@@ -69,6 +71,7 @@ class ImuNoise:
     phins_gyro_white_radps_rthz: float = 0.0
     phins_accel_white_mps2_rthz: float = 0.0
     phins_velocity_mps: float = 0.0
+    phins_attitude_rad: float = 0.0
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -89,7 +92,8 @@ class ImuNoise:
             "gyro_white_radps_rthz", "gyro_bias_instability_radps", "gyro_bias_walk_radps2_rthz",
             "accel_white_mps2_rthz", "accel_bias_instability_mps2", "accel_bias_walk_mps3_rthz")}
         base.update(phins_gyro_white_radps_rthz=ph.gyro_white_radps_rthz,
-                    phins_accel_white_mps2_rthz=ph.accel_white_mps2_rthz, phins_velocity_mps=ph.velocity_mps)
+                    phins_accel_white_mps2_rthz=ph.accel_white_mps2_rthz, phins_velocity_mps=ph.velocity_mps,
+                    phins_attitude_rad=ph.attitude_rad)
         unknown = sorted(set(overrides) - {f.name for f in dataclasses.fields(cls)})
         if unknown:
             raise FusionError(f"unknown noise parameter {unknown[0]!r}")
