@@ -12,13 +12,16 @@
    chunks from a generator — a simulated 1-hour dive played 12 times back to back (each join
    is a jump in every signal: the monitor catches it and the filter restarts its covariance).
    Baseline in the same process: the textbook per-sample Kalman filter (the live filter).
-3. Live latency: :class:`fusion.filters.live.LiveFilter` ``step`` per GX3 sample.
+3. Live latency: :class:`fusion.filters.live.LiveFilter` per GX3 sample, ``step`` and ``step_many``
+   on bursts of 5 (one PHINS epoch's worth). Baseline in the same process: the offline forward
+   filter fed one sample at a time.
 
 Writes bench/results_fusion.md (not with ``--quick``).
 """
 
 from __future__ import annotations
 
+import os
 import time
 import tracemalloc
 from pathlib import Path
@@ -28,7 +31,8 @@ from scipy.stats import chi2
 
 from bench.common import Result, max_rss_bytes
 from fusion import baselines
-from fusion.filters import iter_offline, make_filter, run_offline
+from fusion.filters import EngineOptions, build_model, iter_offline, make_filter, run_offline
+from fusion.filters.engine import ForwardFilter, make_result
 from fusion.inputs import FIELDS, FusionInputs
 from tests.test_fusion_cases import make_case
 
@@ -126,24 +130,95 @@ def _samples(inputs: FusionInputs, n: int):
         yield {name: getattr(inputs, name)[k] for name in FIELDS}
 
 
-def live(quick: bool) -> tuple[float, float, float, float]:
-    """Live filter: median, 99th percentile and max step time (s), and samples/s."""
-    case = make_case("dive", 120.0, 2)
-    n = 2000 if quick else 10_000
-    n = min(n, len(case.inputs))
-    filt = make_filter("full", case.geometry, case.noise, dt=0.01)
+def _stats(values: np.ndarray) -> tuple[float, float, float]:
+    """Median, 99th percentile and maximum."""
+    return float(np.median(values)), float(np.percentile(values, 99)), float(values.max())
+
+
+def _offline_per_sample(case, n: int) -> np.ndarray:
+    """Baseline: the offline forward filter fed one sample at a time — a validated one-row
+    :class:`FusionInputs`, :meth:`ForwardFilter.process` (exact mode, linearised at the previous
+    estimate: the live filter's arithmetic) and :func:`make_result` — the per-sample path the live
+    filter took before it was made lean. Wall time (s) per sample."""
+    model = build_model("full", case.geometry, case.noise, 0.01)
+    forward = ForwardFilter(model, EngineOptions(converge_tol=0.0))
+    inp = case.inputs
     times = np.empty(n)
-    for k, sample in enumerate(_samples(case.inputs, n)):
+    for k in range(n):
         t0 = time.perf_counter()
-        filt.step(sample)
+        chunk = FusionInputs(**{name: getattr(inp, name)[k:k + 1] for name in FIELDS})
+        make_result(model, chunk, forward.process(chunk, None if forward.x is None else forward.x[None]))
         times[k] = time.perf_counter() - t0
-    steady = times[200:]
-    return float(np.median(steady)), float(np.percentile(steady, 99)), float(steady.max()), 1.0 / float(steady.mean())
+    return times
+
+
+def live(quick: bool) -> dict[str, tuple[float, float, float]]:
+    """Live filter (``full``, 100 Hz dive) per GX3 sample: ``step`` one at a time, and ``step_many``
+    on bursts of 5 (what one 20 Hz PHINS epoch releases) — per-sample cost (burst / 5) and the
+    burst (the wait of its last sample); wall and thread-CPU seconds, (median, p99, max) each; the
+    offline per-sample baseline; the load average meanwhile. The first 200 samples are left out."""
+    case = make_case("dive", 120.0, 2)
+    n = min(2000 if quick else 10_000, len(case.inputs))
+    samples = list(_samples(case.inputs, n))
+    load = [os.getloadavg()[0]]
+    out: dict[str, tuple[float, float, float]] = {}
+    filt = make_filter("full", case.geometry, case.noise, dt=0.01)
+    wall, cpu = np.empty(n), np.empty(n)
+    for k, sample in enumerate(samples):
+        t0, c0 = time.perf_counter(), time.thread_time()
+        filt.step(sample)
+        wall[k], cpu[k] = time.perf_counter() - t0, time.thread_time() - c0
+    out["step"], out["step cpu"] = _stats(wall[200:]), _stats(cpu[200:])
+    load.append(os.getloadavg()[0])
+    filt = make_filter("full", case.geometry, case.noise, dt=0.01)
+    bursts = range(0, n - 4, 5)
+    wall, cpu = np.empty(len(bursts)), np.empty(len(bursts))
+    for j, k in enumerate(bursts):
+        t0, c0 = time.perf_counter(), time.thread_time()
+        filt.step_many(samples[k:k + 5])
+        wall[j], cpu[j] = time.perf_counter() - t0, time.thread_time() - c0
+    out["burst"], out["burst cpu"] = _stats(wall[40:]), _stats(cpu[40:])
+    out["burst per sample"], out["burst per sample cpu"] = _stats(wall[40:] / 5), _stats(cpu[40:] / 5)
+    load.append(os.getloadavg()[0])
+    m = min(n, 1000 if quick else 3000)
+    out["offline per sample"] = _stats(_offline_per_sample(case, m)[200:])
+    load.append(os.getloadavg()[0])
+    out["load"] = (min(load), float(np.mean(load)), max(load))
+    return out
+
+
+def live_markdown(lat: dict[str, tuple[float, float, float]]) -> list[str]:
+    """The "Live latency" part of the results (ms)."""
+    def row(name: str, key: str) -> str:
+        med, p99, worst = (1e3 * v for v in lat[key])
+        cpu = lat.get(key + " cpu")
+        cpu_cell = "" if cpu is None else f"{1e3 * cpu[0]:.3f} / {1e3 * cpu[1]:.3f}"
+        return f"| {name} | {med:.3f} | {p99:.3f} | {worst:.2f} | {cpu_cell} |"
+
+    base, fast = lat["offline per sample"][0], lat["burst per sample"][0]
+    lo, mean, hi = lat["load"]
+    return ["## Live latency (full, per GX3 sample)", "",
+            "`LiveFilter` on a simulated 100 Hz dive, the first 200 samples (start-up) left out; wall "
+            "time (perf counter) and the calling thread's CPU time. `step_many` bursts of 5 are what one "
+            "20 Hz PHINS epoch releases (fusion/live_feed.py makes one call per epoch); the burst time is "
+            "the wait of its last sample. Baseline in the same process: the offline forward filter fed "
+            "one sample at a time (validated one-row inputs, exact mode, outputs), the per-sample path "
+            f"the live filter used to take. Load average {lo:.1f}–{hi:.1f} (mean {mean:.1f}) on the 2 "
+            "cores during the run.", "",
+            "| path | median ms | p99 ms | max ms | CPU median / p99 ms |",
+            "|---|---|---|---|---|",
+            row("`step_many`, bursts of 5: per sample", "burst per sample"),
+            row("`step_many`, bursts of 5: whole burst", "burst"),
+            row("`step`, one sample", "step"),
+            row("baseline: offline forward filter per sample", "offline per sample"),
+            "",
+            f"Per sample {base / fast:.1f}× faster than the baseline in bursts of 5 (target: median ≤ 0.15 ms, "
+            "p99 ≤ 1 ms; a burst of 5 well within 5 ms). Results equal those of sequential `step` calls "
+            "and of the offline forward filter within 1e-12 relative (tests/test_fusion_live.py).", ""]
 
 
 def _markdown(rows, thr, lat) -> str:
     rate, peak, count, wall, events = thr
-    med, p99, worst, live_rate = lat
     out = ["# Fusion benchmark (`python -m bench fusion`)", "",
            "Machine: the 2-core container (shared). Written by bench/bench_fusion.py.", "",
            "## Δv_b error, 3-D RMS after a 60 s start-up (mm/s)", "",
@@ -175,9 +250,7 @@ def _markdown(rows, thr, lat) -> str:
             "(includes the simulated 1-hour tile and the error-table runs)",
             f"- divergence restarts at the 11 tile joins (each a jump in every signal): {len(events)}",
             "",
-            "## Live latency (full, per GX3 sample)", "",
-            f"- median {1e3 * med:.2f} ms, 99th percentile {1e3 * p99:.2f} ms, max {1e3 * worst:.2f} ms "
-            f"(target ≤ 5 ms); {live_rate:,.0f} samples/s", ""]
+            *live_markdown(lat)]
     return "\n".join(out)
 
 
@@ -186,7 +259,7 @@ def run(quick: bool = False) -> list[Result]:
     thr = throughput(quick)
     lat = live(quick)
     rate, peak, count, wall, _ = thr
-    med, p99, worst, live_rate = lat
+    live_rate = 1.0 / lat["step"][0]
     results = []
     for name, r in rows:
         results.append(Result(f"Δv err full smoothed, {name}", 1e3 * r["full smooth"], "mm/s",
@@ -197,8 +270,13 @@ def run(quick: bool = False) -> list[Result]:
                           "samples/s", baseline=live_rate, target="≥ 200 000 samples/s",
                           note=f"{count} samples in {wall:.1f} s, peak {peak[1] / 2**20:.0f} MB traced "
                                f"({peak[0] / 2**20:.0f} MB for one tile)"))
-    results.append(Result("live step latency (median)", 1e3 * med, "ms", target="≤ 5 ms",
-                          note=f"p99 {1e3 * p99:.2f} ms, max {1e3 * worst:.2f} ms"))
+    per, burst, base = lat["burst per sample"], lat["burst"], lat["offline per sample"]
+    results.append(Result("live per sample, step_many bursts of 5", 1.0 / per[0], "samples/s",
+                          baseline=1.0 / base[0], target="median ≤ 0.15 ms, p99 ≤ 1 ms",
+                          note=f"median {1e3 * per[0]:.3f} ms, p99 {1e3 * per[1]:.3f} ms; baseline (offline "
+                               f"per sample) median {1e3 * base[0]:.3f} ms"))
+    results.append(Result("live burst of 5 (last sample's wait)", 1e3 * burst[0], "ms", target="≤ 5 ms",
+                          note=f"p99 {1e3 * burst[1]:.2f} ms, max {1e3 * burst[2]:.2f} ms; load {lat['load'][1]:.1f}"))
     if not quick:
         RESULTS.write_text(_markdown(rows, thr, lat))
     return results

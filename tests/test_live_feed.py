@@ -11,17 +11,31 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fusion.filters import make_filter
-from fusion.inputs import FIELDS, Geometry, align_inputs
+from fusion.filters import build_model, make_filter
+from fusion.filters.live import LiveFilter
+from fusion.inputs import FIELDS, FusionInputs, Geometry, align_inputs
 from fusion.live_feed import LiveFeed
+from fusion.noise import ImuNoise
 from fusion.sim import simulate
+
+
+class RecordingFilter(LiveFilter):
+    """The live filter, keeping the inputs of every :meth:`step_many` call."""
+
+    def __init__(self, model):
+        super().__init__(model)
+        self.bursts: list[FusionInputs] = []
+
+    def step_many(self, samples):
+        self.bursts.append(samples)
+        return super().step_many(samples)
 
 
 @pytest.fixture(scope="module")
 def dive():
     sim = simulate("dive", 30.0, 3)
     geometry = Geometry.from_config(None, q_b_to_mu=sim.params.q_b_to_mu_true)
-    feed = LiveFeed(make_filter("full", geometry, dt=0.01))
+    feed = LiveFeed(RecordingFilter(build_model("full", geometry, ImuNoise.from_config(), 0.01)))
     g, p, a = sim.gx3, sim.phins, sim.adv
     events = sorted([(h, 0, i) for i, h in enumerate(sim.host_time_s["gx3"])]
                     + [(h, 1, i) for i, h in enumerate(sim.host_time_s["phins"])]
@@ -52,6 +66,22 @@ def test_live_equals_filter_on_batch_inputs(dive):
     assert len(t_live) >= len(inputs) - 2 * 5  # only the last PHINS intervals are still pending
     dv_live = np.array([e.dv_b_mps for e in feed.estimates])
     assert np.abs(dv_live - ref[idx]).max() < 1e-4  # m/s: window splines vs whole-record splines
+
+
+def test_one_filter_call_per_phins_epoch_with_the_results_of_one_step_per_sample(dive):
+    sim, geometry, feed, _ = dive
+    bursts = feed.filter.bursts
+    sizes = np.array([len(b) for b in bursts])
+    assert np.median(sizes) == 5 and sizes.max() <= 7  # 100 Hz GX3 samples of one 20 Hz PHINS interval
+    reference = make_filter("full", geometry, dt=0.01)
+    records = [reference.step({n: getattr(b, n)[k] for n in FIELDS}) for b in bursts for k in range(len(b))]
+    estimates = list(feed.estimates)
+    assert len(estimates) == len(records)
+    for key in ("dv_b_mps", "v_adv_ned_mps", "gyro_bias_radps", "accel_bias_mps2", "sigma_dv_b_mps"):
+        want = np.array([r[key] for r in records])
+        got = np.array([getattr(e, key) for e in estimates])
+        assert np.abs(got - want).max() <= 1e-12 * np.abs(want).max(), key
+    assert reference.converged == estimates[-1].converged
 
 
 def test_live_adv_velocity_follows_the_truth(dive):

@@ -22,7 +22,8 @@ from scipy.signal import lfilter
 
 from fusion.errors import FusionError
 
-__all__ = ["LinearRecursion", "SteadyState", "Update", "nis", "predict", "steady_state", "update"]
+__all__ = ["LinearRecursion", "SteadyState", "Update", "joseph_update", "nis", "predict", "steady_state",
+           "update"]
 
 EIGEN_CONDITION_LIMIT = 1e7
 """Largest condition number of A's eigenvector matrix for the eigenbasis path."""
@@ -51,14 +52,24 @@ class Update(NamedTuple):
 def update(x_pred: np.ndarray, P_pred: np.ndarray, y: np.ndarray, H: np.ndarray, R: np.ndarray) -> Update:
     """Measurement update in Joseph form ``P = (I − KH) P⁻ (I − KH)ᵀ + K R Kᵀ`` (stays symmetric
     positive definite for any gain)."""
+    x, P, nu, S, K = joseph_update(x_pred, P_pred, y, H, R)
+    return Update(x, P, nu, S, K, float(nu @ np.linalg.solve(S, nu)))
+
+
+def joseph_update(x_pred: np.ndarray, P_pred: np.ndarray, y: np.ndarray, H: np.ndarray, R: np.ndarray,
+                  eye: np.ndarray | None = None, solve=np.linalg.solve
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`update` without the NIS: posterior ``x`` (n,), ``P`` (n, n), innovation ``nu`` (m,), its
+    covariance ``S`` (m, m) and the gain ``K`` (n, m). ``eye``: the (n, n) identity, if the caller
+    keeps one; ``solve(S, B)``: ``S⁻¹ B`` (LU with partial pivoting, as :func:`numpy.linalg.solve`)."""
     nu = y - H @ x_pred
     PHt = P_pred @ H.T
     S = H @ PHt + R
     S = 0.5 * (S + S.T)
-    K = np.linalg.solve(S, PHt.T).T
-    I_KH = np.eye(len(x_pred)) - K @ H
+    K = solve(S, PHt.T).T
+    I_KH = (np.eye(len(x_pred)) if eye is None else eye) - K @ H
     P = I_KH @ P_pred @ I_KH.T + K @ R @ K.T
-    return Update(x_pred + K @ nu, 0.5 * (P + P.T), nu, S, K, float(nu @ np.linalg.solve(S, nu)))
+    return x_pred + K @ nu, 0.5 * (P + P.T), nu, S, K
 
 
 def nis(nu: np.ndarray, S_inv: np.ndarray) -> np.ndarray:
