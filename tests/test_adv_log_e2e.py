@@ -19,18 +19,11 @@ from acq.capture import Capture
 from acq.mcap_read import iter_raw, read_json
 from acq.nortek_framer import NortekFramer
 from polecal.mock_devices import MockDevices
+from tests.test_log_e2e import mono_times
 
 pytestmark = pytest.mark.timeout(120)
 
 LOG_S = 24.0
-
-
-def mono_times(path, topic) -> tuple[np.ndarray, list[dict]]:
-    """Disciplined times of ``topic`` as host monotonic seconds, with the payloads."""
-    (_, mapping), = read_json(path, "/polecal/host_clock")
-    rows = read_json(path, topic)
-    t = (np.array([lt for lt, _ in rows], dtype=np.int64) - mapping["utc_minus_mono_ns"]) * 1e-9
-    return t, [d for _, d in rows]
 
 
 @pytest.fixture(scope="module")
