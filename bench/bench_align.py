@@ -7,7 +7,7 @@ time offset 30 ms (at mid-window) and clock skew +50 ppm, reference noise levels
 
 * polecal: :func:`calib.fine_align.fine_align` end to end (rates from attitude, data
   selection, coarse time offset, closed form, robust least squares with analytic Jacobian,
-  covariance, observability checks).
+  covariance with the configured bias wander, observability checks).
 * baseline, in the same process: the report's own formulation (1.4.1), as its lsqnonlin
   would solve it — rates from attitude by eq. 1.5 (first order, end-stamped), GX3 sampled at
   the PHINS stamps (sample pairs), parameters Θ = [ΔΨ (Euler ZYX on top of the coarse
@@ -37,6 +37,7 @@ from scipy.spatial.transform import Rotation
 
 from bench.common import Result
 from calib import frames
+from calib.config import load_config
 from calib.fine_align import fine_align
 from calib.fine_align_data import gyro_run, phins_intervals, select_intervals
 from calib.fine_align_init import coarse_time_offset, robust_closed_form, robust_sigma
@@ -111,8 +112,11 @@ def run(quick: bool = False) -> list[Result]:
     data, truth = make_data(intervals)
     samples = data.t_phins.size - 1
 
+    noise = load_config().microstrain.noise  # as `polecal align fine` passes it
+
     def polecal():
-        return fine_align(data.t_gx3, data.gyro, data.t_phins, data.q_b_to_w, q_b_to_mu_coarse=Q_COARSE)
+        return fine_align(data.t_gx3, data.gyro, data.t_phins, data.q_b_to_w, q_b_to_mu_coarse=Q_COARSE,
+                          noise=noise)
 
     result = polecal()
     times = []

@@ -22,6 +22,9 @@ Steps:
    repeated at a new linearisation point until the solution stays within 0.05σ of it;
 5. covariance: Huber sandwich ``A⁻¹ B A⁻ᵀ`` with a Newey–West (Bartlett) ``B`` over
    neighbouring intervals, because rates differenced from attitude have correlated errors;
+   with the GX3 noise densities (``noise=``), plus the share of the bias wander (bias
+   instability, rate random walk) over the window (:mod:`calib.fine_align_wander`), which is
+   too slow for the Newey–West lags and leaks into the rotation at the period of turns;
 6. refusal (:class:`calib.errors.CalibrationError`) when the motion cannot fix the rotation
    about some axis (:mod:`calib.excitation`), when the two streams do not match, or, with the
    time estimated, when the time offset is too uncertain.
@@ -31,8 +34,10 @@ Conventions of the result:
 * ``q_b_to_mu``: scalar first, ``w ≥ 0``; maps body coordinates to μ ones;
 * rotation covariance and ``sigma.rotation_mrad``: of the error ``e`` (rad) in the body frame b,
   ``R_bμ,true = R_bμ,est Exp(e)``;
-* ``gyro_bias_radps``: in μ, the mean GX3 bias over the window used (a wandering bias is
-  averaged, not modelled);
+* ``gyro_bias_radps``: in μ, the time mean of the GX3 bias over ``window`` (the PHINS time
+  spanned by the intervals used; a wandering bias is averaged, not modelled); its 1σ is that
+  of the error against this mean — with ``noise``, the wander's share included, stretches
+  dropped inside the window too;
 * ``time_offset_s`` = τ: add it to GX3 times to get PHINS times *at the reference epoch*
   ``reference_epoch_s`` (PHINS time: the centroid of the window weighted by the squared
   angular acceleration, :func:`_reference_epoch`, where τ is best determined and uncorrelated
@@ -63,6 +68,7 @@ from calib.fine_align_data import (
 )
 from calib.fine_align_init import coarse_time_offset, gauss_newton_steps, robust_closed_form, robust_sigma
 from calib.fine_align_model import FLEX, PARAMETER_NAMES, PPM, TIME, RateMatchModel, flex_term
+from calib.fine_align_wander import BiasWander, wander_covariance
 from calib.rates import earth_rate_body
 
 __all__ = ["FineAlignOptions", "FineAlignResult", "fine_align"]
@@ -207,13 +213,20 @@ class FineAlignResult:
         }
 
 
-def _sandwich_covariance(J_fit: np.ndarray, J: np.ndarray, r: np.ndarray, c: float,
-                         lags: int) -> np.ndarray:
-    """Covariance ``A⁻¹ B A⁻ᵀ`` of the Huber estimating equation ``J_fitᵀ ψ(r) = 0``.
+def _sandwich_covariance(J_fit: np.ndarray, J: np.ndarray, r: np.ndarray, c: float, lags: int,
+                         weights: np.ndarray, t_mid: np.ndarray, window: tuple[float, float],
+                         wander: BiasWander | None) -> np.ndarray:
+    """Covariance ``A⁻¹ B A⁻ᵀ`` of the Huber estimating equation ``J_fitᵀ ψ(r) = 0``, plus the bias wander's.
 
     ``A = Σ_inliers J_fitᵀ J`` (``J`` exact, ``J_fit`` the one fitted with), ``B`` the Newey–West
-    (Bartlett, ``lags``) long-run covariance of the per-interval scores ``J_fitᵀ ψ(r)``.
-    J_fit, J : (3K, P) whitened Jacobians; r : (3K,) whitened residuals at the solution.
+    (Bartlett, ``lags``) long-run covariance of the per-interval scores ``J_fitᵀ ψ(r)``. With
+    ``wander``, a bias change ``δb_k`` (μ) over interval k moves the solution by
+    ``A⁻¹ J_fit,kᵀ W δb_k`` (inlier rows), and the bias error is taken against the time mean of
+    the bias over ``window`` (dropped stretches included);
+    :func:`calib.fine_align_wander.wander_covariance` of those influences is added.
+    J_fit, J : (3K, P) whitened Jacobians; r : (3K,) whitened residuals at the solution;
+    weights : (3,) the whitening ``W`` per μ axis (1/(rad/s)); t_mid : (K,) s, interval mid
+    times; window : (t0, t1) s, PHINS time spanned by the intervals.
     """
     n, P = J.shape
     inlier = np.abs(r) <= c
@@ -228,6 +241,11 @@ def _sandwich_covariance(J_fit: np.ndarray, J: np.ndarray, r: np.ndarray, c: flo
     except np.linalg.LinAlgError:
         return np.full((P, P), np.inf)
     cov = A_inv @ B @ A_inv.T * n / max(n - P, 1)
+    if wander is not None:
+        u = (J_fit * inlier[:, None]).reshape(-1, 3, P) * weights[None, :, None]
+        mean_of = np.zeros((3, P))
+        mean_of[range(3), range(3, 6)] = 1.0  # the bias error is against the window's mean bias
+        cov += wander_covariance(u @ A_inv.T, t_mid, wander, mean_of=mean_of, window=window)
     return 0.5 * (cov + cov.T)
 
 
@@ -322,7 +340,7 @@ class _Intervals:
 
 def fine_align(t_gx3, gyro_mu, t_phins, q_b_to_w=None, *, rates_b=None, rates_inertial: bool = False,
                latitude_deg: float | None = None, pole_b=None, velocity_ned=None, q_b_to_mu_coarse=None,
-               window: tuple[float, float] | None = None,
+               window: tuple[float, float] | None = None, noise=None,
                options: FineAlignOptions | None = None) -> FineAlignResult:
     """Fine alignment of GX3 rates against PHINS attitude (or rates); see the module notes.
 
@@ -344,6 +362,12 @@ def fine_align(t_gx3, gyro_mu, t_phins, q_b_to_w=None, *, rates_b=None, rates_in
         (the configured default).
     q_b_to_mu_coarse : (4,) coarse mount (report eq. 1.1), only to report the angle to it.
     window : (t0, t1) PHINS time to use; default: all usable data.
+    noise : the GX3 noise densities, e.g. ``config.microstrain.noise``
+        (:class:`calib.config.MicrostrainNoise`: ``gyro_white_radps_rthz``,
+        ``gyro_bias_instability_radps``, ``gyro_bias_walk_radps2_rthz``): the covariance then
+        includes the bias wander (:mod:`calib.fine_align_wander`; the white noise is measured
+        from the residuals, which also carry the PHINS noise and the pole vibration). None: a
+        constant bias is assumed in the covariance too (it is then low on long windows).
     options : :class:`FineAlignOptions`.
 
     Returns
@@ -357,6 +381,7 @@ def fine_align(t_gx3, gyro_mu, t_phins, q_b_to_w=None, *, rates_b=None, rates_in
         (named) or the time offset; residuals too large for the motion.
     """
     options = options or FineAlignOptions()
+    wander = None if noise is None else BiasWander.from_noise(noise)
     phins, earth = _phins(t_phins, q_b_to_w, rates_b, rates_inertial, latitude_deg,
                           None if pole_b is None else velocity_ned, options)
     gyro = gyro_run(t_gx3, gyro_mu, options.gx3_gap_factor)
@@ -419,7 +444,8 @@ def fine_align(t_gx3, gyro_mu, t_phins, q_b_to_w=None, *, rates_b=None, rates_in
     cov = np.zeros((len(PARAMETER_NAMES), len(PARAMETER_NAMES)))
     cov[np.ix_(model.free, model.free)] = _sandwich_covariance(
         model.jacobian(x), model.jacobian_exact_time(x), model.residuals(x), options.huber_scale,
-        max(10, int(round(options.hac_span_s / float(np.median(data.t_end - data.t_start))))))
+        max(10, int(round(options.hac_span_s / float(np.median(data.t_end - data.t_start))))),
+        model.weights, 0.5 * (data.t_start + data.t_end), (float(data.t_start[0]), float(data.t_end[-1])), wander)
     excitation = measure_excitation(data.omega_b, model.gyro_means, R, data.alpha_b, 1.0 / model.weights)
     _check(excitation, cov, max_sigma, options)
 

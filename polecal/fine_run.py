@@ -3,8 +3,9 @@
 One place builds the :func:`calib.fine_align.fine_align` call from a log's arrays and the
 config (PHINS attitude as ``q_b_to_w``, its body rates when the log carries them, its velocity
 for the pole's bending under linear acceleration, the pole lever arm, the coarse mount, the site
-latitude) and one place turns a result into the config update ``--write-config`` makes, so
-the command line and the UI cannot drift apart.
+latitude, the GX3 noise densities for the bias wander's share of the covariance) and one place
+turns a result into the config update ``--write-config`` makes, so the command line and the UI
+cannot drift apart.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ def solve_fine_arrays(arrays, config: Config, span: tuple[float, float] | None,
                       rates_b=nav.rates_b_radps if arrays.phins_has_rates else None,
                       latitude_deg=config.site.latitude_deg, pole_b=ms.lever_arm - ms.pivot,
                       velocity_ned=nav.vel_ned_mps, q_b_to_mu_coarse=ms.q_b_to_mu, window=absolute(arrays, span),
-                      options=options)
+                      noise=ms.noise, options=options)
 
 
 def solve_fine_log(path: str | Path, config: Config, span: tuple[float, float] | None,

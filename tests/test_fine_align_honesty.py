@@ -68,8 +68,9 @@ def through_log(scenario: str, duration_s: float, seed: int, folder, variants=("
     """One simulator run through the log path: the SimResult and {variant: (errors (8,), 1σ (8,), JSON)}.
 
     Variants: ``"cli"`` — `polecal align fine LOG --json`; ``"velocity"`` —
-    :func:`calib.fine_align.fine_align` on the same log arrays as the command, adding the PHINS
-    velocity (the flex term's linear acceleration), which the command does not pass yet.
+    :func:`calib.fine_align.fine_align` called directly on the same log arrays: rates from the
+    PHINS attitude, its velocity (the flex term's linear acceleration), the configured GX3 noise
+    densities, no latitude and no window.
     """
     sim = simulate(scenario, duration_s, seed)
     path = write_sim_log(sim, folder / "run.mcap")
@@ -98,7 +99,7 @@ def _with_velocity(arrays) -> dict:
     ms, nav = load_config().microstrain, arrays.phins
     q_b_to_w = frames.quat_from_rph(nav.roll_rad, nav.pitch_rad, nav.heading_rad)
     return fine_align(arrays.gx3.t_s, arrays.gx3.gyro_radps, nav.t_s, q_b_to_w, pole_b=ms.lever_arm - ms.pivot,
-                      velocity_ned=nav.vel_ned_mps, q_b_to_mu_coarse=ms.q_b_to_mu).to_json_dict()
+                      velocity_ned=nav.vel_ned_mps, q_b_to_mu_coarse=ms.q_b_to_mu, noise=ms.noise).to_json_dict()
 
 
 @pytest.fixture(scope="module")
