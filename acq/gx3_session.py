@@ -8,7 +8,16 @@ timestamp at base/rate decimation), IMU stream enable, resume — each ACKed.
 
 Every byte read while configuring goes through ``log_read`` — into the raw log and the
 stream's framer, exactly like streamed bytes; replies come back through the stream's
-``replies`` queue, so there is one parse path.
+``replies`` queue. A device found streaming (left so by the last session) makes that framer
+unreliable for a while: the port opens in the middle of a frame, and the single-byte protocol
+has no sync word, so a header-valued byte inside the truncated frame's floats is a candidate
+whose fixed length (up to 79 bytes) the stopped device never completes — the stream's framer
+holds every later reply behind it until enough bytes have come. Each attempt of a query
+therefore also frames the bytes read since its command was sent with a fresh framer of the
+same protocol, flushed at the attempt's deadline, and takes the reply from whichever framer
+finds it first. A fresh framer starts at a frame boundary: in single-byte mode the stream was
+stopped and drained (until the line was quiet) before the first query; MIP's idle goes out
+while the device streams, but MIP packets start with a sync word and carry their length.
 """
 
 from __future__ import annotations
@@ -18,42 +27,71 @@ from collections import deque
 
 from acq import gx3_codec, mip_codec
 from acq.errors import DeviceError
+from acq.gx3_framer import Gx3Framer
 from acq.message import Message
+from acq.mip_framer import MipFramer
 
 __all__ = ["configure_gx3"]
 
 REPLY_TIMEOUT_S = 0.5
 ATTEMPTS = 3
+STOP_DRAIN_S = 0.1  # after a stop: read (and log) at least this long, until a read finds the line quiet
+_FRAMERS = {"gx3": Gx3Framer, "mip": MipFramer}
 MIP_FIELDS = (0x04, 0x05, 0x0E)  # scaled accel, scaled gyro, internal timestamp
 
 
 class _DeviceIO:
     """Send commands and wait for the matching reply, logging every byte read."""
 
-    def __init__(self, link, log_read, replies: deque, name: str):
+    def __init__(self, link, log_read, replies: deque, use_protocol, name: str):
         self.link, self.log_read, self.replies, self.name = link, log_read, replies, name
+        self._use_protocol = use_protocol
+        self.protocol = "gx3"
+
+    def use(self, protocol: str) -> None:
+        """Parse ``protocol`` from now on, in the stream and in the replies' own framing."""
+        self.protocol = protocol
+        self._use_protocol(protocol)
 
     def send(self, data: bytes) -> None:
         self.link.write(data)
 
     def drain(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.log_read(self.link.read())
+        """Read (and log) for at least ``seconds`` and until a read finds the line quiet, at most 3 × ``seconds``.
+
+        A stream being stopped finishes the frame in flight, which at a low baud outlasts a fixed wait.
+        """
+        start = time.monotonic()
+        while True:
+            data = self.link.read()
+            self.log_read(data)
+            elapsed = time.monotonic() - start
+            if elapsed >= 3.0 * seconds or (elapsed >= seconds and not data):
+                break
         self.replies.clear()
 
     def ask(self, data: bytes, reply_type: str, what: str, match=lambda m: True,
             attempts: int = ATTEMPTS) -> Message:
         for _ in range(attempts):
             self.replies.clear()
+            own = _FRAMERS[self.protocol]()  # frames only what came after the command (module docstring)
             self.send(data)
             end = time.monotonic() + REPLY_TIMEOUT_S
-            while time.monotonic() < end:
-                self.log_read(self.link.read())
-                while self.replies:
-                    message = self.replies.popleft()
+            while True:
+                final = time.monotonic() >= end
+                if final:
+                    frames = own.flush()
+                else:
+                    got = self.link.read()
+                    self.log_read(got)
+                    frames = own.feed(got) if got else []
+                candidates = [*self.replies, *(frame.message for frame in frames)]
+                self.replies.clear()
+                for message in candidates:
                     if message.type == reply_type and match(message):
                         return message
+                if final:
+                    break
         raise DeviceError(f"{self.name}: no reply to {what} after {attempts} attempts "
                           "(wrong baud, wrong device, or the device is not powered?)")
 
@@ -72,15 +110,15 @@ def configure_gx3(link, log_read, replies: deque, use_protocol, *, name: str, pr
     its bytes, while MIP bytes are no single-byte command that changes anything).
     ``use_protocol(name)`` makes the stream parse that protocol from now on.
     """
-    io = _DeviceIO(link, log_read, replies, name)
+    io = _DeviceIO(link, log_read, replies, use_protocol, name)
     if protocol in ("gx3", "auto"):
-        use_protocol("gx3")
+        io.use("gx3")
         io.send(gx3_codec.stop())
         io.send(gx3_codec.stop())
-        io.drain(0.1)
+        io.drain(STOP_DRAIN_S)
         if protocol == "gx3" or io.try_ask(gx3_codec.firmware(), "firmware_version", "firmware query"):
             return _configure_single_byte(io, rate_hz, data_command)
-    use_protocol("mip")
+    io.use("mip")
     return _configure_mip(io, rate_hz)
 
 

@@ -59,11 +59,11 @@ def run(quick: bool = False) -> list[Result]:
     short = 3.0
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "bench.mcap"
-        # each log gets freshly started devices: re-configuring a GX3 emulator that another run left
-        # streaming fails now and then, and a log without the GX3 would be a cheap, wrong number
-        with MockDevices.from_scenario("dive", short + 20, 1) as mock:
+        # one set of devices for both logs: the second re-configures a GX3 that the first left streaming,
+        # as a user attaching to a device left so by the last session does; a log without the GX3 at
+        # 100 Hz would be a cheap, wrong number and is refused below
+        with MockDevices.from_scenario("dive", short + 2 * seconds + 40, 1) as mock:
             cpu_short, wall_short = _timed_log(mock, Path(tmp) / "short.mcap", short)
-        with MockDevices.from_scenario("dive", 2 * seconds + 30, 1) as mock:
             cpu_log, wall_log = _timed_log(mock, out, seconds)
             size = os.path.getsize(out)
             t0 = time.monotonic()
