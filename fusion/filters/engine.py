@@ -164,6 +164,8 @@ class ForwardBlock:
     jitter: np.ndarray
     segments: list[Segment]
     events: list[FusionEvent]
+    linearised: bool = False
+    """Whether the chunk was linearised at an estimate (``x_lin``) rather than at zero."""
 
 
 class ForwardFilter:
@@ -207,7 +209,7 @@ class ForwardFilter:
         b, h, irregular = self.quad(chunk.t_s, u, level_in)
         L, n = len(chunk), self.lin.n
         out = ForwardBlock(self.count, np.empty((L, n)), np.empty((L, n)), np.empty(L), np.empty(L), np.empty(L),
-                           np.empty((L, 3)), [], [])
+                           np.empty((L, 3)), [], [], x_lin is not None)
         self._jit = self.quad.jitter
         t = chunk.t_s
         i = 0
@@ -514,11 +516,47 @@ def forward_covariances(model, block: ForwardBlock) -> tuple[np.ndarray, np.ndar
     return cov_dv + _jitter_cov(block.jitter), var_b[:, sl["bg"]], var_b[:, sl["ba"]]
 
 
+def forward_block(model, block: ForwardBlock, name: str) -> np.ndarray:
+    """Forward covariance block (L, 3, 3) of the three states ``name`` (a model slice) of a block."""
+    sl = model.linear.slices[name]
+    out = np.empty((len(block.x_f), 3, 3))
+    for seg in block.segments:
+        a, z = seg.start - block.start, seg.stop - block.start
+        if seg.P_f is not None:
+            out[a:z] = seg.P_f[:, sl, sl]
+        else:
+            out[a:z] = seg.level.ss.P_post[sl, sl]
+            excess = seg.excess_grid()
+            if excess is not None:
+                out[a:z] += grid_parts(*excess, z - a, sl)[0]
+    return out
+
+
+def linearisation_cov(model, chunk: FusionInputs, block: ForwardBlock) -> np.ndarray | None:
+    """Δv covariance (L, 3, 3) the model's linearisation error adds (``model.linearisation_cov``,
+    given the covariance of the linearisation point: the forward estimate's, or the prior's when
+    the chunk was linearised at zero), or None for a model without one."""
+    extra = getattr(model, "linearisation_cov", None)
+    if extra is None:
+        return None
+    name = model.linearisation_states
+    if block.linearised:
+        return extra(chunk, forward_block(model, block, name))
+    sl = model.linear.slices[name]
+    return extra(chunk, model.linear.P0[sl, sl])
+
+
 def make_result(model, chunk: FusionInputs, block: ForwardBlock, x: np.ndarray | None = None,
                 cov_dv: np.ndarray | None = None, var_bg: np.ndarray | None = None, var_ba: np.ndarray | None = None,
                 smoothed: bool = False) -> FusionResult:
-    """A :class:`FusionResult` of a block: forward only, or smoothed states with the forward kept aside."""
+    """A :class:`FusionResult` of a block: forward only, or smoothed states with the forward kept aside;
+    the Δv covariances with the model's linearisation error (:func:`linearisation_cov`) added."""
     f_cov, f_bg, f_ba = forward_covariances(model, block)
+    lin_cov = linearisation_cov(model, chunk, block)
+    if lin_cov is not None:
+        f_cov = f_cov + lin_cov
+        if smoothed:
+            cov_dv = cov_dv + lin_cov
     if not smoothed:
         x, cov_dv, var_bg, var_ba = block.x_f, f_cov, f_bg, f_ba
     else:

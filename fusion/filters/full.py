@@ -20,13 +20,33 @@ Measurements per GX3 sample: the gyro motion delta, exact with the flex (module
 and the spring-like prior that the pole's displacement is zero-mean: a pseudo-measurement
 ``0 = s + ν_s`` of variance ``σ_s² T_c/Δt`` at every sample — a stationary displacement of RMS
 ``σ_s`` and correlation time ``T_c/2`` carries that much information about its mean per sample
-(spectral density ``σ_s² T_c`` at low frequency). Frozen Jacobians (at zero flex, level trim
+(spectral density ``σ_s² T_c`` at low frequency). ``T_c`` from the pole's physics: a damped
+resonator's own flex has almost no low-frequency power (``S(0) = 4ζσ²/ω_n``, under 0.03 s × σ²
+for 1–5 Hz and ζ ≥ 0.03), so what the prior must leave room for is the quasi-static sag the
+vehicle's slow motion forces (gravity through its pitch and roll, centripetal force in turns,
+``u/ω_n²``: ~0.07° at 1 Hz in the truth simulator, following 0.05–0.3 Hz oscillations and 30 s
+turns). With ``T_c`` = 1 s the displacement's error is 1.3 times its σ at 1 Hz, where that sag
+is largest, and below its σ at 3–5 Hz; the earlier 10 s made the mean displacement — the tilt
+against accelerometer bias — several times less certain than it is (and the Δv less accurate,
+by up to 11 % on 0.5° at 3 Hz). Frozen Jacobians (at zero flex, level trim
 and rest): ``∂Δv̇/∂s = −[f̄×][r×]/|r|²`` (gravity through the tilt, ``f̄ = [0, 0, −g]``),
 ``∂Δv̇/∂δb_a = −R_μb``, ``∂ṡ/∂Δv = I``, gyro row ``H = [I, 0, −[r×] R_μb, 0]``; the rest of each
 term is evaluated at the linearisation point (:mod:`fusion.filters.model`). Noise: accelerometer
 and PHINS specific-force white noise into Δv, bias intensities (:class:`fusion.noise.ImuNoise`)
 with reversion to the prior over ``2σ_prior²/q``, ``R_g = (N_g² + N_ph²)/Δt · [r×][r×]ᵀ + σ_floor² I`` (plus
 the unresolved-motion jitter the monitor estimates, :mod:`fusion.filters.model`).
+
+Linearisation error in the reported covariance: the gyro delta's along-pole component,
+``(w × e)·r̂ = (w × s)·r̂ ≈ −|r| w·δθ``, is second order in the flex and is taken whole at the
+linearisation point (the frozen ``H`` has no ``s`` column); an error ``δs`` of that point leaves
+``δs·(r̂ × w)`` in it — with 0.5° of flex at 1 Hz (``|w| ≈ 0.06 rad/s``) and the slowly resolved
+tilt against accelerometer bias (``δs`` of mm), a few tenths of mm/s, time-correlated (the
+flex frequency, modulating an almost constant ``δs``), which no white floor covers and the
+along-pole Δv passes straight on. :meth:`FullModel.linearisation_cov` adds its variance
+``(r̂ × w)ᵀ P_s (r̂ × w) r̂ r̂ᵀ`` (``P_s`` the linearisation point's covariance: the forward
+estimate's, or the prior's at zero) to the reported Δv covariance, forward and smoothed
+(the cross-pole components carry the same error under a gyro noise some 40 × larger, which
+the filter averages; the estimate itself is unchanged).
 """
 
 from __future__ import annotations
@@ -54,15 +74,17 @@ class FullOptions:
     """Tuning of the full model.
 
     flex_tilt_rms_rad : expected RMS flex tilt |δθ| of the pole (prior; generous by default).
-    flex_correlation_s : ``T_c`` of the displacement prior (twice the displacement's correlation time).
+    flex_correlation_s : ``T_c`` of the displacement prior, s (its low-frequency spectral density over
+        ``σ_s²``; module docstring).
     floor_mps : measurement-noise floor σ_floor per sample, m/s: the along-pole component of the
         gyro delta is second order (``(w × s)·r̂``) and known only to ~0.1 mm/s, an error
-        correlated over seconds; as white noise at the GX3 rate that is ~0.3 mm/s per sample.
+        correlated over seconds; as white noise at the GX3 rate that is ~0.3 mm/s per sample (the
+        part from the linearisation point's error is carried apart, :meth:`FullModel.linearisation_cov`).
     earth_rate : model the earth rate when the geometry has a latitude (DESIGN.md §5.7).
     """
 
     flex_tilt_rms_rad: float = math.radians(0.5)
-    flex_correlation_s: float = 10.0
+    flex_correlation_s: float = 1.0
     floor_mps: float = 3e-4
     earth_rate: bool = True
 
@@ -77,6 +99,8 @@ class FullModel:
     """The full model (module docstring) for ``geometry``, ``noise`` and the nominal GX3 step ``dt`` s."""
 
     name = "full"
+    linearisation_states = "s"
+    """The states whose linearisation-point error :meth:`linearisation_cov` carries."""
 
     def __init__(self, geometry: Geometry, noise: ImuNoise, dt: float, options: FullOptions | None = None):
         self.options = options = options or FullOptions()
@@ -150,6 +174,20 @@ class FullModel:
         u[:, 0:3] += f_tip - pre["rigid"]
         y[:, 0:3] += cross(w, e) - pre["wb_r"]
         return u, None, y
+
+    def linearisation_cov(self, chunk: FusionInputs, cov_s: np.ndarray) -> np.ndarray:
+        """Δv covariance (N, 3, 3), m²/s², b, that an error of covariance ``cov_s`` ((N, 3, 3) or
+        (3, 3), m², b) in the linearisation point's displacement leaves in the along-pole gyro
+        motion delta (module docstring): ``(r̂ × w)ᵀ P_s (r̂ × w) r̂ r̂ᵀ``, with ``w`` the GX3 rate
+        in b (the earth rate, 7e-5 rad/s, left out)."""
+        axis = self.pole / np.linalg.norm(self.pole)
+        w = (chunk.omega_mu_radps - self.geometry.gyro_bias_radps) @ self.R_mu_b.T
+        c = cross(np.broadcast_to(axis, w.shape), w)
+        if cov_s.ndim == 2:
+            var = np.einsum("ni,ij,nj->n", c, cov_s, c)
+        else:
+            var = np.einsum("ni,nij,nj->n", c, cov_s, c)
+        return var[:, None, None] * np.outer(axis, axis)
 
     def state_parts(self, x: np.ndarray) -> dict[str, np.ndarray]:
         """Physical quantities of states ``x`` (N, 12): Δv, displacement, tilt, absolute biases."""
