@@ -26,8 +26,9 @@ from acq.mcap_read import iter_messages, open_log, topics
 from acq.samples import AdvSamples, ImuSamples, NavSamples
 from acq.streams import make_stream
 
-__all__ = ["LogArrays", "adv_samples", "disciplined", "gx3_samples", "is_gx3_sample", "is_phins_sample",
-           "load_log_arrays", "phins_samples"]
+__all__ = ["GX3_KEYS", "PHINS_KEYS", "LogArrays", "adv_samples", "disciplined", "gx3_from_table", "gx3_samples",
+           "gx3_table", "is_gx3_sample", "is_phins_sample", "load_log_arrays", "phins_from_table", "phins_samples",
+           "phins_table"]
 
 
 @dataclass(frozen=True)
@@ -83,32 +84,78 @@ def is_phins_sample(payload: dict) -> bool:
     return "roll_rad" in payload and "heading_rad" in payload
 
 
-def gx3_samples(t: np.ndarray, payloads: list[dict]) -> ImuSamples:
-    """GX3 samples at times ``t`` (N,) s from their stream payloads (inertial samples only)."""
+GX3_KEYS = ("ticks", "gyro_radps", "accel_mps2", "mag_gauss", "has_mag", "orientation_matrix", "has_matrix")
+"""Columns of a GX3 sample table (:func:`gx3_table`, :func:`gx3_from_table`)."""
+PHINS_KEYS = ("utc_s", "has_utc", "roll_rad", "pitch_rad", "heading_rad", "rates_b_radps", "vel_ned_mps",
+              "accel_b_mps2", "lat_deg", "lon_deg", "depth_m")
+"""Columns of a PHINS epoch table (:func:`phins_table`, :func:`phins_from_table`)."""
+
+
+def _present(payloads: list[dict], key: str) -> np.ndarray:
+    return np.array([key in p for p in payloads], dtype=bool)
+
+
+def gx3_table(payloads: list[dict]) -> dict[str, np.ndarray]:
+    """The columns :data:`GX3_KEYS` of GX3 stream payloads (inertial samples only): ``ticks`` (N,)
+    (0 if absent), ``gyro_radps``, ``accel_mps2``, ``mag_gauss`` (N, 3) (NaN if absent),
+    ``orientation_matrix`` (N, 3, 3) (NaN if absent), ``has_mag``, ``has_matrix`` (N,) bool."""
+    n = len(payloads)
+    return {"ticks": np.array([p.get("ticks", 0) for p in payloads], dtype=np.int64),
+            "gyro_radps": _column(payloads, "gyro_radps", 3).reshape(n, 3),
+            "accel_mps2": _column(payloads, "accel_mps2", 3).reshape(n, 3),
+            "mag_gauss": _column(payloads, "mag_gauss", 3).reshape(n, 3), "has_mag": _present(payloads, "mag_gauss"),
+            "orientation_matrix": np.array([np.full((3, 3), np.nan) if p.get("orientation_matrix") is None
+                                            else p["orientation_matrix"] for p in payloads],
+                                           dtype=float).reshape(n, 3, 3),
+            "has_matrix": _present(payloads, "orientation_matrix")}
+
+
+def gx3_from_table(t: np.ndarray, table: dict[str, np.ndarray]) -> ImuSamples:
+    """GX3 samples at times ``t`` (N,) s from a :func:`gx3_table` (or the batch decoders' equal one):
+    ``mag_gauss`` if the first sample has one, ``q_mu_to_w`` if every sample has a matrix."""
+    n = len(t)
     q = None
-    if payloads and all("orientation_matrix" in p for p in payloads):
+    if n and table["has_matrix"].all():
         from scipy.spatial.transform import Rotation
 
-        M = np.array([p["orientation_matrix"] for p in payloads], dtype=float)  # v_μ = M·v_NED: M = R_w→μ
+        M = table["orientation_matrix"]  # v_μ = M·v_NED: M = R_w→μ
         q = Rotation.from_matrix(np.transpose(M, (0, 2, 1))).as_quat(scalar_first=True)
-    mag = payloads and "mag_gauss" in payloads[0]
-    return ImuSamples(t_s=t, ticks=np.array([p.get("ticks", 0) for p in payloads], dtype=np.int64),
-                      gyro_radps=_column(payloads, "gyro_radps", 3).reshape(-1, 3),
-                      accel_mps2=_column(payloads, "accel_mps2", 3).reshape(-1, 3),
-                      mag_gauss=_column(payloads, "mag_gauss", 3) if mag else None, q_mu_to_w=q)
+    mag = table["mag_gauss"] if n and table["has_mag"][0] else None
+    return ImuSamples(t_s=t, ticks=table["ticks"], gyro_radps=table["gyro_radps"], accel_mps2=table["accel_mps2"],
+                      mag_gauss=mag, q_mu_to_w=q)
+
+
+def gx3_samples(t: np.ndarray, payloads: list[dict]) -> ImuSamples:
+    """GX3 samples at times ``t`` (N,) s from their stream payloads (inertial samples only)."""
+    return gx3_from_table(t, gx3_table(payloads))
+
+
+def phins_table(payloads: list[dict]) -> dict[str, np.ndarray]:
+    """The columns :data:`PHINS_KEYS` of PHINS epoch payloads: vectors (N, 3), scalars (N,), NaN
+    where a payload lacks the key; ``has_utc`` (N,) bool."""
+    n = len(payloads)
+    out = {k: _column(payloads, k) for k in ("utc_s", "roll_rad", "pitch_rad", "heading_rad", "lat_deg",
+                                               "lon_deg", "depth_m")}
+    out.update((k, _column(payloads, k, 3).reshape(n, 3)) for k in ("rates_b_radps", "vel_ned_mps", "accel_b_mps2"))
+    out["has_utc"] = _present(payloads, "utc_s")
+    return out
+
+
+def phins_from_table(t: np.ndarray, table: dict[str, np.ndarray]) -> tuple[NavSamples, bool]:
+    """PHINS epochs at times ``t`` (N,) s from a :func:`phins_table`, and whether all carry body rates
+    (``utc_s`` is ``t`` when the first epoch has no UTC)."""
+    utc = table["utc_s"] if len(t) and table["has_utc"][0] else t
+    rates = table["rates_b_radps"]
+    nav = NavSamples(t_s=t, utc_s=utc, roll_rad=table["roll_rad"], pitch_rad=table["pitch_rad"],
+                     heading_rad=table["heading_rad"], rates_b_radps=rates, vel_ned_mps=table["vel_ned_mps"],
+                     accel_b_mps2=table["accel_b_mps2"], lat_deg=table["lat_deg"], lon_deg=table["lon_deg"],
+                     depth_m=table["depth_m"])
+    return nav, bool(np.isfinite(rates).all()) and len(t) > 0
 
 
 def phins_samples(t: np.ndarray, payloads: list[dict]) -> tuple[NavSamples, bool]:
     """PHINS epochs at times ``t`` (N,) s from their payloads, and whether all carry body rates."""
-    rates = _column(payloads, "rates_b_radps", 3).reshape(-1, 3)
-    vec = lambda key: _column(payloads, key, 3).reshape(-1, 3)  # noqa: E731
-    nav = NavSamples(t_s=t, utc_s=_column(payloads, "utc_s") if payloads and "utc_s" in payloads[0] else t,
-                     roll_rad=_column(payloads, "roll_rad"), pitch_rad=_column(payloads, "pitch_rad"),
-                     heading_rad=_column(payloads, "heading_rad"), rates_b_radps=rates,
-                     vel_ned_mps=vec("vel_ned_mps"), accel_b_mps2=vec("accel_b_mps2"),
-                     lat_deg=_column(payloads, "lat_deg"), lon_deg=_column(payloads, "lon_deg"),
-                     depth_m=_column(payloads, "depth_m"))
-    return nav, bool(np.isfinite(rates).all()) and len(payloads) > 0
+    return phins_from_table(t, phins_table(payloads))
 
 
 def adv_samples(t: np.ndarray, rows: AdvRows) -> AdvSamples:
@@ -116,19 +163,6 @@ def adv_samples(t: np.ndarray, rows: AdvRows) -> AdvSamples:
     must have been dropped by the caller)."""
     return AdvSamples(t_s=t, vel_xyz_mps=rows.vel_xyz_mps, correlation_pct=rows.corr_pct,
                       pressure_dbar=rows.pressure_dbar)
-
-
-def _device_samples(path, device: str, kind: str, **options) -> tuple[np.ndarray, list[dict], np.ndarray]:
-    """(host times (N,) s, payloads, device times (N,) s or NaN) of one device's raw channel."""
-    stream = make_stream(kind, device, configure=False, **options)
-    host, payloads, dev = [], [], []
-    for message in iter_messages(path, topics=[f"/{device}/raw"]):
-        t_host = message.log_time * 1e-9
-        for sample in stream.feed(message.data):
-            host.append(t_host)
-            payloads.append(sample.payload)
-            dev.append(np.nan if sample.t_dev_s is None else sample.t_dev_s)
-    return np.asarray(host), payloads, np.asarray(dev, dtype=float)
 
 
 def _gx3(path, device: str) -> ImuSamples | None:
@@ -149,8 +183,8 @@ def _phins(path, device: str) -> tuple[NavSamples | None, bool]:
     return phins_samples(disciplined(host[keep], dev[keep]), [payloads[i] for i in keep])
 
 
-def _adv(path, device: str) -> AdvSamples | None:
-    decoder = AdvDecoder()
+def _adv(path, device: str, adv_settings: dict | None) -> AdvSamples | None:
+    decoder = AdvDecoder(**(adv_settings or {}))
     parts = []
     for message in iter_messages(path, topics=[f"/{device}/raw"]):
         decoder.feed(message.log_time * 1e-9, message.data)
@@ -164,13 +198,16 @@ def _adv(path, device: str) -> AdvSamples | None:
     return adv_samples(disciplined(rows.host_s, rows.t_dev_s), rows)
 
 
-def load_log_arrays(path, *, gx3: str = "gx3", phins: str = "phins", adv: str = "adv") -> LogArrays:
-    """Decode and discipline the GX3, PHINS and ADV raw channels of the log at ``path``."""
+def load_log_arrays(path, *, gx3: str = "gx3", phins: str = "phins", adv: str = "adv",
+                    adv_settings: dict | None = None) -> LogArrays:
+    """Decode and discipline the GX3, PHINS and ADV raw channels of the log at ``path``
+    (``adv_settings``: the Vector's ``fs_hz`` and ``coord_system`` until its own configuration
+    is seen, :class:`acq.adv_decode.AdvDecoder`)."""
     open_log(path)  # a clear error for a missing, foreign or truncated file
     present = topics(path)
     if f"/{gx3}/raw" not in present and f"/{phins}/raw" not in present:
         raise LogFileError(f"{path}: neither /{gx3}/raw nor /{phins}/raw is in this log")
     imu = _gx3(path, gx3) if f"/{gx3}/raw" in present else None
     nav, has_rates = _phins(path, phins) if f"/{phins}/raw" in present else (None, False)
-    vel = _adv(path, adv) if f"/{adv}/raw" in present else None
+    vel = _adv(path, adv, adv_settings) if f"/{adv}/raw" in present else None
     return LogArrays(str(path), imu, nav, has_rates, vel)

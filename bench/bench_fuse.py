@@ -5,16 +5,20 @@ raw-channel logs by :func:`polecal.sim_log.write_sim_log`, of 20 min and 2 h (``
 10 min). Each measurement runs in a fresh child process, so its peak RSS (``ru_maxrss``,
 interpreter and imports included) is its own:
 
-* ``polecal fuse LOG --out FUSED.mcap`` — windowed reading, full model, fixed-lag smoother,
-  current, MCAP output (:mod:`fusion.fuse_log`);
-* baseline, timed in the same benchmark run: the in-memory path on the same log —
-  :func:`acq.log_arrays.load_log_arrays`, :func:`fusion.inputs.align_inputs`,
-  :func:`fusion.filters.run_offline` (exact RTS) and :func:`fusion.current.current_ned`,
-  without writing anything.
+* ``polecal fuse LOG --out FUSED.mcap`` — windowed reading with the batch decoders, full
+  model, fixed-lag smoother, current, MCAP output; reading and writing in two child processes
+  (:mod:`fusion.fuse_log`);
+* throughput baseline, timed in the same benchmark run: the previous pipeline of the same
+  command — the live stream decoders fed read by read (``iter_log_windows(batch=False)``),
+  ``json.dumps`` per message, read and written in the fusing process;
+* memory baseline: the in-memory path on the same log — :func:`acq.log_arrays.load_log_arrays`,
+  :func:`fusion.inputs.align_inputs`, :func:`fusion.filters.run_offline` (exact RTS) and
+  :func:`fusion.current.current_ned`, without writing anything.
 
 Throughput is GX3 samples per wall-clock second of the whole command (start-up included).
 Bounded memory shows as a peak RSS that stays flat from 20 min to 2 h, where the in-memory
-path grows with the duration.
+path grows with the duration; the child processes' largest peak RSS is reported beside it
+(``RUSAGE_CHILDREN``: forked, it counts the pages shared with the parent again).
 """
 
 from __future__ import annotations
@@ -29,11 +33,21 @@ from bench.common import Result
 
 _FUSE = """
 import json, resource, sys, time
-from polecal.cli import main
 t = time.perf_counter()
+if sys.argv[3] == "previous":  # the pipeline before the batch decoders (see the module docstring)
+    import acq.mcap_log, fusion.fuse_log, fusion.fused_log
+    from acq.log_windows import iter_log_windows
+    fusion.fuse_log.iter_log_windows = lambda *a, **k: iter_log_windows(*a, **{**k, "batch": False,
+                                                                              "background": False})
+    fusion.fuse_log.FusedLogWriter = lambda out, background: fusion.fused_log.FusedLogWriter(out, background=False)
+    fusion.fused_log.json_rows = lambda names, columns: [
+        acq.mcap_log._json_bytes(dict(zip(names, row, strict=True)))
+        for row in zip(*[c.tolist() for c in columns], strict=True)]
+from polecal.cli import main
 code = main(["fuse", sys.argv[1], "--out", sys.argv[2]])
 wall = time.perf_counter() - t
-print(json.dumps({"code": code, "wall_s": wall, "rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}))
+print(json.dumps({"code": code, "wall_s": wall, "rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+                  "child_rss": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024}))
 """
 
 _MEMORY = """
@@ -77,13 +91,19 @@ def run(quick: bool = False) -> list[Result]:
             log = Path(tmp) / f"dive{duration:.0f}.mcap"
             subprocess.run([sys.executable, "-c", _MAKE, str(duration), str(log)], check=True)
             base = _child(_MEMORY, log)
-            fused = _child(_FUSE, log, Path(tmp) / "fused.mcap")
+            previous = _child(_FUSE, log, Path(tmp) / "fused.mcap", "previous")
+            fused = _child(_FUSE, log, Path(tmp) / "fused.mcap", "batch")
             n = base["samples"]
             label = f"{duration / 60:.0f} min"
             results.append(Result(f"fuse {label} log: throughput", n / fused["wall_s"], "samples/s",
-                                  baseline=n / base["wall_s"], note="baseline: in-memory, no output"))
+                                  baseline=n / previous["wall_s"], target="≥ 4× (35 000 samples/s)",
+                                  note="baseline: previous pipeline (stream decoders, json.dumps, one process)"))
+            results.append(Result(f"fuse {label} log: in-memory path", n / base["wall_s"], "samples/s",
+                                  note="load_log_arrays + run_offline, no output"))
             results.append(Result(f"fuse {label} log: peak RSS", fused["rss"] / 2**20, "MiB",
-                                  baseline=base["rss"] / 2**20, note="baseline: in-memory"))
+                                  baseline=base["rss"] / 2**20,
+                                  note=f"baseline: in-memory; largest child {fused['child_rss'] / 2**20:.0f} MiB, "
+                                       f"previous pipeline {previous['rss'] / 2**20:.0f} MiB"))
             log.unlink()
     return results
 

@@ -2,7 +2,9 @@
 the current resolved and averaged chunk by chunk without seams, and its CSV / NetCDF product.
 
 Fused log (:class:`FusedLogWriter`, an :class:`acq.mcap_log.LogWriter`; JSON with JSON Schema,
-``log_time`` = the sample's time on the PHINS clock, ns since the Unix epoch):
+``log_time`` = the sample's time on the PHINS clock, ns since the Unix epoch; numbers of the
+per-sample topics written ``%.9g`` by :func:`json_rows`, NaN as ``null``; by ``polecal fuse``
+from a child process, so that formatting and compression overlap with the fusion):
 
 =======================  =========================  ==================================================
 topic                    one message per            keys
@@ -27,6 +29,10 @@ where the input was cut into chunks (:class:`CurrentStream`).
 
 from __future__ import annotations
 
+import json
+import multiprocessing
+import re
+import signal
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,7 +48,7 @@ from fusion.errors import FusionError
 from fusion.filters.result import RECORD_KEYS, FusionEvent, FusionResult
 
 __all__ = ["AVERAGE_TOPICS", "MOTION_EXTRA", "SPAN_S", "CurrentBatch", "CurrentExport", "CurrentStream",
-           "FusedLogWriter", "MotionCsv"]
+           "FusedLogWriter", "MotionCsv", "json_rows"]
 
 MOTION_EXTRA = ("sigma_v_adv_ned_mps", "flex_tilt_rad", "nis", "alpha")
 """Motion keys beyond the contract: ADV head velocity 1σ [3], flex tilt [3] rad (b), the gyro
@@ -60,54 +66,200 @@ def _ns(t_s: np.ndarray) -> list[int]:
     return np.round(np.asarray(t_s) * 1e9).astype(np.int64).tolist()
 
 
+_NON_FINITE = re.compile(rb"(?<=[:,\[])-?(?:nan|inf)(?=[,\]}])")
+
+
+def json_rows(names: tuple[str, ...], columns: list[np.ndarray]) -> list[bytes]:
+    """Compact JSON objects ``{name: value, …}``, one per row of ``columns`` ((N,) or (N, k) floats:
+    a number or a list of k numbers per name), from one bytes %-template — no ``json.dumps`` per row.
+
+    Numbers are written ``%.9g`` (NaN and ±inf as ``null``): 9 significant digits give back every
+    float32 exactly (the GX3 sends float32) and a float64 to 5·10⁻¹⁰ relative — a million times
+    finer than the uncertainties the fusion reports with its values (``sigma_*``), and the
+    precision of the motion CSV.
+    """
+    parts, blocks = [], []
+    for name, column in zip(names, columns, strict=True):
+        column = np.asarray(column, dtype=float)
+        width = 1 if column.ndim == 1 else column.shape[1]
+        key = json.dumps(name).replace("%", "%%")
+        parts.append(f"{key}:" + ("%.9g" if column.ndim == 1 else "[" + ",".join(["%.9g"] * width) + "]"))
+        blocks.append(column.reshape(len(column), width))
+    template = ("{" + ",".join(parts) + "}").encode()
+    block = np.concatenate(blocks, axis=1) if blocks else np.empty((0, 0))
+    rows = [template % tuple(row) for row in block.tolist()]
+    for i in np.flatnonzero(~np.isfinite(block).all(axis=1)).tolist():
+        rows[i] = _NON_FINITE.sub(b"null", rows[i])
+    return rows
+
+
 class FusedLogWriter:
     """The fused MCAP log at ``path`` (module docstring); overwrites it. Close it (or use ``with``):
-    whatever was written until then is a valid log, also after Ctrl-C."""
+    whatever was written until then is a valid log, also after Ctrl-C.
 
-    def __init__(self, path: str | Path):
+    background : format and write the messages in a child process (:class:`_ProcessSink`), so
+    that they overlap with the fusion on a second core; the messages are the same either way.
+    """
+
+    def __init__(self, path: str | Path, *, background: bool = False):
         self.path = Path(path)
-        self._log = LogWriter(self.path, overwrite=True, fsync=False, flush_interval_s=2.0)
+        self._sink = _ProcessSink(self.path) if background else _LocalSink(self.path)
 
     def write_config(self, config: dict, t_s: float) -> None:
-        self._log.write_config(config, int(round(t_s * 1e9)))
+        self._sink.write([("config", config, int(round(t_s * 1e9)))])
 
     def write_motion(self, result: FusionResult) -> None:
         """One ``/fusion/motion`` message per sample of ``result``."""
         names = _VECTORS + ("nis", "alpha")
-        columns = [getattr(result, k).tolist() for k in names]
-        write = self._log.write_json
-        for t, *row in zip(_ns(result.t_s), *columns, strict=True):
-            write("/fusion/motion", dict(zip(names, row, strict=True)), t)
-        self.write_events(result.events)
+        rows = ("rows", "/fusion/motion", None, names, [np.asarray(getattr(result, k)) for k in names],
+                np.asarray(result.t_s))
+        self._sink.write([rows] + _event_ops(result.events))
 
     def write_events(self, events: list[FusionEvent]) -> None:
-        for e in events:
-            self._log.write_json("/fusion/events", {"device": "fusion", "kind": e.kind, "message": e.message,
-                                                    "t_s": e.t_s}, int(round(e.t_s * 1e9)))
+        self._sink.write(_event_ops(events))
 
     def write_current(self, current: CurrentResult) -> None:
         """Per-sample current and the 1 s and 1 min averages of ``current``."""
         names = ("current_ned_mps", "sigma_current_ned_mps", "v_adv_ned_mps")
-        columns = [getattr(current, k).tolist() for k in names]
-        for t, *row in zip(_ns(current.t_s), *columns, strict=True):
-            self._log.write_json("/fusion/current", dict(zip(names, row, strict=True)), t)
+        ops: list[tuple] = [("rows", "/fusion/current", None, names, [np.asarray(getattr(current, k)) for k in names],
+                             np.asarray(current.t_s))]
         for avg in (current.avg_1s, current.avg_1min):
             topic = AVERAGE_TOPICS[avg.width_s]
             for t, mean, sigma, std, n in zip(avg.t_s.tolist(), avg.mean_mps.tolist(), avg.sigma_mps.tolist(),
                                               avg.std_mps.tolist(), avg.count.tolist(), strict=True):
-                self._log.write_json(topic, {"current_ned_mps": mean, "sigma_current_ned_mps": sigma,
-                                             "std_current_ned_mps": std, "count": n, "width_s": avg.width_s,
-                                             "start_s": t - 0.5 * avg.width_s},
-                                     int(round(t * 1e9)), schema_name=_CURRENT_SCHEMA)
+                ops.append(("json", topic, {"current_ned_mps": mean, "sigma_current_ned_mps": sigma,
+                                            "std_current_ned_mps": std, "count": n, "width_s": avg.width_s,
+                                            "start_s": t - 0.5 * avg.width_s}, int(round(t * 1e9)), _CURRENT_SCHEMA))
+        self._sink.write(ops)
 
     def close(self) -> None:
-        self._log.close()
+        self._sink.close()
 
     def __enter__(self) -> FusedLogWriter:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _event_ops(events: list[FusionEvent]) -> list[tuple]:
+    return [("json", "/fusion/events", {"device": "fusion", "kind": e.kind, "message": e.message, "t_s": e.t_s},
+             int(round(e.t_s * 1e9)), None) for e in events]
+
+
+def _apply(log: LogWriter, ops: list[tuple]) -> None:
+    """Write ``ops`` to ``log``: ("config", obj, t_ns), ("json", topic, obj, t_ns, schema) or
+    ("rows", topic, schema, names, columns, t_s) — one message per row, :func:`json_rows`."""
+    for op in ops:
+        if op[0] == "rows":
+            _, topic, schema, names, columns, t_s = op
+            write = log.write_encoded
+            for t, data in zip(_ns(t_s), json_rows(names, columns), strict=True):
+                write(topic, data, t, schema)
+        elif op[0] == "json":
+            _, topic, obj, t_ns, schema = op
+            log.write_json(topic, obj, t_ns, schema_name=schema)
+        else:
+            log.write_config(op[1], op[2])
+
+
+class _LocalSink:
+    """Writes in this process."""
+
+    def __init__(self, path: Path):
+        self._log = LogWriter(path, overwrite=True, fsync=False, flush_interval_s=2.0)
+
+    def write(self, ops: list[tuple]) -> None:
+        _apply(self._log, ops)
+
+    def close(self) -> None:
+        self._log.close()
+
+
+def _serve(conn, path: str) -> None:
+    """The child of :class:`_ProcessSink`: open the log, write what comes, close it at the end of
+    the input (or when the parent is gone), report the first error. Ctrl-C is the parent's to handle."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # the parent's terminate() must end it, whatever it installed
+    try:
+        log = LogWriter(path, overwrite=True, fsync=False, flush_interval_s=2.0)
+    except Exception as exc:
+        conn.send(exc)
+        return
+    conn.send(None)
+    error = None
+    try:
+        while True:
+            try:
+                ops = conn.recv()
+            except Exception:  # the parent died or was interrupted mid-message: keep what was written
+                break
+            if ops is None:
+                break
+            try:
+                _apply(log, ops)
+            except Exception as exc:
+                error = exc
+                break
+    finally:
+        try:
+            log.close()
+        except Exception as exc:
+            error = error or exc
+        try:
+            conn.send(error)
+        except OSError:
+            pass
+
+
+class _ProcessSink:
+    """Writes in a child process fed through a pipe (one batch in flight: memory stays bounded).
+    An error there is raised here at the next write or at :meth:`close`."""
+
+    def __init__(self, path: Path):
+        ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
+        self._conn, child = ctx.Pipe()
+        self._process = ctx.Process(target=_serve, args=(child, str(path)), name="polecal-fused-writer")
+        self._process.start()
+        child.close()
+        self._closed = False
+        error = self._receive()
+        if error is not None:
+            self._closed = True
+            self._process.join()
+            raise error
+
+    def _receive(self):
+        try:
+            return self._conn.recv()
+        except (EOFError, OSError):
+            return LogFileError("the fused-log writer process ended unexpectedly")
+
+    def write(self, ops: list[tuple]) -> None:
+        if self._closed:
+            raise LogFileError("the fused log is closed")
+        try:
+            if not self._conn.poll():  # the child speaks before the end only when it failed
+                self._conn.send(ops)
+                return
+        except OSError:
+            pass
+        self.close()
+        raise LogFileError("the fused-log writer process ended unexpectedly")
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._conn.send(None)
+        except OSError:
+            pass
+        error = self._receive()
+        self._conn.close()
+        self._process.join()
+        if error is not None:
+            raise error
 
 
 def _columns(key: str) -> list[str]:

@@ -11,11 +11,21 @@ import pytest
 
 from acq.adv_decode import AdvDecoder, AdvRows
 from acq.errors import LogFileError
+from acq.faults import FaultInjector, FaultPlan
+from acq.gx3_batch import encode_frames
 from acq.log_arrays import load_log_arrays
-from acq.log_windows import iter_log_windows
+from acq.log_windows import (
+    Gx3BatchDecoder,
+    PhinsBatchDecoder,
+    _Gx3StreamDecoder,
+    _PhinsStreamDecoder,
+    iter_log_windows,
+)
 from acq.mcap_log import LogWriter
-from acq.mcap_read import topics
+from acq.mcap_read import iter_messages, topics
+from acq.mip_batch import encode_imu
 from acq.nortek_emulator import DEFAULT_BEAM2INST, VectorEmulator
+from calib import frames
 from fusion.sim import simulate
 from polecal.cli import main
 from polecal.sim_log import write_sim_log
@@ -139,6 +149,32 @@ def test_a_span_starts_reading_from_the_index(dive):
     assert np.max(np.abs(t[:n] - inside[:n])) < 2e-4 or np.max(np.abs(t[-n:] - inside[-n:])) < 2e-4
 
 
+def test_windows_read_in_a_child_process_are_the_same(dive):
+    _, path, _ = dive
+    here = list(iter_log_windows(path, window_s=40.0))
+    there = list(iter_log_windows(path, window_s=40.0, background=True))
+    assert len(here) == len(there) >= 3
+    for a, b in zip(here, there, strict=True):
+        np.testing.assert_array_equal(a.gx3.t_s, b.gx3.t_s)
+        np.testing.assert_array_equal(a.phins.accel_b_mps2, b.phins.accel_b_mps2)
+        np.testing.assert_array_equal(a.adv.vel_xyz_mps, b.adv.vel_xyz_mps)
+    early = iter_log_windows(path, window_s=40.0, background=True)
+    assert next(early).index == 0
+    early.close()  # a consumer that stops early ends the reader
+
+
+def test_a_damaged_log_is_reported_from_the_reader_process(dive, tmp_path):
+    _, path, _ = dive
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2:len(data) // 2 + 64] = bytes(64)  # inside a chunk: its CRC fails
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(data))
+    for background in (False, True):
+        windows = iter_log_windows(damaged, background=background)  # the file itself looks complete
+        with pytest.raises(LogFileError, match="damaged.mcap is damaged: the CHUNK record"):
+            list(windows)
+
+
 def test_a_log_without_raw_channels_is_refused(tmp_path):
     path = tmp_path / "empty.mcap"
     with LogWriter(path, fsync=False) as log:
@@ -154,3 +190,154 @@ def test_simulate_writes_all_three_devices(tmp_path, capsys):
     present = topics(out)
     assert {"/gx3/raw", "/phins/raw", "/adv/raw"} <= set(present)
     assert len(load_log_arrays(out).adv) == 20 * 16 + 1
+
+
+# -- the batch decoders (default) against the live streams fed read by read (batch=False) ----------
+
+
+def assert_same_windows(path, **options):
+    """Batch and stream paths give the same windows: every sample, value, device-disciplined stamp."""
+    batch = list(iter_log_windows(path, batch=True, **options))
+    stream = list(iter_log_windows(path, batch=False, **options))
+    assert len(batch) == len(stream) >= 1
+    counts = {"gx3": 0, "phins": 0, "adv": 0}
+    for a, b in zip(batch, stream, strict=True):
+        assert (a.index, a.start_s, a.end_s, a.phins_has_rates) == (b.index, b.start_s, b.end_s, b.phins_has_rates)
+        for name in counts:
+            x, y = getattr(a, name), getattr(b, name)
+            assert (x is None) == (y is None), name
+            if x is None:
+                continue
+            counts[name] += len(x)
+            for key in x.__dataclass_fields__:
+                u, v = getattr(x, key), getattr(y, key)
+                assert (u is None) == (v is None), (name, key)
+                if u is not None:
+                    np.testing.assert_array_equal(u, v, err_msg=f"{name}.{key}, window {a.index}")
+    return counts
+
+
+def assert_same_decoding(path, device: str, every: int = 700) -> int:
+    """The batch decoder of ``device`` gives the samples the live stream gives read by read — host
+    stamps (the read that returned each frame), device times, values — decoded every ``every`` reads."""
+    batch, stream = (Gx3BatchDecoder(), _Gx3StreamDecoder("gx3")) if device == "gx3" \
+        else (PhinsBatchDecoder(), _PhinsStreamDecoder("phins"))
+    parts: dict[str, list] = {"batch": [], "stream": []}
+    for i, m in enumerate(iter_messages(path, topics=[f"/{device}/raw"])):
+        batch.feed(m.log_time * 1e-9, m.data)
+        stream.feed(m.log_time * 1e-9, m.data)
+        if i % every == every - 1:
+            parts["batch"].append(batch.decode())
+            parts["stream"].append(stream.decode())
+    parts["batch"].append(batch.decode(final=True))
+    parts["stream"].append(stream.decode(final=True))
+    a, b = ([np.concatenate([p[j] for p in parts[k]]) for j in (0, 1)] for k in ("batch", "stream"))
+    np.testing.assert_array_equal(a[0], b[0], err_msg="host stamps")
+    np.testing.assert_array_equal(a[1], b[1], err_msg="device times")
+    for key in parts["batch"][0][2]:
+        np.testing.assert_array_equal(np.concatenate([p[2][key] for p in parts["batch"]]),
+                                      np.concatenate([p[2][key] for p in parts["stream"]]), err_msg=key)
+    return len(a[0])
+
+
+def _rewrite(src, dst, gx3_reads=None, damage: FaultPlan | None = None, split: float = 0.0, seed: int = 0):
+    """Copy the raw channels of ``src`` to ``dst``: GX3 reads replaced by ``gx3_reads`` (in order),
+    each device's bytes through a :class:`acq.faults.FaultInjector`, and a fraction ``split`` of
+    the reads cut in two at a random byte (the second part read 0.3 ms later)."""
+    rng = np.random.default_rng(seed)
+    injectors: dict[str, FaultInjector] = {}
+    k = 0
+    with LogWriter(dst, overwrite=True, fsync=False) as log:
+        for m in iter_messages(src, topics=["/gx3/raw", "/phins/raw", "/adv/raw"]):
+            device, data = m.channel.topic.split("/")[1], m.data
+            if device == "gx3" and gx3_reads is not None:
+                data, k = gx3_reads[k], k + 1
+            if damage is not None:
+                plan = FaultPlan(**{**damage.__dict__, "seed": damage.seed + len(injectors)})
+                data = injectors.setdefault(device, FaultInjector(plan)).apply(data, m.log_time * 1e-9)
+            if not data:
+                continue
+            if len(data) > 1 and rng.random() < split:
+                cut = int(rng.integers(1, len(data)))
+                log.write_raw(device, data[:cut], m.log_time)
+                log.write_raw(device, data[cut:], m.log_time + 300_000)
+            else:
+                log.write_raw(device, data, m.log_time)
+    return dst
+
+
+def _gx3_reads(sim, packets: list[bytes]) -> list[bytes]:
+    """One read per GX3 host time of the simulator (as polecal.sim_log groups them)."""
+    host = sim.host_time_s["gx3"]
+    bounds = [0, *(np.flatnonzero(np.diff(host) > 0) + 1), len(host)]
+    return [b"".join(packets[a:b]) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+
+
+def _ticks_with_reset(sim, at_s: float) -> np.ndarray:
+    """The GX3 timer, restarted at 1000 ticks at ``at_s`` (a device reset: the timer goes back)."""
+    ticks = sim.gx3.ticks.astype(np.int64).copy()
+    i = int(np.searchsorted(sim.gx3.t_s, at_s))
+    ticks[i:] = ticks[i:] - ticks[i] + 1000
+    return ticks.astype(np.uint32)
+
+
+def _matrices(sim) -> np.ndarray:
+    """v_μ = M·v_NED per sample, as polecal.sim_log writes them (reference/gx3.md §1.2)."""
+    q = sim.gx3.q_mu_to_w if sim.gx3.q_mu_to_w is not None else sim.gx3_clean.q_mu_to_w
+    return np.transpose(frames.quat_to_matrix(q), (0, 2, 1))
+
+
+def _mag(sim) -> np.ndarray:
+    return sim.gx3.mag_gauss if sim.gx3.mag_gauss is not None else np.zeros_like(sim.gx3.gyro_radps)
+
+
+@pytest.mark.parametrize("window_s", [20.0, 180.0])
+def test_batch_decoding_equals_the_live_streams(dive, window_s):
+    _, path, _ = dive
+    counts = assert_same_windows(path, window_s=window_s, margin_s=30.0)
+    assert counts["gx3"] > 14_000 and counts["phins"] > 2_900 and counts["adv"] > 2_300
+
+
+def test_batch_decoding_equals_the_live_streams_on_damaged_reads(dive, tmp_path):
+    """Lost and flipped bytes, garbage bursts (false headers: frames held until they are decided),
+    stalls and reads cut mid-frame: the framers' resynchronisation and the stamps agree."""
+    sim, path, _ = dive
+    g = sim.gx3
+    single = encode_frames("accel_rate_mag_orient", accel_mps2=g.accel_mps2, gyro_radps=g.gyro_radps,
+                           mag_gauss=_mag(sim), orientation_matrix=_matrices(sim), ticks=_ticks_with_reset(sim, 70.0))
+    size = len(single) // len(g.t_s)
+    packets = [single[i:i + size] for i in range(0, len(single), size)]
+    plan = FaultPlan(drop=1e-3, flip=1e-3, garbage=5.0, stall=0.05)
+    for seed in (1,):
+        damaged = _rewrite(path, tmp_path / f"damaged{seed}.mcap", _gx3_reads(sim, packets),
+                           FaultPlan(**{**plan.__dict__, "seed": seed}), split=0.5, seed=seed)
+        counts = assert_same_windows(damaged, window_s=25.0, margin_s=30.0)
+        assert 0.7 * len(g.t_s) < counts["gx3"] < len(g.t_s)  # ≈ 15 % of the 79-byte frames damaged
+        assert assert_same_decoding(damaged, "gx3") == counts["gx3"]
+        assert assert_same_decoding(damaged, "phins") == counts["phins"]
+
+
+def test_batch_decoding_equals_the_live_streams_for_a_mip_gx3(dive, tmp_path):
+    """A GX3 speaking MIP (detected from the bytes), with a timer reset and damage."""
+    sim, path, _ = dive
+    g = sim.gx3
+    rows = encode_imu([0x04, 0x05, 0x06, 0x09, 0x0E], {
+        "accel_mps2": g.accel_mps2, "gyro_radps": g.gyro_radps, "mag_gauss": _mag(sim),
+        "orientation_matrix": _matrices(sim), "ticks": _ticks_with_reset(sim, 100.0)})
+    reads = _gx3_reads(sim, [r.tobytes() for r in rows])
+    clean = _rewrite(path, tmp_path / "mip.mcap", reads)
+    assert assert_same_windows(clean, window_s=30.0, margin_s=30.0)["gx3"] == len(g.t_s)  # those held to detect too
+    damaged = _rewrite(path, tmp_path / "mip_damaged.mcap", reads, FaultPlan(drop=1e-3, flip=1e-3, garbage=5.0),
+                       split=0.5, seed=3)
+    assert assert_same_windows(damaged, window_s=30.0, margin_s=30.0)["gx3"] > 0.7 * len(g.t_s)
+    assert assert_same_decoding(damaged, "gx3") > 0.7 * len(g.t_s)
+
+
+def test_batch_decoding_equals_the_live_streams_for_nmea_and_stdbin_on_one_port(tmp_path):
+    sim = simulate("dive", 60.0, 6)
+    path = write_sim_log(sim, tmp_path / "both.mcap", phins_protocol="both")
+    assert assert_same_windows(path, window_s=20.0, margin_s=20.0)["phins"] > 1_100
+    damaged = _rewrite(path, tmp_path / "both_damaged.mcap", damage=FaultPlan(drop=1e-3, flip=1e-3, garbage=5.0),
+                       split=0.5, seed=4)
+    assert assert_same_windows(damaged, window_s=20.0, margin_s=20.0)["phins"] > 800
+    assert assert_same_decoding(damaged, "phins", every=300) > 800
