@@ -15,8 +15,8 @@ bound, plus half a sample). ``n`` is the largest value ≡ count (mod 256) after
 ``n`` within that bound — right across data loss of any length, and across host stalls
 shorter than a wrap period. A power-up record (hardware/head/user configuration, velocity
 header) after velocity data starts a new epoch: the count restarts, the device time with it,
-so the clock discipline re-anchors. Without a user configuration ``fs`` is unknown and the
-device time is NaN (host time only).
+so the clock discipline re-anchors. Until a user configuration is seen, ``fs`` and the
+coordinates are the caller's (from the config), or unknown: device time NaN (host time only).
 
 Velocities are returned in probe XYZ: as sent when the instrument reports ``xyz``, ``T·v``
 with the head configuration's beam-to-XYZ matrix for ``beam``; ENU (which needs the
@@ -79,14 +79,19 @@ _ROW_FIELDS = ("host_s", "t_dev_s", "vel_xyz_mps", "corr_pct", "pressure_dbar")
 
 
 class AdvDecoder:
-    """Feed reads (:meth:`feed`), take the records decoded so far (:meth:`decode`); module docstring."""
+    """Feed reads (:meth:`feed`), take the records decoded so far (:meth:`decode`); module docstring.
 
-    def __init__(self):
+    fs_hz, coord_system : the sampling rate (Hz) and velocity coordinates ("xyz", "beam", "enu")
+    the instrument was set to, used until its own user configuration is seen in the stream (a
+    log started after the Vector's power-up holds none); None: unknown.
+    """
+
+    def __init__(self, fs_hz: float | None = None, coord_system: str | None = None):
         self._buf = bytearray()
         self._ends: list[int] = []    # end offset (exclusive) in _buf of each buffered read
         self._hosts: list[float] = []
-        self.context = VelocityContext()
-        self.fs_hz = math.nan
+        self.context = VelocityContext(coord_system=coord_system or "unknown")
+        self.fs_hz = math.nan if fs_hz is None else float(fs_hz)
         self.beam_to_xyz: np.ndarray | None = None
         self.stats = FramerStats()
         self.epochs = 0

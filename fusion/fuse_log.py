@@ -6,7 +6,9 @@ GX3 times mapped onto the PHINS clock by the alignment, with the PHINS epochs of
 either side of the window so that the interpolating splines never end inside it →
 :func:`fusion.filters.iter_offline` (forward filter and fixed-lag RTS smoother, lag 300 s) →
 :class:`fusion.fused_log.CurrentStream` and the writers of :mod:`fusion.fused_log`, as results
-come. Memory: a window of samples and the smoother's lag, whatever the log's length.
+come. By default the reading and the writing run in child processes, overlapping the fusion
+on a second core. Memory: a window of samples and the smoother's lag, whatever the log's
+length (per process).
 
 Alignment (:class:`Alignment`): the fine alignment's JSON (``polecal align fine --json``) —
 ``q_b_to_mu``, ``gyro_bias_radps``, ``time_offset_s``, ``clock_skew_ppm`` and, if present,
@@ -19,17 +21,20 @@ ADV times are disciplined host times like the PHINS ones; the PHINS times lag th
 validity by its output latency, so ADV times are put on the PHINS clock by adding the
 configured ``phins.latency_s`` (0 by default).
 
-The PHINS must send body rates and specific force (Std Bin); an NMEA-only log is refused, as
-by the live fusion (:mod:`fusion.live_feed`).
+A PHINS that sends no body rates or specific force (NMEA only) has them derived from its
+attitude and velocity (:mod:`fusion.nav_derived`, in :func:`~fusion.inputs.align_inputs`), with
+the filter's PHINS noise widened by what the derivation implies.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from itertools import chain
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +49,7 @@ from fusion.errors import FusionError
 from fusion.filters import iter_offline
 from fusion.fused_log import CurrentExport, CurrentStream, FusedLogWriter, MotionCsv
 from fusion.inputs import FusionInputs, Geometry, align_inputs
+from fusion.nav_derived import derived_noise, needs_derivation
 from fusion.noise import ImuNoise
 
 __all__ = ["LAG_S", "PAD_S", "Alignment", "FuseSummary", "fuse_log", "load_alignment"]
@@ -52,6 +58,8 @@ LAG_S = 300.0
 """Fixed-lag smoother lag, s."""
 PAD_S = 5.0
 """PHINS epochs kept either side of a window for the interpolation, s."""
+OTHER_LOG_MARGIN_S = 60.0
+"""An alignment whose reference epoch is further than this outside the log came from another log, s."""
 _PPM = 1e-6
 
 
@@ -71,6 +79,13 @@ class Alignment:
         t_ref = self.reference_epoch_s if self.reference_epoch_s is not None else t_ref_default
         tau, scale = self.time_offset_s, 1.0 / (1.0 + self.clock_skew_ppm * _PPM)
         return lambda t: t_ref + (np.asarray(t, dtype=float) - t_ref + tau) * scale
+
+    def elsewhere(self) -> Alignment:
+        """This alignment applied to a log other than the one it was computed on: its mount, gyro
+        bias and time offset (the two devices' fixed latencies, which carry over), not its clock
+        skew (a property of that log's clock discipline) nor its reference epoch."""
+        return dataclasses.replace(self, clock_skew_ppm=0.0, reference_epoch_s=None,
+                                   source=f"{self.source} (computed on another log; skew not applied)")
 
     def to_dict(self) -> dict:
         return {"q_b_to_mu": self.q_b_to_mu.tolist(),
@@ -186,9 +201,6 @@ class _Inputs:
     def _check(self, window: LogWindow) -> None:
         self.summary.windows += 1
         self.summary.gx3_read += 0 if window.gx3 is None else len(window.gx3)
-        if window.phins is not None and not window.phins_has_rates:
-            raise LogFileError(f"{self.path}: the PHINS sends no body rates / specific force (NMEA only); the "
-                               "fusion needs them (configure the PHINS for Std Bin)")
         if window.phins is not None and self.time_map is None:
             self.time_map = self.alignment.time_map(float(window.phins.t_s[0]))
             self.utc_offset_s = float(np.median(window.phins.utc_s - window.phins.t_s))  # fusion.export.utc_offset
@@ -227,14 +239,17 @@ class _Inputs:
 def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, model: str = "full",
              smooth: bool = True, span: tuple[float, float] | None = None, csv=None,
              export: CurrentExport | None = None, progress: Callable[[float, FuseSummary], None] | None = None,
-             window_s: float = 180.0,
-             lag_s: float = LAG_S, run_config: dict | None = None) -> FuseSummary:
+             window_s: float = 180.0, lag_s: float = LAG_S, run_config: dict | None = None,
+             background: bool = True) -> FuseSummary:
     """Fuse the log at ``log`` into the MCAP log ``out`` (module docstring); returns a summary.
 
     span : (t0, t1) s from the log's first message, or None. csv : motion CSV path or None.
     export : the current's CSV / NetCDF product (:class:`~fusion.fused_log.CurrentExport`),
     closed here. progress : called with (fraction of the log time read, summary) after each
     window read. run_config : extra entries for ``/polecal/config`` (e.g. the command line).
+    background : read and decode the log, and write ``out``, in two child processes
+    (:func:`~acq.log_windows.iter_log_windows`, :class:`~fusion.fused_log.FusedLogWriter`),
+    overlapping the fusion on a second core; the outputs are the same.
     A Ctrl-C (KeyboardInterrupt) closes the outputs — valid up to the last result — and
     propagates.
     """
@@ -256,9 +271,26 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
     absolute = None if span is None else (start_s + span[0], start_s + min(span[1], 1e10))
     lo, hi = absolute or (start_s, end_s)
     summary = FuseSummary()
+    ref = alignment.reference_epoch_s
+    if ref is not None and not start_s - OTHER_LOG_MARGIN_S <= ref <= end_s + OTHER_LOG_MARGIN_S:
+        alignment = alignment.elsewhere()
+        summary.notes.append(f"the alignment's reference epoch {ref:.1f} s lies outside this log "
+                             f"({start_s:.1f}–{end_s:.1f} s): computed on another log, so its mount, gyro bias "
+                             "and time offset are used but not its clock skew")
     has_adv = "/adv/raw" in info.topics
     current = CurrentStream(geometry.q_b_to_adv) if has_adv else None
-    windows = iter_log_windows(log, window_s=window_s, span=absolute, info=info)
+    adv_settings = {"fs_hz": config.adv.sample_rate_hz, "coord_system": config.adv.coord_system}
+    windows = iter_log_windows(log, window_s=window_s, span=absolute, info=info, background=background,
+                               adv_settings=adv_settings)
+    first = next(windows, None)
+    if first is not None and first.phins is not None and needs_derivation(first.phins):
+        ph = first.phins
+        noise = derived_noise(noise, 1.0 / float(np.median(np.diff(ph.t_s))), lever_arm_m=geometry.lever_arm_m,
+                              rates=not np.isfinite(ph.rates_b_radps).all(),
+                              force=not np.isfinite(ph.accel_b_mps2).all())
+        summary.notes.append("the PHINS sends no body rates / specific force (NMEA): derived from its attitude "
+                             "and velocity (fusion.nav_derived), with the noise that implies")
+    windows = chain([] if first is None else [first], windows)
     def on_window(read_s: float) -> None:
         if progress is not None:
             progress(_fraction(read_s, lo, hi), summary)
@@ -267,7 +299,7 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
     motion_csv = MotionCsv(csv) if csv is not None else None
     first_t = last_t = None
     try:
-        with FusedLogWriter(out) as writer:
+        with FusedLogWriter(out, background=background) as writer:
             writer.write_config({**to_dict(config), "source": config.source, "alignment": alignment.to_dict(),
                                  "fusion": {"model": model, "smooth": smooth, "lag_s": lag_s if smooth else None,
                                             "window_s": window_s}, **(run_config or {})}, start_s)

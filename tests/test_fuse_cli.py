@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from acq.errors import LogFileError
 from acq.log_arrays import load_log_arrays
 from acq.mcap_log import LogWriter
 from acq.mcap_read import iter_raw, open_log
@@ -21,7 +22,7 @@ from fusion.current import current_ned
 from fusion.deltas import truth_delta_v
 from fusion.filters import RECORD_KEYS, run_offline
 from fusion.fuse_log import Alignment, fuse_log
-from fusion.fused_log import CurrentStream, FusedLogWriter
+from fusion.fused_log import CurrentStream, FusedLogWriter, json_rows
 from fusion.inputs import Geometry, align_inputs
 from fusion.noise import ImuNoise
 from fusion.sim import simulate
@@ -224,6 +225,48 @@ def test_ctrl_c_leaves_a_valid_partial_log(dive, tmp_path, monkeypatch):
     assert info.topics["/fusion/motion"].message_count == 4096 and "/polecal/config" in info.topics
 
 
+def test_json_rows_hold_the_values_to_nine_significant_digits():
+    """Truth: Python's own ``%.9g`` (C's correctly rounded conversion) and json.loads."""
+    rng = np.random.default_rng(11)
+    vec = rng.normal(size=(500, 3)) * 10.0 ** rng.integers(-15, 15, (500, 3))
+    vec[:4] = [[np.nan, np.inf, -np.inf], [0.0, -0.0, 1.0], [1e-300, 5e-324, 1.7e308], [0.1, 2.0 / 3.0, 1e9]]
+    nis = rng.normal(size=500)
+    rows = json_rows(("v_ned_mps", "nis"), [vec, nis])
+    assert rows[1] == b'{"v_ned_mps":[0,-0,1],"nis":%s}' % (b"%.9g" % nis[1])
+    assert rows[0].startswith(b'{"v_ned_mps":[null,null,null],')
+    back = [json.loads(r) for r in rows]
+    assert [list(b) for b in back] == [["v_ned_mps", "nis"]] * 500
+    got = np.array([b["v_ned_mps"] for b in back], dtype=float)
+    finite = np.isfinite(vec)
+    assert np.isnan(got[~finite]).all()
+    expected = np.array([float(f"{v:.9g}") for v in vec[finite]])
+    np.testing.assert_array_equal(got[finite], expected)
+    assert np.all(np.abs(got[finite] - vec[finite]) <= 5e-9 * np.abs(vec[finite]))
+    np.testing.assert_array_equal([b["nis"] for b in back], [float(f"{v:.9g}") for v in nis])
+
+
+def _messages(path):
+    with open(path, "rb") as f:
+        return [(c.topic, m.log_time, m.data) for _, c, m in make_reader(f).iter_messages()]
+
+
+def test_the_background_writer_writes_the_same_log(in_memory, tmp_path):
+    result, current = in_memory[4], in_memory[5]
+    for background in (False, True):
+        with FusedLogWriter(tmp_path / f"{background}.mcap", background=background) as writer:
+            writer.write_config({"x": 1}, 1.0)
+            writer.write_motion(result.slice(0, 3000))
+            writer.write_current(current)
+            writer.write_motion(result.slice(3000, len(result)))
+    fg, bg = _messages(tmp_path / "False.mcap"), _messages(tmp_path / "True.mcap")
+    assert fg == bg and len(fg) > len(result) + len(current.t_s)
+
+
+def test_the_background_writer_names_a_file_it_cannot_write(tmp_path):
+    with pytest.raises(LogFileError, match="missing"):
+        FusedLogWriter(tmp_path / "missing" / "fused.mcap", background=True)
+
+
 def test_seed_model_forward_only_in_a_window(dive, tmp_path, capsys):
     _, log, calib, _, _ = dive
     out = tmp_path / "seed.mcap"
@@ -261,11 +304,63 @@ def test_errors_name_the_problem(dive, tmp_path, capsys):
     assert code == 1 and "input log itself" in err
 
 
+def test_an_nmea_only_phins_is_fused_from_derived_rates(tmp_path, capsys):
+    sim = simulate("dive", 120.0, 3)
+    nmea = write_sim_log(sim, tmp_path / "nmea.mcap", phins_protocol="nmea")
+    p = sim.params
+    calib = tmp_path / "align.json"
+    calib.write_text(json.dumps({"q_b_to_mu": list(p.q_b_to_mu_true), "gyro_bias_radps": list(p.gyro_bias_radps),
+                                 "time_offset_s": 0.0, "clock_skew_ppm": 0.0}))
+    code, err = _run(capsys, "fuse", nmea, "--calib", calib, "--out", tmp_path / "o.mcap")
+    assert code == 0 and "derived from its attitude" in err
+    t, rows = read_topic(tmp_path / "o.mcap", "/fusion/motion")
+    truth = chunked(World(p).truth, true_time(sim, t))
+    dv_true = truth_delta_v(truth["q_b_to_w"], truth["vel_ned_mps"], truth["v_mu_ned_mps"], truth["omega_b_radps"],
+                            np.array(p.lever_arm_m))
+    keep = t * 1e-9 > t[0] * 1e-9 + BURN_IN_S
+    err_v = (stack(rows, "dv_b_mps") - dv_true)[keep]
+    rms = np.sqrt(np.mean(np.sum(err_v**2, axis=1)))
+    assert rms < 3e-3 and rms < 0.25 * np.sqrt(np.mean(np.sum(dv_true[keep] ** 2, axis=1)))
+    z = err_v / stack(rows, "sigma_dv_b_mps")[keep]
+    assert np.all(np.sqrt(np.mean(z**2, axis=0)) < 2.0)
+
+
+def test_an_alignment_from_another_log_keeps_mount_bias_offset_not_skew(dive, tmp_path, capsys):
+    sim, log, _, _, _ = dive
+    p = sim.params
+    calib = tmp_path / "other.json"
+    calib.write_text(json.dumps({"q_b_to_mu": list(p.q_b_to_mu_true), "gyro_bias_radps": list(p.gyro_bias_radps),
+                                 "time_offset_s": 0.0, "clock_skew_ppm": 50.0, "reference_epoch_s": 1.0e9}))
+    code, err = _run(capsys, "fuse", log, "--calib", calib, "--out", tmp_path / "o.mcap")
+    assert code == 0 and "computed on another log" in err
+    (_, config), = [(t, r) for t, r in zip(*read_topic(tmp_path / "o.mcap", "/polecal/config"), strict=True)]
+    assert config["alignment"]["clock_skew_ppm"] == 0.0 and config["alignment"]["reference_epoch_s"] is None
+
+
+def test_the_vector_settings_come_from_the_config_when_the_log_holds_none(tmp_path, capsys):
+    """A log started after the Vector's power-up has no user configuration: the config's
+    adv.coord_system and adv.sample_rate_hz decode it (the simulated Vector reports XYZ at 16 Hz)."""
+    sim = simulate("dive", 90.0, 2)
+    full = write_sim_log(sim, tmp_path / "full.mcap", phins_protocol="stdbin")
+    late = tmp_path / "late.mcap"
+    first_adv = next(t for t, _ in iter_raw(full, "adv"))
+    with LogWriter(late, fsync=False) as writer:
+        for device in ("gx3", "phins", "adv"):
+            for t, data in iter_raw(full, device):
+                if device != "adv" or t > first_adv + 2_000_000_000:  # the power-up records left out
+                    writer.write_raw(device, data, t)
+    assert load_log_arrays(late).adv is None  # nothing says what the velocities are
+    assert len(load_log_arrays(late, adv_settings={"fs_hz": 16.0, "coord_system": "xyz"}).adv) > 1000
+    code, err = _run(capsys, "fuse", late, "--out", tmp_path / "o.mcap")
+    assert code == 0
+    _, rows = read_topic(tmp_path / "o.mcap", "/fusion/current")
+    truth = World(sim.params).current(np.array([45.0]))[0]
+    assert np.abs(np.median(stack(rows, "current_ned_mps"), axis=0) - truth).max() < 0.05
+
+
 def test_logs_the_fusion_cannot_use(tmp_path, capsys):
     sim = simulate("dive", 20.0, 1)
     nmea = write_sim_log(sim, tmp_path / "nmea.mcap", phins_protocol="nmea")
-    code, err = _run(capsys, "fuse", nmea, "--out", tmp_path / "o.mcap")
-    assert code == 1 and "no body rates" in err and "Std Bin" in err
     no_phins = tmp_path / "gx3only.mcap"
     with LogWriter(no_phins, fsync=False) as writer:
         for t, data in iter_raw(nmea, "gx3"):
