@@ -49,9 +49,9 @@ def install_stop_signals(stop: threading.Event) -> Callable[[], None]:
 class StatusPrinter:
     """Live status on stderr: rewritten in place on a terminal, a line every 10 s otherwise."""
 
-    def __init__(self, stream=sys.stderr, period_s: float = 10.0):
-        self.stream, self.period_s, self._last = stream, period_s, 0.0
-        self.tty = stream.isatty()
+    def __init__(self, stream=None, period_s: float = 10.0):
+        self.stream, self.period_s, self._last = stream or sys.stderr, period_s, 0.0
+        self.tty = self.stream.isatty()
 
     def __call__(self, line: str) -> None:
         if self.tty:
