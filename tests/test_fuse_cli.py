@@ -33,15 +33,21 @@ from polecal.sim_log import write_sim_log
 BURN_IN_S = 60.0
 
 
+def truth_calib(path, params, **extra):
+    """The simulator's answer key as an alignment JSON at ``path`` (``extra`` keys replace or add)."""
+    doc = {"q_b_to_mu": list(params.q_b_to_mu_true), "gyro_bias_radps": list(params.gyro_bias_radps),
+           "time_offset_s": 0.0, "clock_skew_ppm": 0.0, **extra}
+    path.write_text(json.dumps(doc))
+    return path
+
+
 @pytest.fixture(scope="module")
 def dive(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("fuse")
     sim = simulate("dive", 120.0, 3)
     log = write_sim_log(sim, tmp / "dive.mcap", phins_protocol="stdbin")
     p = sim.params
-    calib = tmp / "align.json"
-    calib.write_text(json.dumps({"q_b_to_mu": list(p.q_b_to_mu_true), "gyro_bias_radps": list(p.gyro_bias_radps),
-                                 "time_offset_s": 0.0, "clock_skew_ppm": 0.0}))
+    calib = truth_calib(tmp / "align.json", p)
     out = tmp / "fused.mcap"
     code = main([str(a) for a in ("fuse", log, "--calib", calib, "--out", out, "--csv", tmp / "motion.csv",
                                   "--current-csv", tmp / "current.csv", "--netcdf", tmp / "current.nc")])
@@ -308,9 +314,7 @@ def test_an_nmea_only_phins_is_fused_from_derived_rates(tmp_path, capsys):
     sim = simulate("dive", 120.0, 3)
     nmea = write_sim_log(sim, tmp_path / "nmea.mcap", phins_protocol="nmea")
     p = sim.params
-    calib = tmp_path / "align.json"
-    calib.write_text(json.dumps({"q_b_to_mu": list(p.q_b_to_mu_true), "gyro_bias_radps": list(p.gyro_bias_radps),
-                                 "time_offset_s": 0.0, "clock_skew_ppm": 0.0}))
+    calib = truth_calib(tmp_path / "align.json", p)
     code, err = _run(capsys, "fuse", nmea, "--calib", calib, "--out", tmp_path / "o.mcap")
     assert code == 0 and "derived from its attitude" in err
     t, rows = read_topic(tmp_path / "o.mcap", "/fusion/motion")
@@ -328,9 +332,7 @@ def test_an_nmea_only_phins_is_fused_from_derived_rates(tmp_path, capsys):
 def test_an_alignment_from_another_log_keeps_mount_bias_offset_not_skew(dive, tmp_path, capsys):
     sim, log, _, _, _ = dive
     p = sim.params
-    calib = tmp_path / "other.json"
-    calib.write_text(json.dumps({"q_b_to_mu": list(p.q_b_to_mu_true), "gyro_bias_radps": list(p.gyro_bias_radps),
-                                 "time_offset_s": 0.0, "clock_skew_ppm": 50.0, "reference_epoch_s": 1.0e9}))
+    calib = truth_calib(tmp_path / "other.json", p, clock_skew_ppm=50.0, reference_epoch_s=1.0e9)
     code, err = _run(capsys, "fuse", log, "--calib", calib, "--out", tmp_path / "o.mcap")
     assert code == 0 and "computed on another log" in err
     (_, config), = [(t, r) for t, r in zip(*read_topic(tmp_path / "o.mcap", "/polecal/config"), strict=True)]
