@@ -16,7 +16,7 @@ import pytest
 
 from fusion.errors import FusionError
 from fusion.filters import RECORD_KEYS, EngineOptions, build_model, make_filter
-from fusion.filters.engine import ForwardFilter
+from fusion.filters.engine import ForwardFilter, make_result
 from fusion.filters.full import FullModel
 from fusion.filters.live import LiveFilter, StepQuadrature, _FloatOutputs, _observe, _row_inputs
 from fusion.filters.model import InputQuadrature
@@ -57,17 +57,22 @@ def _samples(inputs: FusionInputs, lo: int = 0, hi: int | None = None) -> list[d
 def test_live_filter_is_the_offline_forward_filter(case, model):
     c, inputs = case
     live = make_filter(model, c.geometry, c.noise, dt=0.01, options=NEVER_STEADY)
-    states, nis = [], []
+    states, nis, sigmas = [], [], []
     for sample in _samples(inputs):
         live.step(sample)
         states.append(live.x.copy())
         nis.append(float(live.last["nis"]))
+        sigmas.append(live.last["sigma_dv_b_mps"])
     states = np.array(states)
     x_lin = np.vstack([np.zeros((1, states.shape[1])), states[:-1]])  # the live filter's linearisation points
-    offline = ForwardFilter(build_model(model, c.geometry, c.noise, 0.01), NEVER_STEADY)
-    block = offline.process(inputs, x_lin)
+    model_obj = build_model(model, c.geometry, c.noise, 0.01)
+    block = ForwardFilter(model_obj, NEVER_STEADY).process(inputs, x_lin)
     assert_same(states, block.x_f)
     assert_same(nis, block.nis)
+    restarts = np.isin(inputs.t_s, [e.t_s for e in block.events if e.kind == "divergence"])
+    offline_sigma = make_result(model_obj, inputs, block).sigma_dv_b_mps  # the linearisation error included
+    # at a divergence the live record shows the re-initialised covariance, the offline one the filter's before it
+    assert_same(np.asarray(sigmas)[~restarts], offline_sigma[~restarts])
     assert [e[:2] for e in live.events] == [e[:2] for e in block.events]
     assert {"start", "gap"} <= {e.kind for e in live.events}
 

@@ -175,14 +175,18 @@ class FullModel:
         y[:, 0:3] += cross(w, e) - pre["wb_r"]
         return u, None, y
 
+    def linearisation_rows(self, chunk: FusionInputs) -> tuple[np.ndarray, np.ndarray]:
+        """The pole axis ``r̂`` (3,) and ``r̂ × w`` (N, 3), rad/s, b, of :meth:`linearisation_cov`
+        (``w`` the GX3 rate in b; the earth rate, 7e-5 rad/s, left out)."""
+        axis = self.pole / np.linalg.norm(self.pole)
+        w = (chunk.omega_mu_radps - self.geometry.gyro_bias_radps) @ self.R_mu_b.T
+        return axis, cross(np.broadcast_to(axis, w.shape), w)
+
     def linearisation_cov(self, chunk: FusionInputs, cov_s: np.ndarray) -> np.ndarray:
         """Δv covariance (N, 3, 3), m²/s², b, that an error of covariance ``cov_s`` ((N, 3, 3) or
         (3, 3), m², b) in the linearisation point's displacement leaves in the along-pole gyro
-        motion delta (module docstring): ``(r̂ × w)ᵀ P_s (r̂ × w) r̂ r̂ᵀ``, with ``w`` the GX3 rate
-        in b (the earth rate, 7e-5 rad/s, left out)."""
-        axis = self.pole / np.linalg.norm(self.pole)
-        w = (chunk.omega_mu_radps - self.geometry.gyro_bias_radps) @ self.R_mu_b.T
-        c = cross(np.broadcast_to(axis, w.shape), w)
+        motion delta (module docstring): ``(r̂ × w)ᵀ P_s (r̂ × w) r̂ r̂ᵀ``."""
+        axis, c = self.linearisation_rows(chunk)
         if cov_s.ndim == 2:
             var = np.einsum("ni,ij,nj->n", c, cov_s, c)
         else:

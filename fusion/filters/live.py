@@ -118,6 +118,10 @@ class LiveFilter:
         dv, dv_rows = sl["dv"], range(sl["dv"].stop - sl["dv"].start)
         rows = self._inputs.begin(chunk)
         outputs = self._outputs
+        lin_rows = getattr(self.model, "linearisation_rows", None)  # the full model's linearisation error
+        if lin_rows is not None:
+            axis, lin_c = lin_rows(chunk)
+            lin_aa, lin_s = np.outer(axis, axis), sl[self.model.linearisation_states]
         samples_out = []
         if outputs is not None:
             q, w_b, vel = chunk.q_b_to_w.tolist(), chunk.omega_b_radps.tolist(), chunk.vel_ned_mps.tolist()
@@ -128,13 +132,14 @@ class LiveFilter:
             mon = self.monitor
             jitter = mon.jitter_var.tolist()
             extra = {"nis": self.nis, "alpha": mon.alpha, "beta": mon.beta, "converged": self.converged}
+            lin = None if lin_rows is None else float(lin_c[k] @ self.P[lin_s, lin_s] @ lin_c[k]) * lin_aa
             if outputs is None:
                 X[k] = self.x
-                cov[k] = self.P[dv, dv] + np.diag(mon.jitter_var)
+                cov[k] = self.P[dv, dv] + np.diag(mon.jitter_var) + (0.0 if lin is None else lin)
                 var[k] = np.diag(self.P)
                 samples_out.append(extra)
                 continue
-            c = self.P[dv, dv].tolist()
+            c = (self.P[dv, dv] if lin is None else self.P[dv, dv] + lin).tolist()
             for i in dv_rows:
                 c[i][i] += jitter[i]
             samples_out.append({**outputs(q[k], w_b[k], vel[k], self.x.tolist(), c, np.diag(self.P).tolist()),
