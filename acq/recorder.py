@@ -13,6 +13,17 @@ A :class:`DeviceRecorder` owns a :class:`acq.serial_link.SerialLink` and a devic
 Each recorder runs in its own thread, so one device's trouble (unplugged, stalled,
 reconnecting) never stalls another's logging.
 
+How a read ends (:meth:`acq.serial_link.SerialLink.read`): on a quiet line, so the last frame
+of every read is stamped promptly — the floor the lower envelope is fitted to. With a live tap,
+or until the link proves tight, that is all: about one read per frame. Without a tap, once the
+clock is locked and at least ``GATHER_ON`` of the last ``FLOOR_READS`` reads ended within
+``FLOOR_BAND_S`` of the envelope (a link whose latency is tight: USB, a pty), a read first
+gathers for ``LOG_GATHER_S`` — about ten GX3 frames for a handful of wake-ups instead of about
+five per frame, most of a logger's CPU. That leaves one floor candidate per read instead of one
+per frame, which a tight link can spare and a jittery one cannot: when the fraction falls below
+``GATHER_OFF`` (delivery jitter of milliseconds, where floor samples are rare) reads stop
+gathering, so the envelope keeps every candidate. Each change is logged as a ``read_mode`` event.
+
 The thread's loop only reads and stamps: each read is queued with its host receive time
 (monotonic ns, taken as the read returns). In batches the queued reads are processed in
 order, each with its own stamp — raw message, decoding, clock discipline, JSON, live tap — so
@@ -27,6 +38,7 @@ bytes read while configuring the device, the end of the run).
 from __future__ import annotations
 
 import threading
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -40,6 +52,11 @@ CLOCK_PUBLISH_S = 1.0
 BATCH_MIN = 16  # a read with this many samples goes through the vectorised clock update
 BATCH_S = 0.04  # with a live tap: queued reads are processed at most this long (s) after the first was read
 LOG_BATCH_S = 0.25  # without one (nothing waits for the samples but the file): longer batches, warmer caches
+LOG_GATHER_S = 0.1  # without one, on a tight link: a read gathers this long (s) before it watches for quiet
+FLOOR_READS = 128  # reads whose last-sample latency decides whether the link is tight
+FLOOR_BAND_S = 0.5e-3  # a read's last sample within this of the envelope (s) is a floor candidate
+GATHER_ON = 0.10  # gather once this fraction of the recent reads are floor candidates ...
+GATHER_OFF = 0.05  # ... and stop below this one (hysteresis)
 IDLE_WAIT_S = 0.02
 
 
@@ -98,6 +115,8 @@ class DeviceRecorder:
         self._rate_window: list[tuple[float, int]] = []
         self._clock_events_logged = 0
         self._last_open_failure = ""
+        self._floor_hits: deque[bool] = deque(maxlen=FLOOR_READS)  # recent reads: last sample near the floor?
+        self._gathering = False
         link.on_event = self._on_link_event
         link.on_connect = self._on_connect
 
@@ -136,11 +155,12 @@ class DeviceRecorder:
                     self._stop.wait(IDLE_WAIT_S)
                     self._periodic()
                     continue
+                gather_s = LOG_GATHER_S if self._gathering else 0.0
                 if queue:
                     wait_ns = queue[0][1] + batch_ns - now_ns()
-                    data = link.read(timeout_s=wait_ns * 1e-9) if wait_ns > 0 else b""
+                    data = link.read(timeout_s=wait_ns * 1e-9, gather_s=gather_s) if wait_ns > 0 else b""
                 else:
-                    data = link.read()
+                    data = link.read(gather_s=gather_s)
                 if data:
                     queue.append((data, now_ns()))
                     if queue[0][1] + batch_ns > queue[-1][1]:
@@ -182,6 +202,8 @@ class DeviceRecorder:
             return
         t_host = t_ns * 1e-9
         times = self._disciplined(samples, t_host)
+        if samples[-1].t_dev_s is not None and self.discipline.state == "locked":
+            self._floor_hits.append(t_host - times[-1] < FLOOR_BAND_S)
         write_json = self.writer.write_json
         for sample, t in zip(samples, times, strict=True):
             payload = dict(sample.payload)
@@ -204,6 +226,7 @@ class DeviceRecorder:
         if now - self._last_clock_publish < CLOCK_PUBLISH_S:
             return
         self._last_clock_publish = now
+        self._choose_read_mode(now)
         self._rate_window.append((now, self.status.samples))
         self._rate_window = self._rate_window[-6:]
         (t0, n0), (t1, n1) = self._rate_window[0], self._rate_window[-1]
@@ -224,6 +247,18 @@ class DeviceRecorder:
             self._last_counts = counts
             self.writer.write_event(self.name, "framer_errors", log_time_ns=self.host.to_utc_ns(now),
                                     **stats.as_dict())
+
+    def _choose_read_mode(self, now: float) -> None:
+        """Gather reads on a tight link, not on a jittery one (module docstring); log each change."""
+        if self.on_samples is not None or len(self._floor_hits) < FLOOR_READS:
+            return
+        fraction = sum(self._floor_hits) / FLOOR_READS
+        gathering = fraction >= (GATHER_OFF if self._gathering else GATHER_ON)
+        if gathering != self._gathering:
+            self._gathering = gathering
+            self._floor_hits.clear()  # judge the new mode on its own reads
+            self.writer.write_event(self.name, "read_mode", log_time_ns=self.host.to_utc_ns(now),
+                                    gather_s=LOG_GATHER_S if gathering else 0.0, floor_fraction=fraction)
 
     # -- link callbacks ---------------------------------------------------------------------
     def _on_link_event(self, event: LinkEvent) -> None:

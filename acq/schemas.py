@@ -147,8 +147,12 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "A device event: connect, disconnect, reset, configuration, checksum_errors, … with details.",
         {
             "device": _STRING,
-            "kind": {"type": "string", "description": "connect | disconnect | reset | configuration | "
-                     "checksum_errors | …"},
+            "kind": {"type": "string", "description": "connect | disconnect | open_failed | configuration | "
+                     "framer_errors | clock_reset | clock_step | clock_glitch | read_mode | …"},
+            "gather_s": {"type": "number", "description": "read_mode: how long (s) a read now gathers "
+                         "before it watches for a quiet line (0: one read per frame)"},
+            "floor_fraction": {"type": "number", "description": "read_mode: fraction of the recent reads "
+                               "whose last sample came within 0.5 ms of the clock envelope"},
             "port": _STRING,
             "message": _STRING,
             "bad_checksums": {**_INTEGER, "description": "frames dropped for a bad checksum so far"},

@@ -172,21 +172,32 @@ class SerialLink:
         return True
 
     # -- I/O --------------------------------------------------------------------------------
-    def read(self, max_bytes: int = 65536, timeout_s: float | None = None) -> bytes:
+    def read(self, max_bytes: int = 65536, timeout_s: float | None = None, gather_s: float = 0.0) -> bytes:
         """Bytes received, waiting at most ``timeout_s`` for the first; b"" when closed or lost.
 
         ``timeout_s`` defaults to ``read_timeout_s`` (ports without a file descriptor, such as
         ``loop://``, always wait ``read_timeout_s``). The caller stamps a read when it returns,
-        so its latency is never negative. A read never waits a fixed time for more bytes: that
-        would add a random delay to every frame and make the latency floor that the clock
-        discipline's lower envelope needs (DESIGN.md §4) rare.
+        so its latency is never negative.
+
+        ``gather_s`` (POSIX ports with ``quiet_s``): after the first bytes, sleep this long,
+        take what came meanwhile, wait for the next new bytes, and only then watch for the
+        quiet line — so one read holds several frames for a few wake-ups instead of one per
+        piece the driver hands over (each costs tens of µs of CPU). The read still ends only on
+        a quiet line that followed bytes it saw arrive, so its *last* frame is stamped
+        ``quiet_s`` after it came, exactly as without gathering; the earlier frames of the read
+        sit above the latency floor, where the clock discipline's lower envelope (DESIGN.md §4)
+        ignores them. What gathering costs is the number of floor candidates — one per read —
+        so the caller should gather only on a link whose latency is tight (see
+        :mod:`acq.recorder`). A read never ends after a fixed wait: that would stamp its last
+        frame with a random delay.
         """
         with self._lock:
             if self.port is None:
                 return b""
             fd = getattr(self.port, "fd", None)
             if fd is not None:
-                return self._read_fd(fd, max_bytes, self.read_timeout_s if timeout_s is None else timeout_s)
+                return self._read_fd(fd, max_bytes, self.read_timeout_s if timeout_s is None else timeout_s,
+                                     gather_s)
             return self._read_pyserial(max_bytes)
 
     def _read_pyserial(self, max_bytes: int) -> bytes:
@@ -201,7 +212,7 @@ class SerialLink:
             self._lost(exc)
             return b""
 
-    def _read_fd(self, fd: int, max_bytes: int, timeout_s: float) -> bytes:
+    def _read_fd(self, fd: int, max_bytes: int, timeout_s: float, gather_s: float) -> bytes:
         """The POSIX fast path: select and read until the line is quiet for ``quiet_s``.
 
         A read ends ``quiet_s`` after the last byte (or after ``max_read_s``), so one read
@@ -212,23 +223,33 @@ class SerialLink:
         try:
             if not select.select((fd,), (), (), timeout_s)[0]:
                 return b""
-            data = os.read(fd, max_bytes)
-            if not data:  # readable but empty: the device went away (as pyserial reports it)
-                raise serial.SerialException("device reports readiness to read but returned no data")
+            data = _read_some(fd, max_bytes)
             quiet = self.quiet_s
             if quiet:
+                if gather_s > 0.0 and len(data) < max_bytes:
+                    data += self._gather(fd, max_bytes - len(data), gather_s)
                 deadline = time.monotonic() + self.max_read_s
-                while select.select((fd,), (), (), quiet)[0]:
-                    more = os.read(fd, max_bytes - len(data))
-                    if not more:
-                        raise serial.SerialException("device reports readiness to read but returned no data")
-                    data += more
-                    if len(data) >= max_bytes or time.monotonic() >= deadline:
+                while len(data) < max_bytes and select.select((fd,), (), (), quiet)[0]:
+                    data += _read_some(fd, max_bytes - len(data))
+                    if time.monotonic() >= deadline:
                         break
         except (*LINK_ERRORS, OSError) as exc:
             self._lost(exc)
             return b""
         return data
+
+    def _gather(self, fd: int, max_bytes: int, gather_s: float) -> bytes:
+        """Sleep ``gather_s``, take what came meanwhile, then wait (≤ ``max_read_s``) for new bytes.
+
+        The wait makes the quiet-line loop that follows see the read's last frame arrive — the
+        rest of a frame in progress, or the next frame when the sleep ended between frames — so
+        that a gathered read's last frame is stamped as promptly as an ungathered read's.
+        """
+        time.sleep(gather_s)
+        got = _read_some(fd, max_bytes) if select.select((fd,), (), (), 0.0)[0] else b""
+        if len(got) < max_bytes and select.select((fd,), (), (), self.max_read_s)[0]:
+            got += _read_some(fd, max_bytes - len(got))
+        return got
 
     def write(self, data: bytes) -> None:
         """Send bytes; a lost device raises :class:`DeviceError` (and the link reconnects later)."""
@@ -286,6 +307,14 @@ class SerialLink:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _read_some(fd: int, max_bytes: int) -> bytes:
+    """``os.read`` of a descriptor that select reported readable; empty means the device went away."""
+    data = os.read(fd, max_bytes)
+    if not data:  # readable but empty: the device went away (as pyserial reports it)
+        raise serial.SerialException("device reports readiness to read but returned no data")
+    return data
 
 
 def autodetect_baud(url: str, looks_valid: Callable[[bytes], bool], *, probe: bytes = b"",

@@ -7,9 +7,12 @@ ports with pyserial and appends the bytes to a file: the least any logger can do
 so the GX3 is still streaming as polecal configured it). Bytes per hour are scaled from the log
 written.
 
-Two figures for polecal: the whole run (start-up — imports, opening and configuring the
-devices — included), and the cost while logging: the CPU of the full run minus that of a short
-run (same start-up), over the difference of their wall times.
+Three figures for polecal: the whole run (start-up — imports, opening and configuring the
+devices — included); the cost while logging: the CPU of the full run minus that of a short run
+(same start-up), over the difference of their wall times; and the steady state of a long dive:
+the same difference between the full run and one twice as long. The first ≈ 12 s of a log read
+one frame at a time until the clock is locked and the link has shown it is tight
+(:mod:`acq.recorder`); the steady state is what the rest of a dive costs.
 """
 
 from __future__ import annotations
@@ -56,30 +59,35 @@ def _timed_log(mock: MockDevices, out: Path, seconds: float) -> tuple[float, flo
 
 def run(quick: bool = False) -> list[Result]:
     seconds = 15.0 if quick else 60.0
-    short = 3.0
+    short, long = 3.0, 2 * seconds
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "bench.mcap"
         # one set of devices for both logs: the second re-configures a GX3 that the first left streaming,
         # as a user attaching to a device left so by the last session does; a log without the GX3 at
         # 100 Hz would be a cheap, wrong number and is refused below
-        with MockDevices.from_scenario("dive", short + 2 * seconds + 40, 1) as mock:
+        with MockDevices.from_scenario("dive", short + seconds + long + seconds + 40, 1) as mock:
             cpu_short, wall_short = _timed_log(mock, Path(tmp) / "short.mcap", short)
             cpu_log, wall_log = _timed_log(mock, out, seconds)
+            cpu_long, wall_long = _timed_log(mock, Path(tmp) / "long.mcap", long)
             size = os.path.getsize(out)
             t0 = time.monotonic()
             cpu_base = _child_cpu([sys.executable, "-c", BASELINE, str(seconds), mock.paths["gx3"],
                                    mock.paths["phins"], str(Path(tmp) / "plain")])
             wall_base = time.monotonic() - t0
         counts = {name: topics(path).get("/gx3/imu", 0) for name, path in
-                  (("short", Path(tmp) / "short.mcap"), ("full", out))}
-    if counts["full"] < 0.9 * 100 * seconds or counts["short"] < 0.5 * 100 * short:
+                  (("short", Path(tmp) / "short.mcap"), ("full", out), ("long", Path(tmp) / "long.mcap"))}
+    if counts["full"] < 0.9 * 100 * seconds or counts["short"] < 0.5 * 100 * short or counts["long"] < 0.9 * 100 * long:
         raise RuntimeError(f"the GX3 was not logged at 100 Hz ({counts} /gx3/imu samples): no measurement")
     per_hour = size / seconds * 3600.0
     base = 100.0 * cpu_base / wall_base
     total = 100.0 * cpu_log / wall_log
     logging = 100.0 * (cpu_log - cpu_short) / (wall_log - wall_short)
+    steady = 100.0 * (cpu_long - cpu_log) / (wall_long - wall_log)
     return [
-        Result("polecal log CPU while logging, % of one core", logging, "%", base, target="< 3 %",
+        Result("polecal log CPU in a long dive (steady state), % of one core", steady, "%", base, target="< 3 %",
+               note=f"({cpu_long:.2f} − {cpu_log:.2f}) s CPU over ({wall_long:.1f} − {wall_log:.1f}) s; "
+                    f"×{steady / base:.1f} the baseline"),
+        Result("polecal log CPU while logging, first minute, % of one core", logging, "%", base,
                note=f"({cpu_log:.2f} − {cpu_short:.2f}) s CPU over ({wall_log:.1f} − {wall_short:.1f}) s; "
                     f"×{logging / base:.1f} the baseline"),
         Result("polecal log CPU incl. start-up, % of one core", total, "%", base,
