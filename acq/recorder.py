@@ -13,16 +13,18 @@ A :class:`DeviceRecorder` owns a :class:`acq.serial_link.SerialLink` and a devic
 Each recorder runs in its own thread, so one device's trouble (unplugged, stalled,
 reconnecting) never stalls another's logging.
 
-How a read ends (:meth:`acq.serial_link.SerialLink.read`): on a quiet line, so the last frame
-of every read is stamped promptly — the floor the lower envelope is fitted to. With a live tap,
-or until the link proves tight, that is all: about one read per frame. Without a tap, once the
+How a read ends (:meth:`acq.serial_link.SerialLink.read`): on a quiet line, so the last frame of
+every read is stamped promptly — the floor the lower envelope is fitted to. With a live tap, or
+until the link proves tight, that is all: about one read per frame. Without a tap, once the
 clock is locked and at least ``GATHER_ON`` of the last ``FLOOR_READS`` reads ended within
-``FLOOR_BAND_S`` of the envelope (a link whose latency is tight: USB, a pty), a read first
-gathers for ``LOG_GATHER_S`` — about ten GX3 frames for a handful of wake-ups instead of about
-five per frame, most of a logger's CPU. That leaves one floor candidate per read instead of one
-per frame, which a tight link can spare and a jittery one cannot: when the fraction falls below
-``GATHER_OFF`` (delivery jitter of milliseconds, where floor samples are rare) reads stop
-gathering, so the envelope keeps every candidate. Each change is logged as a ``read_mode`` event.
+``FLOOR_BAND_S`` of the envelope (a tight link: a pty, a USB bridge that forwards bytes within a
+millisecond or so), a read first gathers for ``LOG_GATHER_S`` — about ten GX3 frames for a
+handful of wake-ups instead of about five per frame, most of a logger's CPU. That leaves one
+floor candidate per read instead of one per frame, which a tight link can spare and a jittery
+one cannot: when the fraction falls below ``GATHER_OFF`` (delivery jitter of milliseconds, where
+floor samples are rare) reads stop gathering, so the envelope keeps every candidate; nor do they
+gather while the clock re-anchors after a device reset or a step. Each change is logged as a
+``read_mode`` event.
 
 The thread's loop only reads and stamps: each read is queued with its host receive time
 (monotonic ns, taken as the read returns). In batches the queued reads are processed in
@@ -155,7 +157,7 @@ class DeviceRecorder:
                     self._stop.wait(IDLE_WAIT_S)
                     self._periodic()
                     continue
-                gather_s = LOG_GATHER_S if self._gathering else 0.0
+                gather_s = LOG_GATHER_S if self._gathering and self.discipline.state == "locked" else 0.0
                 if queue:
                     wait_ns = queue[0][1] + batch_ns - now_ns()
                     data = link.read(timeout_s=wait_ns * 1e-9, gather_s=gather_s) if wait_ns > 0 else b""
