@@ -150,7 +150,7 @@ def _record_gx3(mock, writer, host, results):
 
 def test_reads_gather_on_a_tight_link_and_not_on_a_jittery_one(tmp_path):
     """The same GX3 emulator twice, once clean (a pty: latency within ~2 ms) and once with 0–10 ms
-    delivery jitter; each recorded for 16 s as `polecal log` records it (no live tap)."""
+    delivery jitter; each recorded for 18 s as `polecal log` records it (no live tap)."""
     host = HostClock()
     tight = MockDevices.from_scenario("deck", 30, 1, record=True)
     jittery = MockDevices.from_scenario("deck", 30, 2, faults={"gx3": FaultPlan(jitter=0.010, seed=3)})
@@ -158,7 +158,7 @@ def test_reads_gather_on_a_tight_link_and_not_on_a_jittery_one(tmp_path):
     with tight, jittery, LogWriter(tmp_path / "tight.mcap") as w_tight, LogWriter(tmp_path / "jit.mcap") as w_jit:
         _record_gx3(tight, w_tight, host, recs)
         _record_gx3(jittery, w_jit, host, recs)
-        time.sleep(16.0)
+        time.sleep(18.0)
         for rec in recs:
             rec.stop()
         for rec in recs:
