@@ -25,7 +25,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from acq.mcap_read import topics
+import numpy as np
+
+from acq.mcap_read import iter_raw, topics
 from bench.common import Result
 from polecal.mock_devices import MockDevices
 
@@ -57,6 +59,12 @@ def _timed_log(mock: MockDevices, out: Path, seconds: float) -> tuple[float, flo
     return cpu, time.monotonic() - t0
 
 
+def _rate_of_second_half(t_ns: np.ndarray) -> float:
+    """Events per second over the second half of the span of ``t_ns`` (ns)."""
+    mid = 0.5 * (t_ns[0] + t_ns[-1])
+    return float(np.sum(t_ns > mid) / ((t_ns[-1] - mid) * 1e-9))
+
+
 def run(quick: bool = False) -> list[Result]:
     seconds = 15.0 if quick else 60.0
     short, long = 3.0, 2 * seconds
@@ -74,6 +82,7 @@ def run(quick: bool = False) -> list[Result]:
             cpu_base = _child_cpu([sys.executable, "-c", BASELINE, str(seconds), mock.paths["gx3"],
                                    mock.paths["phins"], str(Path(tmp) / "plain")])
             wall_base = time.monotonic() - t0
+        read_ns = np.array([t for t, _ in iter_raw(Path(tmp) / "long.mcap", "gx3")])
         counts = {name: topics(path).get("/gx3/imu", 0) for name, path in
                   (("short", Path(tmp) / "short.mcap"), ("full", out), ("long", Path(tmp) / "long.mcap"))}
     if counts["full"] < 0.9 * 100 * seconds or counts["short"] < 0.5 * 100 * short or counts["long"] < 0.9 * 100 * long:
@@ -96,6 +105,8 @@ def run(quick: bool = False) -> list[Result]:
         Result("plain pyserial → file CPU, % of one core", base, "%",
                note="baseline: the least a logger can do"),
         Result("polecal log bytes per hour", per_hour / 1e6, "MB/h", note="raw + decoded + clock + events"),
+        Result("GX3 reads per second, second half of the long log", _rate_of_second_half(read_ns), "reads/s",
+               note="≈ 80/s frame by frame; ≈ 10/s once reads gather (acq/recorder.py)"),
     ]
 
 

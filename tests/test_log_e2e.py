@@ -23,7 +23,9 @@ from acq.gx3_framer import Gx3Framer
 from acq.mcap_read import iter_raw, read_json, topics
 from acq.nmea_epoch import EpochAssembler
 from acq.nmea_framer import NmeaFramer
+from acq.recorder import LOG_GATHER_S
 from polecal.mock_devices import MockDevices
+from tests.test_recorder import read_latencies
 
 pytestmark = pytest.mark.timeout(400)
 
@@ -125,6 +127,31 @@ def test_disciplined_gx3_time_error_and_drift(dive_log):
     # GX3 timer fast by 50 ppm → host ≈ (1 − 50 ppm) · device: skew −50 ppm. After 75 s the fit pins the
     # sign and size; the 1 ppm-after-10-minutes target is tests/test_clock.py's.
     assert clock[-1]["skew_ppm"] == pytest.approx(-50.0, abs=5.0)
+
+
+def test_reads_gather_on_the_clean_phins_link_and_not_on_the_jittery_gx3(dive_log):
+    """Once a clock is locked, `polecal log` lets reads gather on a link whose reads keep ending near
+    the clock envelope — this PHINS has no faults — and keeps them one frame long on a jittery one
+    (this GX3: 0–10 ms delivery jitter), where the envelope needs every frame (acq/recorder.py)."""
+    out, mock, _ = dive_log
+    modes = {dev: [(t, d) for t, d in read_json(out, f"/{dev}/events") if d["kind"] == "read_mode"]
+             for dev in ("gx3", "phins")}
+    assert modes["gx3"] == []
+    assert np.median([len(d) for _, d in iter_raw(out, "gx3")]) <= 3 * 79  # 79-byte 0xCC frames
+    (t_switch, switch), = modes["phins"]
+    assert switch["gather_s"] == LOG_GATHER_S and switch["floor_fraction"] >= 0.10
+    (_, mapping), = read_json(out, "/polecal/host_clock")
+    raw, stamps, latency = read_latencies(out, mock.devices["phins"], mapping["utc_minus_mono_ns"], "phins")
+    t_log = np.array([t for t, _ in raw])
+    sizes = np.array([len(d) for _, d in raw])
+    after = t_log > t_switch + 500_000_000
+    before = ~after & (t_log > t_log[0] + 2_000_000_000)
+    assert after.sum() > 100 and np.median(sizes[after]) >= 1.8 * np.median(sizes[before])  # ≥ 2 bursts a read
+    # a read still ends when the line has been quiet 2.5 ms after bytes it saw arrive: the latency of its
+    # last byte is what it was before the switch (SerialLink.max_read_s cuts a read on a line that never
+    # goes quiet, which a loaded machine's pty pump can cause now and then)
+    assert np.mean(latency[after] >= 0.0025) >= 0.9
+    assert np.median(latency[after]) < np.median(latency[before]) + 0.002
 
 
 def test_unplug_and_replug_one_device(tmp_path):

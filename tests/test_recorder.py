@@ -1,8 +1,8 @@
 """DeviceRecorder over a real pseudo-terminal: per-read stamps, batched processing, live-tap latency,
-reconnect on request, gathered reads on a tight link only.
+reconnect on request. (Gathered reads: tests/test_log_e2e.py, through `polecal log`.)
 
-The device sends a counter byte every 10 ms (or is the emulated GX3); the pty's own record of what
-it sent and when is the truth the log is compared against.
+The device sends a counter byte every 10 ms; the pty's own record of what it sent and when is the
+truth the log is compared against.
 """
 
 import threading
@@ -11,15 +11,13 @@ import time
 import numpy as np
 
 from acq.clock import HostClock
-from acq.faults import FaultPlan
 from acq.mcap_log import LogWriter
 from acq.mcap_read import iter_raw, read_json
 from acq.message import FramerStats
 from acq.pty_device import PtyDevice
-from acq.recorder import BATCH_S, LOG_GATHER_S, DeviceRecorder
+from acq.recorder import BATCH_S, DeviceRecorder
 from acq.serial_link import SerialLink
-from acq.streams import Sample, make_stream
-from polecal.mock_devices import MockDevices
+from acq.streams import Sample
 
 
 class CounterEmulator:
@@ -85,10 +83,11 @@ def record(tmp_path, seconds, during=None):
     return path, dev, host, calls, stream
 
 
-def read_latencies(path, dev, host, device="echo"):
-    """(raw reads of ``device``, their stamps (s, host monotonic), latency of each read's last byte (s))."""
+def read_latencies(path, dev, utc_minus_mono_ns: int, device: str = "echo"):
+    """(raw reads of ``device``, their stamps (s, host monotonic), latency of each read's last byte (s)),
+    from what the pty ``dev`` recorded it sent; ``utc_minus_mono_ns`` maps the log times to monotonic."""
     raw = list(iter_raw(path, device))
-    stamps = (np.array([t for t, _ in raw]) - host.utc_minus_mono_ns) * 1e-9
+    stamps = (np.array([t for t, _ in raw]) - utc_minus_mono_ns) * 1e-9
     logged = b"".join(d for _, d in raw)
     start = bytes(dev.sent).find(logged[:20])
     assert start >= 0 and bytes(dev.sent)[start:start + len(logged)] == logged  # every byte, in order
@@ -101,7 +100,7 @@ def read_latencies(path, dev, host, device="echo"):
 def test_each_read_is_stamped_as_it_returns_and_processed_in_batches(tmp_path):
     path, dev, host, calls, _ = record(tmp_path, 1.8)
     assert len(dev.sent) < 251  # so the counter bytes are distinct and the log aligns with what was sent
-    raw, stamps, latency = read_latencies(path, dev, host)
+    raw, stamps, latency = read_latencies(path, dev, host.utc_minus_mono_ns)
     logged = b"".join(d for _, d in raw)
     assert np.all(np.diff(stamps) > 0)
     # one read per 10 ms tick, but far fewer batches: the reads are queued, not processed one by one
@@ -140,45 +139,3 @@ def test_reconnect_on_request_reconfigures_in_the_recorder_thread(tmp_path):
     raw_t = np.array([t for t, _ in iter_raw(path, "echo")])
     assert np.sum(raw_t > t_disc) > 20  # logging goes on after the reconnection
 
-
-def _record_gx3(mock, writer, host, results):
-    link = SerialLink(mock.paths["gx3"], read_timeout_s=0.05, quiet_s=0.0025)
-    rec = DeviceRecorder(make_stream("gx3", "gx3"), link, writer, host, threading.Event())
-    rec.start()
-    results.append(rec)
-
-
-def test_reads_gather_on_a_tight_link_and_not_on_a_jittery_one(tmp_path):
-    """The same GX3 emulator twice, once clean (a pty: latency within ~2 ms) and once with 0–10 ms
-    delivery jitter; each recorded for 18 s as `polecal log` records it (no live tap)."""
-    host = HostClock()
-    tight = MockDevices.from_scenario("deck", 30, 1, record=True)
-    jittery = MockDevices.from_scenario("deck", 30, 2, faults={"gx3": FaultPlan(jitter=0.010, seed=3)})
-    recs: list[DeviceRecorder] = []
-    with tight, jittery, LogWriter(tmp_path / "tight.mcap") as w_tight, LogWriter(tmp_path / "jit.mcap") as w_jit:
-        _record_gx3(tight, w_tight, host, recs)
-        _record_gx3(jittery, w_jit, host, recs)
-        time.sleep(18.0)
-        for rec in recs:
-            rec.stop()
-        for rec in recs:
-            rec.join(5.0)
-    assert all(rec.error is None for rec in recs)
-    frame = 79  # the 0xCC reply
-    # tight: once locked (10 s) and 128 reads ended near the envelope, reads gather ≈ 0.1 s of frames …
-    (t_switch, switch), = [(t, d) for t, d in read_json(tmp_path / "tight.mcap", "/gx3/events")
-                           if d["kind"] == "read_mode"]
-    assert switch["gather_s"] == LOG_GATHER_S and switch["floor_fraction"] >= 0.10
-    raw, stamps, latency = read_latencies(tmp_path / "tight.mcap", tight.devices["gx3"], host, "gx3")
-    sizes = np.array([len(d) for _, d in raw])
-    after = np.array([t for t, _ in raw]) > t_switch + 0.5e9
-    assert after.sum() > 20 and np.median(sizes[after]) >= 0.8 * LOG_GATHER_S * 100 * frame
-    # … and every read still ends when the line has been quiet 2.5 ms after bytes it saw arrive:
-    # the latency of its last byte is what it was before the switch
-    before = ~after & (stamps > stamps[0] + 2.0)
-    assert latency[after].min() >= 0.0025
-    assert np.median(latency[after]) < np.median(latency[before]) + 0.002
-    # jittery: floor samples are rare, so every read keeps its own candidate — no gathering
-    assert not [d for _, d in read_json(tmp_path / "jit.mcap", "/gx3/events") if d["kind"] == "read_mode"]
-    jit_sizes = np.array([len(d) for _, d in iter_raw(tmp_path / "jit.mcap", "gx3")])
-    assert np.median(jit_sizes) <= 3 * frame
