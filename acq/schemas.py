@@ -152,7 +152,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "gather_s": {"type": "number", "description": "read_mode: how long (s) a read now gathers "
                          "before it watches for a quiet line (0: one read per frame)"},
             "floor_fraction": {"type": "number", "description": "read_mode: fraction of the recent reads "
-                               "whose last sample came within 0.5 ms of the clock envelope"},
+                               "whose last sample came within acq.recorder.FLOOR_BAND_S of the clock envelope"},
             "port": _STRING,
             "message": _STRING,
             "bad_checksums": {**_INTEGER, "description": "frames dropped for a bad checksum so far"},
