@@ -228,7 +228,7 @@ def test_command_line(tmp_path, capsys):
 
 CHILD = textwrap.dedent("""
     import sys, time
-    sys.path.insert(0, {root!r})
+    sys.path.append({root!r})  # tests from the checkout; the packages as installed
     from tests.test_mcap_recover import payload
     from acq.mcap_log import LogWriter
     log = LogWriter(sys.argv[1], flush_interval_s=0.2)
@@ -277,7 +277,7 @@ def test_sigkill_mid_log_then_recover(tmp_path):
 
 REAL_DISK = textwrap.dedent("""
     import json, os, shutil, sys
-    sys.path.insert(0, {root!r})
+    sys.path.append({root!r})  # tests from the checkout; the packages as installed
     from acq.errors import LogFileError
     from acq.mcap_log import LogWriter
     small, out = sys.argv[1], sys.argv[2]
