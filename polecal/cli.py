@@ -31,6 +31,7 @@ COMMANDS: dict[str, str] = {
     "fuse": "polecal.commands.fuse",
     "recover": "polecal.commands.recover",
     "udev": "polecal.commands.udev",
+    "config": "polecal.commands.config",
 }
 
 
