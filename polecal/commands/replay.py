@@ -2,11 +2,15 @@
 
 Each device with a /<device>/raw channel gets a pty (paths printed, like polecal mock);
 replaying into `polecal log --no-configure` reproduces the original decoded channels, so a
-better decoder or clock model can be checked on old dives through the live code path.
+better decoder or clock model can be checked on old dives through the live code path. The
+printed `polecal log` line names each port's protocol as found in the log's own bytes (a PHINS
+that sent Std Bin needs --phins-protocol stdbin); a replayed pty reads at any baud.
 """
 
 from __future__ import annotations
 
+import re
+import shlex
 import threading
 
 from polecal.commands.options import positive_float
@@ -47,9 +51,41 @@ def run(args) -> int:
     try:
         for name, pty in ptys.items():
             print(f"{name}: {pty.path}", flush=True)
+        print(f"log it:  {log_command(args.log, {d: pty.path for d, pty in ptys.items()}, reads)}", flush=True)
         print(f"replaying {duration:.1f} s at ×{args.speed:g}", flush=True)
         stop.wait(duration + 0.5)
     finally:
         for pty in ptys.values():
             pty.stop()
     return 0
+
+
+KINDS = ("gx3", "phins", "adv")
+"""Device kinds `polecal log` takes a port for (--gx3, --phins, --adv), in its order."""
+LOG_PROTOCOL_OPTION = {"gx3": ("--gx3-protocol", {"gx3": "gx3", "mip": "mip"}),
+                       "phins": ("--phins-protocol", {"nmea": "nmea", "stdbin": "stdbin", "phins": "both"})}
+"""Per device kind: the `polecal log` option for its protocol, and detected protocol → option value."""
+
+
+def log_command(log: str, paths: dict[str, str], reads: dict) -> str:
+    """The `polecal log --no-configure` line that records the replayed ports, with the protocols
+    detected from the recorded bytes of each device (its first 64 KiB)."""
+    from pathlib import Path
+
+    from acq.capture import SNIFF_BYTES, detect_protocol
+
+    words, protocols = ["polecal", "log", "--no-configure"], {}
+    kinds = {device: "phins" if re.fullmatch(r"phins\d*", device) else device for device in paths}
+    known = sorted((d for d in paths if kinds[d] in KINDS), key=lambda d: KINDS.index(kinds[d]))  # stable: phins order
+    for device in known:
+        kind, path = kinds[device], paths[device]
+        words += [f"--{kind}", path]
+        if kind in LOG_PROTOCOL_OPTION:
+            option, values = LOG_PROTOCOL_OPTION[kind]
+            found = values.get(detect_protocol(reads[device][1][:SNIFF_BYTES]))
+            if found is not None:
+                protocols.setdefault(option, set()).add(found)
+    for option, found in protocols.items():
+        words += [option, found.pop() if len(found) == 1 else "both"]
+    stem = Path(log).with_suffix("")
+    return shlex.join(words + ["--out", f"{stem}-replayed.mcap"])
