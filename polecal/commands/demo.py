@@ -10,6 +10,9 @@
 4. `polecal fuse` with that alignment gives the pole motion and the ocean current; the demo
    prints the 1-minute mean current against the simulator's known current field, and fuses
    the live log with the same alignment.
+
+Every file goes into one output folder (default demo-out/, printed), never beside the user's
+own files.
 """
 
 from __future__ import annotations
@@ -28,14 +31,20 @@ IN_FLIGHT_S = 0.1
 """Bytes released this long before the logger stopped may still be on the line: not counted as sent (s)."""
 ALIGN_LOG_S = 600.0
 """Length of the dive the alignment and the current table use when the live log is shorter (s)."""
+CURRENT_TARGET_MPS = 5e-3
+"""The accuracy polecal is built to: each 1-minute mean current within 5 mm/s of the truth (m/s)."""
+OUT_DIR = "demo-out"
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("--scenario", choices=("deck", "dive", "flex"), default="dive")
     parser.add_argument("--duration", type=positive_float, default=20.0, metavar="S", help="seconds to log")
     parser.add_argument("--seed", type=non_negative_int, default=1)
+    parser.add_argument("--out-dir", metavar="DIR", default=OUT_DIR,
+                        help=f"folder for every file the demo writes (made if missing; default {OUT_DIR})")
     parser.add_argument("--out", metavar="PATH", default="demo.mcap",
-                        help="the live log to write (replaced); the other files are named after it")
+                        help="the live log to write (replaced), inside --out-dir unless absolute; the other "
+                        "files are named after it")
     parser.add_argument("--gx3-protocol", choices=("gx3", "mip"), default="gx3")
     parser.add_argument("--phins-protocol", choices=("nmea", "stdbin", "both"), default="stdbin",
                         help="what the PHINS port carries (fusion needs Std Bin's rates and specific force)")
@@ -50,6 +59,20 @@ def _files(out: Path) -> dict[str, Path]:
             "live_fused": Path(f"{stem}-live-fused.mcap")}
 
 
+def _output_path(folder: Path, out: Path) -> Path:
+    """``out`` inside ``folder`` (made if missing) unless absolute."""
+    from acq.errors import PolecalError
+
+    path = folder / out
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise PolecalError(f"--out-dir {path.parent}: is a file, not a folder") from None
+    except OSError as exc:
+        raise PolecalError(f"--out-dir {path.parent}: cannot make the folder ({exc.strerror})") from None
+    return path
+
+
 def _command(argv: list[str]) -> None:
     """Run one polecal command as a user would type it; a failure ends the demo with its error."""
     from acq.errors import PolecalError
@@ -61,12 +84,13 @@ def _command(argv: list[str]) -> None:
 
 
 def run(args) -> int:
+    out = _output_path(Path(args.out_dir), Path(args.out))
     if args.deck:
         from polecal.cli import main
 
-        return main(["deck", "--mock", "--out", str(args.out)])
-    out = Path(args.out)
-    live = _log_live(args, out)
+        return main(["deck", "--mock", "--out", str(out)])
+    print(f"the demo writes into {out.parent}/", flush=True)
+    live, failed = _log_live(args, out)
     files = _files(out)
     if args.duration >= ALIGN_LOG_S and args.phins_protocol != "nmea":
         print(f"4. the live log is {args.duration:g} s long: aligning and fusing it", flush=True)
@@ -74,16 +98,22 @@ def run(args) -> int:
     else:
         log, sim = files["dive"], _write_dive(args, files["dive"])
     _align(args, sim, log, files["align"])
-    _fuse_and_compare(sim, log, files)
+    if not _fuse_and_compare(sim, log, files):
+        failed.append("current accuracy")
     if log != out and args.phins_protocol != "nmea":
         print("6. fusing the live log with the same alignment", flush=True)
         _command(["fuse", str(out), "--calib", str(files["align"]), "--out", str(files["live_fused"])])
     print(f"   next: polecal deck --mock;  polecal replay {out};  xarray.open_dataset('{files['netcdf']}')")
+    if failed:
+        print(f"demo: NOT OK ({', '.join(failed)}: see above)", flush=True)
+        return 1
+    print(f"demo: OK; its files are in {out.parent}/")
     return 0
 
 
 def _log_live(args, out: Path):
-    """Steps 1–2: emulated devices on ptys → the logger → the summary; returns the simulation."""
+    """Steps 1–2: emulated devices on ptys → the logger → the summary; returns the simulation and
+    the devices whose log does not hold what their emulator sent."""
     from acq.logger import DeviceSpec, run_logger
     from acq.mcap_read import topics
     from acq.streams import make_stream
@@ -125,15 +155,37 @@ def _log_live(args, out: Path):
     counts = topics(out)
     print("   channels: " + ", ".join(f"{t} {n}" for t, n in sorted(counts.items())))
     topic_of = {"gx3": "/gx3/imu", "phins": "/phins/nav", "adv": "/adv/velocity"}
+    failed = []
     for name, dev in mock.devices.items():
         before_stop = next((offset for offset, t in dev.sent_times if dev.host_time_of(t) > t_stop - IN_FLIGHT_S),
                            len(dev.sent))
-        sent = make_stream(name, name, **options[name]).feed(bytes(dev.sent[:before_stop]))
         topic = topic_of[name]
-        n_sent = sum(1 for s in sent if s.topic == topic)
-        print(f"   {name}: the emulator sent {n_sent} samples until {IN_FLIGHT_S:g} s before the stop; the log holds "
-              f"{counts.get(topic, 0)} on {topic}")
-    return mock.sim
+        n_sent = _samples(make_stream(name, name, **options[name]), bytes(dev.sent[:before_stop]), topic)
+        n_all = _samples(make_stream(name, name, **options[name]), bytes(dev.sent), topic)
+        verdict = sent_verdict(n_sent, n_all, counts.get(topic, 0), topic)
+        print(f"   {name}: {verdict}")
+        if verdict.startswith("NOT OK"):
+            failed.append(f"{name} log")
+    return mock.sim, failed
+
+
+def _samples(stream, data: bytes, topic: str) -> int:
+    return sum(1 for s in stream.feed(data) if s.topic == topic)
+
+
+def sent_verdict(n_sent: int, n_all: int, n_logged: int, topic: str) -> str:
+    """Whether the log holds what the emulator sent: every sample sent until
+    :data:`IN_FLIGHT_S` before the stop (``n_sent``), and no more than it sent in all (``n_all``,
+    the rest while the logger was stopping)."""
+    if n_logged < n_sent:
+        return (f"NOT OK: the log holds {n_logged} samples on {topic}, {n_sent - n_logged} fewer than the "
+                f"{n_sent} the emulator sent until {IN_FLIGHT_S:g} s before the stop")
+    if n_logged > n_all:
+        return (f"NOT OK: the log holds {n_logged} samples on {topic}, {n_logged - n_all} more than the "
+                f"{n_all} the emulator sent in all")
+    return (f"OK: the log holds {n_logged} samples on {topic}: all {n_sent} the emulator sent until "
+            f"{IN_FLIGHT_S:g} s before the stop, and {n_logged - n_sent} of the {n_all - n_sent} it sent "
+            f"while the logger was stopping")
 
 
 def _write_dive(args, path: Path):
@@ -170,8 +222,9 @@ def _align(args, sim, log: Path, out: Path) -> None:
           f"(1σ {np.array2string(np.asarray(result['sigma']['gyro_bias_radps']), precision=1)})")
 
 
-def _fuse_and_compare(sim, log: Path, files: dict[str, Path]) -> None:
-    """Step 5: `polecal fuse`, then the 1-minute mean current against the simulator's current field."""
+def _fuse_and_compare(sim, log: Path, files: dict[str, Path]) -> bool:
+    """Step 5: `polecal fuse`, then the 1-minute mean current against the simulator's current field;
+    whether every full minute is within :data:`CURRENT_TARGET_MPS`."""
     from acq.mcap_read import iter_json
     from fusion.sim.world import World
 
@@ -195,8 +248,12 @@ def _fuse_and_compare(sim, log: Path, files: dict[str, Path]) -> None:
         print(f"   t = {t0:5.0f} s  {_mm(fused)} ± {float(np.max(sigma)) * 1e3:.1f}  {_mm(truth)}  "
               f"{errors[-1] * 1e3:5.2f}")
     if errors:
+        verdict = "met" if max(errors) <= CURRENT_TARGET_MPS else "NOT met"
         print(f"   1-minute mean current error: RMS {1e3 * float(np.sqrt(np.mean(np.square(errors)))):.2f} mm/s, "
-              f"max {1e3 * max(errors):.2f} mm/s (issue limit 5 mm/s)")
+              f"max {1e3 * max(errors):.2f} mm/s (accuracy target {1e3 * CURRENT_TARGET_MPS:g} mm/s: {verdict})")
+        return max(errors) <= CURRENT_TARGET_MPS
+    print("   no full minute of current to compare with the truth: accuracy NOT checked")
+    return False
 
 
 def _mm(v: np.ndarray) -> str:
