@@ -100,6 +100,10 @@ def test_the_readme_block_runs_as_written(block, shell):
                                     f"the output:\n{result.stderr[-4000:]}\n{result.stdout[-2000:]}")
 
 
-@pytest.mark.parametrize("block", NOT_RUN, ids=[b.name for b in NOT_RUN])
-def test_a_block_marked_not_run_is_listed(block):
-    pytest.skip(f"{block.name} not run ({block.reason}): {block.text.strip().splitlines()[0]}")
+def test_the_blocks_marked_not_run_are_listed():
+    """Skipped, naming each block not run and why (pytest -ra prints it); passes when there are none."""
+    for block in NOT_RUN:
+        assert block.reason and block.text.strip(), f"{block.name}: a not-run block needs a reason and a command"
+    if NOT_RUN:
+        pytest.skip("README blocks not run: " + "; ".join(
+            f"{b.name} ({b.reason}): {b.text.strip().splitlines()[0]}" for b in NOT_RUN))
