@@ -70,8 +70,9 @@ def pytest_sessionfinish(session, exitstatus) -> None:
     if not lines:
         return
     reporter = session.config.pluginmanager.get_plugin("terminalreporter")
-    message = (f"the test run changed `git status` of {ROOT} (tests must write only into tmp_path; "
-               f"find the test that writes these and point it at tmp_path):\n  " + "\n  ".join(lines))
+    message = (f"the test run changed `git status` of {ROOT}: tests must write only into tmp_path, so find "
+               f"the test that writes these and point it at tmp_path (or, if you edited them during the run, "
+               f"run again):\n  " + "\n  ".join(lines))
     if reporter is not None:
         reporter.write_sep("=", "git status changed by the tests", red=True, bold=True)
         reporter.write_line(message)
