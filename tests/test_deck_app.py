@@ -1,7 +1,8 @@
 """The deck UI driven with textual's Pilot against emulated devices on pseudo-terminals.
 
 Each test runs the real logger on the GX3/PHINS emulators (``deck`` scenario of the truth
-simulator, at 1× wall time) and writes its screens as SVG into docs/screens/.
+simulator, at 1× wall time) and saves its screens as SVG (into tmp_path; ``python -m tests.screens``
+writes them into docs/screens/).
 """
 
 from __future__ import annotations
@@ -20,8 +21,8 @@ from fusion.sim import simulate
 from polecal.deck.app import DeckApp
 from polecal.deck.session import DeckSession
 from polecal.mock_devices import MockDevices
+from tests.screens import screens_dir
 
-SCREENS = Path(__file__).resolve().parents[1] / "docs" / "screens"
 # fast hand rotations so the six steps fit in ~40 s: 60° at 3 rad/s peak (0.8 s each way)
 FAST_HAND = {"hand_angle_rad": np.radians(60.0), "hand_peak_rate_radps": 3.0}
 
@@ -67,7 +68,7 @@ def _status(app, name):
 
 
 def test_devices_unplug_help_and_coarse(tmp_path):
-    SCREENS.mkdir(parents=True, exist_ok=True)
+    screens = str(screens_dir(tmp_path))
     sim = deck_sim(40.0, rest_s=10.0)
 
     async def main():
@@ -79,13 +80,13 @@ def test_devices_unplug_help_and_coarse(tmp_path):
                                and p.samples > 10, 10.0, "both devices streaming")
                 await pilot.pause(0.6)
                 assert "connected" in str(app.screen.query_one("#devices").get_cell("gx3", "state"))
-                app.save_screenshot("devices.svg", str(SCREENS))
+                app.save_screenshot("devices.svg", screens)
                 # coarse alignment while the GX3 rests in its mount (the hand rotations start at 10 s)
                 await pilot.press("c", "e")
                 await pilot.pause(0.3)
                 screen = app.screen
                 assert screen.estimate is not None, "no coarse estimate"
-                app.save_screenshot("coarse.svg", str(SCREENS))
+                app.save_screenshot("coarse.svg", screens)
                 await pilot.press("enter")
                 await pilot.pause(0.2)
                 await pilot.press("d")
@@ -93,7 +94,7 @@ def test_devices_unplug_help_and_coarse(tmp_path):
                 await pilot.press("question_mark")
                 await pilot.pause(0.2)
                 assert type(app.screen).__name__ == "HelpScreen"
-                app.save_screenshot("help.svg", str(SCREENS))
+                app.save_screenshot("help.svg", screens)
                 await pilot.press("escape")
 
                 mock.devices["gx3"].unplug()  # mid-session: status turns red, the UI keeps running
@@ -102,7 +103,7 @@ def test_devices_unplug_help_and_coarse(tmp_path):
                 assert app.screen.has_class("device-down")
                 assert "DISCONNECTED" in str(app.screen.query_one("#devices").get_cell("gx3", "state"))
                 assert _status(app, "phins").connected
-                app.save_screenshot("devices_unplugged.svg", str(SCREENS))
+                app.save_screenshot("devices_unplugged.svg", screens)
                 mock.devices["gx3"].replug()
                 await pilot.press("r")
                 await wait_for(pilot, lambda: _status(app, "gx3").connected, 8.0, "gx3 reconnected")
@@ -143,7 +144,7 @@ def run_wizard(tmp_path: Path, *, negate_y: bool, screenshot: str | None):
                 await wait_for(pilot, finished, 55.0, "all six axis-check steps")
                 await pilot.pause(0.3)
                 if screenshot:
-                    app.save_screenshot(screenshot, str(SCREENS))
+                    app.save_screenshot(screenshot, str(screens_dir(tmp_path)))
                 await pilot.press("q")
             report = (tmp_path / "deck.mcap.axis_check.txt").read_text()
             return screen.wizard, report, prompts

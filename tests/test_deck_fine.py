@@ -23,7 +23,8 @@ from polecal.cli import main as polecal_main
 from polecal.deck.app import DeckApp
 from polecal.deck.session import DeckSession
 from polecal.mock_devices import MockDevices
-from tests.test_deck_app import FAST_HAND, SCREENS, _trimmed, wait_for
+from tests.screens import screens_dir
+from tests.test_deck_app import FAST_HAND, _trimmed, wait_for
 
 MIXED_FROM_S = 143.0  # the mixed roll/pitch/heading swings run from ~141 s to ~187 s of a 200 s deck scenario
 
@@ -56,7 +57,7 @@ def stdbin_app(mock: MockDevices, tmp_path: Path) -> DeckApp:
 
 
 def test_fine_alignment_from_the_ui_equals_the_cli(tmp_path):
-    SCREENS.mkdir(parents=True, exist_ok=True)
+    screens = str(screens_dir(tmp_path))
     sim = swinging_sim(24.0)
 
     async def main():
@@ -69,12 +70,12 @@ def test_fine_alignment_from_the_ui_equals_the_cli(tmp_path):
                 cover_early = str(screen.query_one("#fine-cover").render())
                 await wait_for(pilot, lambda: "observable" in str(screen.query_one("#fine-cover").render())
                                and app.session.now_s() - screen.begin_s > 16.0, 22.0, "observable motion")
-                app.save_screenshot("fine_collect.svg", str(SCREENS))
+                app.save_screenshot("fine_collect.svg", screens)
                 await pilot.press("s")
                 await wait_for(pilot, lambda: not screen.solving, 20.0, "the solver")
                 assert screen.result is not None, screen.status
                 await pilot.pause(0.3)
-                app.save_screenshot("fine.svg", str(SCREENS))
+                app.save_screenshot("fine.svg", screens)
                 await pilot.press("enter")
                 await pilot.pause(0.2)
                 await pilot.press("q")
