@@ -124,6 +124,55 @@ def test_devices_unplug_help_and_coarse(tmp_path):
     assert paths and paths[0].exists() and paths[0].stat().st_size > 10_000
 
 
+def rendered_lines(app) -> list[str]:
+    """The screen's text as the terminal shows it, one string per row."""
+    return [strip.text for strip in app.screen._compositor.render_strips()]
+
+
+def test_devices_tables_show_every_word_and_column(tmp_path):
+    """At 80×24 and 120×40 every header and every cell of both device tables shows whole."""
+    from rich.text import Text
+
+    sim = deck_sim(30.0, rest_s=10.0)
+
+    def missing(app) -> list[str]:
+        lines = rendered_lines(app)
+        screen_text = "\n".join(lines)
+        gone = []
+        for table in app.screen.query("DataTable"):
+            header = next((line for line in lines if all(c.label.plain in line for c in table.columns.values())), None)
+            if header is None:
+                gone.append(f"{table.id} header")
+            for row_key in table.rows:
+                cells = [Text.from_markup(str(v)).plain for v in table.get_row(row_key)]
+                if not any(all(c in line for c in cells) for line in lines):
+                    gone.append(f"{table.id} row {cells}")
+        for word in ("connected", "DISCONNECTED", "locked", "3DM-GX3-25", "nmea"):
+            if word not in screen_text:
+                gone.append(word)
+        return gone
+
+    async def main():
+        with MockDevices(sim) as mock:
+            app = make_app(mock, tmp_path)
+            async with app.run_test(size=(80, 24)) as pilot:
+                await wait_for(pilot, lambda: (s := _status(app, "gx3")) is not None and s.clock_state == "locked"
+                               and _status(app, "phins").clock_state == "locked", 20.0, "both clocks locked")
+                mock.devices["gx3"].unplug()
+                await wait_for(pilot, lambda: not _status(app, "gx3").connected, 5.0, "gx3 disconnected")
+                await pilot.pause(0.6)
+                small = missing(app), max(len(line.rstrip()) for line in rendered_lines(app))
+                await pilot.resize_terminal(120, 40)
+                await pilot.pause(0.6)
+                large = missing(app)
+                await pilot.press("q")
+            return small, large
+
+    (small, width), large = asyncio.run(main())
+    assert small == [] and width <= 80, small
+    assert large == [], large
+
+
 def run_wizard(tmp_path: Path, *, negate_y: bool, screenshot: str | None):
     """Drive the axis-check wizard through all six steps; return (result, report text, prompts seen)."""
     sim = deck_sim(56.0, negate_y=negate_y)
