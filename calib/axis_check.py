@@ -59,10 +59,13 @@ __all__ = [
     "axis_check",
     "axis_label",
     "detect_rotations",
+    "is_return",
     "parse_axis_label",
 ]
 
 AXES = "XYZ"
+USER_SIDE = ("missing", "incomplete", "impure", "inconsistent")
+"""Verdicts that say the rotations were not (all) made as asked, not that the sensor is wrong."""
 RETURN_SCORE = 1
 MATCH_SCORE = 10
 
@@ -256,6 +259,16 @@ class AxisCheckResult:
     notes: list[str] = field(default_factory=list)
 
     @property
+    def fault_found(self) -> bool:
+        """Whether an axis reads wrong (negated, swapped, no response), not only not shown by the rotations."""
+        return any(v.verdict not in ("ok", *USER_SIDE) for v in self.axes.values())
+
+    @property
+    def verdict_word(self) -> str:
+        """``PASS``, ``FAIL`` (a fault found) or ``INCOMPLETE`` (repeat the rotations named)."""
+        return "PASS" if self.passed else "FAIL" if self.fault_found else "INCOMPLETE"
+
+    @property
     def messages(self) -> list[str]:
         """The per-axis messages, X, Y, Z, then the notes."""
         return [self.axes[a].message for a in AXES] + list(self.notes)
@@ -276,7 +289,7 @@ class AxisCheckResult:
 
     def summary_text(self) -> str:
         """A few lines for the terminal."""
-        head = (f"{self.sensor} axis check ({self.mode} mode): {'PASS' if self.passed else 'FAIL'} — "
+        head = (f"{self.sensor} axis check ({self.mode} mode): {self.verdict_word} — "
                 f"{len(self.segments)} rotation(s) detected, noise floor {self.noise_floor_radps:.4f} rad/s")
         lines = [head]
         lines += [f"  {a}: {self.axes[a].verdict:<15} {self.axes[a].message}" for a in AXES]
@@ -429,7 +442,10 @@ def _signed_permutations():
             yield perm, signs
 
 
-def _is_return(a: RotationSegment, b: RotationSegment, options: AxisCheckOptions) -> bool:
+def is_return(a: RotationSegment, b: RotationSegment, options: AxisCheckOptions | None = None) -> bool:
+    """Whether ``b`` is the way back of ``a``: about the same axis the other way, an angle within
+    ``return_ratio`` of it, no more than ``max_return_gap_s`` later."""
+    options = options or AxisCheckOptions()
     ratio = b.angle_rad / a.angle_rad
     return (a.axis == b.axis and a.sign != b.sign and b.start_s - a.end_s <= options.max_return_gap_s
             and 1.0 / options.return_ratio <= ratio <= options.return_ratio)
@@ -484,7 +500,7 @@ def _align(labels: list[tuple[int, int]], segments: list[RotationSegment], retur
 
 
 def _ordered_trials(labels, segments, options) -> tuple[list[Trial], set[int]]:
-    returns = [i + 1 < len(segments) and _is_return(segments[i], segments[i + 1], options)
+    returns = [i + 1 < len(segments) and is_return(segments[i], segments[i + 1], options)
                for i in range(len(segments))]
     best = None
     for perm, signs in _signed_permutations():
@@ -504,15 +520,20 @@ def _window_trials(windows, segments, options) -> tuple[list[Trial], set[int]]:
     for (axis, sign), t0, t1 in windows:
         inside = [i for i, s in enumerate(segments) if t0 <= 0.5 * (s.start_s + s.end_s) <= t1]
         back = None
-        if len(inside) > 1 and _is_return(segments[inside[0]], segments[inside[1]], options):
+        if len(inside) > 1 and is_return(segments[inside[0]], segments[inside[1]], options):
             back = inside[1]
         trials.append(_trial((axis, sign), segments, inside[0] if inside else None, back, options))
         used.update(inside)
     return trials, used
 
 
-def _reference_trials(sensor: _Rates, segments, t_ref, omega_ref, options,
-                      notes) -> tuple[list[Trial], set[int]]:
+def _when(t_s: float, origin: tuple[float, str] | None) -> str:
+    """A time for a note: ``12.3 s from the log start`` against ``origin`` (time s, its name), else ``t s``."""
+    return f"{t_s:.1f} s" if origin is None else f"{t_s - origin[0]:.1f} s from {origin[1]}"
+
+
+def _reference_trials(sensor: _Rates, segments, t_ref, omega_ref, options, notes,
+                      origin) -> tuple[list[Trial], set[int]]:
     ref = _prepared(t_ref, omega_ref, options, "reference")
     trials, used = [], set()
     impure = 0
@@ -522,8 +543,8 @@ def _reference_trials(sensor: _Rates, segments, t_ref, omega_ref, options,
             continue
         t0, t1 = rseg.start_s - options.reference_margin_s, rseg.end_s + options.reference_margin_s
         if t0 < sensor.t[0] or t1 > sensor.t[-1]:
-            notes.append(f"a reference rotation {rseg.label} at {rseg.start_s:.1f}–{rseg.end_s:.1f} s lies "
-                         f"outside the sensor record")
+            notes.append(f"a reference rotation {rseg.label} at {_when(rseg.start_s, origin)} "
+                         f"({rseg.end_s - rseg.start_s:.1f} s long) lies outside the sensor record")
             continue
         seg = _segment(sensor, t0, t1)
         overlaps = [max(0.0, min(t1, s.end_s) - max(t0, s.start_s)) for s in segments]
@@ -611,6 +632,12 @@ def _guided_message(i, p, reading, partial, trials, sensor, options) -> tuple[st
     other = AXES[axis]
     back = partial[axis]["readings"]
     measured = axis_label(axis, sign)
+    sharing = [AXES[j] for j, q in partial.items() if j != i and len(q["readings"]) == 1
+               and next(iter(q["readings"]))[0] == axis]
+    if sharing:  # a swap or sign fault maps each axis to its own channel: this was a rotation not as prompted
+        return "inconsistent", (f"rotations about {name} and {sharing[0]} both read as {other}: no wiring fault "
+                                f"does that, so the rotations did not follow the prompts; repeat the {name} "
+                                f"rotations.")
     if len(back) == 1 and next(iter(back))[0] == i:
         first, second = sorted((name, other))
         return f"swapped-with-{other}", (
@@ -673,7 +700,8 @@ def _parse_expected(expected) -> tuple[list, bool]:
 
 
 def axis_check(t_s, omega, *, expected=None, reference=None, sensor: str = "sensor",
-               options: AxisCheckOptions | None = None) -> AxisCheckResult:
+               options: AxisCheckOptions | None = None,
+               time_origin: tuple[float, str] | None = None) -> AxisCheckResult:
     """Check the axes and signs of a gyro from a record of rotations about its axes (module notes).
 
     Parameters
@@ -687,6 +715,8 @@ def axis_check(t_s, omega, *, expected=None, reference=None, sensor: str = "sens
         sensor turning together with this one, expressed in this sensor's nominal axes.
     sensor : name used in the messages ("GX3", "PHINS").
     options : :class:`AxisCheckOptions`.
+    time_origin : ``(t_s, name)``, e.g. ``(log start, "the log start")``: times in the notes are
+        given as seconds from it (the result's fields keep the times of ``t_s``).
 
     Returns
     -------
@@ -706,7 +736,7 @@ def axis_check(t_s, omega, *, expected=None, reference=None, sensor: str = "sens
             t_ref, omega_ref = reference
         except (TypeError, ValueError):
             raise CalibrationError("reference must be a pair (t_ref_s, omega_ref_radps)") from None
-        trials, used = _reference_trials(rates, segments, t_ref, omega_ref, options, notes)
+        trials, used = _reference_trials(rates, segments, t_ref, omega_ref, options, notes, time_origin)
     elif expected is not None:
         mode = "guided"
         prompts, windowed = _parse_expected(expected)
@@ -727,7 +757,7 @@ def axis_check(t_s, omega, *, expected=None, reference=None, sensor: str = "sens
     extra = [i for i in range(len(segments)) if i not in used]
     if extra and mode != "unguided":
         notes.append(f"{len(extra)} detected rotation(s) matched no intended rotation: "
-                     + ", ".join(f"{segments[i].label} at {segments[i].start_s:.1f} s" for i in extra))
+                     + ", ".join(f"{segments[i].label} at {_when(segments[i].start_s, time_origin)}" for i in extra))
     passed = all(v.ok for v in axes.values())
     return AxisCheckResult(passed, mode, sensor, mode != "unguided", axes, segments, trials, extra,
                            rates.bias, rates.floor, (rates.low, rates.high), options.purity_min, notes)

@@ -349,3 +349,51 @@ def test_plot_to_an_unwritable_path_raises(tmp_path, hand):
     result = axis_check(t, w)
     with pytest.raises(CalibrationError, match="cannot write"):
         plot_axis_check(result, t, w, tmp_path / "missing-dir" / "fig.png")
+
+
+# --------------------------------------------------------------------------------------------
+# The deck wizard's steps (polecal.deck.axis_steps), fed as its screen feeds it
+
+
+def _run_wizard(t, w, open_s: float, tick_s: float = 0.25):
+    """Drive an AxisWizard as AxisCheckScreen.tick does: opened at ``open_s``, every ``tick_s`` the
+    GX3 rates since the opening; returns the wizard."""
+    from polecal.deck.axis_steps import AxisWizard
+
+    wizard = AxisWizard("GX3")
+    wizard.begin(open_s)
+    now = open_s
+    while wizard.result is None and now < t[-1]:
+        now += tick_s
+        keep = (t >= wizard.t0_s) & (t <= now)
+        wizard.update(t[keep], w[keep])
+    return wizard
+
+
+def test_wizard_opened_late_mid_rotation_judges_only_the_prompted_rotations(sim):
+    """Opened while the technician is half-way through an earlier +X turn: that turn and its way
+    back are not a step; the six prompted rotations that follow pass."""
+    times, _, _, _ = _schedule(sim, "hand")
+    t, w = sim.gx3.t_s, sim.gx3.gyro_radps
+    before = t < times[1, 1] + 2.0  # an earlier +X turn and its return, then rest
+    again = t >= times[0, 0] - 3.0  # then the prompted protocol, from rest
+    shift = t[before][-1] + (t[1] - t[0]) - t[again][0]
+    t_all = np.concatenate([t[before], t[again] + shift])
+    w_all = np.concatenate([w[before], w[again]])
+    wizard = _run_wizard(t_all, w_all, open_s=0.5 * (times[0, 0] + times[0, 1]))
+    assert wizard.result is not None, [s.done for s in wizard.steps]
+    assert wizard.result.passed, wizard.result.summary_text()
+    assert all(s.rotation_s >= times[0, 0] - 3.0 + shift for s in wizard.steps)  # none from before the prompts
+
+
+def test_wizard_opened_late_on_the_deck_mock_blames_no_axis(sim):
+    """``polecal deck --mock`` opened 60 s in: the simulated hand turns do not follow the prompts (the
+    +Z/−Z turns, then the vehicle's swings), so the check cannot pass, but a healthy GX3 is not called
+    faulty: the verdict says the rotations were not as prompted."""
+    t, w = sim.gx3.t_s, sim.gx3.gyro_radps
+    wizard = _run_wizard(t, w, open_s=60.0)
+    result = wizard.result
+    assert result is not None
+    assert not result.fault_found, result.summary_text()
+    assert result.verdict_word == "INCOMPLETE" and "FAIL" not in result.summary_text()
+    assert any("did not follow the prompts" in v.message or "repeat" in v.message for v in result.axes.values())

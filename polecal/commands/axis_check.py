@@ -61,7 +61,7 @@ def run(args) -> int:
     from calib import frames
     from calib.axis_check import axis_check
     from calib.config import load_config
-    from polecal.commands.logwindow import absolute
+    from polecal.commands.logwindow import absolute, log_start
 
     arrays = load_log_arrays(args.log)
     span = absolute(arrays, args.window)
@@ -73,7 +73,8 @@ def run(args) -> int:
         reference = (t_ref, frames.rotate(config.microstrain.q_b_to_mu, omega_b))
     elif not args.unguided:
         expected = [label.strip() for label in args.expected.split(",") if label.strip()]
-    result = axis_check(t, omega, expected=expected, reference=reference, sensor=args.sensor)
+    result = axis_check(t, omega, expected=expected, reference=reference, sensor=args.sensor,
+                        time_origin=(log_start(arrays), "the log start"))
     print(result.summary_text())
     if args.json:
         with open(args.json, "w") as fh:

@@ -92,7 +92,8 @@ class AxisCheckScreen(Screen):
         result = self.wizard.result
         if result is None:
             return ""
-        head = "[b green]PASS[/]" if result.passed else "[b red]FAIL[/]"
+        colour = "green" if result.passed else "red" if result.fault_found else "yellow"
+        head = f"[b {colour}]{result.verdict_word}[/]"
         rows = [f"{head}  {result.sensor} axis check"]
         for axis, v in result.axes.items():
             colour = "green" if v.ok else "red"

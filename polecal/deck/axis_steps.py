@@ -1,10 +1,15 @@
 """The axis-check wizard's state: one prompted hand rotation per step, detected live.
 
 A step about ``+X`` is done when :func:`calib.axis_check.detect_rotations`, run on the GX3
-rates since the wizard started, shows two rotations (out and back) that began after the
-step's prompt and the rate has been quiet for ``settle_s`` after the second. Its window
-``(label, t_start, t_end)`` then goes to :func:`calib.axis_check.axis_check` in guided
-windowed mode, which gives the verdict per axis and the technician's message.
+rates since the wizard started, shows a rotation and its way back
+(:func:`calib.axis_check.is_return`) made after the step's prompt, and the rate has been quiet
+for ``settle_s`` after the return. Only the rotation the technician made for the step counts: a
+rotation already under way when the wizard opened (it starts with the record) or when the
+step was prompted, and that rotation's way back, are passed over, and so is a lone rotation
+without its return. The window
+``(label, start of that rotation, t_end)`` of each step then goes to
+:func:`calib.axis_check.axis_check` in guided windowed mode, which gives the verdict per axis
+and the technician's message.
 """
 
 from __future__ import annotations
@@ -13,12 +18,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calib.axis_check import AxisCheckResult, axis_check, detect_rotations
+from calib.axis_check import AxisCheckOptions, AxisCheckResult, axis_check, detect_rotations, is_return
 from calib.errors import CalibrationError
 
 __all__ = ["AxisWizard", "STEPS", "prompt"]
 
 STEPS = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
+MARGIN_S = 0.1
+"""s: a step's window for the verdict opens this long before its rotation starts."""
 
 
 def prompt(label: str) -> str:
@@ -28,11 +35,13 @@ def prompt(label: str) -> str:
 
 @dataclass
 class Step:
-    """One prompt: its label, when it was prompted (s) and, once done, when it ended (s)."""
+    """One prompt: its label, when it was prompted (s) and, once done, when its rotation began and
+    when the step ended (s)."""
 
     label: str
     start_s: float | None = None
     end_s: float | None = None
+    rotation_s: float | None = None
 
     @property
     def done(self) -> bool:
@@ -66,7 +75,7 @@ class AxisWizard:
 
     def retry(self, index: int, t_s: float) -> None:
         """Prompt step ``index`` again from ``t_s``; its earlier attempt is forgotten."""
-        self.steps[index].start_s, self.steps[index].end_s = t_s, None
+        self.steps[index].start_s, self.steps[index].end_s, self.steps[index].rotation_s = t_s, None, None
         self.result = None
 
     def update(self, t_s: np.ndarray, omega: np.ndarray) -> bool:
@@ -81,22 +90,34 @@ class AxisWizard:
             segments = detect_rotations(t_s, omega)
         except CalibrationError:
             return False
-        after = [s for s in segments if s.start_s >= step.start_s]
-        if len(after) < 2 or t_s[-1] - after[1].end_s < self.settle_s:
+        under_way = t_s[0] + AxisCheckOptions().smooth_s  # a rotation starting here began before the record
+        begun = [k for k, s in enumerate(segments) if s.start_s < step.start_s or s.start_s <= under_way]
+        skip = set(begun) | {k + 1 for k in begun if k + 1 < len(segments) and _way_back(segments[k], segments[k + 1])}
+        after = [s for k, s in enumerate(segments) if k not in skip]
+        pair = next((k for k in range(len(after) - 1) if is_return(after[k], after[k + 1])), None)
+        if pair is None or t_s[-1] - after[pair + 1].end_s < self.settle_s:
             return False
-        step.end_s = after[1].end_s + 0.5 * self.settle_s
+        step.rotation_s = after[pair].start_s
+        step.end_s = after[pair + 1].end_s + 0.5 * self.settle_s
         nxt = self.current
         if nxt is not None and self.steps[nxt].start_s is not None and self.steps[nxt].start_s < step.end_s:
             self.steps[nxt].start_s = step.end_s
         if nxt is None:
-            self.result = axis_check(t_s, omega, expected=[(s.label, s.start_s, s.end_s) for s in self.steps],
-                                     sensor=self.sensor)
+            self.result = axis_check(t_s, omega, expected=[(s.label, s.rotation_s - MARGIN_S, s.end_s)
+                                                           for s in self.steps],
+                                     sensor=self.sensor, time_origin=(self.t0_s, "the wizard's start"))
         return True
 
     def to_dict(self) -> dict:
         """Steps and, when finished, the verdicts (JSON-ready)."""
-        return {"steps": [{"label": s.label, "start_s": _num(s.start_s), "end_s": _num(s.end_s)} for s in self.steps],
+        return {"steps": [{"label": s.label, "start_s": _num(s.start_s), "end_s": _num(s.end_s),
+                           "rotation_s": _num(s.rotation_s)} for s in self.steps],
                 "result": None if self.result is None else self.result.to_dict()}
+
+
+def _way_back(a, b) -> bool:
+    """Whether ``b`` turns back about ``a``'s axis soon after it (of ``a`` only a part may be seen)."""
+    return a.axis == b.axis and a.sign != b.sign and b.start_s - a.end_s <= AxisCheckOptions().max_return_gap_s
 
 
 def _num(x) -> float | None:

@@ -16,7 +16,8 @@ FIXED_WIDTHS = {"state": len("DISCONNECTED"), "clock": len("reanchored")}
 
 
 def link_row(spec, status: RecorderStatus | None) -> tuple:
-    """The link table's row (rich markup; reconnects since logging started): a disconnected device reads red, a connected one green."""
+    """The link table's row (rich markup; reconnects since logging started): a disconnected device
+    reads red, a connected one green."""
     if status is None:
         return (spec.name, "[yellow]idle[/]", spec.options.get("protocol", "?"), "", "")
     info = status.info
