@@ -87,8 +87,10 @@ def test_devices_unplug_help_and_coarse(tmp_path):
                 screen = app.screen
                 assert screen.estimate is not None, "no coarse estimate"
                 app.save_screenshot("coarse.svg", screens)
+                assert "(packaged defaults)" in str(screen.query_one("#coarse").render())
                 await pilot.press("enter")
                 await pilot.pause(0.2)
+                mount_label = str(screen.query_one("#coarse").render())
                 await pilot.press("d")
                 await pilot.pause(0.2)
                 await pilot.press("question_mark")
@@ -115,13 +117,24 @@ def test_devices_unplug_help_and_coarse(tmp_path):
 
                 await pilot.press("q")
             accepted = load_config(tmp_path / "deck.toml")
-            return screen.estimate, accepted, app.session.paths
+            return screen.estimate, accepted, app.session.paths, mount_label, app.session.written()
 
-    estimate, accepted, paths = asyncio.run(main())
+    estimate, accepted, paths, mount_label, written = asyncio.run(main())
+    assert f"(from {tmp_path / 'deck.toml'})" in mount_label and "defaults" not in mount_label
+    assert written[0].startswith(f"log: {paths[0]}") and any("gx3:" in line and " samples" in line for line in written)
     # the emulated vehicle is still: the AHRS mount equals the simulated true mount to ~0.5°
     assert np.allclose(np.abs(np.dot(accepted.microstrain.mount_q_b_to_mu, estimate.q_b_to_mu)), 1.0, atol=1e-6)
     assert angle_between_deg(sim.params.q_b_to_mu_true, estimate.q_b_to_mu) < 1.0
     assert paths and paths[0].exists() and paths[0].stat().st_size > 10_000
+
+
+def test_a_session_that_never_logged_says_so(tmp_path):
+    specs = device_specs(gx3="/dev/null-gx3", phins=["/dev/null-phins"], gx3_baud=115200, phins_baud=115200,
+                         gx3_protocol="gx3", phins_protocol="nmea", configure=True, gx3_rate_hz=100.0)
+    session = DeckSession(specs, tmp_path / "deck.mcap", config=to_dict(load_config()))
+    assert session.written() == ["no log written"]
+    session.paths.append(tmp_path / "deck.mcap")  # a run that failed before creating its file
+    assert session.written() == ["no log written"]
 
 
 def rendered_lines(app) -> list[str]:

@@ -63,8 +63,8 @@ def run(args) -> int:
     else:
         app = build_app(args, gx3=args.gx3, phins=args.phins, adv=args.adv)
         app.run()
-    for path in app.session.paths:
-        print(f"log: {path}")
+    for line in app.session.written():
+        print(line)
     if app.session.error:
         print(f"error: {app.session.error}")
         return 1

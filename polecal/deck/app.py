@@ -8,6 +8,7 @@ workers; screens poll on timers, so a blocked or unplugged device never blocks t
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from textual import work
@@ -105,7 +106,7 @@ class DeckApp(App):
         """Make ``config`` the one in force (also for the live filter, restarted) and write it to
         :attr:`config_out`; return the path."""
         self.config_out.write_text(dump_config(config))
-        self.config = config
+        self.config = dataclasses.replace(config, source=str(self.config_out))  # in force now, from that file
         self.session.write_json("/polecal/config", {**to_dict(config), "source": str(self.config_out)})
         if self.session.feed is not None:
             self.start_fusion(restart=True)  # the live filter uses the new mount and bias from now on

@@ -53,7 +53,9 @@ class CoarseScreen(Screen):
 
     def show(self) -> None:
         q_cfg = coarse_from_config(self.app.config)
-        lines = [f"configured mount q_b_to_mu  {quat_text(q_cfg)}   ({self.app.config.source})",
+        source = self.app.config.source
+        lines = [f"configured mount q_b_to_mu  {quat_text(q_cfg)}   "
+                 f"({'packaged defaults' if source == '<defaults>' else 'from ' + source})",
                  f"GX3 heading used: {'yes' if self.heading_trusted else 'no (roll/pitch only)'}", ""]
         if self.estimate is None:
             lines.append("press e to estimate from the last "

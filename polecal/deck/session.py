@@ -58,6 +58,7 @@ class DeckSession:
         self.recorders: list = []
         self.paths: list[Path] = []
         self.error: str | None = None
+        self.summaries: list = []  # acq.logger.LogSummary of each finished logging run
         self._stop = threading.Event()
         self._running = threading.Event()
         self._lock = threading.Lock()
@@ -86,8 +87,8 @@ class DeckSession:
         fusion = threading.Thread(target=self._fuse, name="deck-fusion", daemon=True)
         fusion.start()
         try:
-            run_logger(self.specs, path, config=self.config, stop=self._stop, on_samples=self._on_samples,
-                       on_start=self._on_start)
+            self.summaries.append(run_logger(self.specs, path, config=self.config, stop=self._stop,
+                                             on_samples=self._on_samples, on_start=self._on_start))
             self.error = None
         except PolecalError as exc:
             self.error = str(exc)
@@ -95,6 +96,18 @@ class DeckSession:
             self._stop.set()
             fusion.join()
             self._running.clear()
+
+    def written(self) -> list[str]:
+        """What the session's logging runs wrote, for the console: each finished log (its parts, size,
+        samples per device), a log an error cut short, or that no log was written."""
+        lines = []
+        finished = {Path(p) for summary in self.summaries for p in summary.paths}
+        for summary in self.summaries:
+            lines += summary.lines()
+        for path in self.paths:
+            if path not in finished and path.exists():
+                lines.append(f"log: {path} (stopped by the error below)")
+        return lines or ["no log written"]
 
     def _fuse(self) -> None:
         """The fusion thread: process the attached feed's queue as samples arrive, until :meth:`stop`."""
