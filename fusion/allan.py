@@ -20,6 +20,18 @@ process with the same total variance ``σ²`` and random-walk intensity (``2σ²
 its correlation time ``T`` and its Allan peak ``B = 0.6174 σ`` — the "bias instability" that
 :class:`fusion.noise.ImuNoise` (and the simulator) take. :func:`plot_allan` draws the log-log
 plot with the fitted curves.
+
+The record must be static: motion adds its own (non-stationary) variance and the fit turns it
+into noise terms. :func:`static_motion` looks at 1-s means (``BLOCK_S``) and names the first
+test a record fails: the gyro rate about its median (the bias; a static sensor's 1-s means stay
+within the white noise of the block and the bias drift, far below ``RATE_LIMIT_RADPS`` or 8× the
+block noise measured from the record's own sample-to-sample differences, whichever is larger),
+the specific-force direction's tilt from its median (``TILT_LIMIT_RAD``: gravity keeps its
+direction in a sensor at rest; tilt and rotations about horizontal axes show), and the
+specific-force magnitude about its median (``FORCE_LIMIT_MPS2``: translation). The limits are
+10–100× what the GX3's noise and bias drift give over hours and below the slowest vehicle
+motion of a dive (roll oscillations of ~2°, 180° turns over 30 s). :func:`allan_from_static`
+refuses a record that fails one.
 """
 
 from __future__ import annotations
@@ -34,8 +46,81 @@ from scipy.optimize import nnls
 from fusion.errors import FusionError
 from fusion.noise import GM_ALLAN_PEAK, ImuNoise
 
-__all__ = ["AllanFit", "AllanResult", "allan_deviation", "allan_from_static", "fit_noise", "gauss_markov_avar",
-           "plot_allan"]
+__all__ = ["AllanFit", "AllanResult", "Motion", "NotStaticError", "allan_deviation", "allan_from_static", "fit_noise",
+           "gauss_markov_avar", "plot_allan", "static_motion"]
+
+BLOCK_S = 1.0
+"""s, averaging block of the static test."""
+RATE_LIMIT_RADPS = 0.01
+"""rad/s, least limit on a 1-s mean gyro rate about the median (0.57 °/s)."""
+TILT_LIMIT_RAD = math.radians(0.2)
+"""rad, limit on the tilt of a 1-s mean specific force from the median direction."""
+FORCE_LIMIT_MPS2 = 0.05
+"""m/s², limit on a 1-s mean specific-force magnitude about the median."""
+MIN_GRAVITY_MPS2 = 1.0
+"""m/s²: below this median specific force (records of sensor errors alone) the direction tests are skipped."""
+
+
+class NotStaticError(FusionError):
+    """The record moved: an Allan analysis of it would report motion as noise."""
+
+
+@dataclass(frozen=True)
+class Motion:
+    """Why a record is not static: the ``quantity`` tested, its largest ``value`` and the ``limit``
+    (in ``unit``), the first and last moving block's times ``start_s``, ``end_s`` (s from the
+    record's first sample) and the ``fraction`` of the blocks that moved."""
+
+    quantity: str
+    value: float
+    limit: float
+    unit: str
+    start_s: float
+    end_s: float
+    fraction: float
+
+    def message(self, origin_s: float = 0.0, origin: str = "the record start") -> str:
+        """One sentence; times as seconds from ``origin`` (the record starts ``origin_s`` after it)."""
+        return (f"not a static record: {self.quantity} reached {self.value:.3g} {self.unit} (limit for a sensor at "
+                f"rest {self.limit:.3g} {self.unit}) between {origin_s + self.start_s:.1f} s and "
+                f"{origin_s + self.end_s + BLOCK_S:.1f} s from {origin} ({100 * self.fraction:.0f} % of the "
+                f"record moved); log the sensor at rest, or choose a still stretch with --window")
+
+
+def _blocks(x: np.ndarray, n: int) -> np.ndarray:
+    k = len(x) // n
+    return x[: k * n].reshape(k, n, -1).mean(axis=1)
+
+
+def static_motion(gyro_radps: np.ndarray, accel_mps2: np.ndarray, rate_hz: float) -> Motion | None:
+    """The first static test (module notes) the record fails, or None when it is static.
+
+    gyro_radps, accel_mps2 : (N, 3) rad/s and m/s² in μ, at ``rate_hz``.
+    """
+    n = max(1, int(round(BLOCK_S * rate_hz)))
+    gyro, accel = np.asarray(gyro_radps, dtype=float), np.asarray(accel_mps2, dtype=float)
+    if len(gyro) < 2 * n:
+        return None
+    g_blocks, f_blocks = _blocks(gyro, n), _blocks(accel, n)
+    white = np.std(np.diff(gyro, axis=0), axis=0) / math.sqrt(2.0)  # per-sample white noise, rad/s
+    block_noise = float(np.linalg.norm(white)) / math.sqrt(n)
+    rate = np.linalg.norm(g_blocks - np.median(g_blocks, axis=0), axis=1)
+    tests = [("the 1-s mean gyro rate about its median", rate, max(RATE_LIMIT_RADPS, 8.0 * block_noise), "rad/s")]
+    force = np.median(f_blocks, axis=0)
+    if np.linalg.norm(force) >= MIN_GRAVITY_MPS2:
+        unit = force / np.linalg.norm(force)
+        norms = np.linalg.norm(f_blocks, axis=1)
+        tilt = np.degrees(np.arccos(np.clip(f_blocks @ unit / np.maximum(norms, 1e-12), -1.0, 1.0)))
+        tests.append(("the tilt of the 1-s mean specific force from its median direction", tilt,
+                      math.degrees(TILT_LIMIT_RAD), "°"))
+        tests.append(("the 1-s mean specific-force magnitude about its median", np.abs(norms - np.median(norms)),
+                      FORCE_LIMIT_MPS2, "m/s²"))
+    for quantity, values, limit, unit_name in tests:
+        moving = np.flatnonzero(values > limit)
+        if moving.size:
+            return Motion(quantity, float(values.max()), float(limit), unit_name, moving[0] * BLOCK_S,
+                          moving[-1] * BLOCK_S, moving.size / len(values))
+    return None
 
 
 def _taus(n: int, rate_hz: float, per_decade: int) -> np.ndarray:
@@ -143,22 +228,32 @@ class AllanResult:
 
     def summary(self) -> str:
         """A few lines: the fitted terms per axis, in the units the config uses."""
-        lines = [f"Allan deviation over {self.duration_s:.0f} s, τ = {self.taus[0]:g} … {self.taus[-1]:.0f} s"]
+        lines = [f"Allan deviation over {self.duration_s:.0f} s, averaging times τ = {self.taus[0]:.3g} … "
+                 f"{self.taus[-1]:.0f} s"]
         for name, fits, units in (("gyro", self.gyro_fits, ("rad/s/√Hz", "rad/s", "rad/s²/√Hz")),
                                   ("accel", self.accel_fits, ("m/s²/√Hz", "m/s²", "m/s³/√Hz"))):
             for axis, f in zip("xyz", fits, strict=True):
-                lines.append(f"{name} {axis}: white {f.white:.3e} {units[0]}, bias instability {f.instability:.3e} "
-                             f"{units[1]} (τ {f.tau_s:.0f} s), random walk {f.walk:.3e} {units[2]}")
+                instability = (f"bias instability {f.instability:.3e} {units[1]} (correlation time {f.tau_s:.0f} s)"
+                               if math.isfinite(f.tau_s) else "no bias instability seen in this record")
+                lines.append(f"{name} {axis}: white {f.white:.3e} {units[0]}, {instability}, "
+                             f"random walk {f.walk:.3e} {units[2]}")
         return "\n".join(lines)
 
 
 def allan_from_static(gyro_radps: np.ndarray, accel_mps2: np.ndarray, rate_hz: float,
-                      per_decade: int = 10) -> AllanResult:
+                      per_decade: int = 10, start_s: float = 0.0, origin: str = "the record start") -> AllanResult:
     """Allan deviations and noise fits of a static log: ``gyro_radps`` (N, 3) rad/s and ``accel_mps2``
-    (N, 3) m/s² in μ, sampled at ``rate_hz``. The log must be long against the bias terms (hours)."""
+    (N, 3) m/s² in μ, sampled at ``rate_hz``. The log must be long against the bias terms (hours).
+
+    Raises :class:`NotStaticError` naming the motion (:func:`static_motion`) when the record moved;
+    its times are seconds from ``origin``, which lies ``start_s`` before the first sample.
+    """
     gyro, accel = np.asarray(gyro_radps, dtype=float), np.asarray(accel_mps2, dtype=float)
     if gyro.shape != accel.shape or gyro.ndim != 2 or gyro.shape[1] != 3:
         raise FusionError(f"gyro and accel must both be (N, 3), got {gyro.shape} and {accel.shape}")
+    motion = static_motion(gyro, accel, rate_hz)
+    if motion is not None:
+        raise NotStaticError(motion.message(start_s, origin))
     taus, g_adev, _ = allan_deviation(gyro, rate_hz, per_decade=per_decade)
     _, a_adev, _ = allan_deviation(accel, rate_hz, per_decade=per_decade)
     duration = len(gyro) / rate_hz

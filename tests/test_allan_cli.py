@@ -50,3 +50,23 @@ def test_allan_refuses_a_short_log(tmp_path, capsys):
     log = static_log(tmp_path / "short.mcap", seconds=5.0)
     assert main(["allan", str(log)]) == 1
     assert "needs minutes" in capsys.readouterr().err
+
+
+def test_allan_refuses_a_moving_log_with_the_reason(tmp_path, capsys):
+    """A deck log (hand rotations from 10 s): no numbers, no figure, the config untouched."""
+    from fusion.sim import simulate
+    from polecal.sim_log import write_sim_log
+
+    log = write_sim_log(simulate("deck", 90.0, 1), tmp_path / "deck.mcap", adv=False)
+    cfg = tmp_path / "polecal.toml"
+    cfg.write_text("# mine\n")
+    code = main(["allan", str(log), "--plot", str(tmp_path / "a.png"), "--config", str(cfg), "--write-config"])
+    captured = capsys.readouterr()
+    assert code == 1 and "gyro x" not in captured.out
+    err = captured.err
+    assert "not a static record: the 1-s mean gyro rate about its median reached" in err
+    assert "rad/s (limit for a sensor at rest 0.01 rad/s)" in err and "from the log start" in err
+    assert "Traceback" not in err and "nan" not in err
+    start = float(err.split(" between ")[1].split(" s ")[0])
+    assert 9.0 < start < 12.0  # the first hand rotation, 10 s into the simulated session
+    assert not (tmp_path / "a.png").exists() and cfg.read_text() == "# mine\n"

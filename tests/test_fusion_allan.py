@@ -6,7 +6,15 @@ import numpy as np
 import pytest
 
 from calib.config import load_config
-from fusion.allan import allan_deviation, allan_from_static, fit_noise, gauss_markov_avar, plot_allan
+from fusion.allan import (
+    NotStaticError,
+    allan_deviation,
+    allan_from_static,
+    fit_noise,
+    gauss_markov_avar,
+    plot_allan,
+    static_motion,
+)
 from fusion.errors import FusionError
 from fusion.noise import GM_ALLAN_PEAK, ImuNoise, report_p0, white_variance
 from fusion.sim.gx3 import inertial_errors
@@ -104,3 +112,48 @@ def test_noise_conversions_of_the_report():
         noise.replace(gyro_white_radps_rthz=-1.0)
     with pytest.raises(FusionError, match="unknown noise parameter"):
         ImuNoise.from_config(gyro_noise=1.0)
+
+
+# --------------------------------------------------------------------------------------------
+# Static records only: the simulator's `static` scenario passes, moving ones are refused
+
+
+@pytest.fixture(scope="module")
+def still():
+    from fusion.sim import simulate
+
+    return simulate("static", 600.0, 2)
+
+
+def test_the_static_scenario_recovers_the_simulated_noise_densities(still):
+    p = still.params
+    assert static_motion(still.gx3.gyro_radps, still.gx3.accel_mps2, p.gx3_rate_hz) is None
+    res = allan_from_static(still.gx3.gyro_radps, still.gx3.accel_mps2, p.gx3_rate_hz)
+    # 600 s at 100 Hz: the white term is fixed by ~60 000 samples (statistical error < 1 %)
+    for f in res.gyro_fits:
+        assert f.white == pytest.approx(p.gyro_white_radps_rthz, rel=0.03)
+    for f in res.accel_fits:
+        assert f.white == pytest.approx(p.accel_white_mps2_rthz, rel=0.03)
+    assert "nan" not in res.summary()
+
+
+@pytest.mark.parametrize("scenario, moves_from_s", [("deck", 10.0), ("dive", 0.0)])
+def test_a_moving_record_is_refused_naming_what_moved_and_when(scenario, moves_from_s):
+    from fusion.sim import simulate
+
+    sim = simulate(scenario, 120.0, 1)
+    motion = static_motion(sim.gx3.gyro_radps, sim.gx3.accel_mps2, 100.0)
+    assert motion is not None and "gyro rate" in motion.quantity and motion.value > 3 * motion.limit
+    assert motion.start_s == pytest.approx(moves_from_s, abs=1.5)
+    with pytest.raises(NotStaticError, match=r"not a static record: the 1-s mean gyro rate .* rad/s \(limit .*\) "
+                                             r"between .* s and .* s from the log start"):
+        allan_from_static(sim.gx3.gyro_radps, sim.gx3.accel_mps2, 100.0, start_s=0.0, origin="the log start")
+
+
+def test_heave_alone_is_seen_in_the_specific_force_magnitude(still):
+    t = np.arange(len(still.gx3.t_s)) / 100.0
+    accel = still.gx3.accel_mps2.copy()
+    down = np.median(accel, axis=0) / np.linalg.norm(np.median(accel, axis=0))
+    accel += 0.3 * np.sin(2 * np.pi * t / 8.0)[:, None] * down  # 0.3 m/s² heave, an 8 s swell
+    motion = static_motion(still.gx3.gyro_radps, accel, 100.0)
+    assert motion is not None and "magnitude" in motion.quantity and motion.unit == "m/s²"

@@ -39,9 +39,10 @@ __all__ = ["EARTH_RATE_RADPS", "PRESETS", "SCENARIOS", "SimParams", "resolve", "
 DEG = math.pi / 180.0
 EARTH_RATE_RADPS = 7.292115e-5
 
-SCENARIOS = ("deck", "dive", "flex", "lawnmower")
+SCENARIOS = ("deck", "dive", "flex", "lawnmower", "static")
 """``deck``: hand rotations then crane swings; ``dive``: descent, lawn-mower legs, oscillations;
-``flex``: ``dive`` with strong pole vibration; ``lawnmower``: ``dive`` with yaw-only attitude."""
+``flex``: ``dive`` with strong pole vibration; ``lawnmower``: ``dive`` with yaw-only attitude;
+``static``: vehicle and sensors at rest (for the Allan analysis)."""
 
 PRESETS: dict[str, dict[str, object]] = {
     "deck": {"yaw_only": False, "flex_freq_hz": 3.0, "flex_damping": 0.05, "flex_random_rms_rad": 0.02 * DEG},
@@ -49,6 +50,7 @@ PRESETS: dict[str, dict[str, object]] = {
     "flex": {"yaw_only": False, "flex_freq_hz": 2.0, "flex_damping": 0.03, "flex_random_rms_rad": 0.3 * DEG},
     "lawnmower": {"yaw_only": True, "flex_freq_hz": 3.0, "flex_damping": 0.05,
                   "flex_random_rms_rad": 0.02 * DEG},
+    "static": {"yaw_only": False, "flex_freq_hz": 3.0, "flex_damping": 0.05, "flex_random_rms_rad": 0.0},
 }
 """Scenario defaults for the preset-dependent fields (those left ``None``)."""
 

@@ -24,7 +24,7 @@ q_adv_to_w         (N, 4)    ADV probe attitude: q_bw ⊗ Exp(δθ) ⊗ q_adv→
 p_adv_ned_m        (N, 3)    ADV sample-volume position, m, NED
 v_adv_ned_mps      (N, 3)    ADV sample-volume velocity, m/s, NED
 current_ned_mps    (N, 3)    water velocity (current field), m/s, NED
-segment_kind       (K,)      schedule: hand | swing | mixed | descent | leg | turn
+segment_kind       (K,)      schedule: hand | swing | mixed | descent | leg | turn | still
 segment_frame      (K,)      mu (Microstrain axes) | b (body axes) | -
 segment_axis       (K,)      0, 1, 2 = X, Y, Z of that frame; −1: none
 segment_sign       (K,)      sign of the rotation about that axis (+1 / −1; 0: none)

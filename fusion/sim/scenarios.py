@@ -18,7 +18,9 @@ pitch and slow speed; then lawn-mower legs at ``survey_speed_mps`` (``leg_s`` st
 turns of ``turn_s`` alternately to starboard and port); throughout, roll and pitch oscillations
 (``roll_amp_rad``, ``pitch_amp_rad``; two sines each) and small yaw, heave and horizontal
 wave-orbital oscillations, frequencies seeded in ``[osc_freq_min_hz, osc_freq_max_hz]``.
-``flex`` = ``dive`` with the strong-flex preset. ``lawnmower`` (or ``yaw_only=True``): roll
+``static``: the vehicle level and still at heading ``heading0_rad``, no hand motion, no pole
+flex: only the sensors' noise, biases and the Earth's rotation — the record an Allan analysis
+needs. ``flex`` = ``dive`` with the strong-flex preset. ``lawnmower`` (or ``yaw_only=True``): roll
 and pitch identically zero.
 
 Every phase that does not fit in ``duration_s`` is left out (hand and swing rotations always
@@ -46,7 +48,7 @@ FADE_S = 10.0
 
 
 class Segment(NamedTuple):
-    """One scheduled motion: ``kind`` hand|swing|mixed|descent|leg|turn, ``frame`` mu|b|-,
+    """One scheduled motion: ``kind`` hand|swing|mixed|descent|leg|turn|still, ``frame`` mu|b|-,
     ``axis`` 0..2 (−1: none), ``sign`` of the rotation about that axis (0: none), times (s),
     signed rotation angle (rad)."""
 
@@ -170,6 +172,13 @@ def _dive(p: SimParams, rng: np.random.Generator) -> Scenario:
     return Scenario(motion, None, segments)
 
 
+def _static(p: SimParams) -> Scenario:
+    motion = VehicleMotion(roll=Constant(0.0), pitch=Constant(0.0), heading=Constant(p.heading0_rad))
+    return Scenario(motion, None, [Segment("still", "-", -1, 0, 0.0, p.duration_s, 0.0)])
+
+
 def build_scenario(p: SimParams, rng: np.random.Generator) -> Scenario:
     """The motion of resolved parameters ``p``'s scenario, oscillations drawn from ``rng``."""
+    if p.scenario == "static":
+        return _static(p)
     return _deck(p, rng) if p.scenario == "deck" else _dive(p, rng)

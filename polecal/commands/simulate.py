@@ -18,7 +18,7 @@ from polecal.commands.options import non_negative_int, positive_float
 
 HELP = "simulate a dive or a deck calibration with known truth (writes .npz, or an .mcap log)"
 
-SCENARIO_CHOICES = ("deck", "dive", "flex", "lawnmower")
+SCENARIO_CHOICES = ("deck", "dive", "flex", "lawnmower", "static")  # fusion.sim.SCENARIOS (not imported: start-up)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
