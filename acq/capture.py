@@ -76,6 +76,7 @@ class Capture:
                 raise LogFileError(f"{self.path}: no GX3, MIP, NMEA, Std Bin or Nortek frame in its first "
                                    f"{len(head)} bytes — not a raw capture of a polecal device")
         self.stats: dict[str, FramerStats] = {}
+        self.fraction = 0.0  # of the file's bytes (raw capture) or raw messages (log) read so far
 
     def frames(self) -> Iterator[tuple[str, Frame]]:
         """``(source, frame)`` in file order; ``source`` is the protocol or the log's device."""
@@ -84,8 +85,10 @@ class Capture:
             return
         framer = make_framer(self.protocol)
         self.stats = {self.protocol: framer.stats}
+        size = max(self.path.stat().st_size, 1)
         with open(self.path, "rb") as fh:
             while chunk := fh.read(CHUNK_BYTES):
+                self.fraction = fh.tell() / size
                 for frame in framer.feed(chunk):
                     yield self.protocol, frame
         for frame in _flush(framer):
@@ -102,7 +105,10 @@ class Capture:
             raise LogFileError(f"{self.path}: no raw channel" + (f" /{self.device}/raw" if self.device else ""))
         framers: dict[str, object] = {}
         pending: dict[str, bytes] = {}
-        for message in iter_messages(self.path, topics=raw_topics):
+        counts = topics(self.path)
+        total = max(sum(counts[t] for t in raw_topics), 1)
+        for done, message in enumerate(iter_messages(self.path, topics=raw_topics), 1):
+            self.fraction = done / total
             device = message.channel.topic.split("/")[1]
             data = message.data
             framer = framers.get(device)

@@ -15,6 +15,7 @@ The payload → sample conversions (:func:`gx3_samples`, :func:`phins_samples`,
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,11 +49,27 @@ class LogArrays:
     adv: AdvSamples | None = None
 
 
-def _device_samples(path, device: str, kind: str, **options) -> tuple[np.ndarray, list[dict], np.ndarray]:
+class _Reads:
+    """Counts the raw messages read, reporting the fraction of ``total`` to ``progress`` (or nothing)."""
+
+    def __init__(self, total: int, progress: Callable[[float], None] | None):
+        self.total, self.progress, self.done = max(total, 1), progress, 0
+
+    def __call__(self, messages: Iterator) -> Iterator:
+        for message in messages:
+            yield message
+            self.done += 1
+            if self.progress is not None and self.done % 256 == 0:
+                self.progress(self.done / self.total)
+
+
+def _device_samples(path, device: str, kind: str, reads: _Reads | None = None,
+                    **options) -> tuple[np.ndarray, list[dict], np.ndarray]:
     """(host times (N,) s, payloads, device times (N,) s or NaN) of one device's raw channel."""
     stream = make_stream(kind, device, configure=False, **options)
     host, payloads, dev = [], [], []
-    for message in iter_messages(path, topics=[f"/{device}/raw"]):
+    messages = iter_messages(path, topics=[f"/{device}/raw"])
+    for message in messages if reads is None else reads(messages):
         t_host = message.log_time * 1e-9
         for sample in stream.feed(message.data):
             host.append(t_host)
@@ -165,16 +182,16 @@ def adv_samples(t: np.ndarray, rows: AdvRows) -> AdvSamples:
                       pressure_dbar=rows.pressure_dbar)
 
 
-def _gx3(path, device: str) -> ImuSamples | None:
-    host, payloads, dev = _device_samples(path, device, "gx3")
+def _gx3(path, device: str, reads: _Reads | None = None) -> ImuSamples | None:
+    host, payloads, dev = _device_samples(path, device, "gx3", reads)
     keep = [i for i, p in enumerate(payloads) if is_gx3_sample(p)]
     if not keep:
         return None
     return gx3_samples(disciplined(host[keep], dev[keep]), [payloads[i] for i in keep])
 
 
-def _phins(path, device: str) -> tuple[NavSamples | None, bool]:
-    host, payloads, dev = _device_samples(path, device, "phins", protocol="both")
+def _phins(path, device: str, reads: _Reads | None = None) -> tuple[NavSamples | None, bool]:
+    host, payloads, dev = _device_samples(path, device, "phins", reads, protocol="both")
     keep = [i for i, p in enumerate(payloads) if is_phins_sample(p)]
     if len({payloads[i]["source"] for i in keep}) > 1:  # a port with both: Std Bin has more, keep it
         keep = [i for i in keep if payloads[i]["source"] == "stdbin"]
@@ -183,10 +200,11 @@ def _phins(path, device: str) -> tuple[NavSamples | None, bool]:
     return phins_samples(disciplined(host[keep], dev[keep]), [payloads[i] for i in keep])
 
 
-def _adv(path, device: str, adv_settings: dict | None) -> AdvSamples | None:
+def _adv(path, device: str, adv_settings: dict | None, reads: _Reads | None = None) -> AdvSamples | None:
     decoder = AdvDecoder(**(adv_settings or {}))
     parts = []
-    for message in iter_messages(path, topics=[f"/{device}/raw"]):
+    messages = iter_messages(path, topics=[f"/{device}/raw"])
+    for message in messages if reads is None else reads(messages):
         decoder.feed(message.log_time * 1e-9, message.data)
         if decoder.buffered >= 1 << 16:
             parts.append(decoder.decode())
@@ -199,15 +217,17 @@ def _adv(path, device: str, adv_settings: dict | None) -> AdvSamples | None:
 
 
 def load_log_arrays(path, *, gx3: str = "gx3", phins: str = "phins", adv: str = "adv",
-                    adv_settings: dict | None = None) -> LogArrays:
+                    adv_settings: dict | None = None, progress: Callable[[float], None] | None = None) -> LogArrays:
     """Decode and discipline the GX3, PHINS and ADV raw channels of the log at ``path``
     (``adv_settings``: the Vector's ``fs_hz`` and ``coord_system`` until its own configuration
-    is seen, :class:`acq.adv_decode.AdvDecoder`)."""
+    is seen, :class:`acq.adv_decode.AdvDecoder`). ``progress`` is called now and then with the
+    fraction (0–1) of the raw messages read."""
     open_log(path)  # a clear error for a missing, foreign or truncated file
     present = topics(path)
     if f"/{gx3}/raw" not in present and f"/{phins}/raw" not in present:
         raise LogFileError(f"{path}: neither /{gx3}/raw nor /{phins}/raw is in this log")
-    imu = _gx3(path, gx3) if f"/{gx3}/raw" in present else None
-    nav, has_rates = _phins(path, phins) if f"/{phins}/raw" in present else (None, False)
-    vel = _adv(path, adv, adv_settings) if f"/{adv}/raw" in present else None
+    reads = _Reads(sum(present.get(f"/{d}/raw", 0) for d in (gx3, phins, adv)), progress)
+    imu = _gx3(path, gx3, reads) if f"/{gx3}/raw" in present else None
+    nav, has_rates = _phins(path, phins, reads) if f"/{phins}/raw" in present else (None, False)
+    vel = _adv(path, adv, adv_settings, reads) if f"/{adv}/raw" in present else None
     return LogArrays(str(path), imu, nav, has_rates, vel)

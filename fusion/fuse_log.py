@@ -245,8 +245,9 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
 
     span : (t0, t1) s from the log's first message, or None. csv : motion CSV path or None.
     export : the current's CSV / NetCDF product (:class:`~fusion.fused_log.CurrentExport`),
-    closed here. progress : called with (fraction of the log time read, summary) after each
-    window read. run_config : extra entries for ``/polecal/config`` (e.g. the command line).
+    closed here. progress : called with (fraction of the log time fused, summary) after each
+    window read and each batch of fused samples. run_config : extra entries for
+    ``/polecal/config`` (e.g. the command line).
     background : read and decode the log, and write ``out``, in two child processes
     (:func:`~acq.log_windows.iter_log_windows`, :class:`~fusion.fused_log.FusedLogWriter`),
     overlapping the fusion on a second core; the outputs are the same.
@@ -291,13 +292,17 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
         summary.notes.append("the PHINS sends no body rates / specific force (NMEA): derived from its attitude "
                              "and velocity (fusion.nav_derived), with the noise that implies")
     windows = chain([] if first is None else [first], windows)
-    def on_window(read_s: float) -> None:
+    first_t = last_t = None
+
+    def report() -> None:  # progress follows the fused samples, not the (earlier) reading
         if progress is not None:
-            progress(_fraction(read_s, lo, hi), summary)
+            progress(0.0 if last_t is None else _fraction(last_t, lo, hi), summary)
+
+    def on_window(read_s: float) -> None:
+        report()
 
     inputs = _Inputs(windows, alignment, current, config.phins.latency_s, summary, log, on_window)
     motion_csv = MotionCsv(csv) if csv is not None else None
-    first_t = last_t = None
     try:
         with FusedLogWriter(out, background=background) as writer:
             writer.write_config({**to_dict(config), "source": config.source, "alignment": alignment.to_dict(),
@@ -325,6 +330,7 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
                 if len(result):
                     first_t = result.t_s[0] if first_t is None else first_t
                     last_t = result.t_s[-1]
+                    report()
                 if current is not None:
                     emit_current(current.push(result))
             if current is not None:

@@ -13,6 +13,7 @@ Log times are the simulated host times shifted onto the PHINS UTC epoch.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -74,9 +75,10 @@ def _adv_reads(sim, epoch_s: float):
 
 
 def write_sim_log(sim, path: str | Path, *, phins_protocol: str = "nmea", config: dict | None = None,
-                  overwrite: bool = False, adv: bool = True) -> Path:
+                  overwrite: bool = False, adv: bool = True, progress: Callable[[float], None] | None = None) -> Path:
     """Write ``sim`` (a :class:`fusion.sim.SimResult`) as a raw-channel polecal log at ``path``
-    (``adv``: with the ADV's ``/adv/raw``; its rate must be 512 / n Hz, as a Vector's is)."""
+    (``adv``: with the ADV's ``/adv/raw``; its rate must be 512 / n Hz, as a Vector's is);
+    ``progress`` is called now and then with the fraction of the reads written."""
     epoch_s = float(sim.phins.utc_s[0] - sim.phins.t_s[0])
     to_ns = lambda t: int(round((t + epoch_s) * 1e9))  # noqa: E731
     streams = [("gx3", sim.host_time_s["gx3"], _gx3_chunks(sim)),
@@ -88,6 +90,8 @@ def write_sim_log(sim, path: str | Path, *, phins_protocol: str = "nmea", config
     with LogWriter(path, overwrite=overwrite, fsync=False) as writer:
         if config is not None:
             writer.write_config(config, to_ns(reads[0][0]))
-        for t, device, data in reads:
+        for k, (t, device, data) in enumerate(reads):
             writer.write_raw(device, data, to_ns(t))
+            if progress is not None and k % 4096 == 0:
+                progress(k / len(reads))
     return Path(path)

@@ -18,6 +18,7 @@ import math
 from datetime import UTC, datetime
 
 from polecal.commands.logwindow import add_log_arguments
+from polecal.progress import read_log, working
 
 HELP = "coarse and fine alignment of the GX3 to the PHINS"
 
@@ -55,14 +56,13 @@ def run_coarse(args) -> int:
     import numpy as np
 
     from acq.errors import PolecalError
-    from acq.log_arrays import load_log_arrays
     from calib import frames
     from calib.coarse_align import angle_between_deg, coarse_from_ahrs, coarse_from_config, resample_attitude
     from calib.config import load_config
     from polecal.commands.logwindow import absolute
 
     config = load_config(args.config)
-    arrays = load_log_arrays(args.log)
+    arrays = read_log(args.log)
     imu, nav = _gx3_phins(arrays)
     if imu.q_mu_to_w is None:
         raise PolecalError(f"{args.log}: the GX3 frames carry no orientation (stream 0xCC or 0xC8 for eq. 1.2)")
@@ -91,7 +91,6 @@ def run_coarse(args) -> int:
 def run_fine(args) -> int:
     import numpy as np
 
-    from acq.log_arrays import load_log_arrays
     from calib import frames
     from calib.config import dump_config, load_config
     from polecal.fine_run import accepted_config, solve_fine_arrays
@@ -101,9 +100,10 @@ def run_fine(args) -> int:
         from acq.errors import PolecalError
 
         raise PolecalError("--write-config needs --config FILE (the file to update)")
-    arrays = load_log_arrays(args.log)
+    arrays = read_log(args.log)
     imu, nav = _gx3_phins(arrays)
-    result = solve_fine_arrays(arrays, config, args.window, estimate_time=not args.no_time)
+    with working("align fine: solving for mount, gyro bias, time offset and skew"):
+        result = solve_fine_arrays(arrays, config, args.window, estimate_time=not args.no_time)
     out = result.to_json_dict()
     with open(args.json, "w") as fh:
         json.dump(out, fh, indent=2)

@@ -31,14 +31,14 @@ def run(args) -> int:
     import numpy as np
 
     from acq.errors import PolecalError
-    from acq.log_arrays import load_log_arrays
     from calib.config import dump_config, load_config
     from fusion.allan import allan_from_static, plot_allan
     from polecal.commands.logwindow import absolute, log_start
+    from polecal.progress import read_log, working
 
     if args.write_config and not args.config:
         raise PolecalError("--write-config needs --config FILE (the file to update)")
-    arrays = load_log_arrays(args.log)
+    arrays = read_log(args.log)
     if arrays.gx3 is None:
         raise PolecalError(f"{args.log}: no GX3 samples in /gx3/raw")
     imu = arrays.gx3
@@ -50,8 +50,9 @@ def run(args) -> int:
     if len(t) < 1000:
         raise PolecalError(f"{args.log}: {len(t)} GX3 samples in the window; an Allan analysis needs minutes")
     rate = 1.0 / float(np.median(np.diff(t)))
-    result = allan_from_static(imu.gyro_radps[keep], imu.accel_mps2[keep], rate,
-                               start_s=float(t[0]) - log_start(arrays), origin="the log start")
+    with working("allan: Allan deviations and noise fits"):
+        result = allan_from_static(imu.gyro_radps[keep], imu.accel_mps2[keep], rate,
+                                   start_s=float(t[0]) - log_start(arrays), origin="the log start")
     print(result.summary())
     if args.plot:
         plot_allan(result, args.plot)

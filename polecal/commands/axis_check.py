@@ -57,13 +57,13 @@ def _in_window(t, omega, span):
 
 
 def run(args) -> int:
-    from acq.log_arrays import load_log_arrays
     from calib import frames
     from calib.axis_check import axis_check
     from calib.config import load_config
     from polecal.commands.logwindow import absolute, log_start
+    from polecal.progress import read_log
 
-    arrays = load_log_arrays(args.log)
+    arrays = read_log(args.log)
     span = absolute(arrays, args.window)
     t, omega = _in_window(*sensor_rates(arrays, args.sensor), span)
     expected, reference = None, None

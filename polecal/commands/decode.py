@@ -16,6 +16,7 @@ import json
 import sys
 
 from acq.capture import PROTOCOLS
+from polecal.progress import Progress
 
 HELP = "decode a raw capture or log to JSON lines or CSV"
 
@@ -54,23 +55,33 @@ def _flat(record: dict, prefix: str = "") -> dict:
     return out
 
 
+def _shown(bar: Progress, capture, with_raw: bool = True):
+    """The capture's records, the progress line following the bytes / messages read."""
+    for n, (source, frame) in enumerate(capture.frames(), 1):
+        yield _record(source, frame, with_raw, capture.is_log)
+        bar.update(capture.fraction, f"{n:,} frames")
+
+
 def run(args) -> int:
     from acq.capture import Capture
 
     capture = Capture(args.file, args.protocol, args.device)
-    records = (_record(s, f, not args.no_raw, capture.is_log) for s, f in capture.frames())
-    if args.format == "jsonl":
-        write = sys.stdout.write
-        for record in records:
-            write(json.dumps(record, separators=(",", ":"), allow_nan=False) + "\n")
-    else:
-        columns: dict[str, None] = {}
-        for record in records:  # first pass: the union of columns, in first-seen order
-            columns.update(dict.fromkeys(_flat(record)))
-        writer = csv.DictWriter(sys.stdout, fieldnames=list(columns), restval="", lineterminator="\n")
-        writer.writeheader()
-        for record in (_record(s, f, not args.no_raw, capture.is_log) for s, f in capture.frames()):
-            writer.writerow(_flat(record))
+    with Progress("decode") as bar:
+        records = _shown(bar, capture, not args.no_raw)
+        if args.format == "jsonl":
+            write = sys.stdout.write
+            for record in records:
+                write(json.dumps(record, separators=(",", ":"), allow_nan=False) + "\n")
+        else:
+            columns: dict[str, None] = {}
+            bar.label = "decode (pass 1 of 2: columns)"
+            for record in records:  # first pass: the union of columns, in first-seen order
+                columns.update(dict.fromkeys(_flat(record)))
+            writer = csv.DictWriter(sys.stdout, fieldnames=list(columns), restval="", lineterminator="\n")
+            writer.writeheader()
+            bar.label = "decode (pass 2 of 2: rows)"
+            for record in _shown(bar, capture, not args.no_raw):
+                writer.writerow(_flat(record))
     total = 0
     for source, stats in capture.stats.items():
         total += stats.frame_count

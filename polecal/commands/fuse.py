@@ -27,6 +27,7 @@ import sys
 import time
 
 from polecal.commands.logwindow import add_log_arguments
+from polecal.progress import Progress as ProgressLine
 
 HELP = "fuse a log: pole motion (Δv) and ocean current, written to MCAP / CSV"
 
@@ -45,30 +46,21 @@ def add_arguments(parser) -> None:
 
 
 class Progress:
-    """A progress line on ``stream`` (default stderr) when it is a terminal (percentage of log time, samples/s);
-    always a one-line summary at the end."""
+    """The fusion's progress line on stderr while it is a terminal (:class:`polecal.progress.Progress`: the
+    fraction of the log time fused, samples fused and read, samples/s); always a one-line summary at the end."""
 
-    def __init__(self, stream=None, min_interval_s: float = 0.2):
+    def __init__(self, stream=None):
         self.stream = stream or sys.stderr
-        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        self.min_interval_s = min_interval_s
+        self.line = ProgressLine("fuse", stream=self.stream)
         self._started = time.perf_counter()
-        self._last = -1e9
 
     def __call__(self, fraction: float, summary) -> None:
-        now = time.perf_counter()
-        if not self.tty or (now - self._last < self.min_interval_s and fraction < 1.0):
-            return
-        self._last = now
-        rate = summary.gx3_read / max(now - self._started, 1e-9)
-        bar = "#" * int(30 * fraction)
-        self.stream.write(f"\rfuse [{bar:<30}] {100 * fraction:5.1f} %  {summary.gx3_read:,} samples read, "
-                          f"{summary.gx3_samples:,} fused  {rate:,.0f} samples/s")
-        self.stream.flush()
+        rate = summary.gx3_samples / max(time.perf_counter() - self._started, 1e-9)
+        self.line.update(fraction, f"{summary.gx3_samples:,} GX3 samples fused ({summary.gx3_read:,} read), "
+                                   f"{rate:,.0f} samples/s")
 
     def done(self, summary, out) -> None:
-        if self.tty:
-            self.stream.write("\n")
+        self.line.close()
         rate = summary.gx3_samples / max(summary.wall_s, 1e-9)
         events = ", ".join(f"{k} {v}" for k, v in sorted(summary.events.items())) or "none"
         self.stream.write(f"fused {summary.gx3_samples:,} GX3 samples ({summary.log_span_s:.1f} s of log), "
@@ -92,8 +84,11 @@ def run(args) -> int:
         export = CurrentExport(args.current_csv, args.netcdf,
                                attrs={"source": f"polecal fuse {args.log}", "fusion_model": args.model})
     command = {"log": str(args.log), "calib": args.calib, "window": args.window}
-    summary = fuse_log(args.log, args.out, config=config, alignment=alignment, model=args.model,
-                       smooth=not args.no_smooth, span=args.window, csv=args.csv, export=export,
-                       progress=progress, run_config={"command": command})
+    try:
+        summary = fuse_log(args.log, args.out, config=config, alignment=alignment, model=args.model,
+                           smooth=not args.no_smooth, span=args.window, csv=args.csv, export=export,
+                           progress=progress, run_config={"command": command})
+    finally:
+        progress.line.close()  # an error message starts on a clean line
     progress.done(summary, args.out)
     return 0

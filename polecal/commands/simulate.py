@@ -48,6 +48,7 @@ def run(args: argparse.Namespace) -> int:
 
     from calib.config import load_config
     from fusion.sim import simulate
+    from polecal.progress import Progress
 
     config = load_config(args.config)
     overrides = {}
@@ -56,15 +57,19 @@ def run(args: argparse.Namespace) -> int:
     if args.phins_rate is not None:
         overrides["phins_rate_hz"] = args.phins_rate
     start = time.perf_counter()
-    result = simulate(args.scenario, args.duration, args.seed, config=config, **overrides)
-    if str(args.out).endswith(".mcap"):
-        from calib.config import to_dict
-        from polecal.sim_log import write_sim_log
+    with Progress(f"simulate {args.scenario}") as bar:
+        bar.phase(f"simulate {args.scenario}: {args.duration:g} s of truth and sensor samples")
+        result = simulate(args.scenario, args.duration, args.seed, config=config, **overrides)
+        if str(args.out).endswith(".mcap"):
+            from calib.config import to_dict
+            from polecal.sim_log import write_sim_log
 
-        path = write_sim_log(result, args.out, phins_protocol=args.phins_protocol,
-                             config={**to_dict(config), "source": config.source})
-    else:
-        path = result.save_npz(args.out)
+            bar.label = f"simulate {args.scenario}: writing {args.out}"
+            path = write_sim_log(result, args.out, phins_protocol=args.phins_protocol,
+                                 config={**to_dict(config), "source": config.source}, progress=bar.update)
+        else:
+            bar.phase(f"simulate {args.scenario}: writing {args.out}")
+            path = result.save_npz(args.out)
     p, d = result.params, result.derived
     bias = np.degrees(np.array(p.gyro_bias_radps)) * 3600.0
     elapsed = time.perf_counter() - start
