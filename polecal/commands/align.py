@@ -93,6 +93,7 @@ def run_fine(args) -> int:
 
     from calib import frames
     from calib.config import dump_config, load_config
+    from polecal.commands.logwindow import log_start
     from polecal.fine_run import accepted_config, solve_fine_arrays
 
     config = load_config(args.config)
@@ -110,11 +111,15 @@ def run_fine(args) -> int:
     sigma = out["sigma"]
     print(f"fine alignment: {result.message}")
     print(f"  q_b_to_mu = {np.round(result.q_b_to_mu, 8).tolist()}  "
-          f"(1σ {np.round(sigma['rotation_mrad'], 3).tolist()} mrad; {result.angle_from_coarse_deg:.3f}° from coarse)")
+          f"(1σ {np.round(sigma['rotation_mrad'], 3).tolist()} mrad about b x, y, z; "
+          f"{result.angle_from_coarse_deg:.3f}° from the configured mount)")
     print(f"  gyro bias = {np.array2string(result.gyro_bias_radps, precision=6)} rad/s "
-          f"(1σ {np.array2string(np.asarray(sigma['gyro_bias_radps']), precision=2)})")
-    print(f"  time offset = {result.time_offset_s * 1e3:.3f} ms (1σ {sigma['time_offset_s'] * 1e3:.3f}), "
-          f"clock skew = {result.clock_skew_ppm:+.2f} ppm (1σ {sigma['clock_skew_ppm']:.2f})")
+          f"(1σ {np.array2string(np.asarray(sigma['gyro_bias_radps']), precision=2)} rad/s)")
+    print(f"  time offset τ = {result.time_offset_s * 1e3:.3f} ms (1σ {sigma['time_offset_s'] * 1e3:.3f} ms): "
+          f"add it to GX3 log times to get PHINS log times, at "
+          f"{result.reference_epoch_s - log_start(arrays):.1f} s from the log start (where τ is best determined)")
+    print(f"  clock skew = {result.clock_skew_ppm:+.2f} ppm (1σ {sigma['clock_skew_ppm']:.2f} ppm) of the GX3 log "
+          f"clock against the PHINS log clock")
     print(f"  residual RMS {math.degrees(result.residual_rms_radps):.4f} °/s over {result.samples_used} intervals"
           f" → {args.json}")
     if args.plot:

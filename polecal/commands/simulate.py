@@ -71,13 +71,17 @@ def run(args: argparse.Namespace) -> int:
             bar.phase(f"simulate {args.scenario}: writing {args.out}")
             path = result.save_npz(args.out)
     p, d = result.params, result.derived
-    bias = np.degrees(np.array(p.gyro_bias_radps)) * 3600.0
     elapsed = time.perf_counter() - start
     print(f"{args.scenario}: {p.duration_s:g} s, seed {p.seed} -> {path} ({elapsed:.1f} s)")
     print(f"  samples: gx3 {len(result.gx3)} @ {p.gx3_rate_hz:g} Hz, phins {len(result.phins)} @ "
           f"{p.phins_rate_hz:g} Hz, adv {len(result.adv)} @ {p.adv_rate_hz:g} Hz")
-    bias_text = ", ".join(f"{b:.1f}" for b in bias)
-    print(f"  mount error {d['mount_error_deg']:.3f} deg, gyro bias [{bias_text}] deg/h, "
-          f"gx3 time offset {p.gx3_time_offset_s * 1e3:.2f} ms, drift {p.gx3_drift_ppm:+.1f} ppm, "
-          f"flex {math.degrees(d['flex_tilt_rms_rad']):.3f} deg RMS")
+    print(f"  truth: mount {d['mount_error_deg']:.3f}° from the configured mount, gyro turn-on bias "
+          f"{np.array2string(np.asarray(p.gyro_bias_radps), precision=6)} rad/s, "
+          f"flex tilt {math.degrees(d['flex_tilt_rms_rad']):.3f}° RMS")
+    if str(path).endswith(".mcap"):  # both streams are stamped on arrival: τ is the PHINS output latency
+        print(f"  truth for align fine on this log: time offset τ = {p.phins_latency_s * 1e3:.3f} ms, ± the clock "
+              f"discipline's error of under a millisecond (add it to GX3 log times to get PHINS log times: the PHINS "
+              f"output latency, the same at every epoch), clock skew 0 ppm")
+    print(f"  inside the GX3 (its timer; a log's clock discipline absorbs both): sample valid "
+          f"{p.gx3_time_offset_s * 1e3:.2f} ms after its timer reading, timer rate {p.gx3_drift_ppm:+.1f} ppm")
     return 0
