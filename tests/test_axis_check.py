@@ -357,7 +357,7 @@ def test_plot_to_an_unwritable_path_raises(tmp_path, hand):
 
 def _run_wizard(t, w, open_s: float, tick_s: float = 0.25):
     """Drive an AxisWizard as AxisCheckScreen.tick does: opened at ``open_s``, every ``tick_s`` the
-    GX3 rates since the opening; returns the wizard."""
+    GX3 rates since its ``since_s``; returns the wizard."""
     from polecal.deck.axis_steps import AxisWizard
 
     wizard = AxisWizard("GX3")
@@ -365,14 +365,16 @@ def _run_wizard(t, w, open_s: float, tick_s: float = 0.25):
     now = open_s
     while wizard.result is None and now < t[-1]:
         now += tick_s
-        keep = (t >= wizard.t0_s) & (t <= now)
+        keep = (t >= wizard.since_s) & (t <= now)
         wizard.update(t[keep], w[keep])
     return wizard
 
 
-def test_wizard_opened_late_mid_rotation_judges_only_the_prompted_rotations(sim):
-    """Opened while the technician is half-way through an earlier +X turn: that turn and its way
-    back are not a step; the six prompted rotations that follow pass."""
+@pytest.mark.parametrize("when", ["mid-turn", "held turned"])
+def test_wizard_opened_late_judges_only_the_prompted_rotations(sim, when):
+    """Opened while the technician is half-way through an earlier +X turn, or holds the sensor
+    turned after it: that turn and its way back are not a step; the six prompted rotations that
+    follow pass."""
     times, _, _, _ = _schedule(sim, "hand")
     t, w = sim.gx3.t_s, sim.gx3.gyro_radps
     before = t < times[1, 1] + 2.0  # an earlier +X turn and its return, then rest
@@ -380,7 +382,8 @@ def test_wizard_opened_late_mid_rotation_judges_only_the_prompted_rotations(sim)
     shift = t[before][-1] + (t[1] - t[0]) - t[again][0]
     t_all = np.concatenate([t[before], t[again] + shift])
     w_all = np.concatenate([w[before], w[again]])
-    wizard = _run_wizard(t_all, w_all, open_s=0.5 * (times[0, 0] + times[0, 1]))
+    opened = 0.5 * (times[0, 0] + times[0, 1]) if when == "mid-turn" else 0.5 * (times[0, 1] + times[1, 0])
+    wizard = _run_wizard(t_all, w_all, open_s=opened)
     assert wizard.result is not None, [s.done for s in wizard.steps]
     assert wizard.result.passed, wizard.result.summary_text()
     assert all(s.rotation_s >= times[0, 0] - 3.0 + shift for s in wizard.steps)  # none from before the prompts

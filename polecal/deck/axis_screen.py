@@ -59,7 +59,7 @@ class AxisCheckScreen(Screen):
         if now is not None and self.wizard.t0_s is None:
             self.wizard.begin(now)
         if self.wizard.t0_s is not None and self.wizard.current is not None:
-            t, omega = session.gx3_rates(self.wizard.t0_s)
+            t, omega = session.gx3_rates(self.wizard.since_s)
             if self.wizard.update(t, omega) and self.wizard.result is not None and not self.saved:
                 self.action_save()
         self.show(now)

@@ -4,9 +4,9 @@ A step about ``+X`` is done when :func:`calib.axis_check.detect_rotations`, run 
 rates since the wizard started, shows a rotation and its way back
 (:func:`calib.axis_check.is_return`) made after the step's prompt, and the rate has been quiet
 for ``settle_s`` after the return. Only the rotation the technician made for the step counts: a
-rotation already under way when the wizard opened (it starts with the record) or when the
-step was prompted, and that rotation's way back, are passed over, and so is a lone rotation
-without its return. The window
+rotation made or under way before the step was prompted (the record starts ``LOOK_BACK_S``
+before the wizard opened, so a turn held when it opened is seen), and that rotation's way back,
+are passed over, and so is a lone rotation without its return. The window
 ``(label, start of that rotation, t_end)`` of each step then goes to
 :func:`calib.axis_check.axis_check` in guided windowed mode, which gives the verdict per axis
 and the technician's message.
@@ -26,6 +26,9 @@ __all__ = ["AxisWizard", "STEPS", "prompt"]
 STEPS = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
 MARGIN_S = 0.1
 """s: a step's window for the verdict opens this long before its rotation starts."""
+LOOK_BACK_S = 10.0
+"""s of record before the wizard opened that it looks at, only to pass over the way back of a turn
+made before it opened (the sensor held turned when the wizard opened)."""
 
 
 def prompt(label: str) -> str:
@@ -64,6 +67,11 @@ class AxisWizard:
         self.result: AxisCheckResult | None = None
 
     @property
+    def since_s(self) -> float | None:
+        """Start of the record :meth:`update` wants (s): ``LOOK_BACK_S`` before :meth:`begin`."""
+        return None if self.t0_s is None else self.t0_s - LOOK_BACK_S
+
+    @property
     def current(self) -> int | None:
         """Index of the step being prompted, None when all are done."""
         return next((i for i, s in enumerate(self.steps) if not s.done), None)
@@ -79,7 +87,7 @@ class AxisWizard:
         self.result = None
 
     def update(self, t_s: np.ndarray, omega: np.ndarray) -> bool:
-        """Check the record since :meth:`begin` (t (N,) s, ω (N, 3) rad/s); True when a step finished."""
+        """Check the record since :attr:`since_s` (t (N,) s, ω (N, 3) rad/s); True when a step finished."""
         i = self.current
         if i is None or self.t0_s is None or len(t_s) < 50:
             return False
