@@ -756,8 +756,11 @@ def axis_check(t_s, omega, *, expected=None, reference=None, sensor: str = "sens
                         f"for a clean rotation of at least {options.min_angle_deg:g}°)")
     extra = [i for i in range(len(segments)) if i not in used]
     if extra and mode != "unguided":
-        notes.append(f"{len(extra)} detected rotation(s) matched no intended rotation: "
-                     + ", ".join(f"{segments[i].label} at {_when(segments[i].start_s, time_origin)}" for i in extra))
+        t0, origin = (0.0, None) if time_origin is None else time_origin
+        notes.append(f"{len(extra)} detected rotation(s) matched no intended rotation"
+                     + ("" if origin is None else f" (times in s from {origin})") + ": "
+                     + ", ".join(f"{segments[i].label} at {segments[i].start_s - t0:.1f}" for i in extra)
+                     + ("" if origin is not None else " s"))
     passed = all(v.ok for v in axes.values())
     return AxisCheckResult(passed, mode, sensor, mode != "unguided", axes, segments, trials, extra,
                            rates.bias, rates.floor, (rates.low, rates.high), options.purity_min, notes)
