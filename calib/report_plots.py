@@ -30,7 +30,8 @@ def _shade(ax, t0: float, t1: float, colour: str, text: str, y: float, alpha: fl
     ax.text(0.5 * (t0 + t1), y, text, ha="center", va="top", fontsize=7, clip_on=True)
 
 
-def plot_axis_check(result: AxisCheckResult, t_s, omega, path) -> Path:
+def plot_axis_check(result: AxisCheckResult, t_s, omega, path,
+                    time_origin: tuple[float, str] | None = None) -> Path:
     """Write the axis-check figure of ``result`` to ``path`` (PNG); returns the path.
 
     Parameters
@@ -38,8 +39,10 @@ def plot_axis_check(result: AxisCheckResult, t_s, omega, path) -> Path:
     result : of :func:`calib.axis_check.axis_check` on these rates.
     t_s : (N,) s. omega : (N, 3) rad/s, sensor frame (plotted in deg/s).
     path : output file. Raises :class:`calib.errors.CalibrationError` when it cannot be written.
+    time_origin : ``(t_s, name)``: the time axis in seconds from it (e.g. the log start).
     """
-    t = np.asarray(t_s, dtype=float)
+    t0, origin = time_origin or (0.0, None)
+    t = np.asarray(t_s, dtype=float) - t0
     w = np.degrees(np.asarray(omega, dtype=float))
     if t.ndim != 1 or w.shape != (t.size, 3):
         raise CalibrationError(f"plot_axis_check needs t_s (N,) and omega (N, 3), "
@@ -61,23 +64,23 @@ def plot_axis_check(result: AxisCheckResult, t_s, omega, path) -> Path:
         for seg in result.segments:
             status = "ok" if seg.purity >= result.purity_min else "impure"
             text = f"{seg.label}\n{seg.purity:.2f}"
-            _shade(axes[seg.axis], seg.start_s, seg.end_s, COLOURS[status], text, y)
+            _shade(axes[seg.axis], seg.start_s - t0, seg.end_s - t0, COLOURS[status], text, y)
     else:
         for trial in result.trials:
             if trial.start_s is None:
                 continue
             row = parse_axis_label(trial.measured or trial.intended)[0]
             reading = trial.measured or "none"
-            _shade(axes[row], trial.start_s, trial.end_s, COLOURS[trial.status],
+            _shade(axes[row], trial.start_s - t0, trial.end_s - t0, COLOURS[trial.status],
                    f"{trial.intended}→{reading}\n{trial.status}", y)
             if trial.return_segment is not None:
                 seg = result.segments[trial.return_segment]
-                _shade(axes[seg.axis], seg.start_s, seg.end_s, COLOURS[trial.status], "return", y, alpha=0.1)
+                _shade(axes[seg.axis], seg.start_s - t0, seg.end_s - t0, COLOURS[trial.status], "return", y, alpha=0.1)
         for index in result.extra_segments:
             seg = result.segments[index]
-            _shade(axes[seg.axis], seg.start_s, seg.end_s, COLOURS["extra"], f"{seg.label}\n(extra)", y)
-    axes[-1].set_xlabel("time (s)")
-    fig.suptitle(f"{result.sensor} axis check ({result.mode}): {'PASS' if result.passed else 'FAIL'}")
+            _shade(axes[seg.axis], seg.start_s - t0, seg.end_s - t0, COLOURS["extra"], f"{seg.label}\n(extra)", y)
+    axes[-1].set_xlabel("time (s)" if origin is None else f"time from {origin} (s)")
+    fig.suptitle(f"{result.sensor} axis check ({result.mode}): {result.verdict_word}")
     problems = [v.message for v in result.axes.values() if not v.ok]
     fig.tight_layout(rect=(0.0, 0.03 * len(problems), 1.0, 1.0))
     for k, message in enumerate(problems):

@@ -82,6 +82,6 @@ def run(args) -> int:
     if args.plot:
         from calib.report_plots import plot_axis_check
 
-        plot_axis_check(result, t, omega, args.plot)
+        plot_axis_check(result, t, omega, args.plot, time_origin=(log_start(arrays), "the log start"))
         print(f"figure: {args.plot}")
     return 0 if result.passed else 1
