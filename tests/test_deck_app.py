@@ -186,14 +186,50 @@ def test_devices_tables_show_every_word_and_column(tmp_path):
     assert large == [], large
 
 
-def run_wizard(tmp_path: Path, *, negate_y: bool, screenshot: str | None):
-    """Drive the axis-check wizard through all six steps; return (result, report text, prompts seen)."""
-    sim = deck_sim(56.0, negate_y=negate_y)
+def _repeated(samples, before, again, shift_s: float):
+    """``samples`` (ImuSamples) where ``before``, then where ``again`` ``shift_s`` later; the GX3 timer runs on."""
+    n = len(samples.t_s)
+    changes = {f.name: np.concatenate([getattr(samples, f.name)[before], getattr(samples, f.name)[again]])
+               for f in dataclasses.fields(samples)
+               if isinstance(getattr(samples, f.name), np.ndarray) and len(getattr(samples, f.name)) == n}
+    k = int(before.sum())
+    changes["t_s"][k:] += shift_s
+    step = np.int64(samples.ticks[1]) - np.int64(samples.ticks[0])
+    changes["ticks"][k:] = ((np.int64(samples.ticks[before][-1]) + step * np.arange(1, int(again.sum()) + 1))
+                            % 2**32).astype(samples.ticks.dtype)
+    return dataclasses.replace(samples, **changes)
+
+
+def late_wizard_sim():
+    """The technician turns the GX3 about +X and back before opening the wizard, then does the six
+    prompted turns: the first turn's samples, then the deck scenario's hand turns from their rest."""
+    sim = deck_sim(72.0)
+    hand = sim.truth["segment_kind"] == "hand"
+    (first_start, _), (_, first_back_end) = sim.truth["segment_t_s"][hand][:2]
+    t = sim.gx3.t_s
+    before, again = t < first_back_end + 2.0, t >= first_start - 3.0
+    shift = t[before][-1] + (t[1] - t[0]) - t[again][0]
+    return dataclasses.replace(sim, gx3=_repeated(sim.gx3, before, again, shift),
+                               gx3_clean=_repeated(sim.gx3_clean, before, again, shift))
+
+
+def run_wizard(tmp_path: Path, *, negate_y: bool, screenshot: str | None, late: bool = False):
+    """Drive the axis-check wizard through all six steps; return (result, report text, prompts seen).
+    ``late``: opened while the GX3 is held turned after an unprompted +X turn (:func:`late_wizard_sim`)."""
+    sim = late_wizard_sim() if late else deck_sim(56.0, negate_y=negate_y)
+
+    def held_turned(app) -> bool:  # a fast turn in the last 1.5 s, the rate quiet now
+        now = app.session.now_s()
+        t, omega = app.session.gx3_rates(None if now is None else now - 1.5)
+        rate = np.linalg.norm(omega, axis=1)
+        return len(t) > 50 and rate.max() > 1.0 and rate[-10:].max() < 0.2
 
     async def main():
         with MockDevices(sim) as mock:
             app = make_app(mock, tmp_path)
             async with app.run_test(size=(80, 24)) as pilot:
+                if late:
+                    await wait_for(pilot, lambda: held_turned(app), 15.0, "the unprompted +X turn")
                 await pilot.press("a")
                 await wait_for(pilot, lambda: app.session.now_s() is not None, 10.0, "GX3 samples")
                 screen = app.screen
@@ -214,8 +250,10 @@ def run_wizard(tmp_path: Path, *, negate_y: bool, screenshot: str | None):
     return asyncio.run(main())
 
 
-def test_axis_wizard_passes_a_correct_sensor(tmp_path):
-    wizard, report, prompts = run_wizard(tmp_path, negate_y=False, screenshot="axis_check.svg")
+def test_axis_wizard_opened_late_passes_a_correct_sensor(tmp_path):
+    """Opened late, with the sensor held turned: only the prompted turns are judged."""
+    wizard, report, prompts = run_wizard(tmp_path, negate_y=False, screenshot="axis_check.svg", late=True)
+    assert all(s.rotation_s > wizard.t0_s for s in wizard.steps)
     assert [s.label for s in wizard.steps] == ["+X", "-X", "+Y", "-Y", "+Z", "-Z"]
     assert all(s.done for s in wizard.steps)
     assert any("rotate the sensor about +X" in p for p in prompts)
