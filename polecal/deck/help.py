@@ -19,11 +19,13 @@ in view (↑ ↓ scroll this help).
 [b]Devices[/b]
   r  reconnect the selected device now (reopen, re-configure)
   ↑ ↓  select a device. A red device is disconnected; it reconnects
-  by itself when it returns.
+  by itself when it returns. Link table: state, protocol, reconnects,
+  ID; stream table: rate, samples, bad checksums, skipped bytes, clock.
 
 [b]Axis check[/b]
   Follow the prompt: each step is detected when the rotation out and
-  back is done.
+  back is done; turns made before the prompt do not count. PASS, FAIL
+  (an axis reads wrong) or INCOMPLETE (turns not as prompted: retry).
   ↑ ↓  select a step   r  retry the selected step
   s  save summary (log + report)
 
