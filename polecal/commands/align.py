@@ -18,6 +18,7 @@ import math
 from datetime import UTC, datetime
 
 from polecal.commands.logwindow import add_log_arguments
+from polecal.progress import read_log, working
 
 HELP = "coarse and fine alignment of the GX3 to the PHINS"
 
@@ -55,14 +56,13 @@ def run_coarse(args) -> int:
     import numpy as np
 
     from acq.errors import PolecalError
-    from acq.log_arrays import load_log_arrays
     from calib import frames
     from calib.coarse_align import angle_between_deg, coarse_from_ahrs, coarse_from_config, resample_attitude
     from calib.config import load_config
     from polecal.commands.logwindow import absolute
 
     config = load_config(args.config)
-    arrays = load_log_arrays(args.log)
+    arrays = read_log(args.log)
     imu, nav = _gx3_phins(arrays)
     if imu.q_mu_to_w is None:
         raise PolecalError(f"{args.log}: the GX3 frames carry no orientation (stream 0xCC or 0xC8 for eq. 1.2)")
@@ -91,9 +91,9 @@ def run_coarse(args) -> int:
 def run_fine(args) -> int:
     import numpy as np
 
-    from acq.log_arrays import load_log_arrays
     from calib import frames
     from calib.config import dump_config, load_config
+    from polecal.commands.logwindow import log_start
     from polecal.fine_run import accepted_config, solve_fine_arrays
 
     config = load_config(args.config)
@@ -101,20 +101,25 @@ def run_fine(args) -> int:
         from acq.errors import PolecalError
 
         raise PolecalError("--write-config needs --config FILE (the file to update)")
-    arrays = load_log_arrays(args.log)
+    arrays = read_log(args.log)
     imu, nav = _gx3_phins(arrays)
-    result = solve_fine_arrays(arrays, config, args.window, estimate_time=not args.no_time)
+    with working("align fine: solving for mount, gyro bias, time offset and skew"):
+        result = solve_fine_arrays(arrays, config, args.window, estimate_time=not args.no_time)
     out = result.to_json_dict()
     with open(args.json, "w") as fh:
         json.dump(out, fh, indent=2)
     sigma = out["sigma"]
     print(f"fine alignment: {result.message}")
     print(f"  q_b_to_mu = {np.round(result.q_b_to_mu, 8).tolist()}  "
-          f"(1σ {np.round(sigma['rotation_mrad'], 3).tolist()} mrad; {result.angle_from_coarse_deg:.3f}° from coarse)")
+          f"(1σ {np.round(sigma['rotation_mrad'], 3).tolist()} mrad about b x, y, z; "
+          f"{result.angle_from_coarse_deg:.3f}° from the configured mount)")
     print(f"  gyro bias = {np.array2string(result.gyro_bias_radps, precision=6)} rad/s "
-          f"(1σ {np.array2string(np.asarray(sigma['gyro_bias_radps']), precision=2)})")
-    print(f"  time offset = {result.time_offset_s * 1e3:.3f} ms (1σ {sigma['time_offset_s'] * 1e3:.3f}), "
-          f"clock skew = {result.clock_skew_ppm:+.2f} ppm (1σ {sigma['clock_skew_ppm']:.2f})")
+          f"(1σ {np.array2string(np.asarray(sigma['gyro_bias_radps']), precision=2)} rad/s)")
+    print(f"  time offset τ = {result.time_offset_s * 1e3:.3f} ms (1σ {sigma['time_offset_s'] * 1e3:.3f} ms): "
+          f"add it to GX3 log times to get PHINS log times, at "
+          f"{result.reference_epoch_s - log_start(arrays):.1f} s from the log start (where τ is best determined)")
+    print(f"  clock skew = {result.clock_skew_ppm:+.2f} ppm (1σ {sigma['clock_skew_ppm']:.2f} ppm) of the GX3 log "
+          f"clock against the PHINS log clock")
     print(f"  residual RMS {math.degrees(result.residual_rms_radps):.4f} °/s over {result.samples_used} intervals"
           f" → {args.json}")
     if args.plot:

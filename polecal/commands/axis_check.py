@@ -57,13 +57,13 @@ def _in_window(t, omega, span):
 
 
 def run(args) -> int:
-    from acq.log_arrays import load_log_arrays
     from calib import frames
     from calib.axis_check import axis_check
     from calib.config import load_config
-    from polecal.commands.logwindow import absolute
+    from polecal.commands.logwindow import absolute, log_start
+    from polecal.progress import read_log
 
-    arrays = load_log_arrays(args.log)
+    arrays = read_log(args.log)
     span = absolute(arrays, args.window)
     t, omega = _in_window(*sensor_rates(arrays, args.sensor), span)
     expected, reference = None, None
@@ -73,7 +73,8 @@ def run(args) -> int:
         reference = (t_ref, frames.rotate(config.microstrain.q_b_to_mu, omega_b))
     elif not args.unguided:
         expected = [label.strip() for label in args.expected.split(",") if label.strip()]
-    result = axis_check(t, omega, expected=expected, reference=reference, sensor=args.sensor)
+    result = axis_check(t, omega, expected=expected, reference=reference, sensor=args.sensor,
+                        time_origin=(log_start(arrays), "the log start"))
     print(result.summary_text())
     if args.json:
         with open(args.json, "w") as fh:
@@ -81,6 +82,6 @@ def run(args) -> int:
     if args.plot:
         from calib.report_plots import plot_axis_check
 
-        plot_axis_check(result, t, omega, args.plot)
+        plot_axis_check(result, t, omega, args.plot, time_origin=(log_start(arrays), "the log start"))
         print(f"figure: {args.plot}")
     return 0 if result.passed else 1

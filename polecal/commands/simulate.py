@@ -18,7 +18,7 @@ from polecal.commands.options import non_negative_int, positive_float
 
 HELP = "simulate a dive or a deck calibration with known truth (writes .npz, or an .mcap log)"
 
-SCENARIO_CHOICES = ("deck", "dive", "flex", "lawnmower")
+SCENARIO_CHOICES = ("deck", "dive", "flex", "lawnmower", "static")  # fusion.sim.SCENARIOS (not imported: start-up)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -48,6 +48,7 @@ def run(args: argparse.Namespace) -> int:
 
     from calib.config import load_config
     from fusion.sim import simulate
+    from polecal.progress import Progress
 
     config = load_config(args.config)
     overrides = {}
@@ -56,23 +57,31 @@ def run(args: argparse.Namespace) -> int:
     if args.phins_rate is not None:
         overrides["phins_rate_hz"] = args.phins_rate
     start = time.perf_counter()
-    result = simulate(args.scenario, args.duration, args.seed, config=config, **overrides)
-    if str(args.out).endswith(".mcap"):
-        from calib.config import to_dict
-        from polecal.sim_log import write_sim_log
+    with Progress(f"simulate {args.scenario}") as bar:
+        bar.phase(f"simulate {args.scenario}: {args.duration:g} s of truth and sensor samples")
+        result = simulate(args.scenario, args.duration, args.seed, config=config, **overrides)
+        if str(args.out).endswith(".mcap"):
+            from calib.config import to_dict
+            from polecal.sim_log import write_sim_log
 
-        path = write_sim_log(result, args.out, phins_protocol=args.phins_protocol,
-                             config={**to_dict(config), "source": config.source})
-    else:
-        path = result.save_npz(args.out)
+            bar.label = f"simulate {args.scenario}: writing {args.out}"
+            path = write_sim_log(result, args.out, phins_protocol=args.phins_protocol,
+                                 config={**to_dict(config), "source": config.source}, progress=bar.update)
+        else:
+            bar.phase(f"simulate {args.scenario}: writing {args.out}")
+            path = result.save_npz(args.out)
     p, d = result.params, result.derived
-    bias = np.degrees(np.array(p.gyro_bias_radps)) * 3600.0
     elapsed = time.perf_counter() - start
     print(f"{args.scenario}: {p.duration_s:g} s, seed {p.seed} -> {path} ({elapsed:.1f} s)")
     print(f"  samples: gx3 {len(result.gx3)} @ {p.gx3_rate_hz:g} Hz, phins {len(result.phins)} @ "
           f"{p.phins_rate_hz:g} Hz, adv {len(result.adv)} @ {p.adv_rate_hz:g} Hz")
-    bias_text = ", ".join(f"{b:.1f}" for b in bias)
-    print(f"  mount error {d['mount_error_deg']:.3f} deg, gyro bias [{bias_text}] deg/h, "
-          f"gx3 time offset {p.gx3_time_offset_s * 1e3:.2f} ms, drift {p.gx3_drift_ppm:+.1f} ppm, "
-          f"flex {math.degrees(d['flex_tilt_rms_rad']):.3f} deg RMS")
+    print(f"  truth: mount {d['mount_error_deg']:.3f}° from the configured mount, gyro turn-on bias "
+          f"{np.array2string(np.asarray(p.gyro_bias_radps), precision=6)} rad/s, "
+          f"flex tilt {math.degrees(d['flex_tilt_rms_rad']):.3f}° RMS")
+    if str(path).endswith(".mcap"):  # both streams are stamped on arrival: τ is the PHINS output latency
+        print(f"  truth for align fine on this log: time offset τ = {p.phins_latency_s * 1e3:.3f} ms, ± the clock "
+              f"discipline's error of under a millisecond (add it to GX3 log times to get PHINS log times: the PHINS "
+              f"output latency, the same at every epoch), clock skew 0 ppm")
+    print(f"  inside the GX3 (its timer; a log's clock discipline absorbs both): sample valid "
+          f"{p.gx3_time_offset_s * 1e3:.2f} ms after its timer reading, timer rate {p.gx3_drift_ppm:+.1f} ppm")
     return 0
