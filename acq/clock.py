@@ -52,6 +52,17 @@ seconds late). Between ordinary samples the output therefore advances by at leas
 jump — forward, to the new segment's model, never backward (if the new model would be earlier
 than the last output, the output continues ``min_step_s`` after it and slews down).
 
+Never after arrival
+-------------------
+No output is later than the host time passed with its sample: a model that would put a sample
+after it (a fit still anchored on a stale backlog, a slew not yet done) gives way to the host
+time — unless that would step back, which only a sample the host time already proves
+impossible can ask for (then the output continues ``min_step_s`` after the last). The caller
+(:mod:`acq.recorder`) passes for each sample not its read's return time but its
+:func:`arrival_bounds`: the return time of a later read minus the device time between, where
+that is earlier — so the frames of a backlog read put themselves before their arrival by the
+device clock, and the freshest frame, not the stalest, anchors the fit.
+
 Resets and steps
 ----------------
 A sample is *inconsistent* with the current segment if its device time goes backwards, or if
@@ -88,7 +99,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 __all__ = ["ClockDiscipline", "ClockEvent", "ClockModel", "HostClock", "OfflineResult",
-           "OfflineSegment", "discipline_offline", "host_clock"]
+           "OfflineSegment", "arrival_bounds", "discipline_offline", "host_clock"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -295,6 +306,33 @@ def _lp_line(x: np.ndarray, y: np.ndarray, x_bal: float, lo: float, hi: float,
     return hull.fit_at(x_bal, lo, hi, prior)
 
 
+def arrival_bounds(t_dev_s: list[float | None], t_host_s: list[float], resets: list[bool],
+                   max_skew_ppm: float) -> list[float]:
+    """Latest earliest-arrival host time (s) of each of successive samples, in stream order.
+
+    t_dev_s : device times (s; None: the sample has none). t_host_s : host time (s) of the read
+    that brought each sample. resets : the device clock restarted at that sample.
+
+    A sample arrived by its read's host time; one ``Δ`` device seconds before a later sample was
+    sent ``Δ·(1 + ε)`` before it, so its earliest possible arrival — what the disciplined time
+    estimates (eq. 1) — is also at most the later sample's bound minus ``Δ·(1 − max_skew)``. The
+    bound runs back along each run of increasing device times (a reset or a step back starts a
+    new run; a sample without device time keeps its read's time and does not break the run), so
+    a backlog delivered at open is bounded by the device clock from the freshest sample after it.
+    """
+    bounds = list(t_host_s)
+    rate = 1.0 - max_skew_ppm * 1e-6
+    later_d = later_b = None
+    for i in range(len(t_dev_s) - 1, -1, -1):
+        d = t_dev_s[i]
+        if d is None:
+            continue
+        if later_d is not None and d <= later_d:
+            bounds[i] = min(bounds[i], later_b - (later_d - d) * rate)
+        later_d, later_b = (None, None) if resets[i] else (d, bounds[i])
+    return bounds
+
+
 # ---------------------------------------------------------------------------------------------
 # Online discipline
 
@@ -353,6 +391,7 @@ class ClockDiscipline:
             raise ValueError(f"ClockDiscipline: confirm_n and block_n must be ≥ 1, got {confirm_n!r}, "
                              f"{block_n!r}")
         self.window_s = float(window_s)
+        self.max_skew_ppm = float(max_skew_ppm)
         self._lo = -max_skew_ppm * 1e-6
         self._hi = max_skew_ppm * 1e-6
         self._prior = skew_prior_ppm * 1e-6
@@ -489,11 +528,11 @@ class ClockDiscipline:
                 self._drop_pending()
             self._jitter += 0.01 * (min(r, 4.0 * self._jitter + 1e-3) - self._jitter)
             self._feed(x, y)
-            return self._emit_tracked(x)
+            return self._emit_tracked(x, h)
         if not self._hold(kind, idx, d, h):   # run not confirmed yet
             if kind == "late":
                 self.n_late += 1
-                return self._emit_tracked(x)
+                return self._emit_tracked(x, h)
             return self._emit_untrusted(h)
         return self._emit_anchor(d, h)
 
@@ -534,7 +573,8 @@ class ClockDiscipline:
     # -- block path -----------------------------------------------------------------------
 
     def _fast_len(self, d: np.ndarray, h: np.ndarray, i: int) -> int:
-        """Length of the run of ordinary samples from ``i`` that stays within one hull period."""
+        """Length of the run of ordinary samples from ``i`` that stays within one hull period
+        and whose outputs stay at or before their host times."""
         j = min(len(d), i + self.block_n)
         x = d[i:j] - self._d_a
         r = ((h[i:j] - self._h_a) - x) - self._offset(x)
@@ -542,18 +582,23 @@ class ClockDiscipline:
         p = self._primary
         limit = min(p.x_first + (self.window_s if self._secondary is not None else 0.5 * self.window_s),
                     self._x_last + 0.01 * (p.x_last - p.x_first))
-        ok = (dx > 0) & (r >= -self.early_s) & (r <= self.late_s) & (x < limit)
+        _, out = self._block_outputs(x, self._offset(x))
+        ok = (dx > 0) & (r >= -self.early_s) & (r <= self.late_s) & (x < limit) & (out <= h[i:j])
         k = int(np.argmin(ok)) if not ok.all() else len(ok)
         return k
+
+    def _block_outputs(self, x: np.ndarray, off: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Corrections and outputs of a block with the model frozen: continuity, then the slew
+        limit in closed form (|c| falls by slew·Δx per sample)."""
+        c0 = self._c + (self._offset(x[0], self._line_used) - off[0])
+        c = np.sign(c0) * np.maximum(abs(c0) - self.slew * (x - self._x_last), 0.0)
+        return c, self._h_a + x + off + c
 
     def _fast_block(self, d: np.ndarray, h: np.ndarray) -> np.ndarray:
         x = d - self._d_a
         y = (h - self._h_a) - x
         off = self._offset(x)
-        # Continuity, then the slew limit in closed form: |c| falls by slew·Δx per sample.
-        c0 = self._c + (self._offset(x[0], self._line_used) - off[0])
-        c = np.sign(c0) * np.maximum(abs(c0) - self.slew * (x - self._x_last), 0.0)
-        out = self._h_a + x + off + c
+        c, out = self._block_outputs(x, off)
         # Hull candidates: the lowest de-skewed sample of every 8.
         r = y - off
         n = len(x)
@@ -584,26 +629,26 @@ class ClockDiscipline:
 
     # -- outputs --------------------------------------------------------------------------
 
-    def _emit_tracked(self, x: float) -> float:
-        """Output from the model at device time ``x``, slewed (module docstring)."""
+    def _emit_tracked(self, x: float, h: float) -> float:
+        """Output from the model at device time ``x``, slewed (module docstring), at most ``h``."""
         off = self._offset(x)
         c = self._c + (self._offset(x, self._line_used) - off)
         dx = x - self._x_last
         self._interval += 0.1 * (dx - self._interval)
         lim = (self.slew if self._state == "locked" else self.acquire_slew) * dx
         c -= min(max(c, -lim), lim)
-        y = self._h_a + x + off + c
+        y = min(self._h_a + x + off + c, h)   # never after the sample's host time
         if y <= self._y_last:                 # only after host-stamped anomalies
             y = self._y_last + self.min_step_s
-            c = y - (self._h_a + x + off)
+        c = y - (self._h_a + x + off)
         self._c, self._line_used, self._x_last, self._y_last = c, self._line, x, y
         return y
 
     def _emit_anchor(self, d: float, h: float) -> float:
-        """First output of a new segment: the new model, but never before the last output."""
+        """First output of a new segment: the new model, at most ``h``, but never before the last output."""
         x = d - self._d_a
         target = self._h_a + x + self._offset(x)
-        y = max(target, self._y_last + self.min_step_s)
+        y = max(min(target, h), self._y_last + self.min_step_s)
         self._c, self._line_used, self._x_last, self._y_last = y - target, self._line, x, y
         return y
 

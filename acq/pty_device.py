@@ -11,6 +11,16 @@ The stable :attr:`path` is a symbolic link to the current pty slave, like
 a USB unplug) and removes the link; :meth:`replug` makes a new pty behind the same link.
 If the host sets a baud rate different from the emulator's ``baud``, bytes are garbled
 both ways, as on a real mismatched UART.
+
+A device does not wait for the host: what it sends while nobody reads is lost, but for what
+buffers hold. Measured here (Linux 7.3, the kernel this suite runs on), a pty's slave queue
+takes 20 KiB before the master's writes would block, and pyserial's ``open()`` flushes that
+queue (``reset_input_buffer``), so a client never sees what was written before it opened.
+A USB serial bridge holds less: ftdi_sio resets the chip's FIFOs when the port opens, cp210x
+disables the UART while the port is closed, others (PL2303, CH340) keep their few-hundred-byte
+to 4 KiB FIFO. So the emulator's output that the pty does not take waits in a FIFO of
+``fifo_bytes`` (4 KiB by default, newest bytes kept), delivered as soon as the host reads — the
+backlog a logger meets when it opens a port that has been streaming.
 """
 
 from __future__ import annotations
@@ -32,7 +42,7 @@ __all__ = ["PtyDevice"]
 
 _BAUD_CONSTANTS = {getattr(termios, f"B{b}"): b for b in (
     1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600) if hasattr(termios, f"B{b}")}
-MAX_PENDING_BYTES = 1 << 20  # a USB bridge's buffer; beyond it unread output is lost
+FIFO_BYTES = 4096  # a USB bridge's FIFO (module docstring); beyond it unread output is lost
 
 
 class PtyDevice:
@@ -51,12 +61,15 @@ class PtyDevice:
     record : keep a copy of everything the emulator sent, before faults, in :attr:`sent`
         (with the emulator time of each chunk in :attr:`sent_times`) — the truth a test
         compares a log against.
+    fifo_bytes : output held while the pty does not take it (module docstring); the oldest
+        beyond it is lost and counted in :attr:`bytes_lost`.
     """
 
     def __init__(self, emulator, name: str, *, faults: FaultPlan | None = None, period_s: float = 0.002,
                  time_offset_s: float = 0.0, speed: float = 1.0, link_dir: str | os.PathLike | None = None,
-                 record: bool = False):
+                 record: bool = False, fifo_bytes: int = FIFO_BYTES):
         self.emulator = emulator
+        self.fifo_bytes = fifo_bytes
         self.name = name
         self.injector = FaultInjector(faults) if faults is not None and faults.any else None
         self.period_s = period_s
@@ -201,8 +214,8 @@ class PtyDevice:
         if mismatch:
             out = self._garble(out)
         self._pending += out
-        if len(self._pending) > MAX_PENDING_BYTES:
-            lost = len(self._pending) - MAX_PENDING_BYTES
+        if len(self._pending) > self.fifo_bytes:
+            lost = len(self._pending) - self.fifo_bytes
             del self._pending[:lost]
             self.bytes_lost += lost
         if self._pending:

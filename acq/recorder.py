@@ -29,12 +29,19 @@ gather while the clock re-anchors after a device reset or a step. Each change is
 The thread's loop only reads and stamps: each read is queued with its host receive time
 (monotonic ns, taken as the read returns). In batches the queued reads are processed in
 order, each with its own stamp — raw message, decoding, clock discipline, JSON, live tap — so
-the stamps and everything derived from them are the same as if each read were processed at
-once, while the decoding runs on warm caches many reads at a time instead of cold after every
-wake-up (a cold frame costs about four warm ones). A batch is processed at most ``BATCH_S``
-after its first read returned when a live tap is attached (the latency it adds), otherwise
+the stamps and everything derived from them are nearly the same as if each read were processed
+at once (a later read of the batch may only tighten an earlier one's arrival bound), while the
+decoding runs on warm caches many reads at a time instead of cold after every wake-up (a cold
+frame costs about four warm ones). A batch is processed at most ``BATCH_S`` after its first read
+returned when a live tap is attached (the latency it adds), otherwise
 after ``LOG_BATCH_S``; and always before anything else touches the stream (a reconnection,
 bytes read while configuring the device, the end of the run).
+
+No sample is stamped after the read that brought it. A port that streamed before it was opened
+delivers a backlog (a bridge FIFO, a device server's buffer): samples provably sent at least
+``BACKLOG_S`` before the read before theirs are flagged ``"backlog": true`` in their payload,
+stamped back by the device clock from the next fresh sample, kept out of the clock fit, and
+reported by a ``backlog`` event.
 """
 
 from __future__ import annotations
@@ -44,7 +51,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from acq.clock import ClockDiscipline, HostClock
+from acq.clock import ClockDiscipline, HostClock, arrival_bounds
 from acq.errors import PolecalError
 from acq.serial_link import LinkEvent, SerialLink
 
@@ -60,6 +67,7 @@ FLOOR_BAND_S = 0.5e-3  # a read's last sample within this of the envelope (s) is
 GATHER_ON = 0.10  # gather once this fraction of the recent reads are floor candidates ...
 GATHER_OFF = 0.05  # ... and stop below this one (hysteresis)
 IDLE_WAIT_S = 0.02
+BACKLOG_S = 0.25  # a sample whose bytes provably waited this long (s) in a buffer is flagged as backlog
 
 
 @dataclass
@@ -119,6 +127,7 @@ class DeviceRecorder:
         self._last_open_failure = ""
         self._floor_hits: deque[bool] = deque(maxlen=FLOOR_READS)  # recent reads: last sample near the floor?
         self._gathering = False
+        self._prev_read_s = -float("inf")  # host time of the previous read, or of the port opening
         link.on_event = self._on_link_event
         link.on_connect = self._on_connect
 
@@ -181,46 +190,105 @@ class DeviceRecorder:
         self._process()
 
     def _process(self) -> None:
-        """Log and decode the queued reads in order, each at its own receive time; one live tap call."""
+        """Log and decode the queued reads in order, each at its own receive time; one live tap call.
+
+        The samples of the batch are then stamped together: each at most at its arrival bound
+        (:func:`acq.clock.arrival_bounds`, which a later, fresher read tightens), samples the bound
+        proves were held in a buffer (backlog) from the device clock, the others by the discipline.
+        """
         queue = self._queue
         if not queue:
             return
         reads = queue[:]
         queue.clear()
-        tap_samples: list = []
-        tap_times: list[float] = []
-        for data, t_ns in reads:
-            self._handle(data, t_ns, tap_samples, tap_times)
-        if tap_samples and self.on_samples is not None:
-            self.on_samples(self.name, tap_samples, tap_times)
-
-    def _handle(self, data: bytes, t_ns: int, tap_samples: list, tap_times: list[float]) -> None:
-        """One read received at host monotonic time ``t_ns`` (ns): raw message, samples, their times."""
         utc_minus_mono_ns = self.host.utc_minus_mono_ns
-        self.writer.write_raw(self.name, data, t_ns + utc_minus_mono_ns)
-        self.status.raw_bytes += len(data)
-        samples = self.stream.feed(data)
+        samples: list = []
+        hosts: list[float] = []
+        prevs: list[float] = []
+        read_ends: list[int] = []
+        for data, t_ns in reads:
+            self.writer.write_raw(self.name, data, t_ns + utc_minus_mono_ns)
+            self.status.raw_bytes += len(data)
+            got = self.stream.feed(data)
+            t_host = t_ns * 1e-9
+            if got:
+                samples.extend(got)
+                hosts.extend([t_host] * len(got))
+                prevs.extend([self._prev_read_s] * len(got))
+                read_ends.append(len(samples) - 1)
+            self._prev_read_s = t_host
         if not samples:
             return
-        t_host = t_ns * 1e-9
-        times = self._disciplined(samples, t_host)
-        if samples[-1].t_dev_s is not None and self.discipline.state == "locked":
-            self._floor_hits.append(t_host - times[-1] < FLOOR_BAND_S)
+        times, backlog = self._stamp(samples, hosts, prevs)
+        if self.discipline.state == "locked":
+            self._floor_hits.extend(hosts[i] - times[i] < FLOOR_BAND_S for i in read_ends
+                                    if samples[i].t_dev_s is not None)
         write_json = self.writer.write_json
-        for sample, t in zip(samples, times, strict=True):
+        for sample, t, t_host, held in zip(samples, times, hosts, backlog, strict=True):
             payload = dict(sample.payload)
             payload["t_host_s"] = t_host
-            write_json(sample.topic, payload, round(t * 1e9) + utc_minus_mono_ns, sample.schema)
+            if held:
+                payload["backlog"] = True
+            write_json(sample.topic, payload, round(min(t, t_host) * 1e9) + utc_minus_mono_ns, sample.schema)
         self.status.samples += len(samples)
-        tap_samples.extend(samples)
-        tap_times.extend(times)
+        if self.on_samples is not None:
+            self.on_samples(self.name, samples, times)
 
-    def _disciplined(self, samples: list, t_host: float) -> list[float]:
-        """Disciplined host times of the samples of one read (all received at ``t_host``)."""
+    def _stamp(self, samples: list, hosts: list[float], prevs: list[float]) -> tuple[list[float], list[bool]]:
+        """Host times (s) of successive samples received at ``hosts`` (the read before each: ``prevs``),
+        and which of them are backlog: sent at least ``BACKLOG_S`` before the read before theirs
+        (or the port opening), i.e. held in a buffer — a port FIFO, a bridge, a device server.
+
+        Backlog never enters the clock fit (its arrival says nothing of the latency floor): it is
+        stamped back from the next sample of its run by the device clock (the discipline's skew once
+        locked), never after its arrival bound.
+        """
+        bounds = arrival_bounds([s.t_dev_s for s in samples], hosts, [s.reset for s in samples],
+                                self.discipline.max_skew_ppm)
+        backlog = [s.t_dev_s is not None and b < p - BACKLOG_S for s, b, p in zip(samples, bounds, prevs, strict=True)]
+        kept = [i for i, held in enumerate(backlog) if not held]
+        times = [0.0] * len(samples)
+        for i, t in zip(kept, self._disciplined([samples[i] for i in kept], [bounds[i] for i in kept]),
+                        strict=True):
+            times[i] = t
+        if any(backlog):
+            self._stamp_backlog(samples, bounds, backlog, times)
+            self._log_backlog(sum(backlog), min(p - b for b, p, held in zip(bounds, prevs, backlog, strict=True)
+                                               if held), hosts[-1])
+        return times, backlog
+
+    def _stamp_backlog(self, samples: list, bounds: list[float], backlog: list[bool], times: list[float]) -> None:
+        """Backlog times: back from the next stamped sample of the same run, ``Δt_dev·(1 + ε)``."""
+        model = self.discipline.model() if self.discipline.n_updates else None
+        rate = 1.0 + (model.skew_ppm * 1e-6 if model is not None and model.state == "locked" else 0.0)
+        anchor_d = anchor_t = None
+        for i in range(len(samples) - 1, -1, -1):
+            d = samples[i].t_dev_s
+            if d is None:
+                continue
+            if anchor_d is not None and d > anchor_d:
+                anchor_d = None
+            if backlog[i]:
+                times[i] = bounds[i] if anchor_d is None else min(anchor_t - (anchor_d - d) * rate, bounds[i])
+            else:
+                anchor_d, anchor_t = d, times[i]
+            if samples[i].reset:
+                anchor_d = None
+
+    def _log_backlog(self, n: int, held_s: float, t_host: float) -> None:
+        """One ``backlog`` event for a batch of reads that brought samples held in a buffer."""
+        self.writer.write_event(self.name, "backlog", log_time_ns=self.host.to_utc_ns(t_host), n_samples=n,
+                                held_at_least_s=held_s,
+                                detail=f"{n} samples were sent before the read before theirs (or the port "
+                                       "opening) and held in a buffer: stamped back from the next fresh "
+                                       "sample by the device clock and flagged backlog")
+
+    def _disciplined(self, samples: list, bounds: list[float]) -> list[float]:
+        """Disciplined host times of successive samples, each at most its arrival bound."""
         if len(samples) >= BATCH_MIN and all(s.t_dev_s is not None and not s.reset for s in samples):
-            return self.discipline.update_many([s.t_dev_s for s in samples], [t_host] * len(samples)).tolist()
-        return [t_host if s.t_dev_s is None  # no device clock in this frame: host time is all we have
-                else self.discipline.update(s.t_dev_s, t_host, reset=s.reset) for s in samples]
+            return self.discipline.update_many([s.t_dev_s for s in samples], bounds).tolist()
+        return [b if s.t_dev_s is None  # no device clock in this frame: host time is all we have
+                else self.discipline.update(s.t_dev_s, b, reset=s.reset) for s, b in zip(samples, bounds, strict=True)]
 
     def _periodic(self) -> None:
         now = self.host.now_s()
@@ -277,6 +345,8 @@ class DeviceRecorder:
                                 url=event.url, detail=event.detail)
 
     def _on_connect(self, link: SerialLink) -> None:
+        self._process()  # reads of the previous connection first: what follows came after the opening
+        self._prev_read_s = self.host.now_s()
         info = self.stream.on_connect(link, self.log_read) or {}
         self.status.info = info
         self.writer.write_event(self.name, "configuration", log_time_ns=self.host.to_utc_ns(self.host.now_s()),

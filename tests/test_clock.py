@@ -21,7 +21,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from acq.clock import ClockDiscipline, ClockModel, HostClock, discipline_offline, host_clock
+from acq.clock import ClockDiscipline, ClockModel, HostClock, arrival_bounds, discipline_offline, host_clock
 from acq.tick_unwrap import TickUnwrapper
 
 TARGET_RMS_S = 0.2e-3
@@ -475,3 +475,46 @@ def test_bad_input_is_named():
         ClockDiscipline(window_s=0)
     with pytest.raises(ValueError, match="slew"):
         ClockDiscipline(slew=0.7)
+
+
+# -- reads: never after arrival ----------------------------------------------------------------
+
+
+def test_arrival_bounds_run_back_by_device_time_and_break_at_resets():
+    b = arrival_bounds([1.0, 1.5, None, 2.0, 3.0, 0.1, 0.2], [100.0] * 7,
+                       [False, False, False, False, False, True, False], 500.0)
+    r = 1 - 500e-6
+    assert b == pytest.approx([100.0 - 2.0 * r, 100.0 - 1.5 * r, 100.0, 100.0 - 1.0 * r, 100.0,
+                               100.0 - 0.1 * r, 100.0])
+    # A later, fresher read tightens an earlier one's bounds; a later, staler one does not.
+    assert arrival_bounds([1.0, 2.0], [100.0, 100.5], [False, False], 0.0) == pytest.approx([99.5, 100.5])
+    assert arrival_bounds([1.0, 2.0], [100.0, 101.5], [False, False], 0.0) == pytest.approx([100.0, 101.5])
+
+
+@both_paths
+def test_backlog_read_at_open_is_stamped_before_its_arrival(vectorised):
+    # 1.5 s of samples held in a buffer come in one read when the port opens, then live reads
+    # follow: with each sample's arrival bound, no output is after its read, and the held samples
+    # run back from the read's (fresh) last sample by device time. (Longer backlogs never reach
+    # the discipline: acq.recorder stamps them from the device clock itself.)
+    s = make_stream(90, 100, 30.0, 11, stall_p=0.0)
+    backlog = s.t - s.t[0] < 1.5
+    h = s.h.copy()
+    h[backlog] = h[backlog][-1]
+    cd = ClockDiscipline()
+    bounds = np.array(arrival_bounds(list(s.d), list(h), [False] * len(h), cd.max_skew_ppm))
+    y = run(cd, s.d, bounds, vectorised)
+    assert np.all(y <= h)
+    assert np.all(np.diff(y) > 0)
+    assert np.max(np.abs(y - s.ref)[backlog]) < 2e-3          # the device clock, not the arrival
+    assert rms((y - s.ref)[s.since(60)]) < TARGET_RMS_S
+    assert not cd.events
+
+
+def test_no_output_after_its_host_time_even_while_acquiring():
+    # The fit anchored on a stale sample would put the next ones seconds late: they give way to
+    # their host time.
+    cd = ClockDiscipline()
+    y = [cd.update(0.0, 10.0), cd.update(0.01, 9.0 + 0.011), cd.update(0.02, 9.0 + 0.021)]
+    assert y[1] <= 9.011 or y[1] == y[0] + cd.min_step_s
+    assert y[2] <= 9.021 or y[2] == y[1] + cd.min_step_s

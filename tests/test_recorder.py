@@ -11,6 +11,7 @@ import time
 import numpy as np
 
 from acq.clock import HostClock
+from acq.gx3_framer import Gx3Framer
 from acq.mcap_log import LogWriter
 from acq.mcap_read import iter_raw, read_json
 from acq.message import FramerStats
@@ -139,3 +140,81 @@ def test_reconnect_on_request_reconfigures_in_the_recorder_thread(tmp_path):
     raw_t = np.array([t for t, _ in iter_raw(path, "echo")])
     assert np.sum(raw_t > t_disc) > 20  # logging goes on after the reconnection
 
+
+
+# -- ports that streamed before the logger opened them ------------------------------------------
+
+
+PRE_OPEN_S = 20.0
+
+
+def _stamps_and_arrivals(path, device: str, topic: str, utc_minus_mono_ns: int):
+    """Per sample of ``topic``: (stamp ns, its read's arrival ns, payload), and the /raw stamps (ns)."""
+    raw_ns = {t - utc_minus_mono_ns for t, _ in iter_raw(path, device)}
+    rows = [(t - utc_minus_mono_ns, round(d["t_host_s"] * 1e9), d) for t, d in read_json(path, topic)]
+    return rows, raw_ns
+
+
+def test_ports_streaming_20s_before_the_logger_opens_them(tmp_path):
+    """A GX3 and a PHINS stream 20 s before the logger opens them, behind a USB-bridge FIFO
+    (4 KiB, acq.pty_device) and — a serial device server's socket buffer — 256 KiB. No sample
+    is stamped after the read that brought it; samples the buffers held are flagged backlog,
+    stamped by their device clock: within 20 ms of when they were sent, although they arrived up to
+    17 s later. (Through the 4 KiB FIFO nothing is held by the time the recorder reads: the
+    logger's first opening and pyserial's flush at the second discard it, as a bridge's reset does.)"""
+    from acq.gx3_emulator import Gx3Emulator
+    from acq.logger import DeviceSpec, run_logger
+    from acq.phins_emulator_nmea import PhinsNmeaEmulator
+    from fusion.sim import simulate
+
+    sim = simulate("deck", PRE_OPEN_S + 15, 2)
+    t0 = float(min(sim.gx3.t_s[0], sim.phins.t_s[0]))
+    fifos = {"gx3": 4096, "phins": 4096, "gx3big": 256 * 1024}
+    emulators = {"gx3": Gx3Emulator(sim.gx3, streaming=True), "phins": PhinsNmeaEmulator(sim.phins, 20.0),
+                 "gx3big": Gx3Emulator(sim.gx3, streaming=True)}
+    devs = {name: PtyDevice(emu, name, record=True, time_offset_s=t0, link_dir=tmp_path / "links",
+                            fifo_bytes=fifos[name]) for name, emu in emulators.items()}
+    for dev in devs.values():
+        dev.start()
+    try:
+        time.sleep(PRE_OPEN_S)
+        stop = threading.Event()
+        threading.Timer(4.0, stop.set).start()
+        host = HostClock()
+        t_open = host.now_s()
+        specs = [DeviceSpec("gx3", "gx3", devs["gx3"].path, configure=False),
+                 DeviceSpec("phins", "phins", devs["phins"].path, options={"protocol": "nmea"}),
+                 DeviceSpec("gx3", "gx3big", devs["gx3big"].path, configure=False)]
+        summary = run_logger(specs, tmp_path / "late.mcap", stop=stop, host=host)
+    finally:
+        for dev in devs.values():
+            dev.stop()
+    path = summary.paths[0]
+    held = {}
+    for name, topic in (("gx3", "/gx3/imu"), ("phins", "/phins/nav"), ("gx3big", "/gx3big/imu")):
+        rows, raw_ns = _stamps_and_arrivals(path, name, topic, host.utc_minus_mono_ns)
+        assert len(rows) > 50, name
+        assert all(arrival in raw_ns for _, arrival, _ in rows), name       # t_host_s is a read's stamp
+        late = [(s - a) * 1e-9 for s, a, _ in rows if s > a]
+        assert not late, f"{name}: {len(late)} samples stamped after their read, up to {max(late):.3f} s"
+        stamps = np.array([s for s, _, _ in rows])
+        assert np.all(np.diff(stamps) >= 0), name
+        held[name] = [(s * 1e-9, a * 1e-9, d) for s, a, d in rows if d.get("backlog")]
+    # What the buffers held at open: ≤ 4 KiB (≈ 0.5 s of GX3, ≈ 0.3 s of PHINS), ≈ 17 s behind 256 KiB.
+    assert len(held["gx3big"]) > 10 * 100
+    for name in ("gx3", "gx3big"):
+        dev = devs[name]
+        offsets = np.array([o for o, _ in dev.sent_times])
+        sent_at = np.array([dev.host_time_of(t) for _, t in dev.sent_times])
+        assert all(stamp < arrival for stamp, arrival, _ in held[name]), name
+        # Truth: when the emulator sent each held frame (its ticks at 62 500 /s from the first frame's).
+        frames = [f for f in Gx3Framer().feed(bytes(dev.sent)) if "gyro_radps" in f.message.fields]
+        sent_of_ticks = {f.message.ticks: sent_at[np.searchsorted(offsets, f.offset, side="right") - 1]
+                         for f in frames}
+        sent = np.array([sent_of_ticks[p["ticks"]] for _, _, p in held[name]])
+        stamps = np.array([s for s, _, _ in held[name]])
+        arrivals = np.array([a for _, a, _ in held[name]])
+        assert np.all(sent < t_open), name                                   # held indeed
+        # By the device clock (skew still unknown: ε·15 s, and the anchor's own error), not by arrival:
+        assert np.all(np.abs(stamps - sent) < 0.02), name
+        assert len(held[name]) == 0 or np.max(arrivals - sent) > 10.0, name
