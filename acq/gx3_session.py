@@ -18,6 +18,15 @@ same protocol, flushed at the attempt's deadline, and takes the reply from which
 finds it first. A fresh framer starts at a frame boundary: in single-byte mode the stream was
 stopped and drained (until the line was quiet) before the first query; MIP's idle goes out
 while the device streams, but MIP packets start with a sync word and carry their length.
+
+Another device on the port (a mis-cabled PHINS or ADV) is not sent a byte: the session first
+listens ``LISTEN_S``, and if what it hears is another protocol (:func:`acq.port_probe.identify`)
+it raises :class:`WrongDeviceError` at once, naming it. Should the queries go unanswered while
+bytes arrive that decode as nothing (the wrong baud) or as another device, it raises the same,
+so the caller records what comes without configuring again and again. When nothing answers
+and nothing recognisable came, the GX3 may be at another speed: the session asks at its other
+usual speeds (:data:`acq.port_probe.DEVICE_BAUDS`) and configures it at the first that answers
+(``baud_found`` in what it returns).
 """
 
 from __future__ import annotations
@@ -30,23 +39,59 @@ from acq.errors import DeviceError
 from acq.gx3_framer import Gx3Framer
 from acq.message import Message
 from acq.mip_framer import MipFramer
+from acq.port_probe import DEVICE_BAUDS, DEVICE_NAMES, Finding, identify
 
-__all__ = ["configure_gx3"]
+__all__ = ["WrongDeviceError", "configure_gx3"]
 
 REPLY_TIMEOUT_S = 0.5
 ATTEMPTS = 3
 STOP_DRAIN_S = 0.1  # after a stop: read (and log) at least this long, until a read finds the line quiet
+LISTEN_S = 0.3  # before sending anything: listen this long (s) for another device streaming on the port
 _FRAMERS = {"gx3": Gx3Framer, "mip": MipFramer}
 MIP_FIELDS = (0x04, 0x05, 0x0E)  # scaled accel, scaled gyro, internal timestamp
+
+
+class WrongDeviceError(DeviceError):
+    """The port carries something else than a GX3 (``finding`` says what): do not configure it again."""
+
+    def __init__(self, message: str, finding: Finding):
+        super().__init__(message)
+        self.finding = finding
+
+
+def _wrong_device(name: str, finding: Finding, baud: int) -> WrongDeviceError | None:
+    """The error for what was heard on a GX3 port, or None if it may still be a GX3 (or silence)."""
+    if finding.device is not None and finding.device != "gx3":
+        return WrongDeviceError(f"{name}: {finding.describe()} is on this port, not a GX3 "
+                                f"(it is the {DEVICE_NAMES[finding.device]}'s output); nothing sent to it", finding)
+    if finding.garbage:
+        return WrongDeviceError(f"{name}: no reply, and {finding.describe()} at {baud} baud — the wrong baud?",
+                                finding)
+    return None
 
 
 class _DeviceIO:
     """Send commands and wait for the matching reply, logging every byte read."""
 
+    SEEN_MAX = 1 << 16
+
     def __init__(self, link, log_read, replies: deque, use_protocol, name: str):
-        self.link, self.log_read, self.replies, self.name = link, log_read, replies, name
+        self.link, self.replies, self.name = link, replies, name
+        self._log_read = log_read
         self._use_protocol = use_protocol
         self.protocol = "gx3"
+        self.seen = bytearray()  # what the port sent during the session (the first 64 KiB)
+
+    def log_read(self, data: bytes) -> None:
+        if len(self.seen) < self.SEEN_MAX:
+            self.seen += data[:self.SEEN_MAX - len(self.seen)]
+        self._log_read(data)
+
+    def listen(self, seconds: float) -> None:
+        """Read (and log) for ``seconds`` without sending anything."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.log_read(self.link.read())
 
     def use(self, protocol: str) -> None:
         """Parse ``protocol`` from now on, in the stream and in the replies' own framing."""
@@ -111,6 +156,25 @@ def configure_gx3(link, log_read, replies: deque, use_protocol, *, name: str, pr
     ``use_protocol(name)`` makes the stream parse that protocol from now on.
     """
     io = _DeviceIO(link, log_read, replies, use_protocol, name)
+    io.listen(LISTEN_S)
+    baud = getattr(link, "baud", 0)
+    heard = identify(bytes(io.seen))
+    if heard.device is not None and heard.device != "gx3":
+        raise _wrong_device(name, heard, baud)
+    try:
+        return _configure_at(io, protocol, rate_hz, data_command)
+    except DeviceError as exc:
+        seen = identify(bytes(io.seen))
+        if seen.device is not None:  # a GX3 that failed a query, or another device: no speed to look for
+            raise (_wrong_device(name, seen, baud) or exc) from None
+        found = _hunt_baud(io, protocol, baud) if hasattr(link, "set_baud") else None
+        if found is None:
+            raise (_wrong_device(name, seen, baud) or exc) from None
+    info = _configure_at(io, protocol, rate_hz, data_command)
+    return {**info, "baud_found": found, "baud_configured": baud}
+
+
+def _configure_at(io: _DeviceIO, protocol: str, rate_hz: float, data_command: int) -> dict:
     if protocol in ("gx3", "auto"):
         io.use("gx3")
         io.send(gx3_codec.stop())
@@ -120,6 +184,31 @@ def configure_gx3(link, log_read, replies: deque, use_protocol, *, name: str, pr
             return _configure_single_byte(io, rate_hz, data_command)
     io.use("mip")
     return _configure_mip(io, rate_hz)
+
+
+def _hunt_baud(io: _DeviceIO, protocol: str, configured: int) -> int | None:
+    """No answer and nothing recognisable at ``configured`` baud: ask at the GX3's other usual speeds.
+
+    At each, a single-byte firmware query (after a stop) and a MIP ping; the first speed that
+    answers stays set on the link (and for its reconnections). None if none answers (the speed
+    configured is put back).
+    """
+    for baud in DEVICE_BAUDS["gx3"]:
+        if baud == configured:
+            continue
+        io.link.set_baud(baud)
+        if protocol in ("gx3", "auto"):
+            io.use("gx3")
+            io.send(gx3_codec.stop())
+            io.drain(STOP_DRAIN_S)
+            if io.try_ask(gx3_codec.firmware(), "firmware_version", "firmware query"):
+                return baud
+        if protocol in ("mip", "auto"):
+            io.use("mip")
+            if io.try_ask(_mip("ping"), "ack", "ping"):
+                return baud
+    io.link.set_baud(configured)
+    return None
 
 
 def _configure_single_byte(io: _DeviceIO, rate_hz: float, data_command: int) -> dict:

@@ -49,13 +49,14 @@ from __future__ import annotations
 import threading
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from acq.clock import ClockDiscipline, HostClock, arrival_bounds
 from acq.errors import PolecalError
+from acq.port_probe import DEVICE_BAUDS, PROTOCOLS, Finding, identify
 from acq.serial_link import LinkEvent, SerialLink
 
-__all__ = ["DeviceRecorder", "RecorderStatus"]
+__all__ = ["DeviceRecorder", "PortCheck", "RecorderStatus"]
 
 CLOCK_PUBLISH_S = 1.0
 BATCH_MIN = 16  # a read with this many samples goes through the vectorised clock update
@@ -68,6 +69,34 @@ GATHER_ON = 0.10  # gather once this fraction of the recent reads are floor cand
 GATHER_OFF = 0.05  # ... and stop below this one (hysteresis)
 IDLE_WAIT_S = 0.02
 BACKLOG_S = 0.25  # a sample whose bytes provably waited this long (s) in a buffer is flagged as backlog
+PROBE_S = 2.0  # a port without a valid frame this long (s) after connecting is checked: what is on it?
+PROBE_LATEST_S = 5.0  # ... at the latest (with few bytes) ...
+PROBE_MIN_BYTES = 1024  # ... or as soon as this many bytes came
+PROBE_MAX_BYTES = 1 << 16  # bytes kept for the check
+HUNT_S = 0.6  # listening at each other baud while hunting a listen-only device's speed (s)
+
+
+@dataclass(frozen=True)
+class PortCheck:
+    """What the port check of a port without valid frames found and did.
+
+    finding : what is on the port. baud : the speed it was opened at (bit/s). baud_found : the
+    speed at which the device's protocol decodes, now in use (None: not hunted, or not found).
+    bauds_tried : the speeds hunted in vain. protocol_found : a protocol of the device that the
+    stream was not decoding (e.g. Std Bin on a port given as NMEA), now decoded too.
+    """
+
+    finding: Finding
+    baud: int
+    baud_found: int | None = None
+    bauds_tried: tuple[int, ...] = ()
+    protocol_found: str | None = None
+
+    def to_dict(self) -> dict:
+        f = self.finding
+        return {"found": f.protocol.name if f.protocol else None, "detail": f.describe(), "n_bytes": f.n_bytes,
+                "coverage": f.coverage, "baud": self.baud, "baud_found": self.baud_found,
+                "bauds_tried": list(self.bauds_tried), "protocol_found": self.protocol_found}
 
 
 @dataclass
@@ -84,7 +113,10 @@ class RecorderStatus:
     clock_state: str = "none"
     skew_ppm: float = 0.0
     reconnects: int = 0
+    connects: int = 0
     info: dict = field(default_factory=dict)
+    valid_frames: int = 0
+    finding: str = ""  # what a port check found on a port without valid frames ("" if none was needed)
 
 
 class DeviceRecorder:
@@ -102,10 +134,22 @@ class DeviceRecorder:
         a batch of reads (in order) and their disciplined times (s, host monotonic), at most
         ``BATCH_S`` (40 ms) after the first of them was read — the live tap for the deck UI and live
         fusion; it must return quickly.
+    kind : the device kind (gx3, phins, adv) the port should carry, for the port check.
+    on_port_check : called (in the recorder's thread) with the recorder and a :class:`PortCheck`
+        when a port has given no valid frame ``PROBE_S`` after connecting (what is on it, what
+        was done), and with ``None`` when valid frames come after a failed check.
+    hunt_baud : a listen-only device whose bytes decode as nothing is looked for at its other
+        usual speeds (:data:`acq.port_probe.DEVICE_BAUDS`) on the open port.
+
+    The port check: a device configured over its port (the GX3) is not sent a byte when another
+    device is found on it (:mod:`acq.gx3_session`); every byte keeps being recorded on
+    ``/<name>/raw`` and the finding goes to ``/<name>/events`` (``port_check``).
     """
 
     def __init__(self, stream, link: SerialLink, writer, host: HostClock, fatal: threading.Event,
-                 on_samples: Callable[[str, list, list[float]], None] | None = None):
+                 on_samples: Callable[[str, list, list[float]], None] | None = None, *, kind: str | None = None,
+                 on_port_check: Callable[[DeviceRecorder, PortCheck | None], None] | None = None,
+                 hunt_baud: bool = False):
         self.stream = stream
         self.link = link
         self.writer = writer
@@ -128,6 +172,13 @@ class DeviceRecorder:
         self._floor_hits: deque[bool] = deque(maxlen=FLOOR_READS)  # recent reads: last sample near the floor?
         self._gathering = False
         self._prev_read_s = -float("inf")  # host time of the previous read, or of the port opening
+        self.kind = kind
+        self.on_port_check = on_port_check
+        self.hunt_baud = hunt_baud
+        self.finding: Finding | None = None  # the last port check's, while no valid frame came
+        self._probe = bytearray()
+        self._connected_at: float | None = None
+        self._checked = False
         link.on_event = self._on_link_event
         link.on_connect = self._on_connect
 
@@ -209,6 +260,8 @@ class DeviceRecorder:
         for data, t_ns in reads:
             self.writer.write_raw(self.name, data, t_ns + utc_minus_mono_ns)
             self.status.raw_bytes += len(data)
+            if not self._checked and len(self._probe) < PROBE_MAX_BYTES:
+                self._probe += data[:PROBE_MAX_BYTES - len(self._probe)]
             got = self.stream.feed(data)
             t_host = t_ns * 1e-9
             if got:
@@ -293,6 +346,7 @@ class DeviceRecorder:
     def _periodic(self) -> None:
         now = self.host.now_s()
         self.writer.maybe_flush()
+        self._check_port(now)
         if now - self._last_clock_publish < CLOCK_PUBLISH_S:
             return
         self._last_clock_publish = now
@@ -318,6 +372,59 @@ class DeviceRecorder:
             self.writer.write_event(self.name, "framer_errors", log_time_ns=self.host.to_utc_ns(now),
                                     **stats.as_dict())
 
+    # -- the port check -------------------------------------------------------------------
+    def _check_port(self, now: float) -> None:
+        """No valid frame ``PROBE_S`` after connecting: say what is on the port (class docstring)."""
+        frames = self.stream.stats.frame_count
+        self.status.valid_frames = max(self.status.valid_frames, frames)
+        if self.finding is not None and frames:  # it came good (re-cabled, powered)
+            self.finding, self.status.finding = None, ""
+            self.writer.write_event(self.name, "port_check", log_time_ns=self.host.to_utc_ns(now), ok=True,
+                                    detail="valid frames now")
+            if self.on_port_check is not None:
+                self.on_port_check(self, None)
+        if self._checked or self._connected_at is None:
+            return
+        age = now - self._connected_at
+        if frames:
+            self._checked = True
+            return
+        if not (age >= PROBE_LATEST_S or (age >= PROBE_S and len(self._probe) >= PROBE_MIN_BYTES)):
+            return
+        self._checked = True
+        check = PortCheck(identify(bytes(self._probe)), self.link.baud)
+        if check.finding.garbage and self.hunt_baud and self.kind in DEVICE_BAUDS:
+            check = self._hunt_baud(check)
+        if check.finding.device == self.kind and check.finding.protocol is not None:
+            decode_also = getattr(self.stream, "decode_also", None)
+            if decode_also is not None and decode_also(check.finding.protocol.name):
+                check = replace(check, protocol_found=check.finding.protocol.name)
+        good = check.finding.device == self.kind
+        if not good:
+            self.finding, self.status.finding = check.finding, check.finding.describe()
+        self.writer.write_event(self.name, "port_check", log_time_ns=self.host.to_utc_ns(now), ok=good,
+                                url=self.link.url, expected=self.kind, **check.to_dict())
+        if self.on_port_check is not None:
+            self.on_port_check(self, check)
+
+    def _hunt_baud(self, check: PortCheck) -> PortCheck:
+        """Listen at the device's other usual speeds; keep the first at which one of its protocols decodes."""
+        for baud in DEVICE_BAUDS[self.kind]:
+            if baud == check.baud:
+                continue
+            self.link.set_baud(baud)
+            got = bytearray()
+            end = self.host.now_s() + HUNT_S
+            while self.host.now_s() < end and not self._stop.is_set():
+                data = self.link.read()
+                got += data
+                self.log_read(data)
+            finding = identify(bytes(got))
+            if finding.device == self.kind:
+                return replace(check, finding=finding, baud_found=baud)
+        self.link.set_baud(check.baud)
+        return replace(check, bauds_tried=tuple(b for b in DEVICE_BAUDS[self.kind] if b != check.baud))
+
     def _choose_read_mode(self, now: float) -> None:
         """Gather reads on a tight link, not on a jittery one (module docstring); log each change."""
         if self.on_samples is not None or len(self._floor_hits) < FLOOR_READS:
@@ -341,14 +448,26 @@ class DeviceRecorder:
         self.status.connected = event.kind == "connect"
         if event.kind == "disconnect":
             self.status.reconnects += 1
+        elif event.kind == "connect":
+            self.status.connects += 1
         self.writer.write_event(self.name, event.kind, log_time_ns=self.host.to_utc_ns(event.host_time_s),
                                 url=event.url, detail=event.detail)
 
     def _on_connect(self, link: SerialLink) -> None:
         self._process()  # reads of the previous connection first: what follows came after the opening
-        self._prev_read_s = self.host.now_s()
+        self._prev_read_s = self._connected_at = self.host.now_s()
+        self._probe.clear()
+        self._checked = False
         info = self.stream.on_connect(link, self.log_read) or {}
         self.status.info = info
         self.writer.write_event(self.name, "configuration", log_time_ns=self.host.to_utc_ns(self.host.now_s()),
                                 **info)
+        if info.get("baud_found") is not None:  # the session found the device at another speed
+            protocol = next(p for p in PROTOCOLS if p.name == info.get("protocol"))
+            check = PortCheck(Finding(protocol, 1, 1.0, 0, "answers its queries"), info["baud_configured"],
+                              baud_found=info["baud_found"])
+            self.writer.write_event(self.name, "port_check", log_time_ns=self.host.to_utc_ns(self.host.now_s()),
+                                    ok=True, url=link.url, expected=self.kind, **check.to_dict())
+            if self.on_port_check is not None:
+                self.on_port_check(self, check)
 

@@ -20,7 +20,7 @@ import importlib
 from collections import deque
 from dataclasses import dataclass, field
 
-from acq.gx3_session import configure_gx3
+from acq.gx3_session import WrongDeviceError, configure_gx3
 from acq.imu_framer import ImuPortFramer
 from acq.message import Message
 from acq.nmea_epoch import EpochAssembler
@@ -124,8 +124,12 @@ class Gx3Stream:
         if not self.configure:
             return {"configured": False}
         known = self.framer.protocol if self.framer.protocol != "auto" else self.protocol
-        info = configure_gx3(link, log_read, self.replies, self._use_protocol, name=self.name,
-                             protocol=known, rate_hz=self.rate_hz, data_command=self.data_command)
+        try:
+            info = configure_gx3(link, log_read, self.replies, self._use_protocol, name=self.name,
+                                 protocol=known, rate_hz=self.rate_hz, data_command=self.data_command)
+        except WrongDeviceError as exc:  # keep recording what comes; configure again only on a new connection
+            self.framer = ImuPortFramer(self.protocol)  # judge the port afresh (the session switched framers)
+            return {"configured": False, "error": str(exc), "found": exc.finding.describe()}
         return {"configured": True, **info}
 
     def _use_protocol(self, protocol: str) -> None:
@@ -154,6 +158,14 @@ class PhinsStream:
     @property
     def stats(self):
         return self.framer.stats
+
+    def decode_also(self, protocol: str) -> bool:
+        """Decode ``protocol`` (nmea or stdbin) too from now on, if not yet; True if that changed anything."""
+        if protocol not in ("nmea", "stdbin") or self.protocol in (protocol, "both"):
+            return False
+        self.protocol = "both"
+        self.framer = PhinsPortFramer("both")
+        return True
 
     def feed(self, data: bytes) -> list[Sample]:
         samples = []

@@ -115,6 +115,11 @@ class MockDevices:
         """Device name → stable path of its pty link."""
         return {name: dev.path for name, dev in self.devices.items()}
 
+    @property
+    def bauds(self) -> dict[str, int]:
+        """Device name → the speed (bit/s) its port must be opened at (other speeds garble the bytes)."""
+        return {name: getattr(dev.emulator, "baud", None) or 115200 for name, dev in self.devices.items()}
+
     def start(self) -> MockDevices:
         for dev in self.devices.values():
             dev.start()

@@ -5,10 +5,16 @@ decoded samples (/gx3/imu, /phins/nav, /adv/velocity, …) carry disciplined dev
 device events and the configuration in force are logged beside them. Unplugged devices are
 reconnected (and re-configured) as soon as they return; the file is flushed every second,
 so a power loss costs at most the last second (polecal recover mends the file).
+
+A port that gives no valid frame is checked within seconds and the console says what is on it
+and how to fix the command (ports swapped, another device, the wrong baud — a listen-only
+device is looked for at its other usual speeds). Exit status 3 when a device never gave a
+valid frame (the log, with every raw byte, is still written).
 """
 
 from __future__ import annotations
 
+import shlex
 import signal
 import sys
 import threading
@@ -18,6 +24,7 @@ from collections.abc import Callable
 from polecal.commands.options import add_device_arguments, positive_float
 
 HELP = "record the devices into an MCAP log (runs until Ctrl-C)"
+EXIT_NO_VALID_FRAME = 3
 
 
 def add_arguments(parser) -> None:
@@ -32,6 +39,7 @@ def add_arguments(parser) -> None:
                         help="start a new file after this many seconds")
     parser.add_argument("--duration", type=positive_float, default=None, metavar="S",
                         help="stop by itself after this many seconds")
+    parser.set_defaults(_log_defaults={a.dest: a.default for a in parser._actions})
 
 
 def install_stop_signals(stop: threading.Event) -> Callable[[], None]:
@@ -61,9 +69,41 @@ class StatusPrinter:
             self._last = time.monotonic()
             print(line, file=self.stream, flush=True)
 
+    def notice(self, line: str) -> None:
+        """A line of its own (a port check), above the live status on a terminal."""
+        print(("\r\033[K" if self.tty else "") + line, file=self.stream, flush=True)
+
     def done(self) -> None:
         if self.tty:
             self.stream.write("\n")
+
+
+def fixed_command(args, fix: dict[str, str | None]) -> str:
+    """The ``polecal log`` command of ``args`` with each option of ``fix`` set to its value (None: left out).
+
+    Only options given (not their defaults) are written, in the order of the parser.
+    """
+    defaults = getattr(args, "_log_defaults", {})
+    pairs: list[tuple[str, str | None]] = []
+    for dest, value in vars(args).items():
+        if dest.startswith("_") or dest == "command" or value in (None, False, []) or value == defaults.get(dest):
+            continue
+        option = "--" + dest.replace("_", "-")
+        for one in value if isinstance(value, list) else [value]:
+            pairs.append((option, None if one is True else str(one)))
+    out: list[str] = []
+    todo = dict(fix)
+    for option, value in pairs:
+        if option in todo:  # a repeated option (--phins) takes the fix at its first occurrence
+            new = todo.pop(option)
+            if new is not None:
+                out += [option, new]
+            continue
+        out += [option] if value is None else [option, value]
+    for option, value in todo.items():
+        if value is not None:
+            out += [option, value]
+    return "polecal log " + shlex.join(out)
 
 
 def run(args) -> int:
@@ -86,10 +126,14 @@ def run(args) -> int:
         timer.daemon = True
         timer.start()
     status = StatusPrinter()
+
+    def notice(text: str, fix: dict | None) -> None:
+        status.notice(text + (f"\n  try: {fixed_command(args, fix)}" if fix else ""))
+
     summary = run_logger(specs, args.out, config={**to_dict(config), "source": config.source}, stop=stop,
-                         on_status=status,
+                         on_status=status, on_notice=notice,
                          split_bytes=int(args.split_size * 1e6) if args.split_size else None,
                          split_seconds=args.split_duration)
     status.done()
     print("\n".join(summary.lines()))
-    return 0
+    return EXIT_NO_VALID_FRAME if summary.silent_devices else 0

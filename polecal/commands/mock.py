@@ -8,6 +8,7 @@ Runs until Ctrl-C or the end of the simulated duration.
 
 from __future__ import annotations
 
+import shlex
 import threading
 
 from polecal.commands.options import non_negative_int, positive_float
@@ -47,6 +48,19 @@ def parse_faults(items: list[str]) -> dict:
     return plans
 
 
+def log_command(paths: dict[str, str], bauds: dict[str, int], phins_protocol: str) -> str:
+    """The ``polecal log`` line that records the mock's devices as served (ports, speeds, PHINS protocol)."""
+    words = ["polecal", "log"]
+    for name in ("gx3", "phins", "adv"):
+        if name in paths:
+            words += [f"--{name}", paths[name]]
+            if bauds[name] != 115200:  # the built-in config's speed
+                words += [f"--{name}-baud", str(bauds[name])]
+    if phins_protocol != "nmea":  # the built-in config's protocol
+        words += ["--phins-protocol", phins_protocol]
+    return shlex.join([*words, "--out", "dive.mcap"])
+
+
 def run(args) -> int:
     from calib.config import load_config
     from polecal.commands.log import install_stop_signals
@@ -64,8 +78,6 @@ def run(args) -> int:
     with mock:
         for name, path in mock.paths.items():
             print(f"{name}: {path}", flush=True)
-        adv = f" --adv {mock.paths['adv']}" if "adv" in mock.paths else ""
-        print(f"e.g.  polecal log --gx3 {mock.paths['gx3']} --phins {mock.paths['phins']}{adv} --out dive.mcap",
-              flush=True)
+        print(f"e.g.  {log_command(mock.paths, mock.bauds, args.phins_protocol)}", flush=True)
         stop.wait(args.duration / args.speed)
     return 0
