@@ -52,7 +52,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 from acq.clock import ClockDiscipline, HostClock, arrival_bounds
-from acq.errors import PolecalError
+from acq.errors import DeviceError, PolecalError
 from acq.port_probe import DEVICE_BAUDS, PROTOCOLS, Finding, identify
 from acq.serial_link import LinkEvent, SerialLink
 
@@ -179,6 +179,7 @@ class DeviceRecorder:
         self._probe = bytearray()
         self._connected_at: float | None = None
         self._checked = False
+        self._last_check: tuple | None = None
         link.on_event = self._on_link_event
         link.on_connect = self._on_connect
 
@@ -235,7 +236,16 @@ class DeviceRecorder:
             self.fatal.set()
 
     def log_read(self, data: bytes, t_host_s: float | None = None) -> None:
-        """Log and decode bytes read outside the loop (e.g. replies during configuration) now."""
+        """Log and decode bytes read outside the loop (e.g. replies during configuration) now.
+
+        Once the recorder is told to stop, this raises :class:`DeviceError` after logging, so a
+        device session in progress (a GX3 configuration, a speed hunt) ends at its next read.
+        """
+        self._log_now(data, t_host_s)
+        if self._stop.is_set() or self.fatal.is_set():
+            raise DeviceError(f"{self.name}: the logger is stopping")
+
+    def _log_now(self, data: bytes, t_host_s: float | None = None) -> None:
         if data:
             self._queue.append((data, self.host.now_ns() if t_host_s is None else round(t_host_s * 1e9)))
         self._process()
@@ -402,6 +412,12 @@ class DeviceRecorder:
         good = check.finding.device == self.kind
         if not good:
             self.finding, self.status.finding = check.finding, check.finding.describe()
+        f = check.finding
+        key = (f.protocol.name if f.protocol else None, f.garbage, f.n_bytes == 0, check.baud_found,
+               check.protocol_found)
+        if key == self._last_check:  # the same again after a reconnection (a silent GX3 retried): said already
+            return
+        self._last_check = key
         self.writer.write_event(self.name, "port_check", log_time_ns=self.host.to_utc_ns(now), ok=good,
                                 url=self.link.url, expected=self.kind, **check.to_dict())
         if self.on_port_check is not None:
@@ -418,7 +434,7 @@ class DeviceRecorder:
             while self.host.now_s() < end and not self._stop.is_set():
                 data = self.link.read()
                 got += data
-                self.log_read(data)
+                self._log_now(data)
             finding = identify(bytes(got))
             if finding.device == self.kind:
                 return replace(check, finding=finding, baud_found=baud)
