@@ -9,18 +9,23 @@ frames should still arrive intact.
 
 Faults are described by a :class:`FaultPlan`, also written as text for ``--faults``:
 ``drop=1e-3,flip=1e-3,garbage=0.5,stall=0.01,stall_s=0.1,jitter=0.01,reset=30,seed=1``.
+
+:func:`uart_misread` is what a receiver set to the wrong speed makes of a byte stream (the
+wrong-baud cabling fault; :mod:`acq.pty_device` applies it when the host's speed differs from
+the emulator's).
 """
 
 from __future__ import annotations
 
 import dataclasses
+from bisect import bisect_left
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from acq.errors import PolecalError
 
-__all__ = ["FaultInjector", "FaultPlan"]
+__all__ = ["FaultInjector", "FaultPlan", "uart_misread"]
 
 
 @dataclass(frozen=True)
@@ -148,3 +153,42 @@ class FaultInjector:
         self.counts["dropped"] += int(drops.size)
         self.damaged.extend((start + np.union1d(flips, drops)).tolist())
         return buf[keep].tobytes()
+
+
+def uart_misread(data: bytes, line_baud: int, read_baud: int) -> bytes:
+    """The bytes a UART receiving at ``read_baud`` gets from ``data`` sent at ``line_baud`` (8N1).
+
+    The line carries each byte as a start bit (0), eight data bits LSB first and a stop bit (1),
+    back to back, idle (1) before and after. The receiver waits for a falling edge, samples the
+    middle of each of its own bit times, and takes the byte; a stop bit read as 0 is a framing
+    error, which a Linux tty in raw mode (no ``IGNPAR``, no ``PARMRK``) delivers as a NUL byte.
+    It then waits for the line to be high and for the next falling edge. So a faster receiver
+    sees each line bit several times (bytes of runs of 0 and 1, many NULs); a slower one merges
+    several line bytes into one.
+    """
+    if not data or line_baud == read_baud:
+        return data
+    frames = np.frombuffer(data, dtype=np.uint8)[:, None] >> np.arange(8) & 1
+    bits = np.concatenate([np.zeros((len(data), 1), np.uint8), frames, np.ones((len(data), 1), np.uint8)], axis=1)
+    line = np.concatenate([[1], bits.ravel(), [1]]).astype(np.uint8)
+    n = len(line)
+    falls = (np.flatnonzero((line[1:] == 0) & (line[:-1] == 1)) + 1).tolist()
+    highs = np.flatnonzero(line == 1).tolist()
+    ratio = line_baud / read_baud  # line bits per receiver bit
+    offsets = [(k + 0.5) * ratio for k in range(1, 10)]
+    weights = [1 << k for k in range(8)] + [0]
+    levels = line.tolist()
+    out = bytearray()
+    i, n_falls = 0, len(falls)
+    while i < n_falls:
+        start = falls[i]
+        got = [levels[j] if (j := int(start + o)) < n else 1 for o in offsets]
+        resume = start + 9.5 * ratio
+        if got[8]:
+            out.append(sum(w for b, w in zip(got, weights, strict=True) if b))
+        else:  # framing error: a NUL, then wait for the line to go high
+            out.append(0)
+            k = bisect_left(highs, int(resume))
+            resume = highs[k] if k < len(highs) else n
+        i = bisect_left(falls, resume, i + 1)
+    return bytes(out)

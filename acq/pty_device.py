@@ -10,7 +10,8 @@ The stable :attr:`path` is a symbolic link to the current pty slave, like
 ``/dev/polecal/gx3`` made by udev. :meth:`unplug` closes the pty (the host's reads fail as on
 a USB unplug) and removes the link; :meth:`replug` makes a new pty behind the same link.
 If the host sets a baud rate different from the emulator's ``baud``, bytes are garbled
-both ways, as on a real mismatched UART.
+both ways as a UART at the wrong speed garbles them (:func:`acq.faults.uart_misread`: re-sampled
+bits, framing errors read as NUL) — a pty itself ignores the speed.
 
 A device does not wait for the host: what it sends while nobody reads is lost, but for what
 buffers hold. Measured here (Linux 7.3, the kernel this suite runs on), a pty's slave queue
@@ -34,9 +35,7 @@ import time
 import tty
 from pathlib import Path
 
-import numpy as np
-
-from acq.faults import FaultInjector, FaultPlan
+from acq.faults import FaultInjector, FaultPlan, uart_misread
 
 __all__ = ["PtyDevice"]
 
@@ -91,7 +90,6 @@ class PtyDevice:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._t_start = 0.0
-        self._rng = np.random.default_rng(0)
 
     # -- life cycle -------------------------------------------------------------------------
     def start(self) -> PtyDevice:
@@ -175,12 +173,6 @@ class PtyDevice:
         except (termios.error, OSError, TypeError):
             return None
 
-    def _garble(self, data: bytes) -> bytes:
-        """What a UART at the wrong baud makes of ``data``: unrelated bytes, fewer or more."""
-        if not data:
-            return data
-        n = max(1, int(len(data) * self._rng.uniform(0.3, 1.5)))
-        return self._rng.integers(0, 256, n, dtype=np.uint8).tobytes()
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -202,7 +194,7 @@ class PtyDevice:
                 raise
             incoming = b""
         if incoming:
-            self.emulator.receive(self._garble(incoming) if mismatch else incoming, now)
+            self.emulator.receive(uart_misread(incoming, host_baud, emu_baud) if mismatch else incoming, now)
         if self.injector is not None and self.injector.due_resets(now) and hasattr(self.emulator, "reset"):
             self.emulator.reset()
         out = self.emulator.poll(now)
@@ -212,7 +204,7 @@ class PtyDevice:
         if self.injector is not None:
             out = self.injector.apply(out, now)
         if mismatch:
-            out = self._garble(out)
+            out = uart_misread(out, emu_baud, host_baud)
         self._pending += out
         if len(self._pending) > self.fifo_bytes:
             lost = len(self._pending) - self.fifo_bytes
