@@ -316,7 +316,7 @@ class DeviceRecorder:
             times[i] = t
         if any(backlog):
             self._stamp_backlog(samples, bounds, backlog, times)
-            self._log_backlog(sum(backlog), min(p - b for b, p, held in zip(bounds, prevs, backlog, strict=True)
+            self._log_backlog(sum(backlog), max(p - b for b, p, held in zip(bounds, prevs, backlog, strict=True)
                                                if held), hosts[-1])
         return times, backlog
 
@@ -341,7 +341,7 @@ class DeviceRecorder:
     def _log_backlog(self, n: int, held_s: float, t_host: float) -> None:
         """One ``backlog`` event for a batch of reads that brought samples held in a buffer."""
         self.writer.write_event(self.name, "backlog", log_time_ns=self.host.to_utc_ns(t_host), n_samples=n,
-                                held_at_least_s=held_s,
+                                oldest_held_at_least_s=held_s,
                                 detail=f"{n} samples were sent before the read before theirs (or the port "
                                        "opening) and held in a buffer: stamped back from the next fresh "
                                        "sample by the device clock and flagged backlog")
@@ -480,7 +480,7 @@ class DeviceRecorder:
                                 **info)
         if info.get("baud_found") is not None:  # the session found the device at another speed
             protocol = next(p for p in PROTOCOLS if p.name == info.get("protocol"))
-            check = PortCheck(Finding(protocol, 1, 1.0, 0, "answers its queries"), info["baud_configured"],
+            check = PortCheck(Finding(protocol, 1, 1.0, 0), info["baud_configured"],
                               baud_found=info["baud_found"])
             self.writer.write_event(self.name, "port_check", log_time_ns=self.host.to_utc_ns(self.host.now_s()),
                                     ok=True, url=link.url, expected=self.kind, **check.to_dict())
