@@ -20,11 +20,25 @@ import pytest
 
 from acq.mcap_read import iter_raw, read_json
 from acq.port_probe import identify
+from acq.pty_device import PtyDevice
+from polecal.commands.log import fixed_command
 from polecal.mock_devices import MockDevices
 
 pytestmark = pytest.mark.timeout(120)
 
 LOG_S = "10"
+
+
+class _Mute:
+    """A GX3 that is not powered: hears nothing, says nothing."""
+
+    baud = 115200
+
+    def receive(self, data, now_s):
+        pass
+
+    def poll(self, now_s):
+        return b""
 
 
 def polecal_log(*args) -> subprocess.Popen:
@@ -45,6 +59,8 @@ def runs(tmp_path_factory):
         "wrong_baud": MockDevices(sim, phins_protocol="stdbin", link_dir=tmp / "baud"),
         "no_baud_fits": MockDevices(sim, with_adv=True, adv_baud=76800, link_dir=tmp / "odd"),
     }
+    mute = PtyDevice(_Mute(), "mute", link_dir=tmp / "mute")
+    mute.start()
     for mock in mocks.values():
         mock.start()
     try:
@@ -59,6 +75,7 @@ def runs(tmp_path_factory):
                            p["wrong_baud"]["phins"]],
             "no_baud_fits": ["--adv", p["no_baud_fits"]["adv"]],
             "same_port": ["--gx3", str(tmp / "alias"), "--phins", p["swapped"]["gx3"]],
+            "silent_gx3": ["--gx3", mute.path],
         }
         procs = {name: polecal_log(*a, "--out", str(tmp / f"{name}.mcap")) for name, a in args.items()}
         out = {}
@@ -66,6 +83,7 @@ def runs(tmp_path_factory):
             stdout, stderr = proc.communicate(timeout=60)
             out[name] = (proc.returncode, stdout + stderr, tmp / f"{name}.mcap", mocks.get(name), p.get(name))
     finally:
+        mute.stop()
         for mock in mocks.values():
             mock.stop()
     return out
@@ -149,3 +167,25 @@ def test_the_log_command_printed_by_mock_works_as_printed(tmp_path):
     path = tmp_path / "dive.mcap"
     assert len(read_json(path, "/phins/nav")) > 20 and len(read_json(path, "/gx3/imu")) > 100
     assert all(d["source"] == "stdbin" for _, d in read_json(path, "/phins/nav"))
+
+
+def test_a_silent_gx3_is_named_once_and_the_run_ends_on_time(runs):
+    status, text, path, _, _ = runs["silent_gx3"]
+    assert status == 3, text
+    assert text.count("no byte has come — is the GX3 powered and cabled to this port?") == 1  # not every retry
+    retries = [d for _, d in read_json(path, "/gx3/events") if d["kind"] == "disconnect"]
+    assert len(retries) >= 1                                   # it kept asking, for a GX3 powered later
+    assert "NO VALID FRAME in 10 s" in text                           # a stop ends a configuration in progress
+
+
+def test_fixed_command_sets_removes_and_adds_options():
+    from polecal.cli import build_parser
+
+    args = build_parser().parse_args(["log", "--gx3", "A", "--phins", "B", "--phins", "C", "--out", "x.mcap",
+                                      "--phins-baud", "9600"])
+    assert fixed_command(args, {"--gx3": "B", "--phins": "A"}) == \
+        "polecal log --gx3 B --phins A --phins C --phins-baud 9600 --out x.mcap"
+    assert fixed_command(args, {"--gx3": None, "--adv": "A"}) == \
+        "polecal log --phins B --phins C --phins-baud 9600 --out x.mcap --adv A"
+    assert fixed_command(args, {"--phins-baud": "460800"}) == \
+        "polecal log --gx3 A --phins B --phins C --phins-baud 460800 --out x.mcap"
