@@ -17,11 +17,14 @@ A device does not wait for the host: what it sends while nobody reads is lost, b
 buffers hold. Measured here (Linux 7.3, the kernel this suite runs on), a pty's slave queue
 takes 20 KiB before the master's writes would block, and pyserial's ``open()`` flushes that
 queue (``reset_input_buffer``), so a client never sees what was written before it opened.
-A USB serial bridge holds less: ftdi_sio resets the chip's FIFOs when the port opens, cp210x
-disables the UART while the port is closed, others (PL2303, CH340) keep their few-hundred-byte
-to 4 KiB FIFO. So the emulator's output that the pty does not take waits in a FIFO of
-``fifo_bytes`` (4 KiB by default, newest bytes kept), delivered as soon as the host reads — the
-backlog a logger meets when it opens a port that has been streaming.
+A USB serial bridge holds less: Linux's ftdi_sio resets the chip (FIFOs included) when the
+port opens (``ftdi_open``: ``FTDI_SIO_RESET_SIO``), cp210x purges both queues and disables the
+UART when it closes (``cp210x_close``: ``CP210X_PURGE``, ``UART_DISABLE``); a bridge whose
+driver does neither delivers at most what its chip FIFO held, a few hundred bytes to 4 KiB
+(FT232R 256 B, FT2232H 4 KiB). So the emulator's output that the pty does not take waits in a
+FIFO of ``fifo_bytes`` (4 KiB by default, newest bytes kept), delivered as soon as the host
+reads — the backlog a logger meets when it opens a port that has been streaming. A serial
+device server (socket buffers) can hold far more: give it a larger ``fifo_bytes``.
 """
 
 from __future__ import annotations
