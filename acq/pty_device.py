@@ -21,7 +21,7 @@ A USB serial bridge holds less: Linux's ftdi_sio resets the chip (FIFOs included
 port opens (``ftdi_open``: ``FTDI_SIO_RESET_SIO``), cp210x purges both queues and disables the
 UART when it closes (``cp210x_close``: ``CP210X_PURGE``, ``UART_DISABLE``); a bridge whose
 driver does neither delivers at most what its chip FIFO held, a few hundred bytes to 4 KiB
-(FT232R 256 B, FT2232H 4 KiB). So the emulator's output that the pty does not take waits in a
+(FT2232H: 4 KiB each way). So the emulator's output that the pty does not take waits in a
 FIFO of ``fifo_bytes`` (4 KiB by default, newest bytes kept), delivered as soon as the host
 reads — the backlog a logger meets when it opens a port that has been streaming. A serial
 device server (socket buffers) can hold far more: give it a larger ``fifo_bytes``.
