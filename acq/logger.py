@@ -142,6 +142,11 @@ def port_notice(rec: DeviceRecorder, check: PortCheck | None, recorders: list[De
         return (f"{option} {url}: {finding.describe()} at {check.baud} baud — the wrong baud? the {device} "
                 f"usually runs at {usual}{tried}", None if check.bauds_tried else {f"{option}-baud": "auto"})
     if finding.n_bytes == 0:
+        elsewhere = next((s for s, r in zip(specs, recorders, strict=True)
+                          if r.finding is not None and r.finding.device == spec.kind), None)
+        if elsewhere is not None:
+            return (f"{option} {url}: no byte has come — the {device} is on {OPTION[elsewhere.kind]} "
+                    f"{elsewhere.url} (see above)", None)
         return f"{option} {url}: no byte has come — is the {device} powered and cabled to this port?", None
     return f"{option} {url}: no valid {device} frame yet, {finding.describe()}", None
 

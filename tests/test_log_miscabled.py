@@ -95,6 +95,7 @@ def test_swapped_ports_are_named_with_the_fix(runs):
     assert f"--gx3 {ports['phins']}: PHINS NMEA ($HEHDT" in text
     assert "are --gx3 and --phins swapped?" in text
     assert f"try: polecal log --gx3 {ports['gx3']} --phins {ports['phins']}" in text
+    assert f"--phins {ports['gx3']}: no byte has come — the PHINS is on --gx3 {ports['phins']}" in text
     assert "gx3: NO VALID FRAME" in text and "phins: NO VALID FRAME" in text
     # Nothing lost: the PHINS bytes that came on the GX3's port are on /gx3/raw, the finding on /gx3/events.
     raw = b"".join(data for _, data in iter_raw(path, "gx3"))
