@@ -13,8 +13,9 @@ import time
 import pytest
 
 from acq.errors import DeviceError
+from acq.faults import uart_misread
 from acq.gx3_emulator import Gx3Emulator
-from acq.gx3_session import configure_gx3
+from acq.gx3_session import WrongDeviceError, configure_gx3
 from acq.gx3_table import REPLIES
 from acq.mip_emulator import MipEmulator
 from acq.pty_device import PtyDevice
@@ -113,3 +114,51 @@ def test_silent_device_still_fails_with_a_clear_error():
     with pytest.raises(DeviceError, match="no reply to idle after 3 attempts"):
         configure_gx3(_Deaf(emulator, b""), lambda data: None, Gx3Stream().replies, lambda p: None,
                       name="gx3", protocol="auto", rate_hz=100.0, data_command=0xCC)
+
+
+class _UartLink:
+    """A link to an emulator through a UART model: at another speed than the emulator's, both
+    directions are what a receiver at the wrong speed makes of them (acq.faults.uart_misread)."""
+
+    def __init__(self, emulator, baud: int):
+        self.emulator, self.baud, self.writes = emulator, baud, []
+        self.t0 = time.monotonic()
+
+    def _now(self) -> float:
+        return time.monotonic() - self.t0
+
+    def write(self, data: bytes) -> None:
+        self.writes.append(data)
+        self.emulator.receive(uart_misread(data, self.baud, self.emulator.baud), self._now())
+
+    def read(self) -> bytes:
+        time.sleep(0.005)
+        return uart_misread(self.emulator.poll(self._now()), self.emulator.baud, self.baud)
+
+    def set_baud(self, baud: int) -> None:
+        self.baud = baud
+
+
+def test_another_device_on_the_port_is_named_and_sent_nothing():
+    from acq.phins_emulator_nmea import PhinsNmeaEmulator
+    from fusion.sim import simulate
+
+    emulator = PhinsNmeaEmulator(simulate("deck", 5, 1).phins, 20.0)
+    emulator.baud = 115200
+    link = _UartLink(emulator, 115200)
+    with pytest.raises(WrongDeviceError, match=r"PHINS NMEA \(\$HEHDT.* is on this port, not a GX3"):
+        configure_gx3(link, lambda data: None, Gx3Stream().replies, lambda p: None,
+                      name="gx3", protocol="auto", rate_hz=100.0, data_command=0xCC)
+    assert link.writes == []
+    info = Gx3Stream().on_connect(_UartLink(emulator, 115200), lambda data: None)  # the stream records on
+    assert info["configured"] is False and info["found"].startswith("PHINS NMEA")
+
+
+def test_a_gx3_at_another_speed_is_found_and_configured():
+    emulator = Gx3Emulator(baud=460800)
+    link = _UartLink(emulator, 115200)
+    stream = Gx3Stream(protocol="auto", rate_hz=100.0)
+    info = stream.on_connect(link, stream.feed)
+    assert info["configured"] and info["baud_found"] == 460800 and info["baud_configured"] == 115200
+    assert info["protocol"] == "gx3" and info["rate_hz"] == pytest.approx(100.0)
+    assert link.baud == 460800 and emulator.streaming
