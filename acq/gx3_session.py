@@ -87,11 +87,18 @@ class _DeviceIO:
             self.seen += data[:self.SEEN_MAX - len(self.seen)]
         self._log_read(data)
 
-    def listen(self, seconds: float) -> None:
-        """Read (and log) for ``seconds`` without sending anything."""
+    def listen(self, seconds: float) -> Finding:
+        """Read (and log) without sending anything, for ``seconds`` or until the bytes are recognised."""
         end = time.monotonic() + seconds
+        heard = identify(b"")
         while time.monotonic() < end:
-            self.log_read(self.link.read())
+            data = self.link.read()
+            self.log_read(data)
+            if data:
+                heard = identify(bytes(self.seen))
+                if heard.protocol is not None:
+                    break
+        return heard
 
     def use(self, protocol: str) -> None:
         """Parse ``protocol`` from now on, in the stream and in the replies' own framing."""
@@ -156,9 +163,8 @@ def configure_gx3(link, log_read, replies: deque, use_protocol, *, name: str, pr
     ``use_protocol(name)`` makes the stream parse that protocol from now on.
     """
     io = _DeviceIO(link, log_read, replies, use_protocol, name)
-    io.listen(LISTEN_S)
+    heard = io.listen(LISTEN_S)
     baud = getattr(link, "baud", 0)
-    heard = identify(bytes(io.seen))
     if heard.device is not None and heard.device != "gx3":
         raise _wrong_device(name, heard, baud)
     try:
