@@ -37,7 +37,9 @@ def run(args) -> int:
     reads = load_raw_reads(args.log, devices)
     t0 = min(times[0] for times, _, _ in reads.values()) - args.start_delay * args.speed
     link_dir = args.link_dir or tempfile.mkdtemp(prefix="polecal-replay-")
-    ptys = {d: PtyDevice(ReplayEmulator(*reads[d]), d, time_offset_s=t0, speed=args.speed, link_dir=link_dir)
+    # a recording waits for a late reader: up to 1 MiB unread is kept (a device's FIFO holds 4 KiB)
+    ptys = {d: PtyDevice(ReplayEmulator(*reads[d]), d, time_offset_s=t0, speed=args.speed, link_dir=link_dir,
+                         fifo_bytes=1 << 20)
             for d in devices}
     duration = (max(times[-1] for times, _, _ in reads.values()) - t0) / args.speed
     stop = threading.Event()
