@@ -59,11 +59,14 @@ class WrongDeviceError(DeviceError):
         self.finding = finding
 
 
-def _wrong_device(name: str, finding: Finding, baud: int) -> WrongDeviceError | None:
-    """The error for what was heard on a GX3 port, or None if it may still be a GX3 (or silence)."""
+def _wrong_device(name: str, finding: Finding, baud: int, asked: bool = True) -> WrongDeviceError | None:
+    """The error for what was heard on a GX3 port, or None if it may still be a GX3 (or silence).
+
+    asked : queries were sent before (False: the port was only listened to)."""
     if finding.device is not None and finding.device != "gx3":
+        sent = "nothing more is sent to it" if asked else "nothing was sent to it"
         return WrongDeviceError(f"{name}: {finding.describe()} is on this port, not a GX3 "
-                                f"(it is the {DEVICE_NAMES[finding.device]}'s output); nothing sent to it", finding)
+                                f"(it is the {DEVICE_NAMES[finding.device]}'s output); {sent}", finding)
     if finding.garbage:
         return WrongDeviceError(f"{name}: no reply, and {finding.describe()} at {baud} baud — the wrong baud?",
                                 finding)
@@ -166,7 +169,7 @@ def configure_gx3(link, log_read, replies: deque, use_protocol, *, name: str, pr
     heard = io.listen(LISTEN_S)
     baud = getattr(link, "baud", 0)
     if heard.device is not None and heard.device != "gx3":
-        raise _wrong_device(name, heard, baud)
+        raise _wrong_device(name, heard, baud, asked=False)
     try:
         return _configure_at(io, protocol, rate_hz, data_command)
     except DeviceError as exc:
