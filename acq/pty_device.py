@@ -10,7 +10,21 @@ The stable :attr:`path` is a symbolic link to the current pty slave, like
 ``/dev/polecal/gx3`` made by udev. :meth:`unplug` closes the pty (the host's reads fail as on
 a USB unplug) and removes the link; :meth:`replug` makes a new pty behind the same link.
 If the host sets a baud rate different from the emulator's ``baud``, bytes are garbled
-both ways, as on a real mismatched UART.
+both ways as a UART at the wrong speed garbles them (:func:`acq.faults.uart_misread`: re-sampled
+bits, framing errors read as NUL) — a pty itself ignores the speed.
+
+A device does not wait for the host: what it sends while nobody reads is lost, but for what
+buffers hold. Measured here (Linux 7.3, the kernel this suite runs on), a pty's slave queue
+takes 20 KiB before the master's writes would block, and pyserial's ``open()`` flushes that
+queue (``reset_input_buffer``), so a client never sees what was written before it opened.
+A USB serial bridge holds less: Linux's ftdi_sio resets the chip (FIFOs included) when the
+port opens (``ftdi_open``: ``FTDI_SIO_RESET_SIO``), cp210x purges both queues and disables the
+UART when it closes (``cp210x_close``: ``CP210X_PURGE``, ``UART_DISABLE``); a bridge whose
+driver does neither delivers at most what its chip FIFO held, a few hundred bytes to 4 KiB
+(FT2232H: 4 KiB each way). So the emulator's output that the pty does not take waits in a
+FIFO of ``fifo_bytes`` (4 KiB by default, newest bytes kept), delivered as soon as the host
+reads — the backlog a logger meets when it opens a port that has been streaming. A serial
+device server (socket buffers) can hold far more: give it a larger ``fifo_bytes``.
 """
 
 from __future__ import annotations
@@ -24,15 +38,13 @@ import time
 import tty
 from pathlib import Path
 
-import numpy as np
-
-from acq.faults import FaultInjector, FaultPlan
+from acq.faults import FaultInjector, FaultPlan, uart_misread
 
 __all__ = ["PtyDevice"]
 
 _BAUD_CONSTANTS = {getattr(termios, f"B{b}"): b for b in (
     1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600) if hasattr(termios, f"B{b}")}
-MAX_PENDING_BYTES = 1 << 20  # a USB bridge's buffer; beyond it unread output is lost
+FIFO_BYTES = 4096  # a USB bridge's FIFO (module docstring); beyond it unread output is lost
 
 
 class PtyDevice:
@@ -51,12 +63,15 @@ class PtyDevice:
     record : keep a copy of everything the emulator sent, before faults, in :attr:`sent`
         (with the emulator time of each chunk in :attr:`sent_times`) — the truth a test
         compares a log against.
+    fifo_bytes : output held while the pty does not take it (module docstring); the oldest
+        beyond it is lost and counted in :attr:`bytes_lost`.
     """
 
     def __init__(self, emulator, name: str, *, faults: FaultPlan | None = None, period_s: float = 0.002,
                  time_offset_s: float = 0.0, speed: float = 1.0, link_dir: str | os.PathLike | None = None,
-                 record: bool = False):
+                 record: bool = False, fifo_bytes: int = FIFO_BYTES):
         self.emulator = emulator
+        self.fifo_bytes = fifo_bytes
         self.name = name
         self.injector = FaultInjector(faults) if faults is not None and faults.any else None
         self.period_s = period_s
@@ -78,7 +93,6 @@ class PtyDevice:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._t_start = 0.0
-        self._rng = np.random.default_rng(0)
 
     # -- life cycle -------------------------------------------------------------------------
     def start(self) -> PtyDevice:
@@ -162,12 +176,6 @@ class PtyDevice:
         except (termios.error, OSError, TypeError):
             return None
 
-    def _garble(self, data: bytes) -> bytes:
-        """What a UART at the wrong baud makes of ``data``: unrelated bytes, fewer or more."""
-        if not data:
-            return data
-        n = max(1, int(len(data) * self._rng.uniform(0.3, 1.5)))
-        return self._rng.integers(0, 256, n, dtype=np.uint8).tobytes()
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -189,7 +197,7 @@ class PtyDevice:
                 raise
             incoming = b""
         if incoming:
-            self.emulator.receive(self._garble(incoming) if mismatch else incoming, now)
+            self.emulator.receive(uart_misread(incoming, host_baud, emu_baud) if mismatch else incoming, now)
         if self.injector is not None and self.injector.due_resets(now) and hasattr(self.emulator, "reset"):
             self.emulator.reset()
         out = self.emulator.poll(now)
@@ -199,10 +207,10 @@ class PtyDevice:
         if self.injector is not None:
             out = self.injector.apply(out, now)
         if mismatch:
-            out = self._garble(out)
+            out = uart_misread(out, emu_baud, host_baud)
         self._pending += out
-        if len(self._pending) > MAX_PENDING_BYTES:
-            lost = len(self._pending) - MAX_PENDING_BYTES
+        if len(self._pending) > self.fifo_bytes:
+            lost = len(self._pending) - self.fifo_bytes
             del self._pending[:lost]
             self.bytes_lost += lost
         if self._pending:
