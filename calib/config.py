@@ -4,7 +4,8 @@ The format is the file :file:`calib/default_config.toml` (its comments document 
 its values are those of report AT26-17). A user file may give any subset of the keys; the
 rest keep their defaults. Each key is declared once, in the dataclasses below, by a
 :func:`_key` entry that carries its kind and bounds; the same declarations drive parsing,
-validation and :func:`dump_config`.
+validation and :func:`dump_config`. :func:`update_config_file` writes a changed configuration
+back into a user's file, keeping its comments and layout and touching only the changed keys.
 
 Frames and units: DESIGN.md §3 (body FSD, scalar-first ``q_a_to_b``, SI units).
 """
@@ -32,9 +33,11 @@ __all__ = [
     "PhinsConfig",
     "PhinsNoise",
     "SiteConfig",
+    "changed_keys",
     "default_config_path",
     "dump_config",
     "load_config",
+    "update_config_file",
 ]
 
 MAX_LEVER_ARM_M = 20.0
@@ -186,9 +189,9 @@ class Config:
     source: str = field(default="<defaults>", compare=False)
 
     def replace(self, section: str, **changes) -> Config:
-        """A copy with keys of one section changed (validated like a file)."""
+        """A copy with keys of one section changed (validated like a file); ``None`` removes an optional key."""
         data = to_dict(self)
-        data[section] = _merged(data[section], changes)
+        data[section] = {k: v for k, v in _merged(data[section], changes).items() if v is not None}
         return _build(Config, data, self.source, "")
 
 
@@ -221,6 +224,9 @@ def _read_toml(path: Path) -> dict:
         raise ConfigError(f"{path}: is a directory, not a config file") from None
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read config file ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not a text config file (byte 0x{exc.object[exc.start]:02x} at offset "
+                          f"{exc.start} is not UTF-8; a TOML file is UTF-8 text)") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
 
@@ -356,3 +362,89 @@ def dump_config(config: Config) -> str:
     for section, data in to_dict(config).items():
         table(section, data)
     return "\n".join(lines)
+
+
+def _flat(data: dict, prefix: tuple[str, ...] = ()) -> dict[tuple[str, ...], object]:
+    """``{("microstrain", "noise", "gyro_white_radps_rthz"): value, …}`` of a nested dict."""
+    out = {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, prefix + (key,)))
+        else:
+            out[prefix + (key,)] = value
+    return out
+
+
+def changed_keys(old: Config, new: Config) -> list[str]:
+    """Dotted names of the keys whose values differ between two configs (a removed optional key
+    counts as changed), in declaration order."""
+    before, after = _flat(to_dict(old)), _flat(to_dict(new))
+    keys = list(after) + [k for k in before if k not in after]
+    return [".".join(k) for k in keys if before.get(k) != after.get(k)]
+
+
+def _table_at(doc, path: tuple[str, ...]):
+    """The tomlkit table at ``path`` in ``doc``, created (as a super-table where it only holds tables) if missing."""
+    import tomlkit
+
+    node = doc
+    for depth, name in enumerate(path):
+        if name not in node:
+            node.append(name, tomlkit.table(is_super_table=depth < len(path) - 1))
+        node = node[name]
+    return node
+
+
+def _toml_item(value):
+    import tomlkit
+
+    if isinstance(value, list) and value and isinstance(value[0], list):
+        outer = tomlkit.array()
+        for row in value:
+            outer.append(tomlkit.array(row))
+        return outer
+    return tomlkit.item(value)
+
+
+def update_config_file(path: str | Path, config: Config) -> list[str]:
+    """Make the user config file at ``path`` give ``config``, changing only what must change.
+
+    The file's present contents (laid over the defaults; nothing when it does not exist) are
+    compared with ``config``: each key whose value differs is set — or removed, for an optional
+    key ``config`` no longer has — and every other line, comment and blank is kept as it was
+    (tomlkit). So a new file holds only the keys that differ from the defaults. The text is
+    checked to read back as ``config``, then written atomically (a temporary file beside it,
+    fsync, rename, fsync of the folder: :mod:`acq.atomic_file`). Returns the dotted names of the
+    keys changed (empty: the file already gave ``config`` and was left untouched).
+    """
+    import tomlkit
+
+    from acq.atomic_file import OutputError, atomic_write_text
+
+    path = Path(path)
+    if path.exists():
+        current = load_config(path)
+        text = path.read_text(encoding="utf-8")
+    else:
+        current, text = load_config(None), ""
+    changed = changed_keys(current, config)
+    if not changed:
+        return []
+    doc = tomlkit.parse(text)
+    values = _flat(to_dict(config))
+    for name in changed:
+        *tables, key = tuple(name.split("."))
+        table = _table_at(doc, tuple(tables))
+        if tuple(name.split(".")) in values:
+            table[key] = _toml_item(values[tuple(name.split("."))])
+        elif key in table:
+            del table[key]
+    new_text = tomlkit.dumps(doc)
+    written = _build(Config, _merged(_read_toml(default_config_path()), tomllib.loads(new_text)), str(path), "")
+    if written != config:  # pragma: no cover - a bug in the update, never the user's fault
+        raise ConfigError(f"{path}: the updated file would not read back as the new configuration; not written")
+    try:
+        atomic_write_text(path, new_text)
+    except OutputError as exc:
+        raise ConfigError(f"config not written: {exc}") from None
+    return changed

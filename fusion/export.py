@@ -4,14 +4,14 @@ API (for ``polecal fuse``)::
 
     offset = utc_offset(nav)                                   # UTC = t_s + offset
     ds = current_dataset(cur, flags, attrs, utc_offset_s=offset)   # one window → xarray.Dataset
-    write_netcdf("dive.samples.0003.nc", ds)                       # scipy engine (NetCDF3 64-bit)
+    write_netcdf("window.nc", ds)                                  # scipy engine (NetCDF3 64-bit)
 
     with CurrentCsvWriter("dive.csv", utc_offset_s=offset) as csv:     # appendable, window by window
         csv.append(cur, flags)
-    with NetcdfWindowWriter("dive", attrs, utc_offset_s=offset) as nc: # bounded memory
-        nc.append(cur, flags)           # writes dive.samples.NNNN.nc (per-sample) now, keeps the averages
-                                        # close() writes dive.nc: 1 s and 1 min averages of the whole log
-    xr.concat([xr.open_dataset(f) for f in sample_files], dim="time")   # reading the samples back
+    with NetcdfWindowWriter("dive", attrs, utc_offset_s=offset) as nc: # bounded memory, one file dive.nc
+        nc.append(cur, flags)           # appends the samples along the unlimited time dimension
+                                        # close() adds the 1 s and 1 min averages of the whole log
+    xr.open_dataset("dive.nc")                                     # reading it back: samples and averages
 
 Frames: polecal works in NED; CF names are east/north/*up*, so
 ``eastward = ned[:, 1]``, ``northward = ned[:, 0]``, ``upward = −ned[:, 2]`` (uncertainties and
@@ -32,16 +32,15 @@ Variables of :func:`current_dataset` (dims in brackets):
   the mean), ``vel_std_*`` (spread: turbulence + noise), ``count_*`` and ``flagged_count_*``
   (samples with any flag) — the averages are those of :mod:`fusion.current` (all valid samples).
 
-NetCDF: only the scipy engine is assumed (netCDF4/h5netcdf are not dependencies), i.e. NetCDF3
-64-bit offset: no unsigned or 64-bit integers (flags are int8, counts int32), no groups, no
-compression. Streaming: xarray cannot append along a dimension with scipy, so
-:class:`NetcdfWindowWriter` writes each window's per-sample data to its own file (open them
-together with ``xarray.concat(..., dim="time")``; ``open_mfdataset`` would need dask, which is not
-a dependency) and holds only the
-averages — 12 h are 43 200 one-second bins, a few MB — for the summary file. Bins cut by a
-window boundary are merged exactly for mean, spread and count; the uncertainty of a merged bin
-combines the parts as independent (exact for the ADV noise, slightly optimistic for the
-correlated head-velocity error).
+NetCDF: :func:`write_netcdf` writes one dataset with the scipy engine (NetCDF3 64-bit offset: no
+unsigned or 64-bit integers — flags are int8, counts int32 — no groups, no compression).
+Streaming: :class:`NetcdfWindowWriter` writes one NetCDF-4 file (the netCDF4 library) whose
+``time`` dimension is unlimited: each window's samples are appended to it as they come, and the
+1 s and 1 min averages of the whole log are added on close, so ``xarray.open_dataset(path)``
+(or dolfyn's reader) gives the whole dive. It holds only the averages in memory — 12 h are
+43 200 one-second bins, a few MB. Bins cut by a window boundary are merged exactly for mean,
+spread and count; the uncertainty of a merged bin combines the parts as independent (exact for
+the ADV noise, slightly optimistic for the correlated head-velocity error).
 """
 
 from __future__ import annotations
@@ -319,40 +318,70 @@ class _BinSums:
 
 
 class NetcdfWindowWriter:
-    """Window-by-window NetCDF (module docstring, "Streaming"): ``append`` writes
-    ``<stem>.samples.NNNN.nc`` (the per-sample variables of :func:`current_dataset`) and keeps the window's
-    averages; ``close`` writes ``<stem>.nc`` with the merged 1 s and 1 min averages of all
-    windows (no per-sample data) and the list of sample files in its ``sample_files`` attribute."""
+    """Window-by-window NetCDF in one file (module docstring, "Streaming"): ``<stem>.nc``, NetCDF-4.
+
+    ``append`` adds one window's per-sample variables of :func:`current_dataset` along the
+    unlimited ``time`` dimension (the first call creates the file) and keeps the window's
+    averages; ``close`` adds the merged 1 s and 1 min averages of all windows. Memory: one
+    window of samples and the averages, whatever the log's length.
+    """
 
     def __init__(self, stem: str | Path, attrs: dict | None = None, *, utc_offset_s: float = 0.0):
         self.stem = Path(stem)
+        self.path = self.stem.with_name(f"{self.stem.name}.nc")
         self.attrs = dict(attrs or {})
         self.utc_offset_s = float(utc_offset_s)
-        self.sample_files: list[Path] = []
+        self.samples = 0
         self._sums = {"1s": _BinSums(1.0, []), "1min": _BinSums(60.0, [])}
 
     def append(self, current: CurrentResult, flags: np.ndarray | None = None) -> Path:
-        """Write one window's per-sample file; returns its path."""
+        """Add one window's samples to the file; returns its path."""
         f = _check(current, flags)
-        path = self.stem.with_name(f"{self.stem.name}.samples.{len(self.sample_files):04d}.nc")
-        write_netcdf(path, current_dataset(current, f, self.attrs, utc_offset_s=self.utc_offset_s, averages=False))
-        self.sample_files.append(path)
+        ds = current_dataset(current, f, self.attrs, utc_offset_s=self.utc_offset_s, averages=False)
+        try:
+            if self.samples == 0:
+                ds.to_netcdf(self.path, engine="netcdf4", format="NETCDF4", unlimited_dims=["time"])
+            else:
+                _append_along_time(self.path, ds, self.samples)
+        except (OSError, ValueError, TypeError, RuntimeError) as exc:
+            raise FusionError(f"cannot write NetCDF file {self.path}: {exc}") from exc
+        self.samples += len(current.t_s)
         for avg, tag in ((current.avg_1s, "1s"), (current.avg_1min, "1min")):
             self._sums[tag].add(avg, _flagged_per_bin(current, f, avg))
-        return path
+        return self.path
 
     def close(self) -> Path:
-        """Write the averages file ``<stem>.nc``; returns its path."""
+        """Add the 1 s and 1 min averages to the file (created if no window came); returns its path."""
         variables: dict[str, xr.Variable] = {}
         for tag, sums in self._sums.items():
             avg, flagged = sums.merged()
             variables.update(_average_vars(avg, flagged, self.utc_offset_s, tag))
-        attrs = dict(self.attrs, sample_files=" ".join(p.name for p in self.sample_files))
-        ds = _with_dir(xr.Dataset(variables, attrs=_global_attrs(attrs)))
-        return write_netcdf(self.stem.with_name(f"{self.stem.name}.nc"), ds)
+        ds = _with_dir(xr.Dataset(variables, attrs=_global_attrs(self.attrs)))
+        try:
+            ds.to_netcdf(self.path, mode="a" if self.samples else "w", engine="netcdf4", format="NETCDF4")
+        except (OSError, ValueError, TypeError, RuntimeError) as exc:
+            raise FusionError(f"cannot write NetCDF file {self.path}: {exc}") from exc
+        return self.path
 
     def __enter__(self) -> NetcdfWindowWriter:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _append_along_time(path: Path, ds: xr.Dataset, start: int) -> None:
+    """Write the variables of ``ds`` that run along ``time`` into the file at ``path`` from index
+    ``start`` on, encoded as xarray encodes them (CF times, fill values)."""
+    import netCDF4
+    from xarray import conventions
+
+    variables, _ = conventions.cf_encoder(*conventions.encode_dataset_coordinates(ds))
+    with netCDF4.Dataset(path, "a") as nc:
+        for name, var in variables.items():
+            if "time" not in var.dims:
+                continue
+            index = tuple(slice(start, start + var.shape[i]) if d == "time" else slice(None)
+                          for i, d in enumerate(var.dims))
+            nc.variables[name].set_auto_maskandscale(False)
+            nc.variables[name][index] = var.values

@@ -5,13 +5,17 @@ Each subcommand is a module in :mod:`polecal.commands` with ``HELP`` (one line),
 modules import their heavy dependencies inside ``run`` so ``polecal --help`` stays quick.
 
 Exit status: 0 success, 2 usage error (argparse), 1 failure with a one-line message
-naming the problem, 130 on Ctrl-C.
+naming the problem, 130 on Ctrl-C. Every failure is that one line, ``polecal COMMAND: error: …``:
+a :class:`~acq.errors.PolecalError` carries its own message (file, field, value); an operating
+system error that no command anticipated is named by its file and reason; anything else is a
+bug, reported in one line as such (``POLECAL_DEBUG=1`` shows the traceback).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from acq.errors import PolecalError
@@ -64,17 +68,39 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return 2
+    name = " ".join([args.command] + [v for k, v in vars(args).items() if k.endswith("_command") and v])
     try:
         return int(args._run(args) or 0)
     except PolecalError as exc:
-        print(f"polecal {args.command}: error: {exc}", file=sys.stderr)
+        print(f"polecal {name}: error: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print(f"polecal {args.command}: interrupted", file=sys.stderr)
-        return 130
     except BrokenPipeError:  # e.g. `polecal decode … | head`
         sys.stderr.close()
         return 0
+    except OSError as exc:
+        if os.environ.get("POLECAL_DEBUG"):
+            raise
+        print(f"polecal {name}: error: {_os_error_text(exc)}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"polecal {name}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # a bug: still one line for the user, the traceback on request
+        if os.environ.get("POLECAL_DEBUG"):
+            raise
+        print(f"polecal {name}: internal error: {type(exc).__name__}: {exc} "
+              "(a bug in polecal; POLECAL_DEBUG=1 shows where)", file=sys.stderr)
+        return 1
+
+
+def _os_error_text(exc: OSError) -> str:
+    """``FILE: reason`` of an operating-system error (both files for a rename or link)."""
+    reason = exc.strerror or str(exc)
+    if exc.filename is None:
+        return reason
+    if exc.filename2 is not None:
+        return f"{exc.filename} -> {exc.filename2}: {reason}"
+    return f"{exc.filename}: {reason}"
 
 
 def entry_point() -> None:  # pragma: no cover - thin wrapper for console_scripts

@@ -149,11 +149,11 @@ def test_window_writers_match_the_whole_run(tmp_path, ramp):
         np.testing.assert_array_equal(summary[f"count_{tag}"].values, ref[f"count_{tag}"].values)
         np.testing.assert_array_equal(summary[f"flagged_count_{tag}"].values, ref[f"flagged_count_{tag}"].values)
         np.testing.assert_array_equal(summary[f"time_{tag}"].values, ref[f"time_{tag}"].values)
-    assert summary.attrs["sample_files"] == "dive.samples.0000.nc dive.samples.0001.nc"
-    assert "time" not in summary.dims  # no per-sample data in the summary
-    samples = xr.concat([xr.open_dataset(tmp_path / name) for name in summary.attrs["sample_files"].split()],
-                        dim="time")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dive.csv", "dive.nc"]  # one NetCDF file
+    samples = summary  # the samples of both windows, appended along the unlimited time dimension
+    assert samples.encoding["unlimited_dims"] == {"time"}
     np.testing.assert_allclose(samples.vel.values, ref.vel.values)
+    np.testing.assert_allclose(samples.t_s.values, t)
     np.testing.assert_array_equal(samples.qc_flag.values, flags)
     assert abs(samples.time.values - ref.time.values).max() < np.timedelta64(1, "us")
     data = np.loadtxt(tmp_path / "dive.csv", delimiter=",", skiprows=3)

@@ -13,11 +13,11 @@ the result into CFG.
 
 from __future__ import annotations
 
-import json
 import math
 from datetime import UTC, datetime
 
 from polecal.commands.logwindow import add_log_arguments
+from polecal.outputs import StagedOutputs, check_output, write_json
 
 HELP = "coarse and fine alignment of the GX3 to the PHINS"
 
@@ -62,6 +62,8 @@ def run_coarse(args) -> int:
     from polecal.commands.logwindow import absolute
 
     config = load_config(args.config)
+    outputs = StagedOutputs(inputs=[args.log, args.config])
+    json_path = outputs.add(args.json, "--json")
     arrays = load_log_arrays(args.log)
     imu, nav = _gx3_phins(arrays)
     if imu.q_mu_to_w is None:
@@ -81,10 +83,9 @@ def run_coarse(args) -> int:
     print(f"config mount (eq. 1.1):   q_b_to_mu = {np.round(q_config, 6).tolist()}")
     print(f"AHRS mount ({result.method}): q_b_to_mu = {np.round(result.q_b_to_mu, 6).tolist()}")
     print(f"angle between them: {angle:.3f}°   {result.message}")
-    if args.json:
-        out = {"q_b_to_mu_config": q_config.tolist(), "angle_deg": angle, **result.to_dict()}
-        with open(args.json, "w") as fh:
-            json.dump(out, fh, indent=2)
+    with outputs:
+        if json_path:
+            write_json(json_path, {"q_b_to_mu_config": q_config.tolist(), "angle_deg": angle, **result.to_dict()})
     return 0
 
 
@@ -93,7 +94,7 @@ def run_fine(args) -> int:
 
     from acq.log_arrays import load_log_arrays
     from calib import frames
-    from calib.config import dump_config, load_config
+    from calib.config import load_config, update_config_file
     from polecal.fine_run import accepted_config, solve_fine_arrays
 
     config = load_config(args.config)
@@ -101,12 +102,19 @@ def run_fine(args) -> int:
         from acq.errors import PolecalError
 
         raise PolecalError("--write-config needs --config FILE (the file to update)")
+    outputs = StagedOutputs(inputs=[args.log, args.config])
+    json_path = outputs.add(args.json, "--json")
+    plot_path = outputs.add(args.plot, "--plot", plot=True)
+    if args.write_config:
+        check_output(args.config, "--config")
     arrays = load_log_arrays(args.log)
     imu, nav = _gx3_phins(arrays)
     result = solve_fine_arrays(arrays, config, args.window, estimate_time=not args.no_time)
     out = result.to_json_dict()
-    with open(args.json, "w") as fh:
-        json.dump(out, fh, indent=2)
+    updated = None
+    if args.write_config:
+        when = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+        updated = accepted_config(config, result, f"polecal align fine {args.log} on {when}")
     sigma = out["sigma"]
     print(f"fine alignment: {result.message}")
     print(f"  q_b_to_mu = {np.round(result.q_b_to_mu, 8).tolist()}  "
@@ -117,16 +125,16 @@ def run_fine(args) -> int:
           f"clock skew = {result.clock_skew_ppm:+.2f} ppm (1σ {sigma['clock_skew_ppm']:.2f})")
     print(f"  residual RMS {math.degrees(result.residual_rms_radps):.4f} °/s over {result.samples_used} intervals"
           f" → {args.json}")
-    if args.plot:
-        from calib.report_plots import plot_fine_align
+    with outputs:
+        write_json(json_path, out)
+        if plot_path:
+            from calib.report_plots import plot_fine_align
 
-        q_b_to_w = frames.quat_from_rph(nav.roll_rad, nav.pitch_rad, nav.heading_rad)
-        plot_fine_align(result, imu.t_s, imu.gyro_radps, nav.t_s, q_b_to_w, args.plot)
+            q_b_to_w = frames.quat_from_rph(nav.roll_rad, nav.pitch_rad, nav.heading_rad)
+            plot_fine_align(result, imu.t_s, imu.gyro_radps, nav.t_s, q_b_to_w, plot_path)
+        changed = update_config_file(args.config, updated) if updated is not None else None
+    if args.plot:
         print(f"  figure: {args.plot}")
-    if args.write_config:
-        when = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
-        updated = accepted_config(config, result, f"polecal align fine {args.log} on {when}")
-        with open(args.config, "w") as fh:
-            fh.write(dump_config(updated))
-        print(f"  written into {args.config}")
+    if changed is not None:
+        print(f"  written into {args.config}: {', '.join(changed) or 'no key changed'}")
     return 0

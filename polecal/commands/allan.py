@@ -9,10 +9,10 @@ eq. 3.21–3.29).
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 
 from polecal.commands.logwindow import add_log_arguments
+from polecal.outputs import StagedOutputs, check_output, write_json
 
 HELP = "noise densities of a static GX3 log by Allan deviation"
 GX3_NOISE_KEYS = ("gyro_white_radps_rthz", "gyro_bias_instability_radps", "gyro_bias_walk_radps2_rthz",
@@ -32,12 +32,18 @@ def run(args) -> int:
 
     from acq.errors import PolecalError
     from acq.log_arrays import load_log_arrays
-    from calib.config import dump_config, load_config
+    from calib.config import load_config, update_config_file
     from fusion.allan import allan_from_static, plot_allan
     from polecal.commands.logwindow import absolute
 
     if args.write_config and not args.config:
         raise PolecalError("--write-config needs --config FILE (the file to update)")
+    config = load_config(args.config) if args.config else None
+    outputs = StagedOutputs(inputs=[args.log, args.config])
+    plot_path = outputs.add(args.plot, "--plot", plot=True)
+    json_path = outputs.add(args.json, "--json")
+    if args.write_config:
+        check_output(args.config, "--config")
     arrays = load_log_arrays(args.log)
     if arrays.gx3 is None:
         raise PolecalError(f"{args.log}: no GX3 samples in /gx3/raw")
@@ -52,18 +58,17 @@ def run(args) -> int:
     rate = 1.0 / float(np.median(np.diff(t)))
     result = allan_from_static(imu.gyro_radps[keep], imu.accel_mps2[keep], rate)
     print(result.summary())
-    if args.plot:
-        plot_allan(result, args.plot)
-        print(f"figure: {args.plot}")
     noise = dataclasses.asdict(result.to_noise())
     gx3_terms = {k: v for k, v in noise.items() if k in GX3_NOISE_KEYS and math.isfinite(v) and v > 0}
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump({"rate_hz": rate, "samples": int(len(t)), "noise": gx3_terms}, fh, indent=2)
-    if args.write_config:
-        config = load_config(args.config)
-        updated = config.replace("microstrain", noise=gx3_terms)
-        with open(args.config, "w") as fh:
-            fh.write(dump_config(updated))
-        print(f"written into {args.config}")
+    updated = config.replace("microstrain", noise=gx3_terms) if args.write_config else None
+    with outputs:
+        if plot_path:
+            plot_allan(result, plot_path)
+        if json_path:
+            write_json(json_path, {"rate_hz": rate, "samples": int(len(t)), "noise": gx3_terms})
+        changed = update_config_file(args.config, updated) if updated is not None else None
+    if args.plot:
+        print(f"figure: {args.plot}")
+    if changed is not None:
+        print(f"written into {args.config}: {', '.join(changed) or 'no key changed'}")
     return 0

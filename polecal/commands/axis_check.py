@@ -10,9 +10,8 @@ and for the PHINS (--sensor phins). Exit status 1 when an axis fails.
 
 from __future__ import annotations
 
-import json
-
 from polecal.commands.logwindow import add_log_arguments
+from polecal.outputs import StagedOutputs, write_json
 
 HELP = "check gyro axes and signs from hand rotations (GX3 or PHINS)"
 REPORT_ORDER = "+X,-X,+Y,-Y,+Z,-Z"
@@ -63,24 +62,28 @@ def run(args) -> int:
     from calib.config import load_config
     from polecal.commands.logwindow import absolute
 
+    config = load_config(args.config) if args.reference else None
+    outputs = StagedOutputs(inputs=[args.log, args.config])
+    json_path = outputs.add(args.json, "--json")
+    plot_path = outputs.add(args.plot, "--plot", plot=True)
     arrays = load_log_arrays(args.log)
     span = absolute(arrays, args.window)
     t, omega = _in_window(*sensor_rates(arrays, args.sensor), span)
     expected, reference = None, None
     if args.reference:
-        config = load_config(args.config)
         t_ref, omega_b = _in_window(*sensor_rates(arrays, "phins"), span)
         reference = (t_ref, frames.rotate(config.microstrain.q_b_to_mu, omega_b))
     elif not args.unguided:
         expected = [label.strip() for label in args.expected.split(",") if label.strip()]
     result = axis_check(t, omega, expected=expected, reference=reference, sensor=args.sensor)
-    print(result.summary_text())
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(result.to_dict(), fh, indent=2)
-    if args.plot:
-        from calib.report_plots import plot_axis_check
+    with outputs:
+        if json_path:
+            write_json(json_path, result.to_dict())
+        if plot_path:
+            from calib.report_plots import plot_axis_check
 
-        plot_axis_check(result, t, omega, args.plot)
+            plot_axis_check(result, t, omega, plot_path)
+    print(result.summary_text())
+    if args.plot:
         print(f"figure: {args.plot}")
     return 0 if result.passed else 1
