@@ -74,15 +74,15 @@ def _mode_for(target: Path) -> int:
         return 0o666 & ~umask
 
 
-def publish(temp: str | os.PathLike, target: str | os.PathLike) -> Path:
-    """Flush ``temp`` to the disk, give it the target's permissions, rename it over ``target``
-    and flush the folder; returns ``target``. On failure ``temp`` is removed and
-    :class:`OutputError` names the target."""
+def publish(temp: str | os.PathLike, target: str | os.PathLike, *, mode: int | None = None) -> Path:
+    """Flush ``temp`` to the disk, give it permissions ``mode`` (default: the target's present
+    ones, or a new file's), rename it over ``target`` and flush the folder; returns ``target``.
+    On failure ``temp`` is removed and :class:`OutputError` names the target."""
     temp, target = Path(temp), Path(target)
     try:
         with open(temp, "rb+") as fh:
             os.fsync(fh.fileno())
-        os.chmod(temp, _mode_for(target))
+        os.chmod(temp, _mode_for(target) if mode is None else mode)
         os.replace(temp, target)
     except OSError as exc:
         discard(temp)

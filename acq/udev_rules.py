@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+from acq.atomic_file import OutputError, publish
 from acq.errors import PolecalError
 
 __all__ = ["DEFAULT_DEST", "ROLES", "Rule", "Token", "UdevError", "check_rules", "check_serial",
@@ -173,8 +174,11 @@ def _token(match: re.Match, number: int, problems: list[str]) -> Token:
 
 
 def check_rules(text: str, *, allow_placeholders: bool = False) -> list[str]:
-    """Syntax (udev(7)) and polecal policy problems of a rules text; empty if it is fine."""
+    """Syntax (udev(7)) and polecal policy problems of a rules text; empty if it is fine. A text
+    with no rule at all (empty, or only comments) is a problem: it would name no device."""
     rules, problems = parse_rules(text)
+    if not rules and not problems:
+        problems.append("holds no rules (empty, or only comments and blank lines): no device would get a name")
     for rule in rules:
         for token in rule.tokens:
             octal = token.key == "MODE" and re.fullmatch(r"[0-7]{3,4}", token.value)
@@ -214,6 +218,12 @@ def render_rules(template: str, serials: Mapping[str, str],
         raise UdevError(f"unknown device role {', '.join(sorted(unknown))} (roles: {', '.join(ROLES)})")
     for role, serial in serials.items():
         check_serial(serial, role)
+    by_serial: dict[str, str] = {}
+    for role, serial in serials.items():
+        if serial in by_serial:
+            raise UdevError(f"--{by_serial[serial]}-serial and --{role}-serial are both {serial!r}: each device "
+                            "needs its own USB serial number (two rules matching one port would fight over it)")
+        by_serial[serial] = role
     for role, ids in (usb_ids or {}).items():
         for usb_id in ids:
             if not _USB_ID.match(usb_id):
@@ -306,11 +316,10 @@ def install_rules(text: str, dest: Path = DEFAULT_DEST,
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, dest)
-    except OSError as exc:
+        publish(tmp, dest, mode=0o644)  # fsync, rename, fsync of the folder
+    except (OSError, OutputError) as exc:
         Path(tmp).unlink(missing_ok=True)
-        raise UdevError(f"cannot write {dest}: {exc.strerror or exc}") from None
+        raise UdevError(f"cannot write {dest}: {getattr(exc, 'strerror', None) or exc}") from None
     for command in reload_commands():
         result = run(command, capture_output=True, text=True)
         if result.returncode != 0:

@@ -139,7 +139,8 @@ def load_alignment(path: str | Path) -> Alignment:
 class FuseSummary:
     """What a run did: GX3 samples read and fused, ADV samples resolved, windows read (and
     skipped: GX3 without PHINS), events by kind, seconds of log time fused, wall time, and
-    whether it was interrupted."""
+    whether it was interrupted; ``notes`` say how it was done, ``warnings`` why its result may
+    be unusable although it was written (e.g. a filter that never converged)."""
 
     gx3_read: int = 0
     gx3_samples: int = 0
@@ -151,6 +152,7 @@ class FuseSummary:
     wall_s: float = 0.0
     interrupted: bool = False
     notes: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
 
 
 def _nav_cat(parts: list[NavSamples]) -> NavSamples:
@@ -268,6 +270,12 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
     noise = ImuNoise.from_config(config)
     start_s = info.start_ns * 1e-9 if info.start_ns is not None else 0.0
     end_s = info.end_ns * 1e-9 if info.end_ns is not None else start_s
+    if span is not None and start_s + span[0] >= end_s:
+        raise LogFileError(f"--window {span[0]:g}:{span[1]:g} starts after the end of {log}, which is "
+                           f"{end_s - start_s:.1f} s long (the window is in seconds from its first message)")
+    if export is not None and "/adv/raw" not in info.topics:
+        raise LogFileError(f"{log}: no /adv/raw channel, so no current to write "
+                           "(--current-csv/--netcdf need the ADV)")
     absolute = None if span is None else (start_s + span[0], start_s + min(span[1], 1e10))
     lo, hi = absolute or (start_s, end_s)
     summary = FuseSummary()
@@ -344,9 +352,22 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
                           + (" in the window" if span is not None else "") + ": nothing fused")
     if has_adv and summary.adv_samples == 0:
         summary.notes.append("the log has /adv/raw but no ADV sample in probe XYZ overlaps the fusion: no current")
+    _warn_unusable(summary, export)
     if progress is not None:
         progress(1.0, summary)
     return summary
+
+
+def _warn_unusable(summary: FuseSummary, export: CurrentExport | None) -> None:
+    """Warnings for a run whose outputs are complete but unusable: a filter that never converged
+    (every sample is its start-up), a current product whose every sample carries a quality flag."""
+    if not summary.events.get("converged"):
+        summary.warnings.append(f"the filter never converged over the {summary.log_span_s:.1f} s fused: the motion "
+                                "is its start-up transient and the current is flagged fusion_filter_unsettled; "
+                                "fuse a longer log (minutes)")
+    if export is not None and export.samples and export.flagged == export.samples:
+        summary.warnings.append(f"all {export.samples:,} current samples written carry a quality flag (qc_flag ≠ 0): "
+                                "none is usable as it stands")
 
 
 def _fraction(read_s: float, lo: float, hi: float) -> float:

@@ -398,10 +398,10 @@ class CurrentStream:
 
 class CurrentExport:
     """The current product files of :mod:`fusion.export` — CSV (``csv_path``) and/or NetCDF
-    (``netcdf_path``, ``<stem>.nc`` with the averages and ``<stem>.samples.NNNN.nc`` per batch) —
-    with the quality flags of :mod:`fusion.quality`, a :class:`CurrentBatch` at a time. ADV
-    samples without fused head motion are kept, NaN and flagged ``fusion_missing``; a batch with
-    no fused sample at all is skipped."""
+    (``netcdf_path``: one file, the samples and the averages) — with the quality flags of
+    :mod:`fusion.quality`, a :class:`CurrentBatch` at a time. ADV samples without fused head
+    motion are kept, NaN and flagged ``fusion_missing``; a batch with no fused sample at all is
+    skipped. ``samples`` and ``flagged`` count the samples written and those with a flag."""
 
     def __init__(self, csv_path: str | Path | None = None, netcdf_path: str | Path | None = None,
                  attrs: dict | None = None):
@@ -409,7 +409,7 @@ class CurrentExport:
             raise LogFileError(f"--netcdf {netcdf_path}: the file name must end in .nc")
         self.csv_path, self.netcdf_path, self.attrs = csv_path, netcdf_path, attrs or {}
         self._csv = self._nc = None
-        self.samples = 0
+        self.samples = self.flagged = 0
 
     def _open(self, utc_offset_s: float) -> None:
         from fusion.export import CurrentCsvWriter, NetcdfWindowWriter
@@ -438,6 +438,7 @@ class CurrentExport:
         if self._nc is not None:
             self._nc.append(current, flags)
         self.samples += len(current.t_s)
+        self.flagged += int(np.count_nonzero(flags))
 
     def close(self) -> None:
         """Close the CSV and write the NetCDF averages file (if anything was written)."""

@@ -43,7 +43,7 @@ def test_same_seed_writes_the_same_data(tmp_path):
 def test_unwritable_output_and_bad_config_fail_with_one_line(tmp_path, capsys):
     assert main(["simulate", "--duration", "5", "--out", str(tmp_path / "no" / "such" / "dir.npz")]) == 1
     err = capsys.readouterr().err
-    assert err.startswith("polecal simulate: error:") and "cannot write" in err and err.count("\n") == 1
+    assert err.startswith("polecal simulate: error:") and "does not exist" in err and err.count("\n") == 1
     assert main(["simulate", "--duration", "5", "--out", str(tmp_path / "x.npz"),
                  "--config", str(tmp_path / "missing.toml")]) == 1
     assert "config file not found" in capsys.readouterr().err

@@ -105,6 +105,13 @@ def test_render_errors():
         render_rules(TEMPLATE, {"phins": "X1"}, {"phins": {"199b:3065"}})
     with pytest.raises(UdevError, match="template .* is invalid"):
         render_rules(TEMPLATE + 'SYMLNK+="x"\n', {"gx3": "X1"})
+    with pytest.raises(UdevError, match="--gx3-serial and --adv-serial are both 'X1'"):
+        render_rules(TEMPLATE, {"gx3": "X1", "phins": "P2", "adv": "X1"})
+
+
+@pytest.mark.parametrize("text", ["", "\n\n", "# only a comment\n  # and another\n"])
+def test_a_file_without_rules_is_a_problem(text):
+    assert any("holds no rules" in p for p in check_rules(text))
 
 
 GOOD_LINES = [  # udev(7) style rules that must pass the syntax check
@@ -167,7 +174,7 @@ def test_cli_dry_run_prints_checked_rules(capsys):
 def test_cli_rejects_a_bad_serial(capsys, serial):
     assert main(["udev", "install", "--gx3-serial", serial, "--phins-serial", "P2", "--dry-run"]) == 1
     err = capsys.readouterr().err
-    assert err.startswith("polecal udev: error: bad --gx3-serial") and len(err.splitlines()) == 1
+    assert err.startswith("polecal udev install: error: bad --gx3-serial") and len(err.splitlines()) == 1
 
 
 def test_cli_install_writes_the_file_and_reloads_udev(tmp_path, monkeypatch, capsys):

@@ -14,19 +14,26 @@ v_adv_ned_mps, sigma_dv_b_mps, gyro_bias_radps, accel_bias_mps2, …), /fusion/c
 ADV sample), /fusion/current_1s and /fusion/current_1min (averages with their uncertainty,
 bins aligned to whole seconds/minutes), /fusion/events and /polecal/config. --csv writes the
 motion per GX3 sample. --current-csv and --netcdf write the current product of fusion.export
-(east/north/up with quality flags; NetCDF: OUT.nc with the 1 s and 1 min averages and
-OUT.samples.NNNN.nc with the samples, one file per batch of results: about 22 min of log
-with the smoother). --window T0:T1 is in seconds from the log's first message. Ctrl-C leaves
-a valid FUSED.mcap holding what was fused so far. The PHINS must send Std Bin (body rates and
-specific force).
+(east/north/up with quality flags; NetCDF: one NetCDF-4 file holding the samples along an
+unlimited time dimension and the 1 s and 1 min averages). --window T0:T1 is in seconds from
+the log's first message. Every output is checked before the work starts and written under a
+temporary name beside it, renamed into place when the fusion has succeeded: a failure leaves
+the files as they were. Ctrl-C keeps a valid FUSED.mcap (and the other outputs) holding what
+was fused so far, and names them. A run whose filter never converged, or whose every current
+sample carries a quality flag, still exits 0 — its files are complete and each sample says what
+it is worth — but the summary line and WARNING lines say so; a non-zero exit always means that
+nothing was written. A PHINS without body rates and specific force (NMEA only)
+has them derived from its attitude and velocity.
 """
 
 from __future__ import annotations
 
 import sys
 import time
+from pathlib import Path
 
 from polecal.commands.logwindow import add_log_arguments
+from polecal.outputs import OutputError, StagedOutputs
 
 HELP = "fuse a log: pole motion (Δv) and ocean current, written to MCAP / CSV"
 
@@ -71,11 +78,14 @@ class Progress:
             self.stream.write("\n")
         rate = summary.gx3_samples / max(summary.wall_s, 1e-9)
         events = ", ".join(f"{k} {v}" for k, v in sorted(summary.events.items())) or "none"
+        warned = f"; {len(summary.warnings)} WARNING(S) below" if summary.warnings else ""
         self.stream.write(f"fused {summary.gx3_samples:,} GX3 samples ({summary.log_span_s:.1f} s of log), "
                           f"{summary.adv_samples:,} ADV samples, in {summary.wall_s:.1f} s "
-                          f"({rate:,.0f} samples/s); events: {events} -> {out}\n")
+                          f"({rate:,.0f} samples/s); events: {events}{warned} -> {out}\n")
         for note in summary.notes:
             self.stream.write(f"note: {note}\n")
+        for warning in summary.warnings:
+            self.stream.write(f"WARNING: {warning}\n")
         self.stream.flush()
 
 
@@ -86,14 +96,28 @@ def run(args) -> int:
 
     config = load_config(args.config)
     alignment = load_alignment(args.calib) if args.calib else None
+    if args.netcdf is not None and Path(args.netcdf).suffix != ".nc":
+        raise OutputError(f"--netcdf {args.netcdf}: the file name must end in .nc")
+    outputs = StagedOutputs(inputs=[args.log, args.config, args.calib], keep_on_interrupt=True)
+    out = outputs.add(args.out, "--out")
+    csv = outputs.add(args.csv, "--csv")
+    current_csv = outputs.add(args.current_csv, "--current-csv")
+    netcdf = outputs.add(args.netcdf, "--netcdf")
     progress = Progress()
     export = None
-    if args.current_csv or args.netcdf:
-        export = CurrentExport(args.current_csv, args.netcdf,
+    if current_csv or netcdf:
+        export = CurrentExport(current_csv, netcdf,
                                attrs={"source": f"polecal fuse {args.log}", "fusion_model": args.model})
     command = {"log": str(args.log), "calib": args.calib, "window": args.window}
-    summary = fuse_log(args.log, args.out, config=config, alignment=alignment, model=args.model,
-                       smooth=not args.no_smooth, span=args.window, csv=args.csv, export=export,
-                       progress=progress, run_config={"command": command})
+    try:
+        with outputs:
+            summary = fuse_log(args.log, out, config=config, alignment=alignment, model=args.model,
+                               smooth=not args.no_smooth, span=args.window, csv=csv, export=export,
+                               progress=progress, run_config={"command": command})
+    except KeyboardInterrupt:
+        if outputs.kept:
+            print(f"polecal fuse: interrupted; kept what was fused so far, each file valid: "
+                  f"{', '.join(map(str, outputs.kept))}", file=sys.stderr)
+        raise
     progress.done(summary, args.out)
     return 0

@@ -51,9 +51,12 @@ def run(args) -> int:
     from calib.config import load_config
     from polecal.commands.log import install_stop_signals
     from polecal.mock_devices import MockDevices
+    from polecal.outputs import check_folder
 
     faults = parse_faults(args.faults)
     config = load_config(args.config)
+    if args.link_dir is not None:
+        check_folder(args.link_dir, "--link-dir")
     print(f"simulating {args.duration:g} s of '{args.scenario}' (seed {args.seed}) …", flush=True)
     mock = MockDevices.from_scenario(args.scenario, args.duration, args.seed, config=config,
                                      gx3_protocol=args.gx3_protocol, phins_protocol=args.phins_protocol,

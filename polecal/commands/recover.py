@@ -25,8 +25,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from acq.mcap_recover import default_output, recover
+    from polecal.outputs import check_output
 
-    report = recover(args.log, args.output or default_output(args.log), overwrite=args.force)
+    output = args.output or default_output(args.log)
+    check_output(output, "-o" if args.output else "output")
+    report = recover(args.log, output, overwrite=args.force)
     for line in report.lines():
         print(line)
     return 0

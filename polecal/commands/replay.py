@@ -25,26 +25,35 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    import shutil
     import tempfile
 
     from acq.mcap_read import open_log
     from acq.pty_device import PtyDevice
     from acq.replay import ReplayEmulator, load_raw_reads, raw_devices
     from polecal.commands.log import install_stop_signals
+    from polecal.outputs import check_folder
 
+    if args.link_dir is not None:
+        check_folder(args.link_dir, "--link-dir")
     open_log(args.log)  # a clear error for a missing, foreign or truncated file
     devices = args.devices or raw_devices(args.log)
+    if not devices:
+        from acq.errors import LogFileError
+
+        raise LogFileError(f"{args.log}: no /<device>/raw channel, so no recorded bytes to replay")
     reads = load_raw_reads(args.log, devices)
     t0 = min(times[0] for times, _, _ in reads.values()) - args.start_delay * args.speed
     link_dir = args.link_dir or tempfile.mkdtemp(prefix="polecal-replay-")
-    ptys = {d: PtyDevice(ReplayEmulator(*reads[d]), d, time_offset_s=t0, speed=args.speed, link_dir=link_dir)
-            for d in devices}
-    duration = (max(times[-1] for times, _, _ in reads.values()) - t0) / args.speed
-    stop = threading.Event()
-    install_stop_signals(stop)
-    for pty in ptys.values():
-        pty.start()
+    ptys = {}
     try:
+        for d in devices:
+            ptys[d] = PtyDevice(ReplayEmulator(*reads[d]), d, time_offset_s=t0, speed=args.speed, link_dir=link_dir)
+        duration = (max(times[-1] for times, _, _ in reads.values()) - t0) / args.speed
+        stop = threading.Event()
+        install_stop_signals(stop)
+        for pty in ptys.values():
+            pty.start()
         for name, pty in ptys.items():
             print(f"{name}: {pty.path}", flush=True)
         print(f"replaying {duration:.1f} s at ×{args.speed:g}", flush=True)
@@ -52,4 +61,6 @@ def run(args) -> int:
     finally:
         for pty in ptys.values():
             pty.stop()
+        if args.link_dir is None:
+            shutil.rmtree(link_dir, ignore_errors=True)
     return 0

@@ -43,13 +43,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import math
     import time
+    from pathlib import Path
 
     import numpy as np
 
     from calib.config import load_config
     from fusion.sim import simulate
+    from polecal.outputs import OutputError, StagedOutputs
 
     config = load_config(args.config)
+    out = Path(args.out)
+    if out.is_dir():
+        raise OutputError(f"--out {args.out}: is a folder; give a file name (e.g. {out / 'sim.npz'} or "
+                          f"{out / 'sim.mcap'})")
+    as_log = out.suffix == ".mcap"
+    if not as_log and out.suffix != ".npz":
+        out = out.with_name(out.name + ".npz")  # what numpy's savez does
+    if as_log and out.exists():
+        raise OutputError(f"--out {args.out}: exists; a log is never overwritten, remove it or choose another name")
+    outputs = StagedOutputs(inputs=[args.config])
+    staged = outputs.add(out, "--out")
     overrides = {}
     if args.gx3_rate is not None:
         overrides["gx3_rate_hz"] = args.gx3_rate
@@ -57,14 +70,16 @@ def run(args: argparse.Namespace) -> int:
         overrides["phins_rate_hz"] = args.phins_rate
     start = time.perf_counter()
     result = simulate(args.scenario, args.duration, args.seed, config=config, **overrides)
-    if str(args.out).endswith(".mcap"):
-        from calib.config import to_dict
-        from polecal.sim_log import write_sim_log
+    with outputs:
+        if as_log:
+            from calib.config import to_dict
+            from polecal.sim_log import write_sim_log
 
-        path = write_sim_log(result, args.out, phins_protocol=args.phins_protocol,
-                             config={**to_dict(config), "source": config.source})
-    else:
-        path = result.save_npz(args.out)
+            write_sim_log(result, staged, phins_protocol=args.phins_protocol,
+                          config={**to_dict(config), "source": config.source})
+        else:
+            result.save_npz(staged)
+    path = out
     p, d = result.params, result.derived
     bias = np.degrees(np.array(p.gyro_bias_radps)) * 3600.0
     elapsed = time.perf_counter() - start

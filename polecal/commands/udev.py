@@ -96,3 +96,6 @@ def _read(path, udev_rules) -> str:
             return f.read()
     except OSError as exc:
         raise udev_rules.UdevError(f"cannot read rules file {path}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise udev_rules.UdevError(f"{path}: not a udev rules file (byte 0x{exc.object[exc.start]:02x} at offset "
+                                   f"{exc.start} is not UTF-8 text)") from None
