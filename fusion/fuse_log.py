@@ -120,8 +120,11 @@ def load_alignment(path: str | Path) -> Alignment:
             doc = json.load(fh)
     except FileNotFoundError:
         raise ConfigError(f"alignment file {path} does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"cannot read alignment file {path}: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"alignment file {path} is not a text (JSON) file: byte 0x{exc.object[exc.start]:02x} at "
+                          f"offset {exc.start} is not UTF-8") from None
+    except OSError as exc:
+        raise ConfigError(f"cannot read alignment file {path}: {exc.strerror or exc}") from None
     except ValueError as exc:
         raise ConfigError(f"alignment file {path} is not valid JSON: {exc}") from None
     if not isinstance(doc, dict):

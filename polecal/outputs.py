@@ -20,14 +20,14 @@ import tempfile
 from pathlib import Path
 
 from acq.atomic_file import OutputError, discard, publish, temp_name
+from acq.errors import PolecalError
 
-__all__ = ["OutputError", "StagedOutputs", "check_folder", "check_output", "write_json"]
+__all__ = ["PLOT_FORMATS", "OutputError", "StagedOutputs", "check_folder", "check_output", "write_json"]
 
 
-def _plot_formats() -> set[str]:
-    from matplotlib.backend_bases import FigureCanvasBase
-
-    return {f".{ext}" for ext in FigureCanvasBase.get_supported_filetypes()}
+PLOT_FORMATS = (".png", ".pdf", ".svg", ".svgz", ".eps", ".ps", ".jpg", ".jpeg", ".tif", ".tiff", ".webp")
+"""File name endings of the figures matplotlib's Agg, PDF, SVG and PS backends write (the format
+follows the name)."""
 
 
 def check_output(path: str | os.PathLike, option: str, *, plot: bool = False) -> Path:
@@ -37,11 +37,8 @@ def check_output(path: str | os.PathLike, option: str, *, plot: bool = False) ->
     if str(path) == "" or target.is_dir():
         raise OutputError(f"{option} {path}: is a folder; give a file name (e.g. {target / 'out'}"
                           f"{'.png' if plot else ''})")
-    if plot:
-        formats = _plot_formats()
-        if target.suffix.lower() not in formats:
-            raise OutputError(f"{option} {path}: the file name must end in an image format "
-                              f"({', '.join(sorted(f for f in formats if f in {'.png', '.pdf', '.svg'}))}, …)")
+    if plot and target.suffix.lower() not in PLOT_FORMATS:
+        raise OutputError(f"{option} {path}: the file name must end in an image format (.png, .pdf, .svg, …)")
     folder = target.parent
     if not folder.exists():
         raise OutputError(f"{option} {path}: folder {folder} does not exist")
@@ -148,4 +145,25 @@ class StagedOutputs:
         elif kind is KeyboardInterrupt and self.keep_on_interrupt:
             self.kept = self.commit()
         else:
+            written = [str(target) for temp, target, _ in self._staged if temp.exists()]
+            self._name_targets(exc)
             self.discard()
+            if written and isinstance(exc, PolecalError) and exc.args and isinstance(exc.args[0], str):
+                exc.args = (f"{exc.args[0]} [partial {', '.join(written)} removed: a failed run writes nothing]",
+                            *exc.args[1:])
+
+    def _name_targets(self, exc: BaseException | None) -> None:
+        """Put the targets' names in place of the temporary ones in an error's message and file names
+        (a writer names the file it was given)."""
+        def named(text):
+            if not isinstance(text, str):
+                return text
+            for temp, target, _ in self._staged:
+                text = text.replace(str(temp.resolve()), str(target.resolve())).replace(str(temp), str(target))
+            return text
+
+        if exc is None:
+            return
+        exc.args = tuple(named(a) for a in exc.args)
+        if isinstance(exc, OSError):
+            exc.filename, exc.filename2 = named(exc.filename), named(exc.filename2)

@@ -52,6 +52,9 @@ def _gx3_phins(arrays):
 
 
 def run_coarse(args) -> int:
+    outputs = StagedOutputs(inputs=[args.log, args.config])
+    json_path = outputs.add(args.json, "--json")
+
     import numpy as np
 
     from acq.errors import PolecalError
@@ -62,8 +65,6 @@ def run_coarse(args) -> int:
     from polecal.commands.logwindow import absolute
 
     config = load_config(args.config)
-    outputs = StagedOutputs(inputs=[args.log, args.config])
-    json_path = outputs.add(args.json, "--json")
     arrays = load_log_arrays(args.log)
     imu, nav = _gx3_phins(arrays)
     if imu.q_mu_to_w is None:
@@ -90,14 +91,6 @@ def run_coarse(args) -> int:
 
 
 def run_fine(args) -> int:
-    import numpy as np
-
-    from acq.log_arrays import load_log_arrays
-    from calib import frames
-    from calib.config import load_config, update_config_file
-    from polecal.fine_run import accepted_config, solve_fine_arrays
-
-    config = load_config(args.config)
     if args.write_config and not args.config:
         from acq.errors import PolecalError
 
@@ -107,6 +100,15 @@ def run_fine(args) -> int:
     plot_path = outputs.add(args.plot, "--plot", plot=True)
     if args.write_config:
         check_output(args.config, "--config")
+
+    import numpy as np
+
+    from acq.log_arrays import load_log_arrays
+    from calib import frames
+    from calib.config import load_config, update_config_file
+    from polecal.fine_run import accepted_config, solve_fine_arrays
+
+    config = load_config(args.config)
     arrays = load_log_arrays(args.log)
     imu, nav = _gx3_phins(arrays)
     result = solve_fine_arrays(arrays, config, args.window, estimate_time=not args.no_time)

@@ -28,22 +28,24 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    import numpy as np
-
     from acq.errors import PolecalError
-    from acq.log_arrays import load_log_arrays
-    from calib.config import load_config, update_config_file
-    from fusion.allan import allan_from_static, plot_allan
-    from polecal.commands.logwindow import absolute
 
     if args.write_config and not args.config:
         raise PolecalError("--write-config needs --config FILE (the file to update)")
-    config = load_config(args.config) if args.config else None
     outputs = StagedOutputs(inputs=[args.log, args.config])
     plot_path = outputs.add(args.plot, "--plot", plot=True)
     json_path = outputs.add(args.json, "--json")
     if args.write_config:
         check_output(args.config, "--config")
+
+    import numpy as np
+
+    from acq.log_arrays import load_log_arrays
+    from calib.config import load_config, update_config_file
+    from fusion.allan import allan_from_static, plot_allan
+    from polecal.commands.logwindow import absolute
+
+    config = load_config(args.config) if args.config else None
     arrays = load_log_arrays(args.log)
     if arrays.gx3 is None:
         raise PolecalError(f"{args.log}: no GX3 samples in /gx3/raw")

@@ -56,6 +56,10 @@ def _in_window(t, omega, span):
 
 
 def run(args) -> int:
+    outputs = StagedOutputs(inputs=[args.log, args.config])
+    json_path = outputs.add(args.json, "--json")
+    plot_path = outputs.add(args.plot, "--plot", plot=True)
+
     from acq.log_arrays import load_log_arrays
     from calib import frames
     from calib.axis_check import axis_check
@@ -63,9 +67,6 @@ def run(args) -> int:
     from polecal.commands.logwindow import absolute
 
     config = load_config(args.config) if args.reference else None
-    outputs = StagedOutputs(inputs=[args.log, args.config])
-    json_path = outputs.add(args.json, "--json")
-    plot_path = outputs.add(args.plot, "--plot", plot=True)
     arrays = load_log_arrays(args.log)
     span = absolute(arrays, args.window)
     t, omega = _in_window(*sensor_rates(arrays, args.sensor), span)

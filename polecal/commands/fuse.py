@@ -90,12 +90,6 @@ class Progress:
 
 
 def run(args) -> int:
-    from calib.config import load_config
-    from fusion.fuse_log import fuse_log, load_alignment
-    from fusion.fused_log import CurrentExport
-
-    config = load_config(args.config)
-    alignment = load_alignment(args.calib) if args.calib else None
     if args.netcdf is not None and Path(args.netcdf).suffix != ".nc":
         raise OutputError(f"--netcdf {args.netcdf}: the file name must end in .nc")
     outputs = StagedOutputs(inputs=[args.log, args.config, args.calib], keep_on_interrupt=True)
@@ -103,6 +97,13 @@ def run(args) -> int:
     csv = outputs.add(args.csv, "--csv")
     current_csv = outputs.add(args.current_csv, "--current-csv")
     netcdf = outputs.add(args.netcdf, "--netcdf")
+
+    from calib.config import load_config
+    from fusion.fuse_log import fuse_log, load_alignment
+    from fusion.fused_log import CurrentExport
+
+    config = load_config(args.config)
+    alignment = load_alignment(args.calib) if args.calib else None
     progress = Progress()
     export = None
     if current_csv or netcdf:
