@@ -24,14 +24,13 @@ import shlex
 import shutil
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from functools import cache
 from pathlib import Path
 
 import pytest
 
 from acq.mcap_log import LogWriter
-
-pytestmark = pytest.mark.timeout(120)
 
 T0_NS = 1_720_000_000_000_000_000
 
@@ -210,22 +209,45 @@ CASES = [
 USAGE = {"window-nan", "window-negative", "window-reversed"}
 
 
-@pytest.mark.parametrize(("argv", "phrase"), [c[1:] for c in CASES], ids=[c[0] for c in CASES])
-def test_bad_input_gives_one_line_and_writes_nothing(inputs, tmp_path, request, argv, phrase):
-    case = request.node.callspec.id
-    (tmp_path / "adir").mkdir()
-    (tmp_path / "afile").write_text("a file, not a folder\n")
-    (tmp_path / "ro").mkdir()
-    (tmp_path / "ro" / "polecal.toml").write_text("# the user's settings\n[site]\nlatitude_deg = 47.9\n")
-    (tmp_path / "small").mkdir()
+TABLE_TEST = "test_bad_input_gives_one_line_and_writes_nothing"
+
+
+def run_case(inputs: dict[str, Path], folder: Path, argv: str):
+    """Set up ``folder``, run one row there; (result, listing before, listing after), or None when
+    the row needs mounts this machine cannot make."""
+    (folder / "adir").mkdir()
+    (folder / "afile").write_text("a file, not a folder\n")
+    (folder / "ro").mkdir()
+    (folder / "ro" / "polecal.toml").write_text("# the user's settings\n[site]\nlatitude_deg = 47.9\n")
+    (folder / "small").mkdir()
     args = [a.format(**{k: str(v) for k, v in inputs.items()}) for a in shlex.split(argv)]
-    before = snapshot(tmp_path)
+    before = snapshot(folder)
     if "ro/" in argv or argv.endswith(" ro") or "small/" in argv:
         if not can_mount():
-            pytest.skip("cannot mount a tmpfs in a user namespace here")
-        result = polecal_with_mounts(args, tmp_path)
+            return None
+        result = polecal_with_mounts(args, folder)
     else:
-        result = polecal(*args, cwd=tmp_path)
+        result = polecal(*args, cwd=folder)
+    return result, before, snapshot(folder)
+
+
+@pytest.fixture(scope="module")
+def outcomes(inputs, tmp_path_factory, request) -> dict:
+    """Every selected row run once, side by side (the rows are independent processes in their own folders)."""
+    wanted = {item.callspec.id for item in request.session.items
+              if getattr(item, "originalname", None) == TABLE_TEST and hasattr(item, "callspec")}
+    cases = [c for c in CASES if c[0] in wanted]
+    with ThreadPoolExecutor(max_workers=max(2, os.cpu_count() or 2)) as pool:
+        results = pool.map(lambda c: run_case(inputs, tmp_path_factory.mktemp(c[0]), c[1]), cases)
+        return {c[0]: r for c, r in zip(cases, results, strict=True)}
+
+
+@pytest.mark.parametrize(("argv", "phrase"), [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+def test_bad_input_gives_one_line_and_writes_nothing(outcomes, request, argv, phrase):
+    case = request.node.callspec.id
+    if outcomes[case] is None:
+        pytest.skip("cannot mount a tmpfs or a read-only bind in a user namespace here")
+    result, before, after = outcomes[case]
     err = result.stderr
     assert "Traceback" not in err and "Traceback" not in result.stdout, err
     lines = [line for line in err.splitlines() if line.strip()]
@@ -233,7 +255,7 @@ def test_bad_input_gives_one_line_and_writes_nothing(inputs, tmp_path, request, 
     assert lines[0].startswith("polecal "), lines[0]
     assert phrase in lines[0], lines[0]
     assert result.returncode == (2 if case in USAGE else 1), (result.returncode, err)
-    assert snapshot(tmp_path) == before, "the folder changed"
+    assert after == before, "the folder changed"
 
 
 def test_every_table_row_has_its_own_id():

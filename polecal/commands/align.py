@@ -55,16 +55,18 @@ def run_coarse(args) -> int:
     outputs = StagedOutputs(inputs=[args.log, args.config])
     json_path = outputs.add(args.json, "--json")
 
+    from calib.config import load_config
+
+    config = load_config(args.config)
+
     import numpy as np
 
     from acq.errors import PolecalError
     from acq.log_arrays import load_log_arrays
     from calib import frames
     from calib.coarse_align import angle_between_deg, coarse_from_ahrs, coarse_from_config, resample_attitude
-    from calib.config import load_config
     from polecal.commands.logwindow import absolute
 
-    config = load_config(args.config)
     arrays = load_log_arrays(args.log)
     imu, nav = _gx3_phins(arrays)
     if imu.q_mu_to_w is None:
@@ -101,14 +103,16 @@ def run_fine(args) -> int:
     if args.write_config:
         check_output(args.config, "--config")
 
+    from calib.config import load_config, update_config_file
+
+    config = load_config(args.config)
+
     import numpy as np
 
     from acq.log_arrays import load_log_arrays
     from calib import frames
-    from calib.config import load_config, update_config_file
     from polecal.fine_run import accepted_config, solve_fine_arrays
 
-    config = load_config(args.config)
     arrays = load_log_arrays(args.log)
     imu, nav = _gx3_phins(arrays)
     result = solve_fine_arrays(arrays, config, args.window, estimate_time=not args.no_time)

@@ -38,14 +38,16 @@ def run(args) -> int:
     if args.write_config:
         check_output(args.config, "--config")
 
+    from calib.config import load_config, update_config_file
+
+    config = load_config(args.config) if args.config else None
+
     import numpy as np
 
     from acq.log_arrays import load_log_arrays
-    from calib.config import load_config, update_config_file
     from fusion.allan import allan_from_static, plot_allan
     from polecal.commands.logwindow import absolute
 
-    config = load_config(args.config) if args.config else None
     arrays = load_log_arrays(args.log)
     if arrays.gx3 is None:
         raise PolecalError(f"{args.log}: no GX3 samples in /gx3/raw")

@@ -60,13 +60,15 @@ def run(args) -> int:
     json_path = outputs.add(args.json, "--json")
     plot_path = outputs.add(args.plot, "--plot", plot=True)
 
+    from calib.config import load_config
+
+    config = load_config(args.config) if args.reference else None
+
     from acq.log_arrays import load_log_arrays
     from calib import frames
     from calib.axis_check import axis_check
-    from calib.config import load_config
     from polecal.commands.logwindow import absolute
 
-    config = load_config(args.config) if args.reference else None
     arrays = load_log_arrays(args.log)
     span = absolute(arrays, args.window)
     t, omega = _in_window(*sensor_rates(arrays, args.sensor), span)

@@ -99,10 +99,12 @@ def run(args) -> int:
     netcdf = outputs.add(args.netcdf, "--netcdf")
 
     from calib.config import load_config
+
+    config = load_config(args.config)  # before the fusion's imports: a bad file is named at once
+
     from fusion.fuse_log import fuse_log, load_alignment
     from fusion.fused_log import CurrentExport
 
-    config = load_config(args.config)
     alignment = load_alignment(args.calib) if args.calib else None
     progress = Progress()
     export = None

@@ -45,13 +45,8 @@ def run(args: argparse.Namespace) -> int:
     import time
     from pathlib import Path
 
-    import numpy as np
-
-    from calib.config import load_config
-    from fusion.sim import simulate
     from polecal.outputs import OutputError, StagedOutputs
 
-    config = load_config(args.config)
     out = Path(args.out)
     if out.is_dir():
         raise OutputError(f"--out {args.out}: is a folder; give a file name (e.g. {out / 'sim.npz'} or "
@@ -63,6 +58,13 @@ def run(args: argparse.Namespace) -> int:
         raise OutputError(f"--out {args.out}: exists; a log is never overwritten, remove it or choose another name")
     outputs = StagedOutputs(inputs=[args.config])
     staged = outputs.add(out, "--out")
+
+    import numpy as np
+
+    from calib.config import load_config
+    from fusion.sim import simulate
+
+    config = load_config(args.config)
     overrides = {}
     if args.gx3_rate is not None:
         overrides["gx3_rate_hz"] = args.gx3_rate
