@@ -1,10 +1,13 @@
 """The output files of a command: checked before the work starts, written under temporary names
 beside their targets, and renamed into place together only when the command has succeeded.
 
-    with StagedOutputs(inputs=[args.log]) as outputs:
-        json_path = outputs.add(args.json, "--json")          # checked now; a temporary path
-        plot_path = outputs.add(args.plot, "--plot", plot=True)
-        ...                                                   # the long work, writing to those paths
+    outputs = StagedOutputs(inputs=[args.log])
+    json_path = outputs.add(args.json, "--json")              # checked now; a temporary path
+    plot_path = outputs.add(args.plot, "--plot", plot=True)
+    ...                                                       # the long work
+    with outputs:                                             # writing to the temporary paths
+        outputs.write(json_path, write_json, result)
+        outputs.write(plot_path, plot, figure)
     # success: every file renamed into place (acq.atomic_file.publish); failure: none written
 
 A check names the option, the path and the problem: a folder given for a file, a missing folder,
@@ -114,6 +117,17 @@ class StagedOutputs:
         self._staged.append((temp, target, option))
         return temp
 
+    def write(self, temp: Path, writer, *args, **kwargs):
+        """``writer(temp, *args, **kwargs)``, with an operating-system error that names no file (a
+        full disk under a library's write) turned into an :class:`OutputError` naming the output."""
+        try:
+            return writer(temp, *args, **kwargs)
+        except OSError as exc:
+            if exc.filename is not None:
+                raise
+            target, option = next((t, o) for p, t, o in self._staged if p == temp)
+            raise OutputError(f"{option} {target}: cannot write it ({exc.strerror or exc})") from exc
+
     def commit(self) -> list[Path]:
         """Rename every staged file that was written into place; returns their targets."""
         done = []
@@ -146,11 +160,11 @@ class StagedOutputs:
             self.kept = self.commit()
         else:
             written = [str(target) for temp, target, _ in self._staged if temp.exists()]
+            removed = f" [partial {', '.join(written)} removed: a failed run writes nothing]" if written else ""
             self._name_targets(exc)
             self.discard()
-            if written and isinstance(exc, PolecalError) and exc.args and isinstance(exc.args[0], str):
-                exc.args = (f"{exc.args[0]} [partial {', '.join(written)} removed: a failed run writes nothing]",
-                            *exc.args[1:])
+            if removed and isinstance(exc, PolecalError) and exc.args and isinstance(exc.args[0], str):
+                exc.args = (exc.args[0] + removed, *exc.args[1:])
 
     def _name_targets(self, exc: BaseException | None) -> None:
         """Put the targets' names in place of the temporary ones in an error's message and file names

@@ -34,7 +34,8 @@ def static_log(path, seconds: float = 600.0, seed: int = 4):
 def test_allan_recovers_the_white_noise_densities(tmp_path, capsys):
     log = static_log(tmp_path / "static.mcap")
     cfg = tmp_path / "polecal.toml"
-    cfg.write_text("")
+    user_text = "# our vehicle\n[site]\nlatitude_deg = 47.9  # Brest\n"
+    cfg.write_text(user_text)
     code = main(["allan", str(log), "--json", str(tmp_path / "a.json"), "--plot", str(tmp_path / "a.png"),
                  "--config", str(cfg), "--write-config"])
     out = capsys.readouterr().out
@@ -44,6 +45,10 @@ def test_allan_recovers_the_white_noise_densities(tmp_path, capsys):
     assert noise["accel_white_mps2_rthz"] == pytest.approx(ACCEL_WHITE, rel=0.1)
     assert load_config(cfg).microstrain.noise.gyro_white_radps_rthz == pytest.approx(noise["gyro_white_radps_rthz"])
     assert (tmp_path / "a.png").read_bytes()[:4] == b"\x89PNG"
+    text = cfg.read_text()
+    assert text.startswith(user_text)  # the user's lines and comments kept, the noise added after them
+    assert "[microstrain.noise]" in text and "lever_arm_m" not in text and "[phins]" not in text
+    assert "written into" in out and "microstrain.noise.gyro_white_radps_rthz" in out
 
 
 def test_allan_refuses_a_short_log(tmp_path, capsys):

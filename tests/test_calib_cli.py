@@ -6,6 +6,11 @@ discipline, then the calibration; the simulator's answer key is the truth.
 
 import dataclasses
 import json
+import os
+import shlex
+import shutil
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -87,14 +92,43 @@ def test_fine_alignment_writes_the_config(deck, capsys, tmp_path):
 
     _, path = deck
     cfg = tmp_path / "polecal.toml"
-    cfg.write_text("[site]\nlatitude_deg = 47.9\n")
-    code, _, err = run(capsys, "align", "fine", path, "--config", cfg, "--json", tmp_path / "f.json", "--write-config")
+    user_text = "# deck trial, R/V Thalassa\n[site]\nlatitude_deg = 47.9   # Brest\n"
+    cfg.write_text(user_text)
+    code, out, err = run(capsys, "align", "fine", path, "--config", cfg, "--json", tmp_path / "f.json",
+                         "--write-config")
     assert code == 0, err
+    text = cfg.read_text()
+    assert text.startswith(user_text)  # the user's lines and comments are kept as they were
+    for key in ("mount_q_b_to_mu", "gyro_bias_radps", "time_offset_s", "clock_skew_ppm", "produced_by"):
+        assert key in text and key in out
+    assert "lever_arm_m" not in text and "[phins]" not in text  # only the changed keys are written
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.json", "polecal.toml"]  # no temporary file
     result = json.loads((tmp_path / "f.json").read_text())
     written = load_config(cfg)
     assert frames.angle_between(written.microstrain.q_b_to_mu, result["q_b_to_mu"]) < 1e-7
     assert written.calibration.time_offset_s == pytest.approx(result["time_offset_s"])
     assert written.site.latitude_deg == 47.9
+
+
+@pytest.mark.skipif(shutil.which("unshare") is None, reason="needs unshare(1) to mount a small tmpfs")
+def test_a_figure_that_fills_the_disk_leaves_no_json_behind(deck, tmp_path):
+    """The JSON fits on a 64 kB file system, the figure does not: neither is left (issue 13)."""
+    _, path = deck
+    small = tmp_path / "small"
+    small.mkdir()
+    argv = ["align", "fine", str(path), "--json", "small/fine.json", "--plot", "small/fine.png"]
+    shell = ("mount -t tmpfs -o size=64k polecal-small small || exit 99; "
+             + shlex.join([sys.executable, "-m", "polecal", *argv]) + "; s=$?; echo left:; ls -A small; exit $s")
+    env = {k: v for k, v in os.environ.items() if k != "POLECAL_DEBUG"}
+    result = subprocess.run(["unshare", "--user", "--map-root-user", "--mount", "sh", "-c", shell], cwd=tmp_path,
+                            env=env, capture_output=True, text=True, timeout=240)
+    if result.returncode == 99 or "unshare" in result.stderr:
+        pytest.skip(f"cannot mount a tmpfs in a user namespace here: {result.stderr.strip()}")
+    assert result.returncode == 1, result.stderr
+    assert "--plot small/fine.png: cannot write it (No space left on device)" in result.stderr
+    assert "partial small/fine.json removed" in result.stderr
+    assert "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    assert result.stdout.strip().splitlines()[-1] == "left:"  # `ls -A small` inside the namespace: nothing
 
 
 def test_yaw_only_motion_is_refused_naming_the_axis(capsys, tmp_path):

@@ -1,10 +1,12 @@
 """Geometry and sensor configuration: defaults equal the report, bad files give clear errors."""
 
+import tomllib
+
 import numpy as np
 import pytest
 
 from calib import frames
-from calib.config import dump_config, load_config
+from calib.config import changed_keys, dump_config, load_config, update_config_file
 from calib.errors import ConfigError
 
 
@@ -92,3 +94,80 @@ def test_replace_validates():
     assert c.replace("site", latitude_deg=10.0).site.latitude_deg == 10.0
     with pytest.raises(ConfigError, match="not a unit quaternion"):
         c.replace("microstrain", mount_q_b_to_mu=[2.0, 0.0, 0.0, 0.0])
+
+
+USER_FILE = """\
+# polecal settings for AUV Asterx, deck trial 2026-05
+[site]
+latitude_deg = 47.9          # Brest harbour
+
+[microstrain.noise]
+# from the Allan run of 2026-04-30
+gyro_white_radps_rthz = 5.0e-4   # measured
+
+[phins]
+rate_hz = 20.0               # as configured on the INS
+"""
+
+
+def test_update_keeps_comments_and_layout_and_writes_only_changed_keys(tmp_path):
+    path = write(tmp_path, USER_FILE)
+    config = load_config(path)
+    new = config.replace("microstrain", mount_q_b_to_mu=[1.0, 0.0, 0.0, 0.0], noise={"gyro_white_radps_rthz": 6e-4})
+    new = new.replace("calibration", time_offset_s=0.0125, produced_by="polecal align fine dive.mcap")
+    changed = update_config_file(path, new)
+    assert changed == ["microstrain.mount_q_b_to_mu", "microstrain.noise.gyro_white_radps_rthz",
+                       "calibration.time_offset_s", "calibration.produced_by"]
+    text = path.read_text()
+    for line in USER_FILE.splitlines():  # every line kept, in order, but the one value changed
+        if not line.startswith("gyro_white_radps_rthz"):
+            assert line in text
+    assert "gyro_white_radps_rthz = 0.0006   # measured" in text  # the value replaced, its comment kept
+    assert text.index("# polecal settings") == 0 and text.index("[site]") < text.index("[phins]")
+    assert "lever_arm_m" not in text and "baud" not in text  # unchanged keys are not written
+    assert load_config(path) == new
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["polecal.toml"]  # no temporary file left
+
+
+def test_update_of_a_new_file_writes_only_what_differs_from_the_defaults(tmp_path):
+    path = tmp_path / "new.toml"
+    new = load_config().replace("site", latitude_deg=-33.9)
+    assert update_config_file(path, new) == ["site.latitude_deg"]
+    assert tomllib.loads(path.read_text()) == {"site": {"latitude_deg": -33.9}}
+    assert load_config(path) == new
+
+
+def test_an_unchanged_config_leaves_the_file_untouched(tmp_path):
+    path = write(tmp_path, USER_FILE)
+    before = path.stat().st_mtime_ns
+    assert update_config_file(path, load_config(path)) == []
+    assert path.read_text() == USER_FILE and path.stat().st_mtime_ns == before
+
+
+def test_update_removes_an_optional_key_and_keeps_the_file_mode(tmp_path):
+    path = write(tmp_path, "[calibration]\ntime_offset_s = 0.01  # old\nclock_skew_ppm = 2.0\n")
+    path.chmod(0o640)
+    config = load_config(path)
+    assert update_config_file(path, config.replace("calibration", time_offset_s=None)) == ["calibration.time_offset_s"]
+    assert path.read_text() == "[calibration]\nclock_skew_ppm = 2.0\n"
+    assert path.stat().st_mode & 0o777 == 0o640
+
+
+def test_update_of_an_invalid_user_file_refuses_and_keeps_it(tmp_path):
+    path = write(tmp_path, "[microstrain]\nbaudrate = 1\n")
+    with pytest.raises(ConfigError, match="unknown key microstrain.baudrate"):
+        update_config_file(path, load_config().replace("site", latitude_deg=1.0))
+    assert path.read_text() == "[microstrain]\nbaudrate = 1\n"
+
+
+def test_a_binary_config_file_is_named(tmp_path):
+    path = tmp_path / "polecal.toml"
+    path.write_bytes(b"[site]\nlatitude_deg = 4\xe9.9\n")
+    with pytest.raises(ConfigError, match=r"polecal.toml: not a text config file \(byte 0xe9 at offset 23"):
+        load_config(path)
+
+
+def test_changed_keys_in_declaration_order():
+    c = load_config()
+    new = c.replace("phins", rate_hz=10.0).replace("microstrain", baud=230400)
+    assert changed_keys(c, new) == ["microstrain.baud", "phins.rate_hz"]

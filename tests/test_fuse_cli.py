@@ -205,10 +205,15 @@ def test_csv_outputs_parse(dive):
 def test_netcdf_product(dive):
     xr = pytest.importorskip("xarray")
     _, _, _, out, tmp = dive
-    with xr.open_dataset(tmp / "current.nc") as ds:
+    with xr.open_dataset(tmp / "current.nc") as ds:  # one file: the samples and the averages
         assert int(ds["count_1min"].sum()) > 0
-        names = ds.attrs["sample_files"].split()
-    assert names and all((tmp / n).exists() for n in names)
+        assert ds.encoding["unlimited_dims"] == {"time"}
+        with open(tmp / "current.csv") as f:
+            rows = sum(1 for line in f if line[0].isdigit())
+        assert ds.sizes["time"] == rows > 0  # every sample of the CSV, appended window by window
+        assert set(ds["qc_flag"].values.tolist()) <= {0, 1, 2, 4, 8, 16, 3, 5, 6, 9, 10, 12, 17, 18, 24}
+    assert [p.name for p in tmp.iterdir() if p.suffix == ".nc"] == ["current.nc"]
+    assert not [p for p in tmp.iterdir() if p.name.startswith(".")]  # no temporary file left
 
 
 def test_ctrl_c_leaves_a_valid_partial_log(dive, tmp_path, monkeypatch):
@@ -229,6 +234,40 @@ def test_ctrl_c_leaves_a_valid_partial_log(dive, tmp_path, monkeypatch):
         fuse_log(log, out, config=load_config(), smooth=False)
     info = open_log(out)  # a complete MCAP with its summary
     assert info.topics["/fusion/motion"].message_count == 4096 and "/polecal/config" in info.topics
+
+
+def test_ctrl_c_keeps_every_output_valid_and_names_them(dive, tmp_path, monkeypatch, capsys):
+    _, log, calib, _, _ = dive
+    monkeypatch.setattr("fusion.filters.BLOCK", 4096)
+    write = FusedLogWriter.write_motion
+    calls = []
+
+    def write_then_interrupt(self, result):
+        calls.append(len(result))
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        write(self, result)
+
+    monkeypatch.setattr(FusedLogWriter, "write_motion", write_then_interrupt)
+    out, csv = tmp_path / "partial.mcap", tmp_path / "motion.csv"
+    code = main([str(a) for a in ("fuse", log, "--calib", calib, "--no-smooth", "--out", out, "--csv", csv)])
+    err = capsys.readouterr().err
+    assert code == 130 and "kept what was fused so far" in err and str(out) in err and str(csv) in err
+    assert open_log(out).topics["/fusion/motion"].message_count == 4096
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["motion.csv", "partial.mcap"]
+
+
+def test_a_log_too_short_to_converge_is_fused_with_a_warning(tmp_path, capsys):
+    log = write_sim_log(simulate("dive", 2.0, 5), tmp_path / "short.mcap", phins_protocol="stdbin")
+    out = tmp_path / "f.mcap"
+    code = main([str(a) for a in ("fuse", log, "--out", out, "--current-csv", tmp_path / "c.csv")])
+    err = capsys.readouterr().err
+    assert code == 0 and out.exists()  # the files are complete, and each sample carries its flag
+    assert "2 WARNING(S) below" in err
+    assert "WARNING: the filter never converged" in err
+    assert "WARNING: all" in err and "carry a quality flag" in err
+    flags = np.loadtxt(tmp_path / "c.csv", delimiter=",", comments="#", skiprows=3, usecols=8)
+    assert len(flags) > 0 and np.all(flags != 0)
 
 
 def test_json_rows_hold_the_values_to_nine_significant_digits():
@@ -305,9 +344,10 @@ def test_errors_name_the_problem(dive, tmp_path, capsys):
     code, err = _run(capsys, "fuse", log, "--calib", bad, "--out", out)
     assert code == 1 and "'time_offset_s' is missing" in err
     code, err = _run(capsys, "fuse", log, "--out", tmp_path / "no" / "such" / "dir.mcap")
-    assert code == 1 and "cannot create" in err and "dir.mcap" in err
+    assert code == 1 and "does not exist" in err and "dir.mcap" in err
     code, err = _run(capsys, "fuse", log, "--out", log)
-    assert code == 1 and "input log itself" in err
+    assert code == 1 and "is the input" in err and "itself" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.json"]  # no output, no temporary file
 
 
 def test_an_nmea_only_phins_is_fused_from_derived_rates(tmp_path, capsys):

@@ -88,7 +88,8 @@ def run_coarse(args) -> int:
     print(f"angle between them: {angle:.3f}°   {result.message}")
     with outputs:
         if json_path:
-            write_json(json_path, {"q_b_to_mu_config": q_config.tolist(), "angle_deg": angle, **result.to_dict()})
+            outputs.write(json_path, write_json,
+                          {"q_b_to_mu_config": q_config.tolist(), "angle_deg": angle, **result.to_dict()})
     return 0
 
 
@@ -132,12 +133,12 @@ def run_fine(args) -> int:
     print(f"  residual RMS {math.degrees(result.residual_rms_radps):.4f} °/s over {result.samples_used} intervals"
           f" → {args.json}")
     with outputs:
-        write_json(json_path, out)
+        outputs.write(json_path, write_json, out)
         if plot_path:
             from calib.report_plots import plot_fine_align
 
             q_b_to_w = frames.quat_from_rph(nav.roll_rad, nav.pitch_rad, nav.heading_rad)
-            plot_fine_align(result, imu.t_s, imu.gyro_radps, nav.t_s, q_b_to_w, plot_path)
+            outputs.write(plot_path, lambda p: plot_fine_align(result, imu.t_s, imu.gyro_radps, nav.t_s, q_b_to_w, p))
         changed = update_config_file(args.config, updated) if updated is not None else None
     if args.plot:
         print(f"  figure: {args.plot}")

@@ -67,9 +67,9 @@ def run(args) -> int:
     updated = config.replace("microstrain", noise=gx3_terms) if args.write_config else None
     with outputs:
         if plot_path:
-            plot_allan(result, plot_path)
+            outputs.write(plot_path, lambda p: plot_allan(result, p))
         if json_path:
-            write_json(json_path, {"rate_hz": rate, "samples": int(len(t)), "noise": gx3_terms})
+            outputs.write(json_path, write_json, {"rate_hz": rate, "samples": int(len(t)), "noise": gx3_terms})
         changed = update_config_file(args.config, updated) if updated is not None else None
     if args.plot:
         print(f"figure: {args.plot}")

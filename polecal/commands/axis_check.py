@@ -81,11 +81,11 @@ def run(args) -> int:
     result = axis_check(t, omega, expected=expected, reference=reference, sensor=args.sensor)
     with outputs:
         if json_path:
-            write_json(json_path, result.to_dict())
+            outputs.write(json_path, write_json, result.to_dict())
         if plot_path:
             from calib.report_plots import plot_axis_check
 
-            plot_axis_check(result, t, omega, plot_path)
+            outputs.write(plot_path, lambda p: plot_axis_check(result, t, omega, p))
     print(result.summary_text())
     if args.plot:
         print(f"figure: {args.plot}")

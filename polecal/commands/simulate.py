@@ -77,10 +77,10 @@ def run(args: argparse.Namespace) -> int:
             from calib.config import to_dict
             from polecal.sim_log import write_sim_log
 
-            write_sim_log(result, staged, phins_protocol=args.phins_protocol,
-                          config={**to_dict(config), "source": config.source})
+            outputs.write(staged, lambda p: write_sim_log(result, p, phins_protocol=args.phins_protocol,
+                                                          config={**to_dict(config), "source": config.source}))
         else:
-            result.save_npz(staged)
+            outputs.write(staged, result.save_npz)
     path = out
     p, d = result.params, result.derived
     bias = np.degrees(np.array(p.gyro_bias_radps)) * 3600.0
