@@ -60,7 +60,7 @@ def test_demo_current_within_5_mm_per_s_of_the_simulated_field(demo):
     epoch_s = float(sim.phins.utc_s[0] - sim.phins.t_s[0])
     field = World(sim.params).current
     ds = xarray.open_dataset(folder / "demo-current.nc")
-    samples = xarray.open_dataset(folder / ds.attrs["sample_files"].split()[0])
+    samples = ds  # one NetCDF file holds the samples and the averages
     assert samples["eastward_sea_water_velocity"].attrs["standard_name"] == "eastward_sea_water_velocity"
     start = ds["time_1min_bnds"].values[:, 0].astype("datetime64[ns]").astype(np.int64) * 1e-9 - epoch_s
     errors = []
