@@ -261,3 +261,13 @@ def test_bad_input_gives_one_line_and_writes_nothing(outcomes, request, argv, ph
 def test_every_table_row_has_its_own_id():
     ids = [c[0] for c in CASES]
     assert len(ids) == len(set(ids))
+
+
+def test_replay_leaves_no_temporary_folder(inputs, tmp_path):
+    """`polecal replay` without --link-dir makes its device links in a temporary folder, and removes it."""
+    env = {**os.environ, "TMPDIR": str(tmp_path)}
+    result = subprocess.run([sys.executable, "-m", "polecal", "replay", str(inputs["dive"]), "--speed", "50",
+                             "--start-delay", "0"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert "gx3: " in result.stdout and "replaying" in result.stdout
+    assert list(tmp_path.iterdir()) == []

@@ -224,3 +224,11 @@ def test_cli_check(tmp_path, capsys):
     assert main(["udev", "--help"]) == 0
     assert main(["udev", "install", "--help"]) == 0
     assert main(["udev"]) == 2
+
+
+def test_cli_check_of_an_empty_file_says_it_holds_no_rules(tmp_path, capsys):
+    empty = tmp_path / "empty.rules"
+    empty.write_text("")
+    assert main(["udev", "check", str(empty)]) == 1
+    out = capsys.readouterr().out
+    assert "holds no rules" in out and "OK" not in out
