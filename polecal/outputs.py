@@ -100,6 +100,7 @@ class StagedOutputs:
         self._staged: list[tuple[Path, Path, str]] = []  # (temporary, target, option)
         self.keep_on_interrupt = keep_on_interrupt
         self.kept: list[Path] = []
+        self.unwritten: list[str] = []  # "OPTION TARGET" of the outputs the command had nothing to write into
 
     def add(self, path: str | os.PathLike | None, option: str, *, plot: bool = False) -> Path | None:
         """Check ``path`` (None: no such output) and return the temporary path to write it to (not
@@ -132,8 +133,9 @@ class StagedOutputs:
         """Rename every staged file that was written into place; returns their targets."""
         done = []
         try:
-            for temp, target, _ in self._staged:
+            for temp, target, option in self._staged:
                 if not temp.exists():
+                    self.unwritten.append(f"{option} {target}")
                     continue
                 publish(temp, target)
                 done.append(target)

@@ -161,6 +161,8 @@ CASES = [
     ("replay-link-dir-file", "replay {dive} --link-dir afile", "--link-dir afile: is a file, not a folder"),
     ("replay-link-dir-ro", "replay {dive} --link-dir ro/links", "--link-dir ro/links: cannot create the folder"),
     ("replay-no-raw", "replay {cfgonly}", "no recorded bytes to replay"),
+    ("replay-start-delay-nan", "replay {dive} --start-delay nan", "must be a finite number ≥ 0"),
+    ("replay-no-such-device", "replay {dive} --devices dvl", "has no topic /dvl/raw"),
     # udev
     ("udev-check-binary", "udev check {binary}", "not a udev rules file"),
     ("udev-template-binary", "udev install --gx3-serial G1 --phins-serial P2 --template {binary} --dry-run",
@@ -206,7 +208,7 @@ CASES = [
     ("log-no-devices", "axis-check {cfgonly}", "neither /gx3/raw nor /phins/raw"),
     ("log-no-phins", "fuse {cfgonly} --out F.mcap", "fusion needs the GX3 and the PHINS"),
 ]
-USAGE = {"window-nan", "window-negative", "window-reversed"}
+USAGE = {"window-nan", "window-negative", "window-reversed", "replay-start-delay-nan"}
 
 
 TABLE_TEST = "test_bad_input_gives_one_line_and_writes_nothing"

@@ -123,4 +123,6 @@ def run(args) -> int:
                   f"{', '.join(map(str, outputs.kept))}", file=sys.stderr)
         raise
     progress.done(summary, args.out)
+    for output in outputs.unwritten:
+        print(f"note: {output} not written: nothing to put in it (see the notes above)", file=sys.stderr)
     return 0

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import threading
 
-from polecal.commands.options import positive_float
+from polecal.commands.options import non_negative_float, positive_float
 
 HELP = "replay a log's raw device bytes on pseudo-terminals"
 
@@ -19,7 +19,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--speed", type=positive_float, default=1.0, metavar="X",
                         help="replay X times faster than recorded (default 1)")
     parser.add_argument("--devices", nargs="+", metavar="NAME", help="devices to replay (default: all raw channels)")
-    parser.add_argument("--start-delay", type=float, default=2.0, metavar="S",
+    parser.add_argument("--start-delay", type=non_negative_float, default=2.0, metavar="S",
                         help="seconds between printing the paths and the first byte (time to start a logger)")
     parser.add_argument("--link-dir", metavar="DIR", help="folder for the device links (default: a temporary one)")
 
