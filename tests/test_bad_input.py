@@ -179,6 +179,9 @@ CASES = [
     ("fuse-netcdf-suffix", "fuse {dive} --out F.mcap --netcdf c.txt", "must end in .nc"),
     ("fuse-csv-same-as-out", "fuse {dive} --out F.mcap --csv F.mcap", "the same file as --out"),
     ("fuse-window-after-end", "fuse {dive} --out F.mcap --window 100:200", "starts after the end"),
+    ("fuse-window-nothing-fused", "fuse {dive} --out F.mcap --csv m.csv --window 19.99:30", "nothing fused"),
+    ("fuse-keeps-the-old-output", "fuse {dive} --out afile --window 19.99:30", "nothing fused"),
+    ("align-coarse-keeps-the-old-json", "align coarse {dive} --json afile --window 25:", "starts after the end"),
     ("fuse-netcdf-without-adv", "fuse {noadv} --out F.mcap --netcdf c.nc", "no /adv/raw channel"),
     ("fuse-disk-full", "fuse {dive} --out small/F.mcap", "cannot write log file small/F.mcap while closing: "
      "No space left on device"),
