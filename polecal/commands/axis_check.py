@@ -10,9 +10,8 @@ and for the PHINS (--sensor phins). Exit status 1 when an axis fails.
 
 from __future__ import annotations
 
-import json
-
 from polecal.commands.logwindow import add_log_arguments
+from polecal.outputs import StagedOutputs, write_json
 
 HELP = "check gyro axes and signs from hand rotations (GX3 or PHINS)"
 REPORT_ORDER = "+X,-X,+Y,-Y,+Z,-Z"
@@ -57,9 +56,16 @@ def _in_window(t, omega, span):
 
 
 def run(args) -> int:
+    outputs = StagedOutputs(inputs=[args.log, args.config])
+    json_path = outputs.add(args.json, "--json")
+    plot_path = outputs.add(args.plot, "--plot", plot=True)
+
+    from calib.config import load_config
+
+    config = load_config(args.config) if args.reference else None
+
     from calib import frames
     from calib.axis_check import axis_check
-    from calib.config import load_config
     from polecal.commands.logwindow import absolute, log_start
     from polecal.progress import read_log
 
@@ -68,20 +74,20 @@ def run(args) -> int:
     t, omega = _in_window(*sensor_rates(arrays, args.sensor), span)
     expected, reference = None, None
     if args.reference:
-        config = load_config(args.config)
         t_ref, omega_b = _in_window(*sensor_rates(arrays, "phins"), span)
         reference = (t_ref, frames.rotate(config.microstrain.q_b_to_mu, omega_b))
     elif not args.unguided:
         expected = [label.strip() for label in args.expected.split(",") if label.strip()]
-    result = axis_check(t, omega, expected=expected, reference=reference, sensor=args.sensor,
-                        time_origin=(log_start(arrays), "the log start"))
-    print(result.summary_text())
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(result.to_dict(), fh, indent=2)
-    if args.plot:
-        from calib.report_plots import plot_axis_check
+    origin = (log_start(arrays), "the log start")
+    result = axis_check(t, omega, expected=expected, reference=reference, sensor=args.sensor, time_origin=origin)
+    with outputs:
+        if json_path:
+            outputs.write(json_path, write_json, result.to_dict())
+        if plot_path:
+            from calib.report_plots import plot_axis_check
 
-        plot_axis_check(result, t, omega, args.plot, time_origin=(log_start(arrays), "the log start"))
+            outputs.write(plot_path, lambda p: plot_axis_check(result, t, omega, p, time_origin=origin))
+    print(result.summary_text())
+    if args.plot:
         print(f"figure: {args.plot}")
     return 0 if result.passed else 1

@@ -13,7 +13,7 @@ import re
 import shlex
 import threading
 
-from polecal.commands.options import positive_float
+from polecal.commands.options import non_negative_float, positive_float
 
 HELP = "replay a log's raw device bytes on pseudo-terminals"
 
@@ -23,34 +23,43 @@ def add_arguments(parser) -> None:
     parser.add_argument("--speed", type=positive_float, default=1.0, metavar="X",
                         help="replay X times faster than recorded (default 1)")
     parser.add_argument("--devices", nargs="+", metavar="NAME", help="devices to replay (default: all raw channels)")
-    parser.add_argument("--start-delay", type=float, default=2.0, metavar="S",
+    parser.add_argument("--start-delay", type=non_negative_float, default=2.0, metavar="S",
                         help="seconds between printing the paths and the first byte (time to start a logger)")
     parser.add_argument("--link-dir", metavar="DIR", help="folder for the device links (default: a temporary one)")
 
 
 def run(args) -> int:
+    import shutil
     import tempfile
 
     from acq.mcap_read import open_log
     from acq.pty_device import PtyDevice
     from acq.replay import ReplayEmulator, load_raw_reads, raw_devices
     from polecal.commands.log import install_stop_signals
+    from polecal.outputs import check_folder
 
+    if args.link_dir is not None:
+        check_folder(args.link_dir, "--link-dir")
     open_log(args.log)  # a clear error for a missing, foreign or truncated file
     devices = args.devices or raw_devices(args.log)
+    if not devices:
+        from acq.errors import LogFileError
+
+        raise LogFileError(f"{args.log}: no /<device>/raw channel, so no recorded bytes to replay")
     reads = load_raw_reads(args.log, devices)
     t0 = min(times[0] for times, _, _ in reads.values()) - args.start_delay * args.speed
     link_dir = args.link_dir or tempfile.mkdtemp(prefix="polecal-replay-")
-    # a recording waits for a late reader: up to 1 MiB unread is kept (a device's FIFO holds 4 KiB)
-    ptys = {d: PtyDevice(ReplayEmulator(*reads[d]), d, time_offset_s=t0, speed=args.speed, link_dir=link_dir,
-                         fifo_bytes=1 << 20)
-            for d in devices}
-    duration = (max(times[-1] for times, _, _ in reads.values()) - t0) / args.speed
-    stop = threading.Event()
-    install_stop_signals(stop)
-    for pty in ptys.values():
-        pty.start()
+    ptys = {}
     try:
+        for d in devices:
+            # a recording waits for a late reader: up to 1 MiB unread is kept (a device's FIFO holds 4 KiB)
+            ptys[d] = PtyDevice(ReplayEmulator(*reads[d]), d, time_offset_s=t0, speed=args.speed, link_dir=link_dir,
+                                fifo_bytes=1 << 20)
+        duration = (max(times[-1] for times, _, _ in reads.values()) - t0) / args.speed
+        stop = threading.Event()
+        install_stop_signals(stop)
+        for pty in ptys.values():
+            pty.start()
         for name, pty in ptys.items():
             print(f"{name}: {pty.path}", flush=True)
         print(f"log it:  {log_command(args.log, {d: pty.path for d, pty in ptys.items()}, reads)}", flush=True)
@@ -59,6 +68,8 @@ def run(args) -> int:
     finally:
         for pty in ptys.values():
             pty.stop()
+        if args.link_dir is None:
+            shutil.rmtree(link_dir, ignore_errors=True)
     return 0
 
 

@@ -43,6 +43,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import math
     import time
+    from pathlib import Path
+
+    from polecal.outputs import OutputError, StagedOutputs
+
+    out = Path(args.out)
+    if out.is_dir():
+        raise OutputError(f"--out {args.out}: is a folder; give a file name (e.g. {out / 'sim.npz'} or "
+                          f"{out / 'sim.mcap'})")
+    as_log = out.suffix == ".mcap"
+    if not as_log and out.suffix != ".npz":
+        out = out.with_name(out.name + ".npz")  # what numpy's savez does
+    if as_log and out.exists():
+        raise OutputError(f"--out {args.out}: exists; a log is never overwritten, remove it or choose another name")
+    outputs = StagedOutputs(inputs=[args.config])
+    staged = outputs.add(out, "--out")
 
     import numpy as np
 
@@ -57,19 +72,21 @@ def run(args: argparse.Namespace) -> int:
     if args.phins_rate is not None:
         overrides["phins_rate_hz"] = args.phins_rate
     start = time.perf_counter()
-    with Progress(f"simulate {args.scenario}") as bar:
+    with Progress(f"simulate {args.scenario}") as bar, outputs:
         bar.phase(f"simulate {args.scenario}: {args.duration:g} s of truth and sensor samples")
         result = simulate(args.scenario, args.duration, args.seed, config=config, **overrides)
-        if str(args.out).endswith(".mcap"):
+        if as_log:
             from calib.config import to_dict
             from polecal.sim_log import write_sim_log
 
             bar.label = f"simulate {args.scenario}: writing {args.out}"
-            path = write_sim_log(result, args.out, phins_protocol=args.phins_protocol,
-                                 config={**to_dict(config), "source": config.source}, progress=bar.update)
+            outputs.write(staged, lambda p: write_sim_log(result, p, phins_protocol=args.phins_protocol,
+                                                          config={**to_dict(config), "source": config.source},
+                                                          progress=bar.update))
         else:
             bar.phase(f"simulate {args.scenario}: writing {args.out}")
-            path = result.save_npz(args.out)
+            outputs.write(staged, result.save_npz)
+    path = out
     p, d = result.params, result.derived
     elapsed = time.perf_counter() - start
     print(f"{args.scenario}: {p.duration_s:g} s, seed {p.seed} -> {path} ({elapsed:.1f} s)")
