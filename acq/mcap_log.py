@@ -10,12 +10,19 @@ Topics (the log contract):
 - decoded channels (``/gx3/imu``, ``/phins/nav``, ``/adv/velocity``, ``/fusion/motion``, …),
   ``/<device>/clock``, ``/<device>/events`` and ``/polecal/config``: JSON (message encoding
   ``json``) with the JSON Schema of :mod:`acq.schemas` (schema encoding ``jsonschema``);
-  ``log_time`` = disciplined sample time (ns since the Unix epoch).
+  ``log_time`` = disciplined sample time (ns since the Unix epoch). A value that is not a
+  number (NaN, ±inf, None) is left out: its key is missing from that message (JSON has no NaN,
+  and a Foxglove schema has one type per field), a vector or matrix with such a component too.
+- ``/<device>/log`` beside each ``/<device>/events``: the same event as a ``foxglove.Log``
+  (:func:`acq.schemas.foxglove_log`), so Foxglove's and Lichtblick's Log panel lists it.
 
 Each message's ``sequence`` counts the messages of its topic (from 0, across split parts).
 
-Durability: zstd chunks without per-message indexes (they would double the file for small
-reads; the chunk index is enough), profile ``polecal``. The open chunk is written out
+Durability: zstd chunks with every index — chunk, message (per channel, per chunk: 9–14 % of
+the file, what the TypeScript reader of Foxglove and Lichtblick, ``@mcap/core``, needs to
+read a chunk at all), attachment, metadata — and a full summary; profile ``polecal``.
+The directory is fsync'ed when a part is created (unless ``fsync=False``), so the new file's
+name survives a power loss as its data does. The open chunk is written out
 (and fsync'ed unless ``fsync=False``) at least every ``flush_interval_s`` — on every write,
 and from :meth:`LogWriter.maybe_flush`, which the logger calls from a timer so that an idle
 stream still flushes. A kill or power loss therefore costs at most the last interval:
@@ -56,9 +63,10 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 
 from acq.errors import LogFileError
 from acq.message import jsonable
-from acq.schemas import SCHEMAS, schema_bytes, schema_name_for_topic
+from acq.schemas import SCHEMAS, foxglove_log, schema_bytes, schema_name_for_topic
 
-__all__ = ["LogStats", "LogWriter", "MAGIC", "PROFILE", "RAW_ENCODING", "new_mcap_writer", "part_path"]
+__all__ = ["LogStats", "LogWriter", "MAGIC", "PROFILE", "RAW_ENCODING", "fsync_directory", "new_mcap_writer",
+           "part_path"]
 
 MAGIC = b"\x89MCAP0\r\n"
 PROFILE = "polecal"
@@ -79,10 +87,25 @@ _JSON_METADATA = {"log_time": "disciplined sample time, ns since the Unix epoch"
 
 
 def new_mcap_writer(stream) -> Writer:
-    """An mcap Writer with polecal's options over ``stream``: zstd chunks, every index but the
-    per-message one (chunk, attachment and metadata indexes cost nothing per message)."""
-    return Writer(stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
-                  index_types=IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA)
+    """An mcap Writer with polecal's options over ``stream``: zstd chunks, every index (chunk,
+    message, attachment, metadata) and a summary with statistics, schemas and channels."""
+    return Writer(stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD, index_types=IndexType.ALL,
+                  repeat_channels=True, repeat_schemas=True, use_statistics=True, use_summary_offsets=True)
+
+
+def fsync_directory(path: Path) -> None:
+    """fsync the directory holding ``path``, so that a file just created there is found after a
+    power loss (POSIX: the file's own fsync does not make its directory entry durable)."""
+    try:
+        fd = os.open(path.parent, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:  # a platform or file system without directory handles: nothing more to do
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def part_path(path: str | os.PathLike, index: int) -> Path:
@@ -185,6 +208,8 @@ class _Part:
         try:
             self.writer.start(profile=PROFILE, library=_LIBRARY)
             self.sink.commit()
+            if fsync:
+                fsync_directory(path)
         except OSError as exc:
             self.sink.close()
             path.unlink(missing_ok=True)
@@ -255,6 +280,7 @@ class LogWriter:
         self._bytes_flushed = 0  # of the closed parts
         self._paths: list[Path] = []
         self._error: LogFileError | None = None
+        self._mirror: Callable[[str, str, bytes, int], None] | None = None
         self._closed = False
         self._last_flush = clock()
         self._part: _Part | None = self._open_part(0)
@@ -288,17 +314,36 @@ class LogWriter:
         self._write_json(topic, data, log_time_ns, schema_name)
 
     def write_event(self, device: str, kind: str, *, log_time_ns: int | None = None, **details: Any) -> None:
-        """Log a device event (connect, disconnect, reset, configuration, checksum_errors, …)."""
+        """Log a device event (connect, disconnect, reset, configuration, checksum_errors, …) on
+        ``/<device>/events``, and the same event as a ``foxglove.Log`` on ``/<device>/log``."""
         obj = {"device": _check_device(device), "kind": kind, **details}
-        self.write_json(f"/{device}/events", obj, self._now_ns() if log_time_ns is None else log_time_ns)
+        t_ns = self._now_ns() if log_time_ns is None else log_time_ns
+        topic = f"/{device}/events"
+        sequence = self._sequence.get(topic, 0)
+        self.write_json(topic, obj, t_ns)
+        self.write_json(f"/{device}/log", foxglove_log(obj, t_ns, topic, sequence), t_ns)
+
+    def set_mirror(self, mirror: Callable[[str, str, bytes, int], None] | None) -> None:
+        """Hand every JSON message logged from now on also to ``mirror(topic, schema_name, data,
+        log_time_ns)`` (e.g. :class:`acq.foxglove_live.LiveServer`), with the bytes written to the
+        file; the configuration in force is handed over at once. It is called with the writer's
+        lock held and must return quickly; None detaches it."""
+        with self._lock:
+            self._mirror = mirror
+            if mirror is not None and self._config is not None:
+                mirror("/polecal/config", "polecal.Config", self._config, self._now_ns())
 
     def write_clock(self, device: str, model: dict[str, Any], log_time_ns: int) -> None:
         """Log a clock-model update of ``device`` (t0_s, skew, …; :data:`acq.schemas.SCHEMAS`)."""
         self.write_json(f"/{_check_device(device)}/clock", {"device": device, **model}, log_time_ns)
 
     def write_config(self, config: dict[str, Any], log_time_ns: int | None = None) -> None:
-        """Log the geometry and calibration in force on ``/polecal/config``; repeated in each part."""
-        payload = _json_bytes(config)
+        """Log the geometry and calibration in force on ``/polecal/config``; repeated in each part.
+        Nested lists (e.g. ``lever_arm_tolerance_m``) are written flat, row-major, as numpy
+        arrays of two or more dimensions are in every message."""
+        if not isinstance(config, dict):
+            raise TypeError(f"a configuration must be a dict, got {type(config).__name__}")
+        payload = _PLAIN_ENCODER.encode(_present(jsonable(_flat_lists(config)))).encode()
         with self._lock:
             self._config = payload
         self._write_json("/polecal/config", payload, self._now_ns() if log_time_ns is None else log_time_ns)
@@ -381,6 +426,8 @@ class LogWriter:
                     raise ValueError(f"bad topic {topic!r}: expected /name[/name…] of letters, digits, _")
                 channel_id = part.channel(topic, MessageEncoding.JSON, schema_name, _JSON_METADATA)
             self._add(part, topic, channel_id, log_time, payload)
+            if self._mirror is not None:
+                self._mirror(topic, schema_name, payload, log_time)
 
     def _add(self, part: _Part, topic: str, channel_id: int, log_time: int, data: bytes) -> None:
         sequence = self._sequence.get(topic, 0)
@@ -456,21 +503,25 @@ def _time(t_ns) -> int:
 
 
 def _json_bytes(obj: dict[str, Any]) -> bytes:
-    """Compact JSON of ``obj``; NaN and ±inf become null (JSON has no such numbers)."""
+    """Compact JSON of ``obj``; a key whose value is not a number (NaN, ±inf) or None, or holds
+    one, is left out (module docstring); numpy arrays of two or more dimensions are written
+    flat, row-major."""
     if not isinstance(obj, dict):
         raise TypeError(f"a decoded message must be a dict, got {type(obj).__name__}")
-    try:  # fast path: plain values, numpy arrays through the default hook
-        text = _ENCODER.encode(obj)
-    except ValueError:  # NaN or ±inf somewhere
-        text = _PLAIN_ENCODER.encode(_finite(jsonable(obj)))
-    return text.encode()
+    if not any(v is None for v in obj.values()):
+        try:  # fast path: plain values, numpy arrays through the default hook
+            return _ENCODER.encode(obj).encode()
+        except ValueError:  # NaN or ±inf somewhere
+            pass
+    return _PLAIN_ENCODER.encode(_present(jsonable(_flat_arrays(obj)))).encode()
 
 
 def _json_default(value):
     if type(value) is np.ndarray:
-        return value.tolist()  # non-finite floats raise in the encoder and take the slow path
+        # non-finite floats raise in the encoder and take the slow path
+        return value.tolist() if value.ndim < 2 else value.ravel().tolist()
     if isinstance(value, (np.ndarray, np.generic, bytes, bytearray)):
-        return jsonable(value)
+        return jsonable(_flat_arrays(value))
     raise TypeError(f"cannot log a {type(value).__name__} as JSON: {value!r}")
 
 
@@ -478,11 +529,42 @@ _ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False, default=_jso
 _PLAIN_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
 
 
-def _finite(value):
-    if isinstance(value, float):
-        return value if value - value == 0.0 else None
+def _flat_arrays(value):
+    """``value`` with every numpy array of two or more dimensions made flat (row-major)."""
+    if isinstance(value, np.ndarray) and value.ndim > 1:
+        return value.ravel()
     if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_finite(v) for v in value]
+        return {k: _flat_arrays(v) for k, v in value.items()}
     return value
+
+
+def _flat_lists(value):
+    """``value`` with every list of lists made flat (row-major), at any depth of dicts."""
+    if isinstance(value, dict):
+        return {k: _flat_lists(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)) and any(isinstance(v, (list, tuple, np.ndarray)) for v in value):
+        try:
+            return np.asarray(value, dtype=float).ravel()
+        except (TypeError, ValueError):  # ragged or not numbers: as it is
+            return value
+    return _flat_arrays(value)
+
+
+def _present(value):
+    """``value`` (plain JSON types) without the keys of dicts whose value is missing (:func:`_missing`)."""
+    if isinstance(value, dict):
+        return {k: _present(v) for k, v in value.items() if not _missing(v)}
+    if isinstance(value, list):
+        return [_present(v) for v in value]
+    return value
+
+
+def _missing(value) -> bool:
+    """None, a non-finite float, or a list holding one."""
+    if value is None:
+        return True
+    if isinstance(value, float):
+        return value - value != 0.0
+    if isinstance(value, list):
+        return any(_missing(v) for v in value)
+    return False

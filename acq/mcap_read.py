@@ -10,7 +10,9 @@ stepped — not sorted by ``log_time``.
 The record walk (:class:`McapScanner`) follows the MCAP specification (https://mcap.dev/spec):
 record = opcode u8, length u64, body; a Chunk holds zstd/lz4/uncompressed records checked by
 their CRC-32; a Message body is channel id u16, sequence u32, log time u64, publish time u64,
-data. It stops at the first record it cannot decode and says where, which is what
+data. It stops at the first record it cannot decode, at an opcode the specification neither
+defines (0x01–0x0F) nor reserves (0x80–0xFF), and at a zero-filled tail (what a power loss can
+leave where the last blocks were never written), and says where, which is what
 :mod:`acq.mcap_recover` needs.
 """
 
@@ -109,6 +111,9 @@ class McapScanner:
                 self.problem = f"it ends at byte {offset} {where}"
                 return
             opcode, length = _HEAD.unpack(head)
+            if not _valid_opcode(opcode):
+                self.problem = _bad_record(f, offset, opcode)
+                return
             name = _opcode_name(opcode)
             if length > _RECORD_LIMIT:
                 self.problem = f"the {name} record at byte {offset} claims {length} bytes"
@@ -206,6 +211,26 @@ def _chunk_records(body: bytes) -> bytes:
     if crc and zlib.crc32(records) != crc:
         raise _Undecodable("CRC-32 mismatch")
     return records
+
+
+_OPCODES = frozenset(int(op) for op in Opcode)
+
+
+def _valid_opcode(opcode: int) -> bool:
+    """An opcode the specification defines (0x01–0x0F) or reserves for private records (0x80–0xFF)."""
+    return opcode in _OPCODES or opcode >= 0x80
+
+
+def _bad_record(f: IO[bytes], offset: int, opcode: int) -> str:
+    """Why the data section ends at ``offset``: a zero-filled tail (a file system that kept the file's
+    length but not its last blocks after a power loss) or an invalid opcode."""
+    f.seek(offset)
+    zeros = 0
+    while block := f.read(1 << 20):
+        if block.strip(b"\0"):
+            return f"the record at byte {offset} has an invalid opcode {opcode:#04x}"
+        zeros += len(block)
+    return f"it ends at byte {offset} in {zeros} zero bytes (a zero-filled tail, no record)"
 
 
 def _stream(body: bytes) -> ReadDataStream:

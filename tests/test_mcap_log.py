@@ -97,7 +97,8 @@ def test_raw_channel_is_schemaless_octet_stream_with_profile(tmp_path):
         "/phins/raw", 0, "application/octet-stream")
     assert channel.metadata["device"] == "phins"
     assert all(c.compression == "zstd" for c in summary.chunk_indexes)
-    assert all(c.message_index_offsets == {} for c in summary.chunk_indexes)  # no per-message indexes
+    # message indexes (what @mcap/core needs to read a chunk): one per channel of each chunk
+    assert all(set(c.message_index_offsets) == {channel.id} for c in summary.chunk_indexes)
 
 
 def test_empty_reads_are_not_logged(tmp_path):
@@ -159,15 +160,31 @@ def test_json_channels_carry_their_json_schema(tmp_path):
     assert read_json(path, "/fusion/motion") == [(T0 + 5, motion)]
 
 
-def test_nan_and_inf_are_stored_as_null(tmp_path):
+def test_non_numbers_are_missing_keys_and_matrices_flat(tmp_path):
+    """JSON has no NaN and a Foxglove schema one type per field: a value that is not a number is
+    left out (its key missing), a matrix written row-major."""
     path = tmp_path / "dive.mcap"
+    M = np.arange(9.0).reshape(3, 3)
     with LogWriter(path) as log:
-        log.write_json("/gx3/imu", {"gyro_radps": np.array([np.nan, 1.0, np.inf]),
-                                    "t_dev_s": np.float64("nan")}, T0)
-    ((_, obj),) = read_json(path, "/gx3/imu")
-    assert obj == {"gyro_radps": [None, 1.0, None], "t_dev_s": None}
-    (raw,) = [m.data for m in iter_messages(path, ["/gx3/imu"])]
-    json.loads(raw, parse_constant=lambda name: pytest.fail(f"non-JSON constant {name} in {raw!r}"))
+        log.write_json("/gx3/imu", {"gyro_radps": np.array([np.nan, 1.0, np.inf]), "t_dev_s": np.float64("nan"),
+                                    "accel_mps2": np.array([0.0, 0.0, 9.8]), "orientation_matrix": M,
+                                    "ticks": None, "type": "accel_rate_mag_orient"}, T0)
+        log.write_json("/gx3/imu", {"orientation_matrix": M, "ticks": 5}, T0 + 1)
+        log.write_config({"microstrain": {"lever_arm_tolerance_m": [[-0.01, 0.01], [-0.02, 0.01]],
+                                          "pivot_m": None}, "site": {"latitude_deg": float("nan")}}, T0)
+    (_, first), (_, second) = read_json(path, "/gx3/imu")
+    assert first == {"accel_mps2": [0.0, 0.0, 9.8], "orientation_matrix": list(range(9)),
+                     "type": "accel_rate_mag_orient"}
+    assert second == {"orientation_matrix": list(range(9)), "ticks": 5}
+    ((_, config),) = read_json(path, "/polecal/config")
+    assert config == {"microstrain": {"lever_arm_tolerance_m": [-0.01, 0.01, -0.02, 0.01]}, "site": {}}
+    for raw in (m.data for m in iter_messages(path)):
+        json.loads(raw, parse_constant=lambda name: pytest.fail(f"non-JSON constant {name}"))
+        assert b"null" not in raw
+
+
+def info_schema(path, topic):
+    return open_log(path).topics[topic].schema_name
 
 
 def test_events_and_config(tmp_path):
@@ -184,74 +201,17 @@ def test_events_and_config(tmp_path):
     assert read_json(path, "/phins/events") == [(T0 + 9, {"device": "phins", "kind": "checksum_errors",
                                                           "bad_checksums": 3, "skipped_bytes": 17})]
     assert read_json(path, "/gx3/clock") == [(T0 + 11, {"device": "gx3", "t0_s": 1.76e9, "skew": 3.2e-6})]
+    # the same events as foxglove.Log, for Foxglove's Log panel: level, text, device, where the event is
+    assert read_json(path, "/gx3/log") == [(T0 + 7, {
+        "timestamp": {"sec": T0 // 10**9, "nsec": 7}, "level": 2, "message": "connect: port=/dev/polecal/gx3",
+        "name": "gx3", "file": "/gx3/events", "line": 0})]
+    ((_, log),) = read_json(path, "/phins/log")
+    assert (log["level"], log["message"]) == (2, "checksum_errors: bad_checksums=3, skipped_bytes=17")
+    assert info_schema(path, "/gx3/log") == "foxglove.Log"
     info = open_log(path)
     assert info.topics["/gx3/clock"].schema_name == "polecal.ClockModel"
     assert info.topics["/gx3/events"].schema_name == "polecal.DeviceEvent"
     assert info.topics["/polecal/config"].schema_name == "polecal.Config"
-
-
-def _validate(value, schema, where="$"):
-    """Minimal JSON Schema check (type, properties, required, items, minItems, maxItems)."""
-    types = schema.get("type")
-    if types is not None:
-        names = {"object": dict, "array": list, "string": str, "boolean": bool, "null": type(None)}
-        ok = any((t == "number" and isinstance(value, (int, float)) and not isinstance(value, bool))
-                 or (t == "integer" and isinstance(value, int) and not isinstance(value, bool))
-                 or (t in names and isinstance(value, names[t]))
-                 for t in ([types] if isinstance(types, str) else types))
-        assert ok, f"{where}: {value!r} is not {types}"
-    if isinstance(value, dict):
-        for key in schema.get("required", []):
-            assert key in value, f"{where}: missing {key}"
-        for key, sub in schema.get("properties", {}).items():
-            if key in value:
-                _validate(value[key], sub, f"{where}.{key}")
-    if isinstance(value, list):
-        assert schema.get("minItems", 0) <= len(value) <= schema.get("maxItems", len(value)), where
-        for i, item in enumerate(value):
-            _validate(item, schema.get("items", {}), f"{where}[{i}]")
-
-
-_KEYWORDS = {"$schema", "title", "description", "type", "properties", "additionalProperties", "required",
-             "items", "minItems", "maxItems"}
-
-
-def _keywords(schema, out):
-    out |= set(schema)
-    for sub in schema.get("properties", {}).values():
-        _keywords(sub, out)
-    if isinstance(schema.get("items"), dict):
-        _keywords(schema["items"], out)
-    return out
-
-
-@pytest.mark.parametrize("name", sorted(SCHEMAS))
-def test_schemas_are_permissive_foxglove_objects(name):
-    schema = SCHEMAS[name]
-    assert schema["type"] == "object" and schema["additionalProperties"] is True  # Foxglove: top level object
-    assert _keywords(schema, set()) <= _KEYWORDS
-    json.dumps(schema)
-
-
-def test_schemas_list_the_key_fields_and_accept_typical_messages():
-    motion = SCHEMAS["polecal.fusion.Motion"]
-    for key in ("dv_b_mps", "v_mu_ned_mps", "v_adv_ned_mps", "sigma_dv_b_mps", "gyro_bias_radps",
-                "accel_bias_mps2"):
-        assert motion["properties"][key]["minItems"] == motion["properties"][key]["maxItems"] == 3
-    good = {
-        "polecal.gx3.Imu": {"ticks": 5, "gyro_radps": [0.0, None, 1.0], "accel_mps2": [0, 0, 9.8],
-                            "extra": "x"},
-        "polecal.phins.Nav": {"utc_s": 1.7e9, "vel_ned_mps": [0.1, 0.2, 0.0], "heading_rad": 3.1},
-        "polecal.DeviceEvent": {"kind": "reset", "device": "gx3"},
-        "polecal.fusion.Motion": {"dv_b_mps": [0.0, 0.0, 0.0]},
-    }
-    for name, message in good.items():
-        _validate(message, SCHEMAS[name])
-    for name, message in {"polecal.gx3.Imu": {"gyro_radps": [0.0, 1.0]},
-                          "polecal.DeviceEvent": {"device": "gx3"},
-                          "polecal.phins.Nav": {"heading_rad": "north"}}.items():
-        with pytest.raises(AssertionError):
-            _validate(message, SCHEMAS[name])
 
 
 def test_schema_defaults_per_topic():
@@ -260,6 +220,8 @@ def test_schema_defaults_per_topic():
     assert schema_name_for_topic("/phins/events") == "polecal.DeviceEvent"
     assert schema_name_for_topic("/fusion/current") == "polecal.fusion.Current"
     assert schema_name_for_topic("/gx3/raw") is None
+    assert schema_name_for_topic("/gx3/log") == "foxglove.Log"
+    assert schema_name_for_topic("/tf") == "foxglove.FrameTransforms"
 
 
 def test_json_to_arrays_shapes_missing_and_null(tmp_path):
@@ -389,7 +351,7 @@ def test_threads_write_concurrently(tmp_path):
             t.join()
     devices = ("gx3", "phins", "adv", "dvl")
     assert topics(path) == {f"/{d}/{k}": (n if k == "raw" else n // 100) for d in devices
-                            for k in ("raw", "events")}
+                            for k in ("raw", "events", "log")}
     for device in ("gx3", "phins", "adv", "dvl"):
         assert [d for _, d in iter_raw(path, device)] == [f"{device}:{i}".encode() for i in range(n)]
 

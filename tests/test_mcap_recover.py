@@ -73,6 +73,23 @@ def write_log(path, n=2000, flush_every=50):
     return [payload(i) for i in range(n)]
 
 
+def record_ends(data: bytes) -> list[int]:
+    """End offset of every record of the data section, DataEnd included (spec: opcode u8, length u64)."""
+    ends, offset = [], 8
+    while offset + 9 <= len(data):
+        opcode, length = data[offset], int.from_bytes(data[offset + 1:offset + 9], "little")
+        offset += 9 + length
+        ends.append(offset)
+        if opcode == 0x0F:  # DataEnd
+            break
+    return ends
+
+
+def chunk_starts(path) -> list[int]:
+    with open(path, "rb") as f:
+        return [index.chunk_start_offset for index in make_reader(f).get_summary().chunk_indexes]
+
+
 def chunk_table(path):
     """(end offset, messages per topic) of each chunk, from the mcap library's summary and decoder."""
     with open(path, "rb") as f:
@@ -112,8 +129,8 @@ def test_recover_keeps_every_complete_chunk_for_any_cut(tmp_path):
                 expected[topic] = expected.get(topic, 0) + count
         assert dict(report.messages) == expected, cut
         assert not report.complete and report.stop_reason
-        record_ends = [*ends, ends[-1] + 13]  # chunks, then the DataEnd record (opcode, length, crc)
-        assert report.kept_bytes == max([e for e in record_ends if e <= cut], default=report.kept_bytes)
+        # chunks, their message indexes, then the DataEnd record
+        assert report.kept_bytes == max([e for e in record_ends(data) if e <= cut], default=report.kept_bytes)
         assert report.dropped_bytes == cut - report.kept_bytes
         messages = read_valid(out)
         raw = [d for topic, _, d, _ in messages if topic == "/gx3/raw"]
@@ -144,15 +161,15 @@ def test_recover_cut_inside_the_header_gives_an_empty_valid_log(tmp_path):
 def test_recover_stops_at_a_damaged_chunk(tmp_path):
     path = tmp_path / "dive.mcap"
     reads = write_log(path)
-    table = chunk_table(path)
+    table, starts = chunk_table(path), chunk_starts(path)
     data = bytearray(path.read_bytes())
     k = 10
-    data[(table[k - 1][0] + table[k][0]) // 2] ^= 0x40  # one bit in the middle of chunk k
+    data[(starts[k] + table[k][0]) // 2] ^= 0x40  # one bit in the middle of chunk k
     (tmp_path / "bad.mcap").write_bytes(bytes(data))
     with pytest.raises(LogFileError, match="damaged.*polecal recover"):
         list(iter_raw(tmp_path / "bad.mcap", "gx3"))
     report = recover(tmp_path / "bad.mcap", tmp_path / "out.mcap")
-    assert f"CHUNK record at byte {table[k - 1][0]}" in report.stop_reason
+    assert f"CHUNK record at byte {starts[k]}" in report.stop_reason
     raw = [d for topic, _, d, _ in read_valid(tmp_path / "out.mcap") if topic == "/gx3/raw"]
     assert raw == reads[:sum(c.get("/gx3/raw", 0) for _, c in table[:k])]
 
@@ -319,6 +336,39 @@ def test_real_disk_full_on_a_small_tmpfs(tmp_path):
     assert [int.from_bytes(d[:4], "little") for d in messages] == list(range(len(messages)))
     with open(out, "rb") as f:
         assert sum(1 for _ in make_reader(f, validate_crcs=True).iter_messages()) == len(messages)
+
+
+@pytest.mark.parametrize("tail", [bytes(291_431 - 8), b"\x42" + bytes(64)], ids=["zero-filled", "bad-opcode"])
+def test_a_zero_filled_tail_or_an_invalid_opcode_ends_the_valid_part(tmp_path, tail):
+    """What a power loss can leave: the file's length kept, its last blocks zeros (or garbage)."""
+    path = tmp_path / "dive.mcap"
+    reads = write_log(path)
+    data = path.read_bytes()
+    table, starts = chunk_table(path), chunk_starts(path)
+    k = len(starts) // 2
+    cut = data[:starts[k]]  # every record before chunk k, whole
+    (tmp_path / "tail.mcap").write_bytes(cut + tail)
+    report = recover(tmp_path / "tail.mcap", tmp_path / "out.mcap")
+    assert report.kept_bytes == len(cut) and report.dropped_bytes == len(tail)
+    if tail.strip(b"\0"):
+        assert f"record at byte {len(cut)} has an invalid opcode 0x42" in report.stop_reason
+    else:
+        assert f"ends at byte {len(cut)} in {len(tail)} zero bytes" in report.stop_reason
+    assert f"dropping the last {len(tail)} of {len(cut) + len(tail)} bytes" in report.lines()[0]
+    raw = [d for topic, _, d, _ in read_valid(tmp_path / "out.mcap") if topic == "/gx3/raw"]
+    assert raw == reads[:sum(c.get("/gx3/raw", 0) for _, c in table[:k])]
+
+
+def test_recovered_logs_carry_message_indexes(tmp_path):
+    """Every chunk of the output has its message indexes (what @mcap/core needs) and a full summary."""
+    path = tmp_path / "dive.mcap"
+    write_log(path)
+    (tmp_path / "cut.mcap").write_bytes(path.read_bytes()[:-5000])
+    recover(tmp_path / "cut.mcap", tmp_path / "out.mcap")
+    with open(tmp_path / "out.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary.chunk_indexes and all(c.message_index_offsets for c in summary.chunk_indexes)
+    assert summary.statistics.message_count == sum(summary.statistics.channel_message_counts.values()) > 0
 
 
 def test_scanner_handles_a_stream_not_starting_with_magic():
