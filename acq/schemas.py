@@ -185,15 +185,17 @@ def _phins_properties() -> dict[str, Any]:
             else:
                 props[si.name] = {"type": _nmea_kind(sentence, si), "description": f"{what} ({si.unit})"
                                   if si.unit else what}
-    stdbin = [("header", s) for s in stdbin_table.HEADER_SI]
-    stdbin += [(f"{b.group} block {b.name}", s) for g in stdbin_table.GROUPS for b in stdbin_table.BLOCKS[g]
+    stdbin = [("header", None, s) for s in stdbin_table.HEADER_SI]
+    stdbin += [(f"{b.group} block {b.name}", b, s) for g in stdbin_table.GROUPS for b in stdbin_table.BLOCKS[g]
                for s in b.si]
-    for where, si in stdbin:
+    for where, block, si in stdbin:
         if si.name in props:
             continue
         what = f"{si.doc or si.name} — Std Bin {where}"
         if si.kind in ("algo_flags", "system_flags", "user_flags"):
             props[si.name] = _strings(what)
+        elif block is not None and any(f.name in si.sources and f.kind == "bytes" for f in block.fields):
+            props[si.name] = _string(f"{what}: the bytes as sent, hex")
         elif si.width:
             props[si.name] = _vector(si.width, what, si.unit)
         else:
@@ -612,13 +614,17 @@ def foxglove_log(event: dict[str, Any], t_ns: int, topic: str | None = None, seq
     """The ``foxglove.Log`` of a device or fusion event (``device``, ``kind``, details) at ``t_ns``
     (ns since the Unix epoch): level warning for a disconnect, open failure, framer errors, clock
     discontinuity, fusion gap or adaptation, error for a divergence, info otherwise; the message is
-    the kind then every detail (``key=value``)."""
+    the kind, then the event's own ``message`` and every other detail (``key=value``); ``file`` and
+    ``line`` say where the full event is: its ``topic`` and ``sequence`` there."""
     kind = str(event.get("kind", ""))
     name = str(event.get("device", ""))
     level = LOG_LEVELS["ERROR" if kind in _ERROR_KINDS else "WARNING" if kind in _WARNING_KINDS else "INFO"]
-    details = ", ".join(f"{k}={_text(v)}" for k, v in event.items()
-                        if k not in ("device", "kind") and v is not None and not _nan(v))
-    return {"timestamp": _time(t_ns), "level": level, "message": f"{kind}: {details}" if details else kind,
+    details = [f"{k}={_text(v)}" for k, v in event.items()
+               if k not in ("device", "kind", "message") and v is not None and not _nan(v)]
+    if event.get("message"):
+        details.insert(0, str(event["message"]))
+    text = f"{kind}: {', '.join(details)}" if details else kind
+    return {"timestamp": _time(t_ns), "level": level, "message": text,
             "name": name, "file": topic or f"/{name}/events", "line": int(sequence)}
 
 

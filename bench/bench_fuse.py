@@ -39,7 +39,8 @@ if sys.argv[3] == "previous":  # the pipeline before the batch decoders (see the
     from acq.log_windows import iter_log_windows
     fusion.fuse_log.iter_log_windows = lambda *a, **k: iter_log_windows(*a, **{**k, "batch": False,
                                                                               "background": False})
-    fusion.fuse_log.FusedLogWriter = lambda out, background: fusion.fused_log.FusedLogWriter(out, background=False)
+    fusion.fuse_log.FusedLogWriter = lambda out, background, **kw: fusion.fused_log.FusedLogWriter(
+        out, background=False, **kw)
     fusion.fused_log.json_rows = lambda names, columns: [
         acq.mcap_log._json_bytes(dict(zip(names, row, strict=True)))
         for row in zip(*[c.tolist() for c in columns], strict=True)]

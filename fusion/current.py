@@ -37,7 +37,10 @@ __all__ = ["BinAverage", "CurrentResult", "bin_average", "current_ned"]
 @dataclass(frozen=True)
 class BinAverage:
     """Averages over consecutive bins of ``width_s``: bin centre ``t_s`` (B,), ``mean_mps`` (B, 3),
-    ``sigma_mps`` (B, 3) uncertainty of the mean, ``std_mps`` (B, 3) spread, ``count`` (B,)."""
+    ``sigma_mps`` (B, 3) uncertainty of the mean, ``std_mps`` (B, 3) spread, ``count`` (B,), and
+    ``stamp_s`` (B,), the time a bin is logged at: the later of its start and its first sample
+    (s) — on the whole second or minute for a full bin, never before the data it holds (None
+    when not known: the bin centre is used)."""
 
     width_s: float
     t_s: np.ndarray
@@ -45,6 +48,7 @@ class BinAverage:
     sigma_mps: np.ndarray
     std_mps: np.ndarray
     count: np.ndarray
+    stamp_s: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -73,7 +77,8 @@ def bin_average(t_s: np.ndarray, values: np.ndarray, sigma_head: np.ndarray, sig
     head2 = np.add.reduceat(sigma_head**2, start, axis=0) / count[:, None]
     n_eff = np.clip(width_s / head_correlation_s, 1.0, count)[:, None]
     sigma = np.sqrt(sigma_adv**2 / count[:, None] + head2 / n_eff)
-    return BinAverage(width_s, (keys + 0.5) * width_s, mean, sigma, spread, count)
+    stamp = np.maximum(keys * width_s, t_s[start])
+    return BinAverage(width_s, (keys + 0.5) * width_s, mean, sigma, spread, count, stamp)
 
 
 def current_ned(fusion: FusionResult, q_b_to_w: np.ndarray, adv: AdvSamples, q_b_to_adv: np.ndarray, *,

@@ -47,7 +47,7 @@ from calib.config import Config, to_dict
 from calib.errors import ConfigError
 from fusion.errors import FusionError
 from fusion.filters import iter_offline
-from fusion.fused_log import CurrentExport, CurrentStream, FusedLogWriter, MotionCsv
+from fusion.fused_log import AttitudeQueue, CurrentExport, CurrentStream, FusedLogWriter, MotionCsv
 from fusion.inputs import FusionInputs, Geometry, align_inputs
 from fusion.nav_derived import derived_noise, needs_derivation
 from fusion.noise import ImuNoise
@@ -179,6 +179,7 @@ class _Inputs:
         self.time_map = None
         self.utc_offset_s = 0.0
         self.read_s = math.nan
+        self.attitude = AttitudeQueue()
 
     def __iter__(self) -> Iterator[FusionInputs]:
         prev_tail: NavSamples | None = None
@@ -233,6 +234,7 @@ class _Inputs:
             return None
         if self.current is not None:
             self.current.add_attitude(chunk.t_s, chunk.q_b_to_w)
+        self.attitude.add(chunk.t_s, chunk.q_b_to_w)  # for the pole's frames on /tf
         return chunk
 
 
@@ -299,7 +301,7 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
     motion_csv = MotionCsv(csv) if csv is not None else None
     first_t = last_t = None
     try:
-        with FusedLogWriter(out, background=background) as writer:
+        with FusedLogWriter(out, background=background, geometry=geometry) as writer:
             writer.write_config({**to_dict(config), "source": config.source, "alignment": alignment.to_dict(),
                                  "fusion": {"model": model, "smooth": smooth, "lag_s": lag_s if smooth else None,
                                             "window_s": window_s}, **(run_config or {})}, start_s)
@@ -315,7 +317,7 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
                     export(batch, events, inputs.utc_offset_s)
 
             for result in iter_offline(inputs, model, geometry, noise, smooth=smooth, lag_s=lag_s):
-                writer.write_motion(result)
+                writer.write_motion(result, inputs.attitude.take(result.t_s))
                 if motion_csv is not None:
                     motion_csv.write(result)
                 events.extend(result.events)

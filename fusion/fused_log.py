@@ -3,7 +3,7 @@ the current resolved and averaged chunk by chunk without seams, and its CSV / Ne
 
 Fused log (:class:`FusedLogWriter`, an :class:`acq.mcap_log.LogWriter`; JSON with JSON Schema,
 ``log_time`` = the sample's time on the PHINS clock, ns since the Unix epoch; numbers of the
-per-sample topics written ``%.9g`` by :func:`json_rows`, NaN as ``null``; by ``polecal fuse``
+per-sample topics written ``%.9g`` by :func:`json_rows`, a NaN left out; by ``polecal fuse``
 from a child process, so that formatting and compression overlap with the fusion):
 
 =======================  =========================  ==================================================
@@ -18,8 +18,12 @@ topic                    one message per            keys
 ``/fusion/current_1s``   1 s bin ``[k, k+1)`` s     ``current_ned_mps`` (mean), ``sigma_current_ned_mps``
 ``/fusion/current_1min`` 60 s bin                   (uncertainty of the mean), ``std_current_ned_mps``
                                                     (spread), ``count``, ``width_s``, ``start_s``;
-                                                    ``log_time`` = bin centre (:mod:`fusion.current`)
+                                                    ``log_time`` = the later of the bin start and its
+                                                    first sample (:mod:`fusion.current`)
 ``/fusion/events``       filter event               ``device`` "fusion", ``kind``, ``message``, ``t_s``
+``/fusion/log``          filter event               the same as a ``foxglove.Log`` (Foxglove's Log panel)
+``/tf``                  0.1 s (:data:`TF_RATE_HZ`)  ``foxglove.FrameTransforms`` world → body → gx3 → adv
+                                                    with the flex tilt (:func:`pole_transforms`)
 ``/polecal/config``      once                       configuration, alignment and options used
 =======================  =========================  ==================================================
 
@@ -31,7 +35,6 @@ from __future__ import annotations
 
 import json
 import multiprocessing
-import re
 import signal
 from collections import deque
 from dataclasses import dataclass
@@ -39,20 +42,25 @@ from pathlib import Path
 from typing import IO
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from acq.errors import LogFileError
 from acq.mcap_log import LogWriter
 from acq.samples import AdvSamples
+from acq.schemas import foxglove_log, frame_transforms
 from fusion.current import CurrentResult, current_ned
 from fusion.errors import FusionError
 from fusion.filters.result import RECORD_KEYS, FusionEvent, FusionResult
+from fusion.inputs import Geometry
 
-__all__ = ["AVERAGE_TOPICS", "MOTION_EXTRA", "SPAN_S", "CurrentBatch", "CurrentExport", "CurrentStream",
-           "FusedLogWriter", "MotionCsv", "json_rows"]
+__all__ = ["AVERAGE_TOPICS", "MOTION_EXTRA", "SPAN_S", "TF_RATE_HZ", "AttitudeQueue", "CurrentBatch",
+           "CurrentExport", "CurrentStream", "FusedLogWriter", "MotionCsv", "json_rows", "pole_transforms"]
 
 MOTION_EXTRA = ("sigma_v_adv_ned_mps", "flex_tilt_rad", "nis", "alpha")
 """Motion keys beyond the contract: ADV head velocity 1σ [3], flex tilt [3] rad (b), the gyro
 measurement's normalised innovation squared (≈ 3 when healthy) and the process-noise scale α."""
+TF_RATE_HZ = 10.0
+"""Rate (Hz) of the pole's frames on ``/tf`` (the 3D panel needs no more; 100 Hz would double the log)."""
 AVERAGE_TOPICS = {1.0: "/fusion/current_1s", 60.0: "/fusion/current_1min"}
 """Bin width (s) → topic of the current averages."""
 SPAN_S = 60.0
@@ -66,30 +74,34 @@ def _ns(t_s: np.ndarray) -> list[int]:
     return np.round(np.asarray(t_s) * 1e9).astype(np.int64).tolist()
 
 
-_NON_FINITE = re.compile(rb"(?<=[:,\[])-?(?:nan|inf)(?=[,\]}])")
-
-
 def json_rows(names: tuple[str, ...], columns: list[np.ndarray]) -> list[bytes]:
     """Compact JSON objects ``{name: value, …}``, one per row of ``columns`` ((N,) or (N, k) floats:
     a number or a list of k numbers per name), from one bytes %-template — no ``json.dumps`` per row.
 
-    Numbers are written ``%.9g`` (NaN and ±inf as ``null``): 9 significant digits give back every
-    float32 exactly (the GX3 sends float32) and a float64 to 5·10⁻¹⁰ relative — a million times
-    finer than the uncertainties the fusion reports with its values (``sigma_*``), and the
-    precision of the motion CSV.
+    Numbers are written ``%.9g``: 9 significant digits give back every float32 exactly (the GX3
+    sends float32) and a float64 to 5·10⁻¹⁰ relative — a million times finer than the
+    uncertainties the fusion reports with its values (``sigma_*``), and the precision of the
+    motion CSV. A value that is not a number (NaN, ±inf; a vector with such a component) is left
+    out of its row: its key is missing (:mod:`acq.schemas`).
     """
     parts, blocks = [], []
     for name, column in zip(names, columns, strict=True):
         column = np.asarray(column, dtype=float)
         width = 1 if column.ndim == 1 else column.shape[1]
         key = json.dumps(name).replace("%", "%%")
-        parts.append(f"{key}:" + ("%.9g" if column.ndim == 1 else "[" + ",".join(["%.9g"] * width) + "]"))
+        parts.append((f"{key}:" + ("%.9g" if column.ndim == 1 else "[" + ",".join(["%.9g"] * width) + "]"), width))
         blocks.append(column.reshape(len(column), width))
-    template = ("{" + ",".join(parts) + "}").encode()
+    template = ("{" + ",".join(p for p, _ in parts) + "}").encode()
     block = np.concatenate(blocks, axis=1) if blocks else np.empty((0, 0))
     rows = [template % tuple(row) for row in block.tolist()]
-    for i in np.flatnonzero(~np.isfinite(block).all(axis=1)).tolist():
-        rows[i] = _NON_FINITE.sub(b"null", rows[i])
+    finite = np.isfinite(block)
+    for i in np.flatnonzero(~finite.all(axis=1)).tolist():
+        kept, start = [], 0
+        for part, width in parts:
+            if finite[i, start:start + width].all():
+                kept.append(part % tuple(block[i, start:start + width].tolist()))
+            start += width
+        rows[i] = ("{" + ",".join(kept) + "}").encode()
     return rows
 
 
@@ -101,19 +113,26 @@ class FusedLogWriter:
     that they overlap with the fusion on a second core; the messages are the same either way.
     """
 
-    def __init__(self, path: str | Path, *, background: bool = False):
+    def __init__(self, path: str | Path, *, background: bool = False, geometry: Geometry | None = None):
         self.path = Path(path)
+        self.geometry = geometry
         self._sink = _ProcessSink(self.path) if background else _LocalSink(self.path)
 
     def write_config(self, config: dict, t_s: float) -> None:
         self._sink.write([("config", config, int(round(t_s * 1e9)))])
 
-    def write_motion(self, result: FusionResult) -> None:
-        """One ``/fusion/motion`` message per sample of ``result``."""
+    def write_motion(self, result: FusionResult, q_b_to_w: np.ndarray | None = None) -> None:
+        """One ``/fusion/motion`` message per sample of ``result``; with the vehicle attitude
+        ``q_b_to_w`` (N, 4) at its samples (and the writer's ``geometry``), the pole's frames on
+        ``/tf`` at :data:`TF_RATE_HZ` (:func:`pole_transforms`)."""
         names = _VECTORS + ("nis", "alpha")
         rows = ("rows", "/fusion/motion", None, names, [np.asarray(getattr(result, k)) for k in names],
                 np.asarray(result.t_s))
-        self._sink.write([rows] + _event_ops(result.events))
+        ops = [rows] + _event_ops(result.events)
+        if q_b_to_w is not None and self.geometry is not None and len(result):
+            ops += [("json", "/tf", tf, t_ns, None)
+                    for t_ns, tf in pole_transforms(result.t_s, q_b_to_w, result.flex_tilt_rad, self.geometry)]
+        self._sink.write(ops)
 
     def write_events(self, events: list[FusionEvent]) -> None:
         self._sink.write(_event_ops(events))
@@ -125,11 +144,13 @@ class FusedLogWriter:
                              np.asarray(current.t_s))]
         for avg in (current.avg_1s, current.avg_1min):
             topic = AVERAGE_TOPICS[avg.width_s]
-            for t, mean, sigma, std, n in zip(avg.t_s.tolist(), avg.mean_mps.tolist(), avg.sigma_mps.tolist(),
-                                              avg.std_mps.tolist(), avg.count.tolist(), strict=True):
+            stamps = avg.t_s if avg.stamp_s is None else avg.stamp_s
+            for t, stamp, mean, sigma, std, n in zip(avg.t_s.tolist(), stamps.tolist(), avg.mean_mps.tolist(),
+                                                     avg.sigma_mps.tolist(), avg.std_mps.tolist(), avg.count.tolist(),
+                                                     strict=True):
                 ops.append(("json", topic, {"current_ned_mps": mean, "sigma_current_ned_mps": sigma,
                                             "std_current_ned_mps": std, "count": n, "width_s": avg.width_s,
-                                            "start_s": t - 0.5 * avg.width_s}, int(round(t * 1e9)), _CURRENT_SCHEMA))
+                                            "start_s": t - 0.5 * avg.width_s}, _ns_of(stamp), _CURRENT_SCHEMA))
         self._sink.write(ops)
 
     def close(self) -> None:
@@ -142,9 +163,41 @@ class FusedLogWriter:
         self.close()
 
 
+def pole_transforms(t_s: np.ndarray, q_b_to_w: np.ndarray, flex_tilt_rad: np.ndarray, geometry: Geometry,
+                    rate_hz: float = TF_RATE_HZ) -> list[tuple[int, dict]]:
+    """``(log time ns, foxglove.FrameTransforms)`` of the pole at the first sample of each
+    ``1/rate_hz`` interval of ``t_s`` (N,) s: world → body (``q_b_to_w`` (N, 4)), body → gx3 (the
+    mount with the fused flex tilt δθ (N, 3) rad, b: R_μb(t) = Exp(δθ) R_μb, DESIGN.md §5.5; the
+    GX3 swung about the pivot, ``p + Exp(δθ)(l − p)``), gx3 → adv (rigid on the same pole)."""
+    t_s = np.asarray(t_s, dtype=float)
+    slot = np.floor(t_s * rate_hz)
+    pick = np.flatnonzero(np.concatenate([[True], np.diff(slot) > 0]))
+    flex = Rotation.from_rotvec(np.asarray(flex_tilt_rad, dtype=float)[pick])
+    r_b_mu = Rotation.from_quat(geometry.q_b_to_mu, scalar_first=True)
+    r_mu_b = flex * r_b_mu.inv()
+    p, lever = geometry.pivot_m, geometry.lever_arm_m
+    gx3_b = p + flex.apply(lever - p)
+    adv_mu = r_b_mu.apply(geometry.adv_lever_arm_m - lever)
+    q_adv_mu = (r_b_mu * Rotation.from_quat(geometry.q_b_to_adv, scalar_first=True).inv()).as_quat(scalar_first=True)
+    q_mu_b = r_mu_b.as_quat(scalar_first=True)
+    q_bw = np.asarray(q_b_to_w, dtype=float)[pick]
+    return [(_ns_of(t_s[i]), frame_transforms(_ns_of(t_s[i]), q_bw[k], gx3_b[k], q_mu_b[k], adv_mu, q_adv_mu))
+            for k, i in enumerate(pick.tolist())]
+
+
+def _ns_of(t_s: float) -> int:
+    return int(round(t_s * 1e9))
+
+
 def _event_ops(events: list[FusionEvent]) -> list[tuple]:
-    return [("json", "/fusion/events", {"device": "fusion", "kind": e.kind, "message": e.message, "t_s": e.t_s},
-             int(round(e.t_s * 1e9)), None) for e in events]
+    """Each event on ``/fusion/events`` and, as a ``foxglove.Log``, on ``/fusion/log``."""
+    ops = []
+    for e in events:
+        event = {"device": "fusion", "kind": e.kind, "message": e.message, "t_s": e.t_s}
+        ops.append(("json", "/fusion/events", event, _ns_of(e.t_s), None))
+        ops.append(("json", "/fusion/log", foxglove_log({"device": "fusion", "kind": e.kind, "message": e.message},
+                                                         _ns_of(e.t_s), "/fusion/events"), _ns_of(e.t_s), None))
+    return ops
 
 
 def _apply(log: LogWriter, ops: list[tuple]) -> None:
@@ -310,6 +363,38 @@ class CurrentBatch:
     fusion: FusionResult
 
 
+class AttitudeQueue:
+    """Vehicle attitude q_b→w (scalar first) at the fusion input times, handed out again at the times
+    of the fusion results, which come later and in order (a fixed-lag smoother holds samples back)."""
+
+    def __init__(self):
+        self._att: deque[tuple[np.ndarray, np.ndarray]] = deque()
+
+    def add(self, t_s: np.ndarray, q_b_to_w: np.ndarray) -> None:
+        """Attitude (N, 4) at the fusion input times ``t_s`` (N,)."""
+        self._att.append((np.asarray(t_s), np.asarray(q_b_to_w)))
+
+    def take(self, t: np.ndarray) -> np.ndarray:
+        """The attitudes (len(t), 4) at result times ``t``, dropping them and everything before."""
+        out = np.empty((len(t), 4))
+        done = 0
+        while done < len(t):
+            if not self._att:
+                raise FusionError("fusion result times do not match the input times")
+            ta, qa = self._att[0]
+            i = int(np.searchsorted(ta, t[done]))
+            n = min(len(ta) - i, len(t) - done)
+            if n <= 0 or ta[i] != t[done]:
+                raise FusionError("fusion result times do not match the input times")
+            out[done:done + n] = qa[i:i + n]
+            done += n
+            if i + n == len(ta):
+                self._att.popleft()
+            else:
+                self._att[0] = (ta[i + n:], qa[i + n:])
+        return out
+
+
 class CurrentStream:
     """The current (:func:`fusion.current.current_ned`) of ADV samples as fusion results arrive.
 
@@ -328,35 +413,21 @@ class CurrentStream:
         self.adv_noise_mps = adv_noise_mps
         self.head_correlation_s = head_correlation_s
         self.margin_s = margin_s
-        self._att: deque[tuple[np.ndarray, np.ndarray]] = deque()
+        self._att = AttitudeQueue()
         self._adv: list[AdvSamples] = []
         self._tail: tuple[FusionResult, np.ndarray] | None = None
         self._done = -np.inf
 
     def add_attitude(self, t_s: np.ndarray, q_b_to_w: np.ndarray) -> None:
         """Attitude (N, 4) at the fusion input times ``t_s`` (N,)."""
-        self._att.append((np.asarray(t_s), np.asarray(q_b_to_w)))
+        self._att.add(t_s, q_b_to_w)
 
     def add_adv(self, adv: AdvSamples) -> None:
         if len(adv):
             self._adv.append(adv)
 
     def _attitude(self, t: np.ndarray) -> np.ndarray:
-        out = np.empty((len(t), 4))
-        done = 0
-        while done < len(t):
-            ta, qa = self._att[0]
-            i = int(np.searchsorted(ta, t[done]))
-            n = min(len(ta) - i, len(t) - done)
-            if n <= 0 or ta[i] != t[done]:
-                raise FusionError("fusion result times do not match the input times")
-            out[done:done + n] = qa[i:i + n]
-            done += n
-            if i + n == len(ta):
-                self._att.popleft()
-            else:
-                self._att[0] = (ta[i + n:], qa[i + n:])
-        return out
+        return self._att.take(t)
 
     def push(self, result: FusionResult | None, final: bool = False) -> CurrentBatch | None:
         """The batch of ADV samples this result (with the ones before) makes resolvable, if any."""

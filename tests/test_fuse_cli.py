@@ -180,8 +180,11 @@ def test_current_against_the_simulator_current(dive):
     assert np.all(np.abs(np.sqrt(np.mean(z**2, axis=0)) - 1.0) < 0.2)
     tb, bins = read_topic(out, "/fusion/current_1s")
     width = stack(bins, "width_s")
-    assert np.all(width == 1.0) and np.all(np.abs(tb * 1e-9 - np.round(tb * 1e-9 - 0.5) - 0.5) < 1e-6)
-    centre = true_time(sim, tb)
+    start = stack(bins, "start_s")
+    # logged at the later of the bin start (a whole second) and its first sample: never before its data
+    assert np.all(width == 1.0) and np.all(start == np.round(start))
+    assert np.all((tb * 1e-9 >= start - 1e-6) & (tb * 1e-9 < start + 1.0))
+    centre = true_time(sim, np.round((start + 0.5) * 1e9))
     inner = (centre > BURN_IN_S) & (stack(bins, "count") == 16)
     zb = (stack(bins, "current_ned_mps") - world.current(centre))[inner] / stack(bins, "sigma_current_ned_mps")[inner]
     assert np.sqrt(np.mean(zb**2)) < 1.5  # the truth's own turbulence within a second is small
@@ -217,11 +220,11 @@ def test_ctrl_c_leaves_a_valid_partial_log(dive, tmp_path, monkeypatch):
     write = FusedLogWriter.write_motion
     calls = []
 
-    def write_then_interrupt(self, result):  # Ctrl-C while the second block is being written
+    def write_then_interrupt(self, result, *attitude):  # Ctrl-C while the second block is being written
         calls.append(len(result))
         if len(calls) == 2:
             raise KeyboardInterrupt
-        write(self, result)
+        write(self, result, *attitude)
 
     monkeypatch.setattr(FusedLogWriter, "write_motion", write_then_interrupt)
     out = tmp_path / "partial.mcap"
@@ -239,10 +242,10 @@ def test_json_rows_hold_the_values_to_nine_significant_digits():
     nis = rng.normal(size=500)
     rows = json_rows(("v_ned_mps", "nis"), [vec, nis])
     assert rows[1] == b'{"v_ned_mps":[0,-0,1],"nis":%s}' % (b"%.9g" % nis[1])
-    assert rows[0].startswith(b'{"v_ned_mps":[null,null,null],')
+    assert rows[0] == b'{"nis":%s}' % (b"%.9g" % nis[0])  # a vector that is not all numbers is left out
     back = [json.loads(r) for r in rows]
-    assert [list(b) for b in back] == [["v_ned_mps", "nis"]] * 500
-    got = np.array([b["v_ned_mps"] for b in back], dtype=float)
+    assert [list(b) for b in back] == [["nis"]] + [["v_ned_mps", "nis"]] * 499
+    got = np.array([b.get("v_ned_mps", [np.nan] * 3) for b in back], dtype=float)
     finite = np.isfinite(vec)
     assert np.isnan(got[~finite]).all()
     expected = np.array([float(f"{v:.9g}") for v in vec[finite]])
@@ -283,7 +286,7 @@ def test_seed_model_forward_only_in_a_window(dive, tmp_path, capsys):
     start = open_log(log).start_ns
     assert 9.9 < (t[0] - start) * 1e-9 and (t[-1] - start) * 1e-9 < 50.1
     _, config = read_topic(out, "/polecal/config")
-    assert config[0]["fusion"] == {"model": "seed", "smooth": False, "lag_s": None, "window_s": 180.0}
+    assert config[0]["fusion"] == {"model": "seed", "smooth": False, "window_s": 180.0}  # lag_s: none (missing)
 
 
 def _run(capsys, *args):
@@ -336,7 +339,7 @@ def test_an_alignment_from_another_log_keeps_mount_bias_offset_not_skew(dive, tm
     code, err = _run(capsys, "fuse", log, "--calib", calib, "--out", tmp_path / "o.mcap")
     assert code == 0 and "computed on another log" in err
     (_, config), = [(t, r) for t, r in zip(*read_topic(tmp_path / "o.mcap", "/polecal/config"), strict=True)]
-    assert config["alignment"]["clock_skew_ppm"] == 0.0 and config["alignment"]["reference_epoch_s"] is None
+    assert config["alignment"]["clock_skew_ppm"] == 0.0 and "reference_epoch_s" not in config["alignment"]
 
 
 def test_the_vector_settings_come_from_the_config_when_the_log_holds_none(tmp_path, capsys):

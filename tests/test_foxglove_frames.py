@@ -1,0 +1,91 @@
+"""What Foxglove's panels are given: the pole's frames on /tf, events as foxglove.Log, bin stamps.
+
+Truth for /tf: the lever arms and mount of the default configuration (report table 1.1, eq. 1.1)
+and a flex tilt whose rotation is written out by hand (about body y, Rodrigues), composed here
+with plain matrices — not with the code under test's scipy calls.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from acq.schemas import SCHEMAS, foxglove_log
+from calib.config import load_config
+from fusion.current import bin_average
+from fusion.fused_log import pole_transforms
+from fusion.inputs import Geometry
+
+jsonschema = pytest.importorskip("jsonschema")
+
+
+def matrix(q) -> np.ndarray:
+    """R of a unit quaternion given as Foxglove's {x, y, z, w} (v_parent = R v_child)."""
+    x, y, z, w = q["x"], q["y"], q["z"], q["w"]
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def vector(t) -> np.ndarray:
+    return np.array([t["x"], t["y"], t["z"]])
+
+
+@pytest.fixture
+def geometry():
+    return Geometry.from_config(load_config(None))
+
+
+def test_the_pole_frames_put_the_gx3_and_the_adv_where_the_lever_arms_say(geometry):
+    heading = 0.3
+    q_bw = np.array([math.cos(heading / 2), 0.0, 0.0, math.sin(heading / 2)])  # yaw about down
+    tilt = 0.02  # rad about body y: the pole swings forward-aft about its pivot
+    t = 1.72e9 + np.arange(0, 1.0, 0.01)
+    frames = pole_transforms(t, np.tile(q_bw, (len(t), 1)), np.tile([0.0, tilt, 0.0], (len(t), 1)), geometry)
+    assert len(frames) == 10 and [ns for ns, _ in frames] == [round(x * 1e9) for x in t[::10]]  # 10 Hz
+    validator = jsonschema.Draft202012Validator(SCHEMAS["foxglove.FrameTransforms"])
+    _, tf = frames[3]
+    assert not list(validator.iter_errors(tf))
+    world_body, body_gx3, gx3_adv = tf["transforms"]
+    assert [(f["parent_frame_id"], f["child_frame_id"]) for f in tf["transforms"]] == [
+        ("world", "body"), ("body", "gx3"), ("gx3", "adv")]
+    R_bw = np.array([[math.cos(heading), -math.sin(heading), 0], [math.sin(heading), math.cos(heading), 0],
+                     [0, 0, 1]])
+    np.testing.assert_allclose(matrix(world_body["rotation"]), R_bw, atol=1e-12)
+    flex = np.array([[math.cos(tilt), 0, math.sin(tilt)], [0, 1, 0], [-math.sin(tilt), 0, math.cos(tilt)]])
+    mount_mu_to_b = np.array([[0, 0, -1], [0, -1, 0], [-1, 0, 0]])  # eq. 1.1: μx = −bz, μy = −by, μz = −bx
+    lever, adv, pivot = geometry.lever_arm_m, geometry.adv_lever_arm_m, geometry.pivot_m
+    np.testing.assert_allclose(matrix(body_gx3["rotation"]), flex @ mount_mu_to_b, atol=1e-7)
+    np.testing.assert_allclose(vector(body_gx3["translation"]), pivot + flex @ (lever - pivot), atol=1e-12)
+    # the ADV head, through the chain, sits at its lever arm swung with the pole
+    R_b_gx3, R_gx3_adv = matrix(body_gx3["rotation"]), matrix(gx3_adv["rotation"])
+    head_b = vector(body_gx3["translation"]) + R_b_gx3 @ vector(gx3_adv["translation"])
+    np.testing.assert_allclose(head_b, pivot + flex @ (adv - pivot), atol=1e-7)
+    np.testing.assert_allclose(R_b_gx3 @ R_gx3_adv, flex, atol=1e-7)  # probe mount: identity (default)
+
+
+def test_events_as_foxglove_log():
+    log = foxglove_log({"device": "gx3", "kind": "disconnect", "url": "/dev/ttyUSB0", "detail": "unplugged",
+                        "offset_jump_s": float("nan")}, 1_760_000_000_123_456_789, "/gx3/events", 4)
+    assert log == {"timestamp": {"sec": 1_760_000_000, "nsec": 123_456_789}, "level": 3,
+                   "message": "disconnect: url=/dev/ttyUSB0, detail=unplugged", "name": "gx3",
+                   "file": "/gx3/events", "line": 4}
+    assert foxglove_log({"device": "fusion", "kind": "divergence", "message": "NIS 40 over 5 s"}, 0)["level"] == 4
+    assert foxglove_log({"device": "phins", "kind": "connect"}, 0)["level"] == 2
+
+
+def test_bins_are_stamped_never_before_the_first_sample_they_hold():
+    """A 30 s record starting 45.3 s into a minute, 16 Hz on whole seconds: its first 1 min bin is
+    logged at its first sample, not at the minute's centre (before the data), the next at the
+    minute; 1 s bins on their whole second, but the first, partial one at its first sample."""
+    t = 1_720_000_020.0 + 45.3125 + np.arange(0, 30.0, 1 / 16)
+    values = np.zeros((len(t), 3))
+    minute = bin_average(t, values, np.zeros((len(t), 3)), 0.01, 60.0)
+    second = bin_average(t, values, np.zeros((len(t), 3)), 0.01, 1.0)
+    assert minute.stamp_s.tolist() == [t[0], 1_720_000_080.0] and minute.t_s[0] < t[0]  # centre: before the data
+    starts = np.unique(np.floor(t))
+    assert second.stamp_s[0] == t[0] and second.stamp_s[1:].tolist() == starts[1:].tolist()
+    firsts = np.array([t[np.floor(t) == s][0] for s in starts])
+    assert np.all(second.stamp_s >= firsts)
