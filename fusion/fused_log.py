@@ -54,7 +54,8 @@ from fusion.filters.result import RECORD_KEYS, FusionEvent, FusionResult
 from fusion.inputs import Geometry
 
 __all__ = ["AVERAGE_TOPICS", "MOTION_EXTRA", "SPAN_S", "TF_RATE_HZ", "AttitudeQueue", "CurrentBatch",
-           "CurrentExport", "CurrentStream", "FusedLogWriter", "MotionCsv", "json_rows", "pole_transforms"]
+           "CurrentExport", "CurrentStream", "FusedLogWriter", "MotionCsv", "json_rows", "live_messages",
+           "pole_transforms"]
 
 MOTION_EXTRA = ("sigma_v_adv_ned_mps", "flex_tilt_rad", "nis", "alpha")
 """Motion keys beyond the contract: ADV head velocity 1σ [3], flex tilt [3] rad (b), the gyro
@@ -183,6 +184,24 @@ def pole_transforms(t_s: np.ndarray, q_b_to_w: np.ndarray, flex_tilt_rad: np.nda
     q_bw = np.asarray(q_b_to_w, dtype=float)[pick]
     return [(_ns_of(t_s[i]), frame_transforms(_ns_of(t_s[i]), q_bw[k], gx3_b[k], q_mu_b[k], adv_mu, q_adv_mu))
             for k, i in enumerate(pick.tolist())]
+
+
+def live_messages(estimates, geometry: Geometry) -> list[tuple[str, dict, float]]:
+    """``(topic, message, t_s)`` of live fusion estimates (:class:`fusion.live_feed.Estimate`, in
+    time order): one ``/fusion/motion`` per estimate (the keys of the fused log's it has) and the
+    pole's frames on ``/tf`` (:func:`pole_transforms`, at most :data:`TF_RATE_HZ`)."""
+    if not estimates:
+        return []
+    out = [("/fusion/motion", {k: getattr(e, k) for k in _LIVE_MOTION}, e.t_s) for e in estimates]
+    t = np.array([e.t_s for e in estimates])
+    frames = pole_transforms(t, np.array([e.q_b_to_w for e in estimates]),
+                             np.array([e.flex_tilt_rad for e in estimates]), geometry)
+    out += [("/tf", tf, t_ns * 1e-9) for t_ns, tf in frames]
+    return out
+
+
+_LIVE_MOTION = ("dv_b_mps", "sigma_dv_b_mps", "v_adv_ned_mps", "sigma_v_adv_ned_mps", "gyro_bias_radps",
+                "accel_bias_mps2", "flex_tilt_rad", "nis", "alpha")
 
 
 def _ns_of(t_s: float) -> int:

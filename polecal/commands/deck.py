@@ -5,7 +5,9 @@ Everything the session sees goes into its MCAP log (``--out``; each restart of l
 ``--config`` file (or ``polecal-deck.toml`` beside the log when none was given). ``--adv PORT``
 adds the Nortek Vector (its water velocity gives the live current). ``--mock`` runs against the
 GX3, PHINS (Std Bin unless ``--phins-protocol`` says otherwise: live fusion needs its body rates
-and specific force) and ADV emulators on pseudo-terminals (the ``deck`` scenario).
+and specific force) and ADV emulators on pseudo-terminals (the ``deck`` scenario). ``--foxglove [HOST:]PORT`` serves
+what the session logs — decoded samples, clocks, events, live fusion and the pole's frames —
+live to Foxglove or Lichtblick (:mod:`acq.foxglove_live`).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from polecal.commands.log import add_foxglove_argument, start_live_view
 from polecal.commands.options import add_device_arguments, positive_float
 
 HELP = "terminal UI for deck checks: devices, axis check, coarse and fine alignment, live fusion"
@@ -25,6 +28,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--mock", action="store_true", help="use emulated devices on pseudo-terminals")
     parser.add_argument("--mock-duration", type=positive_float, default=600.0, metavar="S",
                         help="length of the simulated deck session for --mock (default 600 s)")
+    add_foxglove_argument(parser)
 
 
 def build_app(args, *, gx3: str | None, phins: list[str], adv: str | None = None):
@@ -59,13 +63,24 @@ def run(args) -> int:
         with MockDevices.from_scenario("deck", args.mock_duration, 1, phins_protocol=args.phins_protocol,
                                        with_adv=True) as mock:
             app = build_app(args, gx3=mock.paths["gx3"], phins=[mock.paths["phins"]], adv=mock.paths["adv"])
-            app.run()
+            _run_app(app, args)
     else:
         app = build_app(args, gx3=args.gx3, phins=args.phins, adv=args.adv)
-        app.run()
+        _run_app(app, args)
     for path in app.session.paths:
         print(f"log: {path}")
     if app.session.error:
         print(f"error: {app.session.error}")
         return 1
     return 0
+
+
+def _run_app(app, args) -> None:
+    """Run the deck, serving its log live with ``--foxglove`` (:mod:`acq.foxglove_live`)."""
+    live = start_live_view(getattr(args, "foxglove", None), app.session.specs, fusion=True)
+    app.session.live = live
+    try:
+        app.run()
+    finally:
+        if live is not None:
+            live.close()

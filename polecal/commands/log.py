@@ -4,11 +4,14 @@ Every serial read is kept exactly as received on /<device>/raw at its host recei
 decoded samples (/gx3/imu, /phins/nav, /adv/velocity, …) carry disciplined device times; clock models,
 device events and the configuration in force are logged beside them. Unplugged devices are
 reconnected (and re-configured) as soon as they return; the file is flushed every second,
-so a power loss costs at most the last second (polecal recover mends the file).
+so a power loss costs at most the last second (polecal recover mends the file). With
+--foxglove [HOST:]PORT the JSON channels are also served live to Foxglove or Lichtblick
+(:mod:`acq.foxglove_live`): the same messages as in the log.
 """
 
 from __future__ import annotations
 
+import argparse
 import signal
 import sys
 import threading
@@ -32,6 +35,38 @@ def add_arguments(parser) -> None:
                         help="start a new file after this many seconds")
     parser.add_argument("--duration", type=positive_float, default=None, metavar="S",
                         help="stop by itself after this many seconds")
+    add_foxglove_argument(parser)
+
+
+def add_foxglove_argument(parser) -> None:
+    """``--foxglove [HOST:]PORT``: serve the live view (off unless given; loopback unless a host is)."""
+    parser.add_argument("--foxglove", type=foxglove_address, default=None, metavar="[HOST:]PORT",
+                        help="serve the decoded channels, clocks, events (and live fusion) live to Foxglove or "
+                             "Lichtblick over the Foxglove WebSocket protocol at ws://HOST:PORT (HOST: 127.0.0.1 "
+                             "unless given; 0.0.0.0 serves every network)")
+
+
+def foxglove_address(text: str) -> tuple[str, int]:
+    from acq.foxglove_live import parse_address
+
+    try:
+        return parse_address(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def start_live_view(address: tuple[str, int] | None, specs=(), *, fusion: bool = False):
+    """The :class:`acq.foxglove_live.LiveServer` at ``address`` (None: no live view) with the channels of
+    the devices ``specs`` (and of live fusion) advertised, announced on stderr."""
+    if address is None:
+        return None
+    from acq.foxglove_live import LiveServer, device_topics
+
+    server = LiveServer(*address)
+    server.advertise(device_topics([(s.kind, s.name) for s in specs], fusion=fusion))
+    print(f"Foxglove live view: {server.url} (Foxglove or Lichtblick: Open connection → Foxglove WebSocket)",
+          file=sys.stderr, flush=True)
+    return server
 
 
 def install_stop_signals(stop: threading.Event) -> Callable[[], None]:
@@ -86,10 +121,16 @@ def run(args) -> int:
         timer.daemon = True
         timer.start()
     status = StatusPrinter()
-    summary = run_logger(specs, args.out, config={**to_dict(config), "source": config.source}, stop=stop,
-                         on_status=status,
-                         split_bytes=int(args.split_size * 1e6) if args.split_size else None,
-                         split_seconds=args.split_duration)
+    live = start_live_view(args.foxglove, specs)
+    try:
+        summary = run_logger(specs, args.out, config={**to_dict(config), "source": config.source}, stop=stop,
+                             on_status=status,
+                             split_bytes=int(args.split_size * 1e6) if args.split_size else None,
+                             split_seconds=args.split_duration,
+                             on_start=None if live is None else lambda recorders: recorders[0].writer.set_mirror(live))
+    finally:
+        if live is not None:
+            live.close()
     status.done()
     print("\n".join(summary.lines()))
     return 0

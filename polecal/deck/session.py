@@ -65,6 +65,7 @@ class DeckSession:
         self._gx3: deque = deque(maxlen=n)    # (t_s, gyro (3,), orientation matrix (3, 3) or None)
         self._phins: deque = deque(maxlen=n)  # (t_s, roll, pitch, heading)
         self.feed = None  # a fusion.live_feed.LiveFeed, fed by the tap while attached
+        self.live = None  # an acq.foxglove_live.LiveServer: what the log gets is also served live
         self.fusion_error: str | None = None
         self.adv_note: str | None = None  # why the ADV velocity cannot give a current, if it cannot
 
@@ -107,7 +108,7 @@ class DeckSession:
                 continue
             feed.wait(0.1)
             try:
-                feed.process()
+                self._log_fusion(feed, feed.process())
             except (FusionError, ValueError, np.linalg.LinAlgError) as exc:
                 self.fusion_error = f"live fusion stopped: {exc}"
                 self.feed = None
@@ -166,8 +167,20 @@ class DeckSession:
         r.writer.write_json(topic, obj, r.host.to_utc_ns(r.host.now_s()), schema_name)
         return True
 
+    def _log_fusion(self, feed, estimates) -> None:
+        """Log the live estimates (/fusion/motion, the pole's frames on /tf), so the live view shows them."""
+        from fusion.fused_log import live_messages
+
+        if not estimates or not self.recorders or not self.logging:
+            return
+        r = self.recorders[0]
+        for topic, obj, t_s in live_messages(estimates, feed.filter.model.geometry):
+            r.writer.write_json(topic, obj, r.host.to_utc_ns(t_s))
+
     def _on_start(self, recorders) -> None:
         self.recorders = list(recorders)
+        if self.live is not None and self.recorders:
+            self.recorders[0].writer.set_mirror(self.live)
 
     def _on_samples(self, name: str, samples, times) -> None:
         kind = next((s.kind for s in self.specs if s.name == name), None)
