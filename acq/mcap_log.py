@@ -62,7 +62,6 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 
 from acq.errors import LogFileError
-from acq.message import jsonable
 from acq.schemas import SCHEMAS, foxglove_log, schema_bytes, schema_name_for_topic
 
 __all__ = ["LogStats", "LogWriter", "MAGIC", "PROFILE", "RAW_ENCODING", "fsync_directory", "new_mcap_writer",
@@ -343,7 +342,7 @@ class LogWriter:
         arrays of two or more dimensions are in every message."""
         if not isinstance(config, dict):
             raise TypeError(f"a configuration must be a dict, got {type(config).__name__}")
-        payload = _PLAIN_ENCODER.encode(_present(jsonable(_flat_lists(config)))).encode()
+        payload = _PLAIN_ENCODER.encode(_clean(_flat_lists(config))).encode()
         with self._lock:
             self._config = payload
         self._write_json("/polecal/config", payload, self._now_ns() if log_time_ns is None else log_time_ns)
@@ -508,12 +507,12 @@ def _json_bytes(obj: dict[str, Any]) -> bytes:
     flat, row-major."""
     if not isinstance(obj, dict):
         raise TypeError(f"a decoded message must be a dict, got {type(obj).__name__}")
-    if not any(v is None for v in obj.values()):
+    if not _may_hold_none(obj):
         try:  # fast path: plain values, numpy arrays through the default hook
             return _ENCODER.encode(obj).encode()
         except ValueError:  # NaN or ±inf somewhere
             pass
-    return _PLAIN_ENCODER.encode(_present(jsonable(_flat_arrays(obj)))).encode()
+    return _PLAIN_ENCODER.encode(_clean(obj)).encode()
 
 
 def _json_default(value):
@@ -521,21 +520,31 @@ def _json_default(value):
         # non-finite floats raise in the encoder and take the slow path
         return value.tolist() if value.ndim < 2 else value.ravel().tolist()
     if isinstance(value, (np.ndarray, np.generic, bytes, bytearray)):
-        return jsonable(_flat_arrays(value))
+        cleaned = _clean(value)
+        if cleaned is _MISSING:  # not a number: the slow path leaves the key out
+            raise ValueError(f"{value!r} is not a number")
+        return cleaned
     raise TypeError(f"cannot log a {type(value).__name__} as JSON: {value!r}")
+
+
+_NESTED = (dict, list, tuple)
+
+
+def _may_hold_none(obj: dict) -> bool:
+    """Whether a value of ``obj`` is None, or a dict, or a list or tuple holding a None or a container
+    (the fast path would write those as they are; NaN it refuses by itself)."""
+    for v in obj.values():
+        if v is None or type(v) is dict:
+            return True
+        if type(v) in _NESTED:
+            for x in v:
+                if x is None or type(x) in _NESTED:
+                    return True
+    return False
 
 
 _ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False, default=_json_default)
 _PLAIN_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
-
-
-def _flat_arrays(value):
-    """``value`` with every numpy array of two or more dimensions made flat (row-major)."""
-    if isinstance(value, np.ndarray) and value.ndim > 1:
-        return value.ravel()
-    if isinstance(value, dict):
-        return {k: _flat_arrays(v) for k, v in value.items()}
-    return value
 
 
 def _flat_lists(value):
@@ -547,24 +556,38 @@ def _flat_lists(value):
             return np.asarray(value, dtype=float).ravel()
         except (TypeError, ValueError):  # ragged or not numbers: as it is
             return value
-    return _flat_arrays(value)
-
-
-def _present(value):
-    """``value`` (plain JSON types) without the keys of dicts whose value is missing (:func:`_missing`)."""
-    if isinstance(value, dict):
-        return {k: _present(v) for k, v in value.items() if not _missing(v)}
-    if isinstance(value, list):
-        return [_present(v) for v in value]
     return value
 
 
-def _missing(value) -> bool:
-    """None, a non-finite float, or a list holding one."""
+_MISSING = object()
+
+
+def _clean(value):
+    """``value`` in plain JSON types, in one pass: numpy values converted (arrays of two or more
+    dimensions flat, row-major), bytes as hex, and a dict's keys whose value is missing (None, a
+    non-finite float, or a list holding one) left out; :data:`_MISSING` if ``value`` itself is."""
+    kind = type(value)
+    if kind is float:
+        return value if value - value == 0.0 else _MISSING
+    if kind is dict:
+        out = {}
+        for k, v in value.items():
+            v = _clean(v)
+            if v is not _MISSING:
+                out[str(k)] = v
+        return out
+    if kind is list or kind is tuple:
+        items = [_clean(v) for v in value]
+        return _MISSING if any(v is _MISSING for v in items) else items
+    if kind is np.ndarray:
+        if value.dtype.kind == "f" and not np.isfinite(value).all():
+            return _MISSING
+        flat = value.ravel() if value.ndim > 1 else value
+        return flat.tolist() if value.dtype.kind in "iubf" else _clean(flat.tolist())
     if value is None:
-        return True
-    if isinstance(value, float):
-        return value - value != 0.0
-    if isinstance(value, list):
-        return any(_missing(v) for v in value)
-    return False
+        return _MISSING
+    if isinstance(value, np.generic):
+        return _clean(value.item())
+    if isinstance(value, (bytes, bytearray)):
+        return bytes(value).hex()
+    return value

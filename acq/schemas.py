@@ -119,6 +119,18 @@ _DEVICE = _string("device name (the topic prefix)")
 # -- GX3 (single-byte and MIP) --------------------------------------------------------------------
 
 
+_GX3_MEANING = {
+    "accel_mps2": "specific force, μ", "gyro_radps": "angular rate, μ", "mag_gauss": "magnetic field, μ",
+    "delta_angle_rad": "delta angle over the output interval, μ",
+    "delta_velocity_mps": "delta velocity over the output interval, μ",
+    "stab_accel_mps2": "gyro-stabilised specific force, μ", "stab_mag_gauss": "gyro-stabilised magnetic field, μ",
+    "gyro_bias_radps": "gyro bias captured by the device, μ", "accel_counts": "raw accelerometer A/D values",
+    "gyro_counts": "raw gyro A/D values", "roll_rad": "AHRS roll of μ relative to NED",
+    "pitch_rad": "AHRS pitch of μ relative to NED", "yaw_rad": "AHRS yaw of μ relative to NED",
+    "q": "AHRS orientation quaternion, scalar first", "temperature_words": "raw temperature words",
+}
+
+
 def _gx3_properties() -> dict[str, Any]:
     """SI fields of every GX3 data reply and MIP IMU field (instrument frame μ), as the stream logs them."""
     props: dict[str, Any] = {}
@@ -127,7 +139,7 @@ def _gx3_properties() -> dict[str, Any]:
         for f in reply.fields:
             if f.si_name is None or f.si_name in props:
                 continue
-            what = f"{reply.doc.split(' (')[0]}: {f.si_name}" if f.si_name == "ticks" else f.si_name
+            what = _GX3_MEANING.get(f.si_name) or f"{f.si_name}: {reply.doc}"
             if f.si_name == "ticks":
                 props["ticks"] = _integer("GX3 timer, u32, 62 500 ticks/s, wraps every 19.09 h", "tick")
             elif f.si_name == "orientation_matrix":
@@ -135,8 +147,7 @@ def _gx3_properties() -> dict[str, Any]:
             elif f.si_name == "orientation_update_matrix":
                 props[f.si_name] = _matrix("orientation update matrix")
             else:
-                props[f.si_name] = _shaped(f.shape, f"{what}, μ" if f.shape == (3,) else what,
-                                           f.si_unit.replace("^2", "²"),
+                props[f.si_name] = _shaped(f.shape, what, f.si_unit.replace("^2", "²"),
                                            "integer" if f.code in ("u8", "u16", "u32") else "number")
     for spec in mip_table.FIELDS.values():
         if spec.message != "imu":
@@ -146,7 +157,8 @@ def _gx3_properties() -> dict[str, Any]:
                 if name in props or name == "device_time_s":
                     continue
                 item = "integer" if m.code.startswith("U") else "number"
-                props[name] = _shaped(m.shape, f"{spec.name}: {spec.doc}", m.unit, item)
+                props[name] = _shaped(m.shape, _GX3_MEANING.get(name) or f"{name}: MIP {spec.name}, {spec.doc}",
+                                      m.unit, item)
     return props
 
 
@@ -173,11 +185,15 @@ def _nmea_kind(sentence: nmea_table.Sentence, si: nmea_table.Si) -> str:
 
 def _phins_properties() -> dict[str, Any]:
     props: dict[str, Any] = {}
+    sources: dict[str, list[str]] = {}
+    for sentence in nmea_table.SENTENCES.values():
+        for si in sentence.si:
+            sources.setdefault(si.name, []).append(sentence.type)
     for sentence in nmea_table.SENTENCES.values():
         for si in sentence.si:
             if si.name in props:
                 continue
-            what = f"{si.doc or si.name} — NMEA {sentence.type}"
+            what = f"{si.doc or si.name} — NMEA {', '.join(sources[si.name])}"
             if si.vector:
                 props[si.name] = _vector(si.expr.count(",") + 1, what, si.unit)
             elif not si.columnar:
@@ -486,6 +502,65 @@ _HOST_CLOCK = _schema(
      "utc_minus_mono_now_ns": _integer("UTC − monotonic when written", "ns")},
     required=("clock", "mono_at_start_ns", "utc_minus_mono_ns"))
 
+# -- deck results -----------------------------------------------------------------------------------
+
+_SEGMENT = _record({
+    "start_s": _number("start of the rotation, session clock", "s"), "end_s": _number("its end", "s"),
+    "label": _string("signed dominant axis, e.g. +X"), "angle_deg": _number("rotation angle", "deg"),
+    "rotvec_rad": _vector(3, "∫ω dt, bias removed, in the sensor frame", "rad"),
+    "purity": _number("|φ_axis| / path", "1"), "peak_rate_radps": _number("largest smoothed rate norm", "rad/s")},
+    description="a rotation found in the sensor's rates")
+_TRIAL = _record({
+    "intended": _string("the rotation made, mechanical axes (e.g. +X)"),
+    "status": _string("ok | wrong | impure | not-found | no-response"),
+    "start_s": _number("start of the rotation used", "s"), "end_s": _number("its end", "s"),
+    "segment": _integer("index of the rotation used in segments"),
+    "return_segment": _integer("index of its way back"), "measured": _string("signed dominant axis measured"),
+    "purity": _number("purity of the rotation", "1"), "angle_deg": _number("measured angle", "deg"),
+    "reference_angle_deg": _number("reference mode: the PHINS' angle", "deg")},
+    required=("intended", "status"), description="an intended rotation and what was measured")
+_VERDICT = _record({
+    "axis": _string("X, Y or Z"), "verdict": _string("ok, or what is wrong with the axis"),
+    "message": _string("for the technician"), "reads_as": _string("what +axis was measured as, e.g. -Y"),
+    "purity": _number("median purity of the rotations used", "1"),
+    "trials": {"type": "array", "items": {"type": "integer"}, "description": "indices of the trials about it"}},
+    required=("axis", "verdict", "message"), description="verdict about one axis")
+
+_AXIS_CHECK = _schema(
+    "polecal.AxisCheck", "The deck's hand-rotation axis check (calib.axis_check): its steps and verdicts.",
+    {"device": _DEVICE, "kind": _string("axis_check"),
+     "steps": {"type": "array", "description": "the wizard's steps", "items": _record({
+         "label": _string("the rotation asked for"), "start_s": _number("start, session clock", "s"),
+         "end_s": _number("end, session clock", "s")}, required=("label",))},
+     "result": _record({
+         "passed": _boolean("every axis ok"), "mode": _string("guided | reference | unguided"),
+         "sensor": _string("gx3 or phins"), "sign_checked": _boolean("signs and axis order were judged"),
+         "axes": _record({a: _VERDICT for a in "XYZ"}, description="verdict per axis"),
+         "segments": {"type": "array", "items": _SEGMENT, "description": "rotations detected"},
+         "trials": {"type": "array", "items": _TRIAL, "description": "intended rotations and what was measured"},
+         "extra_segments": {"type": "array", "items": {"type": "integer"},
+                            "description": "detected rotations no trial used"},
+         "bias_radps": _vector(3, "rate bias removed, sensor frame", "rad/s"),
+         "noise_floor_radps": _number("smoothed rate-norm noise", "rad/s"),
+         "thresholds_radps": _vector(2, "detection thresholds (low, high)", "rad/s"),
+         "purity_min": _number("least purity of a clean rotation", "1"),
+         "notes": _strings("further remarks for the technician")},
+         required=("passed", "mode", "sensor", "sign_checked", "axes"), description="missing until finished")},
+    required=("device", "kind", "steps"))
+
+_COARSE = _schema(
+    "polecal.CoarseAlign", "The deck's coarse alignment (calib.coarse_align): the GX3 mount from its AHRS.",
+    {"device": _DEVICE, "kind": _string("coarse_align"),
+     "q_b_to_mu": _vector(4, "mount rotation q_bμ, scalar first", "1"), "method": _string("how it was found"),
+     "heading_trusted": _boolean("the GX3 heading (magnetometer) was used"),
+     "samples_used": _integer("samples used"), "samples_rejected": _integer("samples rejected"),
+     "scatter_deg": {"type": "array", "items": {"type": "number"}, "description": "scatter per axis (deg)"},
+     "scatter_rms_deg": _number("RMS scatter", "deg"), "tilt_spread_deg": _number("spread of the tilts seen", "deg"),
+     "unobserved_axis_mu": _vector(3, "axis the motion did not observe, μ", "1"),
+     "angle_from_nominal_deg": _number("angle from the configured mount", "deg"),
+     "message": _string("for the technician")},
+    required=("device", "kind", "method", "message"))
+
 # -- fusion ---------------------------------------------------------------------------------------
 
 _MOTION = _schema(
@@ -561,7 +636,8 @@ FRAMES = {"world": "NED, origin at the vehicle's PHINS (flat world)", "body": "v
 
 SCHEMAS: dict[str, dict[str, Any]] = {s["title"]: s for s in (
     _GX3_IMU, _PHINS_NAV, _NORTEK_VELOCITY, _NORTEK_SYSTEM, _NORTEK_IMU, _NORTEK_CONFIG, _CLOCK, _EVENT,
-    _FUSION_EVENT, _CONFIG, _HOST_CLOCK, _MOTION, _CURRENT, _FOXGLOVE_LOG, _FRAME_TRANSFORMS)}
+    _FUSION_EVENT, _CONFIG, _HOST_CLOCK, _AXIS_CHECK, _COARSE, _MOTION, _CURRENT, _FOXGLOVE_LOG,
+    _FRAME_TRANSFORMS)}
 
 _FIXED_TOPICS = {
     "/gx3/imu": "polecal.gx3.Imu",
@@ -572,6 +648,8 @@ _FIXED_TOPICS = {
     "/adv/config": "polecal.nortek.Config",
     "/polecal/config": "polecal.Config",
     "/polecal/host_clock": "polecal.HostClock",
+    "/polecal/axis_check": "polecal.AxisCheck",
+    "/polecal/coarse_align": "polecal.CoarseAlign",
     "/fusion/motion": "polecal.fusion.Motion",
     "/fusion/current": "polecal.fusion.Current",
     "/fusion/current_1s": "polecal.fusion.Current",

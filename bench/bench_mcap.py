@@ -138,7 +138,9 @@ def _write_plain(path: Path, reads) -> None:
 
 def run(quick: bool = False) -> list[Result]:
     from mcap.reader import NonSeekingReader, make_reader
+    from mcap.writer import CompressionType, IndexType, Writer
 
+    import acq.mcap_log
     from acq.mcap_read import iter_raw, json_to_arrays
     from acq.mcap_recover import recover
 
@@ -169,6 +171,24 @@ def run(quick: bool = False) -> list[Result]:
         full_mb_h = os.path.getsize(full_log) * per_hour / 1e6
         results.append(Result("log size, raw + decoded JSON + clock", full_mb_h, "MB/h", raw_mb_h,
                               note=f"{len(messages) / seconds:.0f} decoded msg/s"))
+
+        # message indexes (what @mcap/core, Foxglove's and Lichtblick's reader, needs): their cost in
+        # size and write time against the same log without them (polecal's layout before issue 16)
+        indexed_writer = acq.mcap_log.new_mcap_writer
+        acq.mcap_log.new_mcap_writer = lambda stream: Writer(
+            stream, chunk_size=acq.mcap_log.CHUNK_SIZE, compression=CompressionType.ZSTD,
+            index_types=IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA)
+        try:
+            unindexed = tmp / "unindexed.mcap"
+            t_unindexed = best_time(lambda: _write_log(unindexed, all_items), repeat=1)
+        finally:
+            acq.mcap_log.new_mcap_writer = indexed_writer
+        results.append(Result("log size with message indexes, raw + decoded", full_mb_h, "MB/h",
+                              os.path.getsize(unindexed) * per_hour / 1e6,
+                              note="baseline: the same log without message indexes (before issue 16)"))
+        results.append(Result("write raw + decoded with message indexes", (len(reads) + len(messages)) / t_full,
+                              "msg/s", (len(reads) + len(messages)) / t_unindexed,
+                              note="baseline: without message indexes"))
 
         def plain_json():
             with open(tmp / "plain.jsonl", "wb") as f:

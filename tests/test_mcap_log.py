@@ -238,7 +238,8 @@ def test_json_to_arrays_shapes_missing_and_null(tmp_path):
     np.testing.assert_array_equal(cols["log_time_ns"], T0 + np.arange(5))
     assert cols["log_time_ns"].dtype == np.int64
     np.testing.assert_array_equal(cols["ticks"], [0, 1000, 2000, 3000, 4000])
-    np.testing.assert_array_equal(cols["gyro_radps"], [[0, 0, 0], [1, 2, 3], [np.nan] * 3, [np.nan, 1, 2],
+    # a vector holding a None is left out by the writer, as a missing one: NaN
+    np.testing.assert_array_equal(cols["gyro_radps"], [[0, 0, 0], [1, 2, 3], [np.nan] * 3, [np.nan] * 3,
                                                        [4, 8, 12]])
     np.testing.assert_array_equal(cols["raw.timer"], np.arange(5))
     assert np.isnan(cols["absent"]).all() and cols["absent"].shape == (5,)

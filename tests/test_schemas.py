@@ -182,3 +182,36 @@ def test_samples_decoded_from_real_captures_match_their_schemas(capture, make):
         assert not errors, f"{capture} {topic}: {errors[:3]}"
         seen.add(topic)
     assert seen
+
+
+def test_the_deck_results_match_their_schemas(tmp_path):
+    """What the deck logs on /polecal/axis_check and /polecal/coarse_align, built as its screens build
+    it, from a simulated deck session's log (the rotations of the axis-check scenario)."""
+    import numpy as np
+
+    from acq.log_arrays import load_log_arrays
+    from calib import frames
+    from calib.axis_check import axis_check
+    from calib.coarse_align import coarse_from_ahrs, coarse_from_config, resample_attitude
+    from calib.config import load_config
+    from fusion.sim import simulate
+    from polecal.sim_log import write_sim_log
+
+    log = write_sim_log(simulate("deck", 150.0, 1), tmp_path / "deck.mcap", adv=False)
+    arrays = load_log_arrays(log)
+    imu, nav = arrays.gx3, arrays.phins
+    result = axis_check(imu.t_s, imu.gyro_radps)
+    steps = [{"label": "+X", "start_s": 1.0, "end_s": 3.0}, {"label": "+Y", "start_s": None, "end_s": None}]
+    keep = (imu.t_s >= nav.t_s[0]) & (imu.t_s <= nav.t_s[-1])
+    q_b_to_w = resample_attitude(nav.t_s, frames.quat_from_rph(nav.roll_rad, nav.pitch_rad, nav.heading_rad),
+                                 imu.t_s[keep])
+    coarse = coarse_from_ahrs(imu.q_mu_to_w[keep], q_b_to_w, heading_trusted=True,
+                              q_b_to_mu_nominal=coarse_from_config(load_config(None)))
+    messages = {"polecal.AxisCheck": {"device": "gx3", "kind": "axis_check", "steps": steps,
+                                      "result": result.to_dict()},
+                "polecal.CoarseAlign": {"device": "gx3", "kind": "coarse_align", **coarse.to_dict()}}
+    assert result.segments and np.isfinite(coarse.q_b_to_mu).all()
+    for name, message in messages.items():
+        obj = json.loads(_json_bytes(message))
+        errors = [e.message for e in jsonschema.Draft202012Validator(SCHEMAS[name]).iter_errors(obj)]
+        assert not errors, f"{name}: {errors[:3]}"

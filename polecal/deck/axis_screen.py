@@ -119,7 +119,7 @@ class AxisCheckScreen(Screen):
         session = self.app.session
         summary = self.wizard.to_dict()
         in_log = session.write_json("/polecal/axis_check", {"device": "gx3", "kind": "axis_check", **summary},
-                                    "polecal.DeviceEvent")
+                                    "polecal.AxisCheck")
         base = session.paths[-1] if session.paths else session.out
         report = base.with_name(base.name + ".axis_check.txt")
         report.write_text(self.wizard.result.summary_text() + "\n")

@@ -96,7 +96,7 @@ class CoarseScreen(Screen):
             return
         self.app.session.write_json("/polecal/coarse_align",
                                     {"device": "gx3", "kind": "coarse_align", **self.estimate.to_dict()},
-                                    "polecal.DeviceEvent")
+                                    "polecal.CoarseAlign")
         self.show()
 
     def _in_mount(self, t_mu: np.ndarray, t_b: np.ndarray, rph: np.ndarray) -> np.ndarray:
