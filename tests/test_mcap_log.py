@@ -484,3 +484,26 @@ def test_disk_full_keeps_everything_up_to_the_last_flush(tmp_path, monkeypatch, 
     got = [d for _, _, d, _ in mcap_messages(path)]  # the mcap library reads the file as it is
     assert got == reads[:flushed]
     assert [d for _, d in iter_raw(path, "gx3")] == reads[:flushed]
+
+
+def test_the_folder_is_fsynced_when_a_log_or_a_part_is_created(tmp_path, monkeypatch):
+    """A new file's name survives a power loss only once its directory is fsync'ed (POSIX)."""
+    synced = []
+    real_fsync = os.fsync
+
+    def fsync(fd):
+        synced.append(os.path.realpath(f"/proc/self/fd/{fd}"))
+        real_fsync(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    clock = FakeClock()
+    with LogWriter(tmp_path / "dive.mcap", split_seconds=1.0, clock=clock) as log:
+        for i in range(30):
+            clock.t = i * 0.1
+            log.write_raw("gx3", b"x" * 10, T0 + i)
+        parts = log.paths
+    assert len(parts) == 3
+    assert synced.count(os.path.realpath(tmp_path)) == len(parts)  # once per part created
+    with LogWriter(tmp_path / "quick.mcap", fsync=False) as log:
+        log.write_raw("gx3", b"x", T0)
+    assert synced.count(os.path.realpath(tmp_path)) == len(parts)  # fsync=False: none
