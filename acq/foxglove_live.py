@@ -32,11 +32,12 @@ DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765  # Foxglove's default for a WebSocket connection
 
 
+_TF = ("tf", "foxglove.FrameTransforms")
 _KIND_TOPICS = {
-    "gx3": (("imu", "polecal.gx3.Imu"),),
-    "phins": (("nav", "polecal.phins.Nav"),),
+    "gx3": (("imu", "polecal.gx3.Imu"), _TF),
+    "phins": (("nav", "polecal.phins.Nav"), _TF),
     "adv": (("velocity", "polecal.nortek.Velocity"), ("system", "polecal.nortek.System"),
-            ("imu", "polecal.nortek.Imu"), ("config", "polecal.nortek.Config")),
+            ("imu", "polecal.nortek.Imu"), ("config", "polecal.nortek.Config"), _TF),
 }
 _EVERY_DEVICE = (("clock", "polecal.ClockModel"), ("events", "polecal.DeviceEvent"), ("log", "foxglove.Log"))
 

@@ -14,7 +14,10 @@ Topics (the log contract):
   number (NaN, ±inf, None) is left out: its key is missing from that message (JSON has no NaN,
   and a Foxglove schema has one type per field), a vector or matrix with such a component too.
 - ``/<device>/log`` beside each ``/<device>/events``: the same event as a ``foxglove.Log``
-  (:func:`acq.schemas.foxglove_log`), so Foxglove's and Lichtblick's Log panel lists it.
+  (:func:`acq.schemas.foxglove_log`), so Foxglove's and Lichtblick's Log panel lists it;
+  ``/<device>/tf`` beside ``/<device>/nav`` and ``/<device>/imu``: the PHINS attitude and the
+  GX3's own AHRS orientation as ``foxglove.FrameTransforms`` at 10 Hz, for the 3D panel
+  (:mod:`acq.attitude_frames`).
 
 Each message's ``sequence`` counts the messages of its topic (from 0, across split parts).
 
@@ -61,6 +64,7 @@ from mcap.records import DataEnd, Footer
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 
+from acq.attitude_frames import AttitudeFrames
 from acq.errors import LogFileError
 from acq.schemas import SCHEMAS, foxglove_log, schema_bytes, schema_name_for_topic
 
@@ -280,6 +284,7 @@ class LogWriter:
         self._paths: list[Path] = []
         self._error: LogFileError | None = None
         self._mirror: Callable[[str, str, bytes, int], None] | None = None
+        self._attitudes = AttitudeFrames()
         self._closed = False
         self._last_flush = clock()
         self._part: _Part | None = self._open_part(0)
@@ -303,9 +308,13 @@ class LogWriter:
                    schema_name: str | None = None) -> None:
         """Log ``obj`` as JSON on ``topic`` at ``log_time_ns`` (disciplined sample time, ns, Unix epoch).
 
-        ``schema_name`` is a key of :data:`acq.schemas.SCHEMAS`; by default the topic's own.
+        ``schema_name`` is a key of :data:`acq.schemas.SCHEMAS`; by default the topic's own. A
+        PHINS or GX3 attitude also goes on ``/<device>/tf`` (:mod:`acq.attitude_frames`).
         """
         self._write_json(topic, _json_bytes(obj), log_time_ns, schema_name)
+        frame = self._attitudes(topic, obj, log_time_ns)
+        if frame is not None:
+            self._write_json(frame[0], _json_bytes(frame[1]), log_time_ns, "foxglove.FrameTransforms")
 
     def write_encoded(self, topic: str, data: bytes, log_time_ns: int, schema_name: str | None = None) -> None:
         """Log ``data``, one JSON object already encoded (UTF-8, no NaN / ±inf: ``null``), as

@@ -25,8 +25,9 @@ so a field added to a table is described where it is decoded.
 
 Well-known schemas, so that the panels work without set-up: ``foxglove.Log`` (``/<device>/log``
 and ``/fusion/log``: every device and fusion event, for the Log panel; :func:`foxglove_log`) and
-``foxglove.FrameTransforms`` (``/tf``: world → body → GX3 → ADV head with the fused flex tilt,
-for the 3D panel; :func:`frame_transforms`), field for field as Foxglove defines them
+``foxglove.FrameTransforms`` (``/tf`` of a fused log: world → body → GX3 → ADV head with the
+fused flex tilt, :func:`frame_transforms`; ``/<device>/tf``: the PHINS attitude and the GX3's own
+AHRS, :mod:`acq.attitude_frames` — for the 3D panel), field for field as Foxglove defines them
 (https://docs.foxglove.dev/docs/sdk/schemas, ``schemas/jsonschema`` of foxglove-sdk).
 
 :func:`schema_name_for_topic` gives the schema of each topic of the log contract.
@@ -42,8 +43,8 @@ import numpy as np
 
 from acq import gx3_table, mip_table, nmea_table, nortek_table, stdbin_table
 
-__all__ = ["FRAMES", "LOG_LEVELS", "SCHEMAS", "foxglove_log", "frame_transforms", "schema_bytes",
-           "schema_name_for_topic"]
+__all__ = ["FRAMES", "LOG_LEVELS", "SCHEMAS", "foxglove_log", "frame_transform", "frame_transforms",
+           "schema_bytes", "schema_name_for_topic"]
 
 _DRAFT = "https://json-schema.org/draft/2020-12/schema"
 
@@ -657,8 +658,9 @@ _FIXED_TOPICS = {
     "/fusion/events": "polecal.fusion.Event",
     "/tf": "foxglove.FrameTransforms",
 }
-_DEVICE_TOPIC = re.compile(r"^/[a-z][a-z0-9_]*/(clock|events|log)$")
-_DEVICE_SCHEMAS = {"clock": "polecal.ClockModel", "events": "polecal.DeviceEvent", "log": "foxglove.Log"}
+_DEVICE_TOPIC = re.compile(r"^/[a-z][a-z0-9_]*/(clock|events|log|tf)$")
+_DEVICE_SCHEMAS = {"clock": "polecal.ClockModel", "events": "polecal.DeviceEvent", "log": "foxglove.Log",
+                   "tf": "foxglove.FrameTransforms"}
 
 
 def schema_name_for_topic(topic: str) -> str | None:
@@ -716,6 +718,12 @@ def _text(value) -> str:
     if isinstance(value, dict):
         return "{" + ", ".join(f"{k}: {_text(v)}" for k, v in value.items()) + "}"
     return str(value)
+
+
+def frame_transform(t_ns: int, parent: str, child: str, xyz, q_wxyz) -> dict[str, Any]:
+    """One ``foxglove.FrameTransform`` at ``t_ns``: the child frame's origin ``xyz`` (3,) m and
+    orientation ``q_wxyz`` (scalar first, child → parent) in the parent frame."""
+    return _transform(_time(t_ns), parent, child, xyz, q_wxyz)
 
 
 def _transform(t: dict[str, int], parent: str, child: str, xyz, q_wxyz) -> dict[str, Any]:

@@ -89,3 +89,36 @@ def test_bins_are_stamped_never_before_the_first_sample_they_hold():
     assert second.stamp_s[0] == t[0] and second.stamp_s[1:].tolist() == starts[1:].tolist()
     firsts = np.array([t[np.floor(t) == s][0] for s in starts])
     assert np.all(second.stamp_s >= firsts)
+
+
+def test_device_attitudes_as_frames_for_the_3d_panel(tmp_path):
+    """/phins/tf: world → body from roll, pitch, heading (Rz Ry Rx, written out here); /gx3/tf:
+    world → gx3_ahrs from the orientation matrix M (v_μ = M v_NED, so the frame's rotation is Mᵀ)."""
+    from acq.mcap_log import LogWriter
+    from acq.mcap_read import read_json
+
+    roll, pitch, heading = 0.1, -0.2, 2.5
+    c, s = math.cos, math.sin
+    Rx = np.array([[1, 0, 0], [0, c(roll), -s(roll)], [0, s(roll), c(roll)]])
+    Ry = np.array([[c(pitch), 0, s(pitch)], [0, 1, 0], [-s(pitch), 0, c(pitch)]])
+    Rz = np.array([[c(heading), -s(heading), 0], [s(heading), c(heading), 0], [0, 0, 1]])
+    M = (Rz @ Ry @ Rx).T  # the GX3 reporting the same attitude: NED → μ
+    path = tmp_path / "dive.mcap"
+    t0 = 1_760_000_000_000_000_000
+    with LogWriter(path) as log:
+        for k in range(100):  # 1 s at 100 Hz
+            t = t0 + k * 10_000_000
+            log.write_json("/gx3/imu", {"type": "accel_rate_mag_orient", "protocol": "gx3", "t_host_s": 1.0,
+                                        "orientation_matrix": M.astype(np.float32)}, t)
+            if k % 5 == 0:
+                log.write_json("/phins/nav", {"type": "epoch", "source": "nmea", "t_host_s": 1.0, "roll_rad": roll,
+                                              "pitch_rad": pitch, "heading_rad": heading}, t)
+        log.write_json("/phins/nav", {"type": "epoch", "source": "nmea", "t_host_s": 1.0, "roll_rad": roll}, t0 + 2 * 10**9)
+    validator = jsonschema.Draft202012Validator(SCHEMAS["foxglove.FrameTransforms"])
+    for topic, child in (("/phins/tf", "body"), ("/gx3/tf", "gx3_ahrs")):
+        frames = read_json(path, topic)
+        assert [t for t, _ in frames] == [t0 + k * 100_000_000 for k in range(10)]  # 10 Hz; none without attitude
+        (transform,) = frames[3][1]["transforms"]
+        assert not list(validator.iter_errors(frames[3][1]))
+        assert (transform["parent_frame_id"], transform["child_frame_id"]) == ("world", child)
+        np.testing.assert_allclose(matrix(transform["rotation"]), Rz @ Ry @ Rx, atol=1e-6)
