@@ -516,11 +516,12 @@ def _json_bytes(obj: dict[str, Any]) -> bytes:
     flat, row-major."""
     if not isinstance(obj, dict):
         raise TypeError(f"a decoded message must be a dict, got {type(obj).__name__}")
-    if not _may_hold_none(obj):
-        try:  # fast path: plain values, numpy arrays through the default hook
-            return _ENCODER.encode(obj).encode()
-        except ValueError:  # NaN or ±inf somewhere
-            pass
+    try:  # fast path: plain values, numpy arrays through the default hook
+        text = _ENCODER.encode(obj)
+        if "null" not in text:  # no None anywhere (a string holding "null" just takes the slow path)
+            return text.encode()
+    except ValueError:  # NaN or ±inf somewhere
+        pass
     return _PLAIN_ENCODER.encode(_clean(obj)).encode()
 
 
@@ -534,22 +535,6 @@ def _json_default(value):
             raise ValueError(f"{value!r} is not a number")
         return cleaned
     raise TypeError(f"cannot log a {type(value).__name__} as JSON: {value!r}")
-
-
-_NESTED = (dict, list, tuple)
-
-
-def _may_hold_none(obj: dict) -> bool:
-    """Whether a value of ``obj`` is None, or a dict, or a list or tuple holding a None or a container
-    (the fast path would write those as they are; NaN it refuses by itself)."""
-    for v in obj.values():
-        if v is None or type(v) is dict:
-            return True
-        if type(v) in _NESTED:
-            for x in v:
-                if x is None or type(x) in _NESTED:
-                    return True
-    return False
 
 
 _ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False, default=_json_default)

@@ -180,8 +180,9 @@ def pole_transforms(t_s: np.ndarray, q_b_to_w: np.ndarray, flex_tilt_rad: np.nda
     gx3_b = p + flex.apply(lever - p)
     adv_mu = r_b_mu.apply(geometry.adv_lever_arm_m - lever)
     q_adv_mu = (r_b_mu * Rotation.from_quat(geometry.q_b_to_adv, scalar_first=True).inv()).as_quat(scalar_first=True)
-    q_mu_b = r_mu_b.as_quat(scalar_first=True)
-    q_bw = np.asarray(q_b_to_w, dtype=float)[pick]
+    q_mu_b = r_mu_b.as_quat(scalar_first=True).tolist()
+    q_bw = np.asarray(q_b_to_w, dtype=float)[pick].tolist()
+    gx3_b, adv_mu, q_adv_mu = gx3_b.tolist(), adv_mu.tolist(), q_adv_mu.tolist()
     return [(_ns_of(t_s[i]), frame_transforms(_ns_of(t_s[i]), q_bw[k], gx3_b[k], q_mu_b[k], adv_mu, q_adv_mu))
             for k, i in enumerate(pick.tolist())]
 

@@ -113,7 +113,8 @@ def test_device_attitudes_as_frames_for_the_3d_panel(tmp_path):
             if k % 5 == 0:
                 log.write_json("/phins/nav", {"type": "epoch", "source": "nmea", "t_host_s": 1.0, "roll_rad": roll,
                                               "pitch_rad": pitch, "heading_rad": heading}, t)
-        log.write_json("/phins/nav", {"type": "epoch", "source": "nmea", "t_host_s": 1.0, "roll_rad": roll}, t0 + 2 * 10**9)
+        no_heading = {"type": "epoch", "source": "nmea", "t_host_s": 1.0, "roll_rad": roll}
+        log.write_json("/phins/nav", no_heading, t0 + 2 * 10**9)
     validator = jsonschema.Draft202012Validator(SCHEMAS["foxglove.FrameTransforms"])
     for topic, child in (("/phins/tf", "body"), ("/gx3/tf", "gx3_ahrs")):
         frames = read_json(path, topic)
