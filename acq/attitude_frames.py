@@ -15,7 +15,6 @@ import math
 from typing import Any
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from acq.schemas import frame_transform
 
@@ -46,21 +45,45 @@ class AttitudeFrames:
         return f"/{device}/tf", {"transforms": [frame_transform(t_ns, "world", child, (0.0, 0.0, 0.0), q_wxyz)]}
 
 
-def _phins(obj: dict) -> np.ndarray | None:
+def _phins(obj: dict) -> tuple[float, float, float, float] | None:
+    """q_b→w of R_bw = Rz(ψ) Ry(θ) Rx(φ), i.e. q = q_z(ψ) ⊗ q_y(θ) ⊗ q_x(φ), scalar first (closed form:
+    scipy's Rotation costs ~100 µs a call, more than the rest of logging a sample)."""
     try:
-        angles = [float(obj["heading_rad"]), float(obj["pitch_rad"]), float(obj["roll_rad"])]
+        psi, theta, phi = float(obj["heading_rad"]), float(obj["pitch_rad"]), float(obj["roll_rad"])
     except (KeyError, TypeError, ValueError):
         return None
-    if not all(math.isfinite(a) for a in angles):
+    if not all(math.isfinite(a) for a in (psi, theta, phi)):
         return None
-    return Rotation.from_euler("ZYX", angles).as_quat(scalar_first=True)
+    cy, sy = math.cos(psi / 2), math.sin(psi / 2)
+    cp, sp = math.cos(theta / 2), math.sin(theta / 2)
+    cr, sr = math.cos(phi / 2), math.sin(phi / 2)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
 
 
-def _gx3(obj: dict) -> np.ndarray | None:
+def _gx3(obj: dict) -> tuple[float, float, float, float] | None:
+    """The quaternion of R = Mᵀ (Shepperd's method: the largest of w, x, y, z first), normalised."""
     m = obj.get("orientation_matrix")
     if m is None:
         return None
-    m = np.asarray(m, dtype=float).reshape(3, 3)
-    if not np.isfinite(m).all() or abs(np.linalg.det(m)) < 0.5:
+    (a, b, c), (d, e, f), (g, h, i) = np.asarray(m, dtype=float).reshape(3, 3).tolist()
+    # R = Mᵀ: R00 = a, R01 = d, R02 = g, R10 = b, R11 = e, R12 = h, R20 = c, R21 = f, R22 = i
+    trace = a + e + i
+    if not math.isfinite(trace):
         return None
-    return Rotation.from_matrix(m.T).as_quat(scalar_first=True)
+    if trace > 0.0:
+        k = 2.0 * math.sqrt(trace + 1.0)
+        q = (k / 4, (f - h) / k, (g - c) / k, (b - d) / k)
+    elif a > e and a > i:
+        k = 2.0 * math.sqrt(max(1.0 + a - e - i, 1e-12))
+        q = ((f - h) / k, k / 4, (d + b) / k, (g + c) / k)
+    elif e > i:
+        k = 2.0 * math.sqrt(max(1.0 + e - a - i, 1e-12))
+        q = ((g - c) / k, (d + b) / k, k / 4, (h + f) / k)
+    else:
+        k = 2.0 * math.sqrt(max(1.0 + i - a - e, 1e-12))
+        q = ((b - d) / k, (g + c) / k, (h + f) / k, k / 4)
+    norm = math.sqrt(sum(v * v for v in q))
+    if not 0.5 < norm < 2.0:  # not a rotation matrix (e.g. all zeros)
+        return None
+    return tuple(v / norm for v in q)

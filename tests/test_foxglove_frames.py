@@ -123,3 +123,20 @@ def test_device_attitudes_as_frames_for_the_3d_panel(tmp_path):
         assert not list(validator.iter_errors(frames[3][1]))
         assert (transform["parent_frame_id"], transform["child_frame_id"]) == ("world", child)
         np.testing.assert_allclose(matrix(transform["rotation"]), Rz @ Ry @ Rx, atol=1e-6)
+
+
+def test_attitude_quaternions_agree_with_scipy_for_any_rotation():
+    """The closed forms of acq.attitude_frames against scipy's Rotation (an independent implementation)."""
+    from scipy.spatial.transform import Rotation
+
+    from acq.attitude_frames import _gx3, _phins
+
+    rng = np.random.default_rng(3)
+    for r in Rotation.random(500, random_state=rng):
+        truth = r.as_quat(scalar_first=True)
+        q = np.array(_gx3({"orientation_matrix": r.as_matrix().T}))  # the GX3 sends M = R_wμ = Rᵀ
+        assert min(np.abs(q - truth).max(), np.abs(q + truth).max()) < 1e-9
+        heading, pitch, roll = r.as_euler("ZYX")
+        q = np.array(_phins({"heading_rad": heading, "pitch_rad": pitch, "roll_rad": roll}))
+        assert min(np.abs(q - truth).max(), np.abs(q + truth).max()) < 1e-9
+    assert _gx3({"orientation_matrix": np.zeros((3, 3))}) is None and _phins({"roll_rad": 0.1}) is None
