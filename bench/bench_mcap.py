@@ -4,7 +4,9 @@ Workload (a realistic dive stream): a GX3 streaming 0xCC frames (79 bytes: accel
 mag, orientation matrix, timer, checksum — gx3.md table 1.2) at 100 Hz, read in chunks of
 1–4 frames, and a PHINS sending a 20 Hz NMEA burst (HEHDT, ATITUD, POSITI, SPEED_, HEAVE_,
 checksummed). Sensor values carry realistic noise so compression sees realistic entropy.
-Decoded channels add /gx3/imu (100 Hz), /phins/nav (20 Hz) and /<device>/clock (1 Hz) JSON.
+Decoded channels add /gx3/imu (100 Hz), /phins/nav (20 Hz) and /<device>/clock (1 Hz) JSON (and
+the writer /gx3/tf, /phins/tf at 10 Hz). The cost of message indexes is measured against the same
+log written without them.
 
 Logs are written with a simulated clock, so a chunk holds one simulated second (as in a
 real dive) however fast the benchmark runs; ``fsync`` is off for throughput and timed on
@@ -94,7 +96,8 @@ def decoded(reads: list[tuple[str, bytes, int]]) -> list[tuple[str, dict, int]]:
                                          "accel_mps2": (r["accel"].astype(float) * 9.80665).tolist(),
                                          "gyro_radps": r["rate"].astype(float).tolist(),
                                          "mag_gauss": r["mag"].astype(float).tolist(),
-                                         "matrix": r["matrix"].astype(float).tolist()},
+                                         "orientation_matrix": r["matrix"].astype(float).tolist(),
+                                         "protocol": "gx3", "t_host_s": t / 1e9},
                             t - (len(rec) - 1 - j) * 10_000_000))
         else:
             out.append(("/phins/nav", {"type": "nmea.nav", "utc_s": t / 1e9, "heading_rad": 2.154,
@@ -103,8 +106,9 @@ def decoded(reads: list[tuple[str, bytes, int]]) -> list[tuple[str, dict, int]]:
                                        "lon_deg": -173.77768839, "depth_m": 731.923}, t))
         if t - last_clock.get(device, 0) >= 1_000_000_000:
             last_clock[device] = t
-            out.append((f"/{device}/clock", {"device": device, "t0_s": 1.76e9, "skew": 3.2e-6,
-                                             "latency_floor_s": 0.0012, "residual_rms_s": 4.1e-4}, t))
+            out.append((f"/{device}/clock", {"device": device, "state": "locked", "t0_s": 1.76e9, "skew_ppm": 3.2,
+                                             "t0_sigma_s": 2e-5, "skew_sigma_ppm": 0.1, "n_samples": 1000,
+                                             "span_s": 60.0, "segment": 0, "jitter_s": 4.1e-4}, t))
     return out
 
 
