@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from acq.schemas import frame_transform
+from acq.foxglove_messages import frame_transform
 
 __all__ = ["RATE_HZ", "AttitudeFrames"]
 

@@ -66,7 +66,8 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 
 from acq.attitude_frames import AttitudeFrames
 from acq.errors import LogFileError
-from acq.schemas import SCHEMAS, foxglove_log, schema_bytes, schema_name_for_topic
+from acq.foxglove_messages import foxglove_log
+from acq.schemas import SCHEMAS, schema_bytes, schema_name_for_topic
 
 __all__ = ["LogStats", "LogWriter", "MAGIC", "PROFILE", "RAW_ENCODING", "fsync_directory", "new_mcap_writer",
            "part_path"]

@@ -45,9 +45,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from acq.errors import LogFileError
+from acq.foxglove_messages import foxglove_log, frame_transforms
 from acq.mcap_log import LogWriter
 from acq.samples import AdvSamples
-from acq.schemas import foxglove_log, frame_transforms
 from fusion.current import CurrentResult, current_ned
 from fusion.errors import FusionError
 from fusion.filters.result import RECORD_KEYS, FusionEvent, FusionResult

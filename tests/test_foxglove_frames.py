@@ -12,7 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from acq.schemas import SCHEMAS, foxglove_log
+from acq.foxglove_messages import foxglove_log
+from acq.schemas import SCHEMAS
 from calib.config import load_config
 from fusion.current import bin_average
 from fusion.fused_log import pole_transforms

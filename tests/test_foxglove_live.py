@@ -59,7 +59,10 @@ async def subscribe_and_collect(url: str, topics: set[str], want: dict[str, int]
                             by_subscription[channel["id"]] = channel["topic"]
                             subs.append({"id": channel["id"], "channelId": channel["id"]})
                     if subs:
-                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                        try:
+                            await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                        except websockets.ConnectionClosed:  # the command ended meanwhile
+                            break
                 continue
             opcode, sub, log_time = MESSAGE_DATA.unpack_from(frame)
             assert opcode == 0x01
