@@ -69,6 +69,10 @@ def test_mcap_core_reads_every_log_whole_and_seeks_by_time_and_topic(tmp_path_fa
         strip = {t: {"count": v["count"], "sha256": v["sha256"]} for t, v in truth.items()}
         assert report["whole"] == strip and report["single"] == strip
         assert report["messageCount"] == sum(v["count"] for v in truth.values())
+        with open(path, "rb") as f:  # the Python reader's topic-filtered reads too (mcap < 1.4 gave none here)
+            reader = make_reader(f)
+            assert {t: sum(1 for _ in reader.iter_messages(topics=[t])) for t in truth} == {
+                t: v["count"] for t, v in truth.items()}
         mid = int(report["seek"]["startTime"])
         assert report["seek"]["allAfter"]
         assert report["seek"]["count"] == sum(sum(t >= mid for t in v["times"]) for v in truth.values())
