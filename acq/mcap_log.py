@@ -10,12 +10,22 @@ Topics (the log contract):
 - decoded channels (``/gx3/imu``, ``/phins/nav``, ``/adv/velocity``, ``/fusion/motion``, …),
   ``/<device>/clock``, ``/<device>/events`` and ``/polecal/config``: JSON (message encoding
   ``json``) with the JSON Schema of :mod:`acq.schemas` (schema encoding ``jsonschema``);
-  ``log_time`` = disciplined sample time (ns since the Unix epoch).
+  ``log_time`` = disciplined sample time (ns since the Unix epoch). A value that is not a
+  number (NaN, ±inf, None) is left out: its key is missing from that message (JSON has no NaN,
+  and a Foxglove schema has one type per field), a vector or matrix with such a component too.
+- ``/<device>/log`` beside each ``/<device>/events``: the same event as a ``foxglove.Log``
+  (:func:`acq.schemas.foxglove_log`), so Foxglove's and Lichtblick's Log panel lists it;
+  ``/<device>/tf`` beside ``/<device>/nav`` and ``/<device>/imu``: the PHINS attitude and the
+  GX3's own AHRS orientation as ``foxglove.FrameTransforms`` at 10 Hz, for the 3D panel
+  (:mod:`acq.attitude_frames`).
 
 Each message's ``sequence`` counts the messages of its topic (from 0, across split parts).
 
-Durability: zstd chunks without per-message indexes (they would double the file for small
-reads; the chunk index is enough), profile ``polecal``. The open chunk is written out
+Durability: zstd chunks with every index — chunk, message (per channel, per chunk: 9–14 % of
+the file, what the TypeScript reader of Foxglove and Lichtblick, ``@mcap/core``, needs to
+read a chunk at all), attachment, metadata — and a full summary; profile ``polecal``.
+The directory is fsync'ed when a part is created (unless ``fsync=False``), so the new file's
+name survives a power loss as its data does. The open chunk is written out
 (and fsync'ed unless ``fsync=False``) at least every ``flush_interval_s`` — on every write,
 and from :meth:`LogWriter.maybe_flush`, which the logger calls from a timer so that an idle
 stream still flushes. A kill or power loss therefore costs at most the last interval:
@@ -54,11 +64,13 @@ from mcap.records import DataEnd, Footer
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 
+from acq.attitude_frames import AttitudeFrames
 from acq.errors import LogFileError
-from acq.message import jsonable
+from acq.foxglove_messages import foxglove_log
 from acq.schemas import SCHEMAS, schema_bytes, schema_name_for_topic
 
-__all__ = ["LogStats", "LogWriter", "MAGIC", "PROFILE", "RAW_ENCODING", "new_mcap_writer", "part_path"]
+__all__ = ["LogStats", "LogWriter", "MAGIC", "PROFILE", "RAW_ENCODING", "fsync_directory", "new_mcap_writer",
+           "part_path"]
 
 MAGIC = b"\x89MCAP0\r\n"
 PROFILE = "polecal"
@@ -79,10 +91,25 @@ _JSON_METADATA = {"log_time": "disciplined sample time, ns since the Unix epoch"
 
 
 def new_mcap_writer(stream) -> Writer:
-    """An mcap Writer with polecal's options over ``stream``: zstd chunks, every index but the
-    per-message one (chunk, attachment and metadata indexes cost nothing per message)."""
-    return Writer(stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
-                  index_types=IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA)
+    """An mcap Writer with polecal's options over ``stream``: zstd chunks, every index (chunk,
+    message, attachment, metadata) and a summary with statistics, schemas and channels."""
+    return Writer(stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD, index_types=IndexType.ALL,
+                  repeat_channels=True, repeat_schemas=True, use_statistics=True, use_summary_offsets=True)
+
+
+def fsync_directory(path: Path) -> None:
+    """fsync the directory holding ``path``, so that a file just created there is found after a
+    power loss (POSIX: the file's own fsync does not make its directory entry durable)."""
+    try:
+        fd = os.open(path.parent, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:  # a platform or file system without directory handles: nothing more to do
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def part_path(path: str | os.PathLike, index: int) -> Path:
@@ -185,6 +212,8 @@ class _Part:
         try:
             self.writer.start(profile=PROFILE, library=_LIBRARY)
             self.sink.commit()
+            if fsync:
+                fsync_directory(path)
         except OSError as exc:
             self.sink.close()
             path.unlink(missing_ok=True)
@@ -255,6 +284,8 @@ class LogWriter:
         self._bytes_flushed = 0  # of the closed parts
         self._paths: list[Path] = []
         self._error: LogFileError | None = None
+        self._mirror: Callable[[str, str, bytes, int], None] | None = None
+        self._attitudes = AttitudeFrames()
         self._closed = False
         self._last_flush = clock()
         self._part: _Part | None = self._open_part(0)
@@ -278,9 +309,13 @@ class LogWriter:
                    schema_name: str | None = None) -> None:
         """Log ``obj`` as JSON on ``topic`` at ``log_time_ns`` (disciplined sample time, ns, Unix epoch).
 
-        ``schema_name`` is a key of :data:`acq.schemas.SCHEMAS`; by default the topic's own.
+        ``schema_name`` is a key of :data:`acq.schemas.SCHEMAS`; by default the topic's own. A
+        PHINS or GX3 attitude also goes on ``/<device>/tf`` (:mod:`acq.attitude_frames`).
         """
         self._write_json(topic, _json_bytes(obj), log_time_ns, schema_name)
+        frame = self._attitudes(topic, obj, log_time_ns)
+        if frame is not None:
+            self._write_json(frame[0], _json_bytes(frame[1]), log_time_ns, "foxglove.FrameTransforms")
 
     def write_encoded(self, topic: str, data: bytes, log_time_ns: int, schema_name: str | None = None) -> None:
         """Log ``data``, one JSON object already encoded (UTF-8, no NaN / ±inf: ``null``), as
@@ -288,17 +323,36 @@ class LogWriter:
         self._write_json(topic, data, log_time_ns, schema_name)
 
     def write_event(self, device: str, kind: str, *, log_time_ns: int | None = None, **details: Any) -> None:
-        """Log a device event (connect, disconnect, reset, configuration, checksum_errors, …)."""
+        """Log a device event (connect, disconnect, reset, configuration, checksum_errors, …) on
+        ``/<device>/events``, and the same event as a ``foxglove.Log`` on ``/<device>/log``."""
         obj = {"device": _check_device(device), "kind": kind, **details}
-        self.write_json(f"/{device}/events", obj, self._now_ns() if log_time_ns is None else log_time_ns)
+        t_ns = self._now_ns() if log_time_ns is None else log_time_ns
+        topic = f"/{device}/events"
+        sequence = self._sequence.get(topic, 0)
+        self.write_json(topic, obj, t_ns)
+        self.write_json(f"/{device}/log", foxglove_log(obj, t_ns, topic, sequence), t_ns)
+
+    def set_mirror(self, mirror: Callable[[str, str, bytes, int], None] | None) -> None:
+        """Hand every JSON message logged from now on also to ``mirror(topic, schema_name, data,
+        log_time_ns)`` (e.g. :class:`acq.foxglove_live.LiveServer`), with the bytes written to the
+        file; the configuration in force is handed over at once. It is called with the writer's
+        lock held and must return quickly; None detaches it."""
+        with self._lock:
+            self._mirror = mirror
+            if mirror is not None and self._config is not None:
+                mirror("/polecal/config", "polecal.Config", self._config, self._now_ns())
 
     def write_clock(self, device: str, model: dict[str, Any], log_time_ns: int) -> None:
         """Log a clock-model update of ``device`` (t0_s, skew, …; :data:`acq.schemas.SCHEMAS`)."""
         self.write_json(f"/{_check_device(device)}/clock", {"device": device, **model}, log_time_ns)
 
     def write_config(self, config: dict[str, Any], log_time_ns: int | None = None) -> None:
-        """Log the geometry and calibration in force on ``/polecal/config``; repeated in each part."""
-        payload = _json_bytes(config)
+        """Log the geometry and calibration in force on ``/polecal/config``; repeated in each part.
+        Nested lists (e.g. ``lever_arm_tolerance_m``) are written flat, row-major, as numpy
+        arrays of two or more dimensions are in every message."""
+        if not isinstance(config, dict):
+            raise TypeError(f"a configuration must be a dict, got {type(config).__name__}")
+        payload = _PLAIN_ENCODER.encode(_clean(_flat_lists(config))).encode()
         with self._lock:
             self._config = payload
         self._write_json("/polecal/config", payload, self._now_ns() if log_time_ns is None else log_time_ns)
@@ -381,6 +435,8 @@ class LogWriter:
                     raise ValueError(f"bad topic {topic!r}: expected /name[/name…] of letters, digits, _")
                 channel_id = part.channel(topic, MessageEncoding.JSON, schema_name, _JSON_METADATA)
             self._add(part, topic, channel_id, log_time, payload)
+            if self._mirror is not None:
+                self._mirror(topic, schema_name, payload, log_time)
 
     def _add(self, part: _Part, topic: str, channel_id: int, log_time: int, data: bytes) -> None:
         sequence = self._sequence.get(topic, 0)
@@ -456,21 +512,29 @@ def _time(t_ns) -> int:
 
 
 def _json_bytes(obj: dict[str, Any]) -> bytes:
-    """Compact JSON of ``obj``; NaN and ±inf become null (JSON has no such numbers)."""
+    """Compact JSON of ``obj``; a key whose value is not a number (NaN, ±inf) or None, or holds
+    one, is left out (module docstring); numpy arrays of two or more dimensions are written
+    flat, row-major."""
     if not isinstance(obj, dict):
         raise TypeError(f"a decoded message must be a dict, got {type(obj).__name__}")
     try:  # fast path: plain values, numpy arrays through the default hook
         text = _ENCODER.encode(obj)
+        if "null" not in text:  # no None anywhere (a string holding "null" just takes the slow path)
+            return text.encode()
     except ValueError:  # NaN or ±inf somewhere
-        text = _PLAIN_ENCODER.encode(_finite(jsonable(obj)))
-    return text.encode()
+        pass
+    return _PLAIN_ENCODER.encode(_clean(obj)).encode()
 
 
 def _json_default(value):
     if type(value) is np.ndarray:
-        return value.tolist()  # non-finite floats raise in the encoder and take the slow path
+        # non-finite floats raise in the encoder and take the slow path
+        return value.tolist() if value.ndim < 2 else value.ravel().tolist()
     if isinstance(value, (np.ndarray, np.generic, bytes, bytearray)):
-        return jsonable(value)
+        cleaned = _clean(value)
+        if cleaned is _MISSING:  # not a number: the slow path leaves the key out
+            raise ValueError(f"{value!r} is not a number")
+        return cleaned
     raise TypeError(f"cannot log a {type(value).__name__} as JSON: {value!r}")
 
 
@@ -478,11 +542,47 @@ _ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False, default=_jso
 _PLAIN_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
 
 
-def _finite(value):
-    if isinstance(value, float):
-        return value if value - value == 0.0 else None
+def _flat_lists(value):
+    """``value`` with every list of lists made flat (row-major), at any depth of dicts."""
     if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_finite(v) for v in value]
+        return {k: _flat_lists(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)) and any(isinstance(v, (list, tuple, np.ndarray)) for v in value):
+        try:
+            return np.asarray(value, dtype=float).ravel()
+        except (TypeError, ValueError):  # ragged or not numbers: as it is
+            return value
+    return value
+
+
+_MISSING = object()
+
+
+def _clean(value):
+    """``value`` in plain JSON types, in one pass: numpy values converted (arrays of two or more
+    dimensions flat, row-major), bytes as hex, and a dict's keys whose value is missing (None, a
+    non-finite float, or a list holding one) left out; :data:`_MISSING` if ``value`` itself is."""
+    kind = type(value)
+    if kind is float:
+        return value if value - value == 0.0 else _MISSING
+    if kind is dict:
+        out = {}
+        for k, v in value.items():
+            v = _clean(v)
+            if v is not _MISSING:
+                out[str(k)] = v
+        return out
+    if kind is list or kind is tuple:
+        items = [_clean(v) for v in value]
+        return _MISSING if any(v is _MISSING for v in items) else items
+    if kind is np.ndarray:
+        if value.dtype.kind == "f" and not np.isfinite(value).all():
+            return _MISSING
+        flat = value.ravel() if value.ndim > 1 else value
+        return flat.tolist() if value.dtype.kind in "iubf" else _clean(flat.tolist())
+    if value is None:
+        return _MISSING
+    if isinstance(value, np.generic):
+        return _clean(value.item())
+    if isinstance(value, (bytes, bytearray)):
+        return bytes(value).hex()
     return value

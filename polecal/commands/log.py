@@ -4,7 +4,9 @@ Every serial read is kept exactly as received on /<device>/raw at its host recei
 decoded samples (/gx3/imu, /phins/nav, /adv/velocity, …) carry disciplined device times; clock models,
 device events and the configuration in force are logged beside them. Unplugged devices are
 reconnected (and re-configured) as soon as they return; the file is flushed every second,
-so a power loss costs at most the last second (polecal recover mends the file).
+so a power loss costs at most the last second (polecal recover mends the file). With
+--foxglove [HOST:]PORT the JSON channels are also served live to Foxglove or Lichtblick
+(:mod:`acq.foxglove_live`): the same messages as in the log.
 
 A port that gives no valid frame is checked within seconds and the console says what is on it
 and how to fix the command (ports swapped, another device, the wrong baud — a listen-only
@@ -14,6 +16,7 @@ valid frame (the log, with every raw byte, is still written).
 
 from __future__ import annotations
 
+import argparse
 import shlex
 import signal
 import sys
@@ -39,7 +42,39 @@ def add_arguments(parser) -> None:
                         help="start a new file after this many seconds")
     parser.add_argument("--duration", type=positive_float, default=None, metavar="S",
                         help="stop by itself after this many seconds")
+    add_foxglove_argument(parser)
     parser.set_defaults(_log_defaults={a.dest: a.default for a in parser._actions})
+
+
+def add_foxglove_argument(parser) -> None:
+    """``--foxglove [HOST:]PORT``: serve the live view (off unless given; loopback unless a host is)."""
+    parser.add_argument("--foxglove", type=foxglove_address, default=None, metavar="[HOST:]PORT",
+                        help="serve the decoded channels, clocks, events (and live fusion) live to Foxglove or "
+                             "Lichtblick over the Foxglove WebSocket protocol at ws://HOST:PORT (HOST: 127.0.0.1 "
+                             "unless given; 0.0.0.0 serves every network)")
+
+
+def foxglove_address(text: str) -> tuple[str, int]:
+    from acq.foxglove_live import parse_address
+
+    try:
+        return parse_address(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def start_live_view(address: tuple[str, int] | None, specs=(), *, fusion: bool = False):
+    """The :class:`acq.foxglove_live.LiveServer` at ``address`` (None: no live view) with the channels of
+    the devices ``specs`` (and of live fusion) advertised, announced on stderr."""
+    if address is None:
+        return None
+    from acq.foxglove_live import LiveServer, device_topics
+
+    server = LiveServer(*address)
+    server.advertise(device_topics([(s.kind, s.name) for s in specs], fusion=fusion))
+    print(f"Foxglove live view: {server.url} (Foxglove or Lichtblick: Open connection → Foxglove WebSocket)",
+          file=sys.stderr, flush=True)
+    return server
 
 
 def install_stop_signals(stop: threading.Event) -> Callable[[], None]:
@@ -90,7 +125,8 @@ def fixed_command(args, fix: dict[str, str | None]) -> str:
             continue
         option = "--" + dest.replace("_", "-")
         for one in value if isinstance(value, list) else [value]:
-            pairs.append((option, None if one is True else str(one)))
+            text = ":".join(map(str, one)) if isinstance(one, tuple) else str(one)  # --foxglove (host, port)
+            pairs.append((option, None if one is True else text))
     out: list[str] = []
     todo = dict(fix)
     for option, value in pairs:
@@ -130,10 +166,16 @@ def run(args) -> int:
     def notice(text: str, fix: dict | None) -> None:
         status.notice(text + (f"\n  try: {fixed_command(args, fix)}" if fix else ""))
 
-    summary = run_logger(specs, args.out, config={**to_dict(config), "source": config.source}, stop=stop,
-                         on_status=status, on_notice=notice,
-                         split_bytes=int(args.split_size * 1e6) if args.split_size else None,
-                         split_seconds=args.split_duration)
+    live = start_live_view(args.foxglove, specs)
+    try:
+        summary = run_logger(specs, args.out, config={**to_dict(config), "source": config.source}, stop=stop,
+                             on_status=status, on_notice=notice,
+                             split_bytes=int(args.split_size * 1e6) if args.split_size else None,
+                             split_seconds=args.split_duration,
+                             on_start=None if live is None else lambda recorders: recorders[0].writer.set_mirror(live))
+    finally:
+        if live is not None:
+            live.close()
     status.done()
     print("\n".join(summary.lines()))
     return EXIT_NO_VALID_FRAME if summary.silent_devices else 0
