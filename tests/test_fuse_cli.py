@@ -219,19 +219,24 @@ def test_netcdf_product(dive):
     assert not [p for p in tmp.iterdir() if p.name.startswith(".")]  # no temporary file left
 
 
-def test_ctrl_c_leaves_a_valid_partial_log(dive, tmp_path, monkeypatch):
-    sim, log, _, _, _ = dive
+def interrupt_on_second_block(monkeypatch) -> None:
+    """Ctrl-C while the fusion's second block of 4096 samples is being written."""
     monkeypatch.setattr("fusion.filters.BLOCK", 4096)  # results come in blocks of 4096 samples
     write = FusedLogWriter.write_motion
     calls = []
 
-    def write_then_interrupt(self, result, *attitude):  # Ctrl-C while the second block is being written
+    def write_then_interrupt(self, result, *attitude):
         calls.append(len(result))
         if len(calls) == 2:
             raise KeyboardInterrupt
         write(self, result, *attitude)
 
     monkeypatch.setattr(FusedLogWriter, "write_motion", write_then_interrupt)
+
+
+def test_ctrl_c_leaves_a_valid_partial_log(dive, tmp_path, monkeypatch):
+    sim, log, _, _, _ = dive
+    interrupt_on_second_block(monkeypatch)
     out = tmp_path / "partial.mcap"
     with pytest.raises(KeyboardInterrupt):
         fuse_log(log, out, config=load_config(), smooth=False)
@@ -241,17 +246,7 @@ def test_ctrl_c_leaves_a_valid_partial_log(dive, tmp_path, monkeypatch):
 
 def test_ctrl_c_keeps_every_output_valid_and_names_them(dive, tmp_path, monkeypatch, capsys):
     _, log, calib, _, _ = dive
-    monkeypatch.setattr("fusion.filters.BLOCK", 4096)
-    write = FusedLogWriter.write_motion
-    calls = []
-
-    def write_then_interrupt(self, result):
-        calls.append(len(result))
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        write(self, result)
-
-    monkeypatch.setattr(FusedLogWriter, "write_motion", write_then_interrupt)
+    interrupt_on_second_block(monkeypatch)
     out, csv = tmp_path / "partial.mcap", tmp_path / "motion.csv"
     code = main([str(a) for a in ("fuse", log, "--calib", calib, "--no-smooth", "--out", out, "--csv", csv)])
     err = capsys.readouterr().err
