@@ -37,6 +37,9 @@ def add_arguments(parser) -> None:
     fine.add_argument("--plot", metavar="PNG", help="write the residual figure (report Fig. 1.1)")
     fine.add_argument("--write-config", action="store_true", help="write the result into --config")
     fine.add_argument("--no-time", action="store_true", help="do not estimate time offset and skew")
+    from polecal.campaign import extend_parser  # several logs at once (polecal.campaign)
+
+    extend_parser(fine, "align fine")
 
 
 def run(args) -> int:
@@ -89,6 +92,10 @@ def run_coarse(args) -> int:
 
 
 def run_fine(args) -> int:
+    from polecal.campaign import route
+
+    if (status := route(args, "align fine")) is not None:  # a campaign, or a usage error
+        return status
     import numpy as np
 
     from acq.log_arrays import load_log_arrays

@@ -42,6 +42,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--csv", metavar="OUT.csv", help="also write the motion per GX3 sample as CSV")
     parser.add_argument("--current-csv", metavar="OUT.csv", help="write the current per ADV sample as CSV")
     parser.add_argument("--netcdf", metavar="OUT.nc", help="write the current as NetCDF (CF conventions)")
+    from polecal.campaign import extend_parser  # several logs at once (polecal.campaign)
+
+    extend_parser(parser, "fuse")
 
 
 class Progress:
@@ -80,6 +83,10 @@ class Progress:
 
 
 def run(args) -> int:
+    from polecal.campaign import route
+
+    if (status := route(args, "fuse")) is not None:  # a campaign, or a usage error
+        return status
     from calib.config import load_config
     from fusion.fuse_log import fuse_log, load_alignment
     from fusion.fused_log import CurrentExport

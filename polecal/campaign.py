@@ -1,0 +1,570 @@
+"""Many logs at once on Dask distributed: ``polecal fuse LOG … --out-dir DIR`` and
+``polecal align fine LOG … --json-dir DIR`` (issue 17, "Campaign").
+
+Each log is one task: the same streaming fusion (or fine alignment) that a one-log run does, on
+one worker, so a worker needs the memory of one single run whatever the number of logs, and no
+data comes back to the client but a summary row. The tasks run on an embedded
+:class:`distributed.LocalCluster` (``--workers N`` processes of one thread each; default: the
+number of CPUs, at most the number of logs) or on a cluster the user already runs
+(``--scheduler ADDRESS``, e.g. ``tcp://10.0.0.5:8786``; its workers must see the logs and the
+output directory at the same paths and have polecal installed; the cluster is left running).
+
+Outputs, named after each log's file name without ``.mcap`` (``STEM``):
+
+=================  ===============================  =======================================
+command            option                           written
+=================  ===============================  =======================================
+``fuse``           ``--out-dir DIR``                ``DIR/STEM.mcap`` (the fused log)
+``fuse``           ``--csv``                        ``DIR/STEM.csv`` (motion per GX3 sample)
+``fuse``           ``--current-csv``                ``DIR/STEM.current.csv``
+``fuse``           ``--netcdf``                     ``DIR/STEM.nc`` (+ ``STEM.samples.NNNN.nc``)
+``fuse``           ``--calib-dir CAL``              reads ``CAL/STEM.json`` as that log's ``--calib``
+``align fine``     ``--json-dir DIR``               ``DIR/STEM.json``
+``align fine``     ``--plot``                       ``DIR/STEM.png``
+both               ``--summary CSV``                the campaign table (default ``DIR/campaign.csv``)
+=================  ===============================  =======================================
+
+Each output equals the one a one-log run of the same command writes (same messages, same
+payload bytes): the configuration and alignment files are read once by the client, with the
+paths as given, and sent to the workers. A log that fails (unreadable, no PHINS, nothing to
+fuse, a worker lost) is reported with its reason; the others complete, and the command exits 1
+at the end. The summary table (:data:`SUMMARY_COLUMNS`) has one row per log, in the order given.
+Progress: one line per finished log; on a terminal also a line with the overall fraction and
+each running log's fraction (the workers publish it as Dask events, topic :data:`TOPIC`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import math
+import os
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from acq.errors import PolecalError
+
+__all__ = ["SUMMARY_COLUMNS", "TOPIC", "CampaignProgress", "Outcome", "extend_parser", "log_stem", "route",
+           "run_align_campaign", "run_fuse_campaign", "write_summary"]
+
+TOPIC = "polecal-campaign-progress"
+"""Dask event topic of the per-log progress: messages ``{"index": i, "fraction": f}``."""
+PROGRESS_INTERVAL_S = 0.5
+"""Least time between two progress events of one task, s."""
+SUMMARY_COLUMNS = (
+    "log", "status", "reason", "output", "span_s", "samples", "adv_samples",
+    "q_b_to_mu", "gyro_bias_radps", "time_offset_ms", "clock_skew_ppm", "alignment",
+    "current_n_mps", "current_e_mps", "current_d_mps", "current_std_n_mps", "current_std_e_mps",
+    "current_std_d_mps", "current_valid", "flags", "wall_s",
+)
+"""Columns of the campaign table. span_s: log time fused (fuse) or used (align); samples: GX3
+samples fused / rate intervals used; q_b_to_mu … clock_skew_ppm: the alignment applied (fuse) or
+found (align); alignment: where it came from (fuse) or the solver's message (align);
+current_*: mean and standard deviation per NED axis over the ADV samples with a current (m/s),
+current_valid their number; flags: fusion events and current quality flags by kind with their
+counts (fuse), or notes (align); wall_s: the task's wall time on its worker."""
+
+
+@dataclass(frozen=True)
+class _Spec:
+    """How a command takes part in campaigns: its one-log output option (dest), its output
+    directory option, its per-log file options (a file name with one log, a flag in a campaign)."""
+
+    out: str
+    out_dir: str
+    out_dir_help: str
+    files: tuple[str, ...]
+    calib_dir: bool = False
+
+
+_SPECS = {
+    "fuse": _Spec("out", "--out-dir", "fuse every LOG: DIR/STEM.mcap each (and its exports), DIR/campaign.csv",
+                  ("csv", "current_csv", "netcdf"), calib_dir=True),
+    "align fine": _Spec("json", "--json-dir", "align every LOG: DIR/STEM.json each, DIR/campaign.csv", ("plot",)),
+}
+
+
+def extend_parser(parser, command: str) -> None:
+    """Let ``command``'s parser take several logs (module docstring): LOG becomes LOG [LOG …], the
+    one-log output option is no longer required by argparse (:func:`route` checks it), the per-log
+    file options may be given without a file name, and the campaign options are added."""
+    spec = _SPECS[command]
+    for action in parser._actions:  # the options as the command module defined them
+        if action.dest == "log":
+            action.nargs = "+"
+            action.help = "polecal MCAP log(s); several (or --out-dir/--json-dir) run as a campaign on Dask"
+        elif action.dest == spec.out:
+            action.required = False
+        elif action.dest in spec.files:
+            action.nargs, action.const = "?", True
+            action.help = f"{action.help} (in a campaign: no file name, one per log in the output directory)"
+    group = parser.add_argument_group("campaign (several logs at once on Dask distributed)")
+    group.add_argument(spec.out_dir, metavar="DIR", help=spec.out_dir_help)
+    if spec.calib_dir:
+        group.add_argument("--calib-dir", metavar="CAL",
+                           help="per-log alignment: CAL/STEM.json (e.g. from polecal align fine --json-dir CAL)")
+    group.add_argument("--summary", metavar="CSV", help="campaign table (default: DIR/campaign.csv)")
+    group.add_argument("--scheduler", metavar="ADDRESS",
+                       help="run on this Dask scheduler (e.g. tcp://host:8786) instead of a local cluster")
+    group.add_argument("--workers", type=_positive_int, metavar="N",
+                       help="local cluster: N processes of one thread (default: the CPUs, at most one per log)")
+
+
+def _positive_int(text: str) -> int:
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be ≥ 1, got {text!r}")
+    return value
+
+
+class UsageError(PolecalError):
+    """Options that do not go together (exit status 2, as argparse's usage errors)."""
+
+
+def route(args, command: str) -> int | None:
+    """Run ``command`` as a campaign when asked (several logs, or the output directory given) and
+    return its exit status; else check the one-log options, make ``args.log`` the one log and
+    return None (the command's own path runs, unchanged)."""
+    spec = _SPECS[command]
+    dest = spec.out_dir.lstrip("-").replace("-", "_")
+    try:
+        if getattr(args, dest) is not None or len(args.log) > 1:
+            return (run_fuse_campaign if command == "fuse" else run_align_campaign)(args)
+        for option in ("summary", "scheduler", "workers") + (("calib_dir",) if spec.calib_dir else ()):
+            if getattr(args, option) is not None:
+                raise UsageError(f"--{option.replace('_', '-')} goes with {spec.out_dir} DIR (a campaign)")
+        if getattr(args, spec.out) is None:
+            raise UsageError(f"the following arguments are required: --{spec.out} (or {spec.out_dir} DIR)")
+        for option in spec.files:
+            if getattr(args, option) is True:
+                raise UsageError(f"--{option.replace('_', '-')} needs a file name with one log and --{spec.out}")
+    except UsageError as exc:
+        print(f"polecal {command}: error: {exc}", file=sys.stderr)
+        return 2
+    args.log = args.log[0]
+    return None
+
+
+def log_stem(log: str) -> str:
+    """The name outputs of ``log`` are named after: its file name without ``.mcap``."""
+    name = Path(log).name
+    return name[:-5] if name.lower().endswith(".mcap") and len(name) > 5 else name
+
+
+@dataclass
+class Outcome:
+    """One log's row of the campaign table (:data:`SUMMARY_COLUMNS`)."""
+
+    log: str
+    status: str = "ok"
+    reason: str = ""
+    output: str = ""
+    values: dict = field(default_factory=dict)
+    wall_s: float = math.nan
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    def row(self) -> dict:
+        row = {c: "" for c in SUMMARY_COLUMNS}
+        row.update({k: _cell(v) for k, v in self.values.items()})
+        row.update(log=self.log, status=self.status, reason=self.reason, output=self.output,
+                   wall_s=_cell(self.wall_s))
+        return row
+
+
+def _cell(value) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return "" if not math.isfinite(value) else f"{value:.9g}"
+    if isinstance(value, list | tuple | np.ndarray):
+        return " ".join(f"{float(v):.9g}" for v in value)
+    return str(value)
+
+
+def write_summary(path: str | Path, outcomes: list[Outcome]) -> None:
+    """The campaign table as CSV at ``path``."""
+    try:
+        with open(path, "w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=SUMMARY_COLUMNS)
+            writer.writeheader()
+            for outcome in outcomes:
+                writer.writerow(outcome.row())
+    except OSError as exc:
+        raise PolecalError(f"cannot write the campaign table {path}: {exc.strerror or exc}") from None
+
+
+# --- worker side ------------------------------------------------------------------------------
+
+class _Reporter:
+    """Progress callback of a task: a Dask event at most every :data:`PROGRESS_INTERVAL_S`."""
+
+    def __init__(self, index: int):
+        self.index = index
+        self._last = -math.inf
+        try:
+            from distributed import get_worker
+
+            self._worker = get_worker()
+        except ValueError:  # not on a Dask worker (called directly)
+            self._worker = None
+
+    def __call__(self, fraction: float, _summary=None) -> None:
+        now = time.monotonic()
+        if self._worker is None or (now - self._last < PROGRESS_INTERVAL_S and fraction < 1.0):
+            return
+        self._last = now
+        self._worker.log_event(TOPIC, {"index": self.index, "fraction": float(fraction)})
+
+
+class _CurrentStatistics:
+    """Stands in the place of fuse_log's current export: counts the current and its quality flags
+    per batch (fusion.quality, as the export does), and passes each batch on to ``export``."""
+
+    def __init__(self, export):
+        self.export = export
+        self.n = 0
+        self.sum = np.zeros(3)
+        self.sum2 = np.zeros(3)
+        self.flags: dict[str, int] = {}
+
+    def __call__(self, batch, events, utc_offset_s: float) -> None:
+        from fusion.quality import FLAG_MASKS, FLAG_MEANINGS, fill_missing, quality_flags
+
+        if self.export is not None:
+            self.export(batch, events, utc_offset_s)
+        if batch.current is None:
+            return
+        current = fill_missing(batch.current, batch.adv.t_s)
+        flags = quality_flags(current, batch.adv, batch.fusion, events=events)
+        for mask, meaning in zip(FLAG_MASKS, FLAG_MEANINGS, strict=True):
+            count = int(np.count_nonzero(flags & mask))
+            if count:
+                self.flags[meaning] = self.flags.get(meaning, 0) + count
+        values = current.current_ned_mps[np.isfinite(current.current_ned_mps).all(axis=1)]
+        self.n += len(values)
+        self.sum += values.sum(axis=0)
+        self.sum2 += (values**2).sum(axis=0)
+
+    def close(self) -> None:
+        if self.export is not None:
+            self.export.close()
+
+    def values(self) -> dict:
+        if self.n == 0:
+            return {"current_valid": 0}
+        mean = self.sum / self.n
+        std = np.sqrt(np.maximum(self.sum2 / self.n - mean**2, 0.0) * self.n / max(self.n - 1, 1))
+        out = {f"current_{axis}_mps": float(m) for axis, m in zip("ned", mean, strict=True)}
+        out.update({f"current_std_{axis}_mps": float(s) for axis, s in zip("ned", std, strict=True)})
+        out["current_valid"] = self.n
+        return out
+
+
+def _alignment_values(alignment) -> dict:
+    return {"q_b_to_mu": alignment.q_b_to_mu, "gyro_bias_radps": alignment.gyro_bias_radps,
+            "time_offset_ms": alignment.time_offset_s * 1e3, "clock_skew_ppm": alignment.clock_skew_ppm,
+            "alignment": alignment.source}
+
+
+def fuse_task(index: int, plan: dict) -> Outcome:
+    """One log of a fuse campaign, on a worker: what ``polecal fuse LOG --out …`` does (one
+    process: the worker's), with the options of ``plan`` (:func:`run_fuse_campaign`)."""
+    from fusion.fuse_log import Alignment, fuse_log
+    from fusion.fused_log import CurrentExport
+
+    started = time.perf_counter()
+    outcome = Outcome(plan["log"], output=plan["shown"])
+    try:
+        config, args = plan["config"], plan["args"]
+        alignment = plan["alignment"]
+        export = None
+        if plan["current_csv"] or plan["netcdf"]:
+            export = CurrentExport(plan["current_csv"], plan["netcdf"],
+                                   attrs={"source": f"polecal fuse {plan['log']}", "fusion_model": args["model"]})
+        stats = _CurrentStatistics(export)
+        command = {"log": plan["log"], "calib": plan["calib"], "window": args["window"]}
+        with contextlib.redirect_stderr(io.StringIO()):
+            summary = fuse_log(plan["path"], plan["out"], config=config, alignment=alignment, model=args["model"],
+                               smooth=not args["no_smooth"], span=args["window"], csv=plan["csv"], export=stats,
+                               progress=_Reporter(index), run_config={"command": command}, background=False)
+        used = alignment or Alignment.from_config(config)
+        events = [f"{kind} {n}" for kind, n in sorted(summary.events.items())]
+        flags = [f"{kind} {n}" for kind, n in sorted(stats.flags.items())]
+        outcome.values = {"span_s": summary.log_span_s, "samples": summary.gx3_samples,
+                          "adv_samples": summary.adv_samples, **_alignment_values(used), **stats.values(),
+                          "flags": "; ".join(events + flags + [f"note: {n}" for n in summary.notes])}
+    except PolecalError as exc:
+        outcome.status, outcome.reason = "failed", str(exc)
+    except Exception as exc:  # noqa: BLE001 - a campaign reports any failure of one log and goes on
+        outcome.status, outcome.reason = "failed", f"{type(exc).__name__}: {exc}"
+    outcome.wall_s = time.perf_counter() - started
+    return outcome
+
+
+def align_task(index: int, plan: dict) -> Outcome:
+    """One log of an align-fine campaign, on a worker: what ``polecal align fine LOG --json …`` does."""
+    import json
+
+    from acq.log_arrays import load_log_arrays
+    from polecal.fine_run import solve_fine_arrays
+
+    started = time.perf_counter()
+    outcome = Outcome(plan["log"], output=plan["shown"])
+    report = _Reporter(index)
+    try:
+        args = plan["args"]
+        report(0.0)
+        arrays = load_log_arrays(plan["path"])
+        report(0.5)
+        result = solve_fine_arrays(arrays, plan["config"], args["window"], estimate_time=not args["no_time"])
+        doc = result.to_json_dict()
+        try:
+            with open(plan["out"], "w") as fh:
+                json.dump(doc, fh, indent=2)
+        except OSError as exc:
+            raise PolecalError(f"cannot write {plan['out']}: {exc.strerror or exc}") from None
+        if plan["plot"]:
+            from calib import frames
+            from calib.report_plots import plot_fine_align
+
+            nav = arrays.phins
+            q_b_to_w = frames.quat_from_rph(nav.roll_rad, nav.pitch_rad, nav.heading_rad)
+            plot_fine_align(result, arrays.gx3.t_s, arrays.gx3.gyro_radps, nav.t_s, q_b_to_w, plan["plot"])
+        outcome.values = {"span_s": float(doc["window_s"][1] - doc["window_s"][0]), "samples": doc["samples_used"],
+                          "q_b_to_mu": doc["q_b_to_mu"], "gyro_bias_radps": doc["gyro_bias_radps"],
+                          "time_offset_ms": doc["time_offset_s"] * 1e3, "clock_skew_ppm": doc["clock_skew_ppm"],
+                          "alignment": doc["message"], "flags": "; ".join(doc["notes"])}
+        if not doc["success"]:
+            outcome.status, outcome.reason = "failed", doc["message"]
+    except PolecalError as exc:
+        outcome.status, outcome.reason = "failed", str(exc)
+    except Exception as exc:  # noqa: BLE001 - a campaign reports any failure of one log and goes on
+        outcome.status, outcome.reason = "failed", f"{type(exc).__name__}: {exc}"
+    report(1.0)
+    outcome.wall_s = time.perf_counter() - started
+    return outcome
+
+
+# --- client side ------------------------------------------------------------------------------
+
+def _plans(args, out_dir_option: str, outputs: Callable[[str, Path], dict]) -> tuple[Path, list[dict], Path]:
+    """Output directory, one plan per log (outputs named after it), summary path; refuses clashes."""
+    out_dir = Path(getattr(args, out_dir_option.lstrip("-").replace("-", "_")))
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise PolecalError(f"{out_dir_option} {out_dir}: cannot create it: {exc.strerror or exc}") from None
+    summary = Path(args.summary) if args.summary else out_dir / "campaign.csv"
+    seen: dict[Path, str] = {summary.resolve(): "the campaign table"}
+    plans = []
+    for log in args.log:
+        stem = log_stem(log)
+        plan = {"log": log, "path": str(Path(log).resolve()), "stem": stem}
+        for name, path in outputs(stem, out_dir).items():
+            if path is None:
+                plan[name] = None
+                continue
+            key = Path(path).resolve()
+            if key in seen:
+                raise UsageError(f"{log}: its output {path} would overwrite that of {seen[key]}"
+                                 " (two logs with the same file name, or a log named like the table)")
+            if key == Path(plan["path"]):
+                raise UsageError(f"{log}: its output {path} is the input log itself")
+            seen[key] = log
+            plan[name] = str(key)
+            if name == "out":
+                plan["shown"] = str(path)
+        plans.append(plan)
+    return out_dir, plans, summary
+
+
+def _refuse_file_names(args, options: tuple[str, ...], out_dir_option: str) -> None:
+    for option in options:
+        value = getattr(args, option.lstrip("-").replace("-", "_"))
+        if isinstance(value, str):
+            raise UsageError(f"{option} takes no file name in a campaign (got {value!r}): each log's file is "
+                             f"named after it in {out_dir_option} DIR")
+
+
+def run_fuse_campaign(args) -> int:
+    """``polecal fuse LOG … --out-dir DIR`` (module docstring)."""
+    from calib.config import load_config
+    from fusion.fuse_log import load_alignment
+
+    _refuse_file_names(args, ("--csv", "--current-csv", "--netcdf"), "--out-dir")
+    if args.out is not None:
+        raise UsageError("--out names one output: with several logs or --out-dir, leave it out")
+    if args.out_dir is None:
+        raise UsageError("several logs need --out-dir DIR (one fused log per input, named after it)")
+    if args.calib and args.calib_dir:
+        raise UsageError("--calib and --calib-dir: give one (the same alignment for every log, or one per log)")
+    config = load_config(args.config)
+    common = load_alignment(args.calib) if args.calib else None
+
+    def outputs(stem: str, out_dir: Path) -> dict:
+        return {"out": out_dir / f"{stem}.mcap", "csv": out_dir / f"{stem}.csv" if args.csv else None,
+                "current_csv": out_dir / f"{stem}.current.csv" if args.current_csv else None,
+                "netcdf": out_dir / f"{stem}.nc" if args.netcdf else None}
+
+    _, plans, summary = _plans(args, "--out-dir", outputs)
+    options = {"model": args.model, "no_smooth": args.no_smooth, "window": args.window}
+    early: dict[int, Outcome] = {}
+    for i, plan in enumerate(plans):
+        plan.update(config=config, args=options, alignment=common, calib=args.calib)
+        if args.calib_dir:
+            calib = str(Path(args.calib_dir) / f"{plan['stem']}.json")
+            plan["calib"] = calib
+            try:
+                plan["alignment"] = load_alignment(calib)
+            except PolecalError as exc:
+                early[i] = Outcome(plan["log"], "failed", str(exc), plan["shown"])
+    return _execute("fuse", fuse_task, plans, early, args, summary)
+
+
+def run_align_campaign(args) -> int:
+    """``polecal align fine LOG … --json-dir DIR`` (module docstring)."""
+    from calib.config import load_config
+
+    _refuse_file_names(args, ("--plot",), "--json-dir")
+    if args.json is not None:
+        raise UsageError("--json names one output: with several logs or --json-dir, leave it out")
+    if args.json_dir is None:
+        raise UsageError("several logs need --json-dir DIR (one alignment JSON per input, named after it)")
+    if args.write_config:
+        raise UsageError("--write-config takes one log's result: run it on that log alone")
+    config = load_config(args.config)
+
+    def outputs(stem: str, out_dir: Path) -> dict:
+        return {"out": out_dir / f"{stem}.json", "plot": out_dir / f"{stem}.png" if args.plot else None}
+
+    _, plans, summary = _plans(args, "--json-dir", outputs)
+    options = {"window": args.window, "no_time": args.no_time}
+    for plan in plans:
+        plan.update(config=config, args=options)
+    return _execute("align fine", align_task, plans, {}, args, summary)
+
+
+@contextlib.contextmanager
+def _client(scheduler: str | None, workers: int):
+    """A Dask client: of the cluster at ``scheduler`` (left running), or of a local cluster of
+    ``workers`` single-threaded processes (closed at the end)."""
+    import logging
+
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError) as exc:
+            raise PolecalError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
+        with client:
+            yield client
+        return
+    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                      silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+        yield client
+
+
+def _execute(command: str, task, plans: list[dict], early: dict[int, Outcome], args, summary: Path) -> int:
+    from distributed import as_completed
+
+    outcomes: dict[int, Outcome] = dict(early)
+    todo = [i for i in range(len(plans)) if i not in early]
+    workers = args.workers or max(1, min(os.cpu_count() or 1, len(todo)))
+    progress = CampaignProgress(command, [p["log"] for p in plans])
+    for i in early:
+        progress.finished(i, outcomes[i])
+    if todo:
+        with _client(args.scheduler, workers) as client:
+            client.subscribe_topic(TOPIC, progress.event)
+            futures = {client.submit(task, i, plans[i], key=f"polecal-{task.__name__}-{i}-{os.getpid()}-"
+                                     f"{time.time_ns()}", pure=False, retries=0): i for i in todo}
+            try:
+                for future in as_completed(futures):
+                    i = futures[future]
+                    try:
+                        outcome = future.result()
+                    except Exception as exc:  # noqa: BLE001 - a worker lost, a task not run
+                        outcome = Outcome(plans[i]["log"], "failed", f"{type(exc).__name__}: {exc}",
+                                          plans[i]["shown"])
+                    outcomes[i] = outcome
+                    progress.finished(i, outcome)
+            except KeyboardInterrupt:
+                client.cancel(list(futures))
+                raise
+            finally:
+                client.unsubscribe_topic(TOPIC)
+    ordered = [outcomes[i] for i in range(len(plans))]
+    write_summary(summary, ordered)
+    return progress.done(ordered, summary)
+
+
+class CampaignProgress:
+    """What a campaign prints on ``stream`` (default stderr): a line per finished log, and on a
+    terminal a line with the overall fraction and each running log's fraction."""
+
+    def __init__(self, command: str, logs: list[str], stream=None):
+        self.command, self.logs = command, logs
+        self.stream = stream or sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.fraction: dict[int, float] = {}
+        self.finished_logs: set[int] = set()
+        self.started = time.perf_counter()
+
+    def event(self, event) -> None:
+        """A Dask event ``(timestamp, {"index", "fraction"})`` of :data:`TOPIC`."""
+        _, msg = event
+        i = int(msg["index"])
+        if i not in self.finished_logs:
+            self.fraction[i] = float(msg["fraction"])
+            self._status()
+
+    def finished(self, index: int, outcome: Outcome) -> None:
+        self.finished_logs.add(index)
+        self.fraction[index] = 1.0
+        if self.tty:
+            self.stream.write("\r\x1b[2K")
+        if outcome.ok:
+            line = f"ok      {outcome.log} -> {outcome.output} ({outcome.wall_s:.1f} s)"
+        else:
+            line = f"FAILED  {outcome.log}: {outcome.reason}"
+        self.stream.write(line + "\n")
+        self._status()
+
+    def _status(self) -> None:
+        if not self.tty:
+            return
+        overall = sum(self.fraction.values()) / max(len(self.logs), 1)
+        running = [f"{log_stem(self.logs[i])} {100 * f:.0f} %" for i, f in sorted(self.fraction.items())
+                   if i not in self.finished_logs]
+        bar = "#" * int(20 * overall)
+        line = (f"{self.command} [{bar:<20}] {100 * overall:5.1f} %  {len(self.finished_logs)}/{len(self.logs)} logs"
+                + (f"; running: {', '.join(running)}" if running else ""))
+        self.stream.write("\r\x1b[2K" + line[:200])
+        self.stream.flush()
+
+    def done(self, outcomes: list[Outcome], summary: Path) -> int:
+        if self.tty:
+            self.stream.write("\r\x1b[2K")
+        failed = [o for o in outcomes if not o.ok]
+        wall = time.perf_counter() - self.started
+        self.stream.write(f"{self.command}: {len(outcomes) - len(failed)} of {len(outcomes)} logs done, "
+                          f"{len(failed)} failed, in {wall:.1f} s; table: {summary}\n")
+        for outcome in failed:
+            self.stream.write(f"failed: {outcome.log}: {outcome.reason}\n")
+        self.stream.flush()
+        return 1 if failed else 0

@@ -1,0 +1,181 @@
+"""Campaigns (`polecal fuse LOG … --out-dir`, `polecal align fine LOG … --json-dir`) on Dask
+distributed: each output equals the one-by-one run's (every message's topic, times and payload
+bytes, read back with the mcap library; the CSV and JSON files byte for byte), on an embedded
+LocalCluster and on a `dask scheduler` + `dask worker` started here on loopback; a log that
+cannot be fused is reported with its reason while the others complete.
+"""
+
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from mcap.reader import make_reader
+
+from fusion.sim import simulate
+from polecal.cli import main
+from polecal.sim_log import write_sim_log
+
+
+def messages(path):
+    """Every message of an MCAP file: (topic, schema name, log time, publish time, payload bytes)."""
+    with open(path, "rb") as f:
+        return [(channel.topic, schema.name if schema else None, m.log_time, m.publish_time, m.data)
+                for schema, channel, m in make_reader(f).iter_messages(log_time_order=True)]
+
+
+def table(path):
+    with open(path, newline="") as fh:
+        return {row["log"]: row for row in csv.DictReader(fh)}
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    """Two short dives (NMEA and Std Bin PHINS), a truncated log, and one-by-one fusions of the two."""
+    tmp = tmp_path_factory.mktemp("campaign")
+    a = write_sim_log(simulate("dive", 60.0, 1), tmp / "dive_a.mcap", phins_protocol="nmea")
+    b = write_sim_log(simulate("dive", 60.0, 2), tmp / "dive_b.mcap", phins_protocol="stdbin")
+    bad = tmp / "cut.mcap"
+    bad.write_bytes(b.read_bytes()[: 40_000])  # the writer killed mid-file: no footer
+    ref = tmp / "one_by_one"
+    ref.mkdir()
+    for log in (a, b):
+        stem = log.name[:-5]
+        code = main(["fuse", str(log), "--out", str(ref / f"{stem}.mcap"), "--csv", str(ref / f"{stem}.csv"),
+                     "--current-csv", str(ref / f"{stem}.current.csv")])
+        assert code == 0
+    return tmp, [a, b], bad, ref
+
+
+def assert_same_as_one_by_one(ref, out_dir, logs, exports=(".csv", ".current.csv")):
+    for log in logs:
+        stem = log.name[:-5]
+        expected, got = messages(ref / f"{stem}.mcap"), messages(out_dir / f"{stem}.mcap")
+        assert len(got) == len(expected) > 6000
+        assert got == expected, f"{stem}: the campaign's fused log differs from the one-by-one run's"
+        for suffix in exports:
+            assert (out_dir / f"{stem}{suffix}").read_bytes() == (ref / f"{stem}{suffix}").read_bytes()
+
+
+def test_local_cluster_campaign_equals_one_by_one_and_reports_the_bad_log(logs, capsys):
+    tmp, good, bad, ref = logs
+    out = tmp / "local"
+    code = main(["fuse", str(good[0]), str(bad), str(good[1]), "--out-dir", str(out), "--workers", "2",
+                 "--csv", "--current-csv"])
+    err = capsys.readouterr().err
+    assert code == 1  # one log failed, reported at the end
+    assert_same_as_one_by_one(ref, out, good)
+    rows = table(out / "campaign.csv")
+    assert list(rows) == [str(good[0]), str(bad), str(good[1])]  # the order given
+    failed = rows[str(bad)]
+    assert failed["status"] == "failed" and "truncated" in failed["reason"] and "cut.mcap" in failed["reason"]
+    assert not (out / "cut.mcap").exists()
+    assert f"FAILED  {bad}" in err and "2 of 3 logs done, 1 failed" in err
+    for log in good:
+        row = rows[str(log)]
+        assert row["status"] == "ok" and row["output"] == str(out / log.name)
+        fused = [m for m in messages(out / log.name) if m[0] == "/fusion/motion"]
+        assert int(row["samples"]) == len(fused)
+        assert 59.0 < float(row["span_s"]) < 60.0
+        assert int(row["current_valid"]) > 900  # 16 Hz ADV
+        assert 0.0 < abs(float(row["current_e_mps"])) < 1.0 and float(row["wall_s"]) > 0
+        assert "start 1" in row["flags"] and row["alignment"] == "config <defaults>"
+
+
+def test_usage_errors_name_the_options(logs, capsys):
+    tmp, good, _, _ = logs
+    cases = [
+        (["fuse", str(good[0]), str(good[1]), "--out", str(tmp / "x.mcap")], "--out names one output"),
+        (["fuse", str(good[0]), str(good[1])], "several logs need --out-dir"),
+        (["fuse", str(good[0]), str(good[1]), "--out-dir", str(tmp / "o"), "--csv", "m.csv"],
+         "--csv takes no file name in a campaign"),
+        (["fuse", str(good[0]), str(tmp / "other" / good[0].name), "--out-dir", str(tmp / "o")],
+         "would overwrite that of"),
+        (["fuse", str(good[0]), "--out-dir", str(good[0].parent)], "is the input log itself"),
+        (["fuse", str(good[0])], "required: --out"),
+        (["fuse", str(good[0]), "--out", str(tmp / "x.mcap"), "--workers", "2"], "--workers goes with --out-dir"),
+        (["fuse", str(good[0]), "--out", str(tmp / "x.mcap"), "--csv"], "--csv needs a file name"),
+        (["align", "fine", str(good[0]), str(good[1]), "--json-dir", str(tmp / "j"), "--write-config"],
+         "--write-config takes one log"),
+        (["align", "fine", str(good[0])], "required: --json"),
+    ]
+    for argv, message in cases:
+        code = main(argv)
+        err = capsys.readouterr().err
+        assert code == 2 and message in err, (argv, err)
+
+
+def _dask(*args, cwd):
+    exe = shutil.which("dask", path=os.path.dirname(sys.executable)) or shutil.which("dask")
+    cmd = [exe] if exe else [sys.executable, "-m", "dask"]
+    return subprocess.Popen([*cmd, *args], cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+
+
+@pytest.fixture
+def loopback_cluster(tmp_path):
+    """A `dask scheduler` and a `dask worker` (2 processes of 1 thread) on 127.0.0.1, free ports."""
+    scheduler_file = tmp_path / "scheduler.json"
+    procs = [_dask("scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+                   "--scheduler-file", str(scheduler_file), cwd=tmp_path)]
+    try:
+        deadline = time.monotonic() + 60
+        while not scheduler_file.exists() or not scheduler_file.read_text().strip():
+            assert procs[0].poll() is None, procs[0].stderr.read().decode()
+            assert time.monotonic() < deadline, "the dask scheduler did not start"
+            time.sleep(0.1)
+        address = json.loads(scheduler_file.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        procs.append(_dask("worker", "--scheduler-file", str(scheduler_file), "--host", "127.0.0.1",
+                           "--nworkers", "2", "--nthreads", "1", "--no-dashboard", cwd=tmp_path))
+        from distributed import Client
+
+        with Client(address, timeout="30s") as client:
+            client.wait_for_workers(2, timeout=60)
+        yield address
+        with Client(address, timeout="30s") as client:  # the campaign left the cluster running
+            assert len(client.scheduler_info()["workers"]) == 2
+    finally:
+        for proc in reversed(procs):  # worker first, then the scheduler
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+            proc.stderr.close()
+    assert all(proc.returncode is not None for proc in procs)
+
+
+def test_external_scheduler_campaigns_equal_one_by_one(logs, loopback_cluster, tmp_path, capsys):
+    _, good, _, ref = logs
+    out = tmp_path / "fused"
+    code = main(["fuse", *map(str, good), "--out-dir", str(out), "--scheduler", loopback_cluster,
+                 "--csv", "--current-csv", "--summary", str(tmp_path / "fuse.csv")])
+    assert code == 0, capsys.readouterr().err
+    assert_same_as_one_by_one(ref, out, good)
+    assert {r["status"] for r in table(tmp_path / "fuse.csv").values()} == {"ok"}
+
+    deck = write_sim_log(simulate("deck", 200.0, 1), tmp_path / "deck.mcap")
+    # The alignment's large least-squares products are summed by BLAS in an order that depends on
+    # its thread count, and Dask's workers run BLAS on one thread: so does the one-by-one run here.
+    one_thread = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path),
+                  **{k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}}
+    subprocess.run([sys.executable, "-m", "polecal", "align", "fine", str(deck), "--json",
+                    str(tmp_path / "deck_one.json")], env=one_thread, check=True, capture_output=True)
+    code = main(["align", "fine", str(deck), str(good[0]), "--json-dir", str(tmp_path / "cal"),
+                 "--scheduler", loopback_cluster])
+    err = capsys.readouterr().err
+    assert code == 1  # the 60 s dive's motion cannot fix the mount: refused, named, the deck log aligned
+    assert (tmp_path / "cal" / "deck.json").read_bytes() == (tmp_path / "deck_one.json").read_bytes()
+    rows = table(tmp_path / "cal" / "campaign.csv")
+    assert rows[str(deck)]["status"] == "ok" and int(rows[str(deck)]["samples"]) > 1000
+    doc = json.loads((tmp_path / "deck_one.json").read_text())
+    assert float(rows[str(deck)]["time_offset_ms"]) == pytest.approx(doc["time_offset_s"] * 1e3, rel=1e-8)
+    assert rows[str(good[0])]["status"] == "failed" and "refused" in rows[str(good[0])]["reason"]
+    assert "1 of 2 logs done, 1 failed" in err
