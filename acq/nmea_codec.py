@@ -16,6 +16,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping, Sequence
 from functools import reduce
 from operator import xor
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -25,7 +26,7 @@ from acq.message import Message
 from acq.nmea_table import NAMESPACE, SENTENCES, Sentence
 
 __all__ = [
-    "PIXSE_DECODERS", "TOKEN_DECODERS", "checksum", "decode_body", "decode_columns", "decode_fields",
+    "PIXSE_DECODERS", "ROW_DECODERS", "TOKEN_DECODERS", "checksum", "decode_body", "decode_columns", "decode_fields",
     "decode_sentence", "encode", "encode_message", "encode_si", "frame_body", "split_body", "unknown_message",
 ]
 
@@ -53,6 +54,35 @@ def split_body(body: str) -> tuple[str, list[str]]:
     return tokens[0], tokens[1:]
 
 
+_SET_SLOT = {name: Message.__dict__[name].__set__ for name in Message.__slots__}
+_NEW = object.__new__
+
+
+def _message_source(indent: str, type_name: str, fields: str, raw: str, target: str) -> list[str]:
+    """Source lines that make ``target`` a :class:`~acq.message.Message` of two fresh dicts: the
+    slots are set directly (what ``Message.__init__`` does, without copying the dicts again)."""
+    return [f"{indent}{target} = _new(_Message)", f"{indent}_sp({target}, 'nmea')",
+            f"{indent}_st({target}, {type_name!r})", f"{indent}_sf({target}, _proxy({fields}))",
+            f"{indent}_sr({target}, _proxy({raw}))"]
+
+
+def _namespace(sentence: Sentence) -> dict:
+    ns = {**NAMESPACE, "_Message": Message, "_array": np.array, "_f64": np.float64, "_new": _NEW,
+          "_proxy": MappingProxyType, "_sp": _SET_SLOT["protocol"], "_st": _SET_SLOT["type"],
+          "_sf": _SET_SLOT["fields"], "_sr": _SET_SLOT["raw"], "_map": map, "_list": list, "_zip": zip,
+          "_stack": np.stack, "_asarray": np.asarray}
+    ns.update({f"_p{i}": f.kind.parse for i, f in enumerate(sentence.fields)})
+    ns.update({f"_c{i}": f.kind.parse_column for i, f in enumerate(sentence.fields)})
+    return ns
+
+
+def _check_names(sentence: Sentence) -> None:
+    names = sentence.names
+    if {"tokens", "fields", "columns", "out", "append", "m"} & set(names) or any(n.startswith("_") for n in names):
+        raise ValueError(f"{sentence.type}: field names 'tokens', 'fields', 'columns', 'out', 'append', 'm' and "
+                         "'_…' are reserved")
+
+
 def _compile(sentence: Sentence) -> Callable[[Sequence[str]], Message]:
     """The table entry as one function ``tokens -> Message`` (like ``dataclasses``, via exec).
 
@@ -61,12 +91,10 @@ def _compile(sentence: Sentence) -> Callable[[Sequence[str]], Message]:
     every SI expression inline; a ValueError/ArithmeticError (wrong count, bad token) sends the
     caller to the checked path (:func:`_decode_checked`).
     """
+    _check_names(sentence)
     names = sentence.names
-    if {"tokens", "fields"} & set(names) or any(n.startswith("_") for n in names):
-        raise ValueError(f"{sentence.type}: field names 'tokens', 'fields' and '_…' are reserved")
     address = [f"_a{i}" for i in range(len(sentence.type.split(",")))]
-    ns = {**NAMESPACE, "_Message": Message, "_array": np.array, "_f64": np.float64}
-    ns.update({f"_p{i}": f.kind.parse for i, f in enumerate(sentence.fields)})
+    ns = _namespace(sentence)
     scalars = ", ".join(f"{s.name!r}: {s.expr}" for s in sentence.si if not s.vector)
     src = ["def decode(tokens):", f"    {', '.join(address + list(names))} = tokens"]
     src += [f"    {n} = _p{i}({n})" for i, n in enumerate(names)]
@@ -76,12 +104,55 @@ def _compile(sentence: Sentence) -> Callable[[Sequence[str]], Message]:
             src += [f"    _v = _array(({s.expr}), _f64)", "    _v.flags.writeable = False",
                     f"    fields[{s.name!r}] = _v"]
     raw = ", ".join(f"{n!r}: {n}" for n in names)
-    src.append(f"    return _Message('nmea', {sentence.type!r}, fields, {{{raw}}})")
+    src += _message_source("    ", sentence.type, "fields", f"{{{raw}}}", "m")
+    src.append("    return m")
     exec("\n".join(src), ns)  # noqa: S102 - source built from the table above
     return ns["decode"]
 
 
+def _compile_rows(sentence: Sentence) -> Callable[[Sequence[Sequence[str]]], list[Message]]:
+    """The table entry as one function ``columns -> [Message, …]`` for many sentences of one type.
+
+    ``columns`` holds one token list per field (:func:`acq.nmea_framer` gathers them from a
+    buffer). Each column is parsed with the field kind's strict parser, scalar SI expressions
+    are evaluated per row exactly as in :func:`_compile`, vectors column-wise with numpy (the
+    same IEEE operations, so the same bits: :func:`decode_columns`) and handed out as read-only
+    rows. A ValueError/ArithmeticError means "decode these sentences one by one"
+    (:func:`decode_fields` names the bad one).
+    """
+    _check_names(sentence)
+    names = sentence.names
+    ns = _namespace(sentence)
+    fast = "_new=_new, _sp=_sp, _st=_st, _sf=_sf, _sr=_sr, _proxy=_proxy"  # locals: the per-row names
+    src = [f"def decode_rows(columns, {fast}):", f"    {', '.join(names)}{',' if len(names) == 1 else ''} = columns"]
+    src += [f"    {n} = _c{i}({n})" for i, n in enumerate(names)]
+    vectors = [s for s in sentence.si if s.vector]
+    for k, s in enumerate(vectors):
+        used = sorted(set(s.code.co_names) & set(names))
+        kinds = {type(f.kind).__name__ for f in sentence.fields if f.name in used}
+        if kinds - {"Fixed"}:
+            raise ValueError(f"{sentence.type}: vector {s.name} of non-decimal fields")
+        src.append(f"    def _vec{k}({', '.join(used)}):")
+        src.append(f"        return ({s.expr},)")
+        args = ", ".join(f"_asarray({u}, _f64)" for u in used)
+        src += [f"    _w = _stack([_asarray(c, _f64) for c in _vec{k}({args})], axis=-1).reshape(-1, 3)",
+                "    _w.flags.writeable = False", f"    _r{k} = _list(_w)"]
+    loop = list(names) + [f"_e{k}" for k in range(len(vectors))]
+    lists = list(names) + [f"_r{k}" for k in range(len(vectors))]
+    scalars = [f"{s.name!r}: {s.expr}" for s in sentence.si if not s.vector]
+    scalars += [f"{s.name!r}: _e{k}" for k, s in enumerate(vectors)]
+    raw = ", ".join(f"{n!r}: {n}" for n in names)
+    src += ["    out = []", "    append = out.append",
+            f"    for {', '.join(loop)}{',' if len(loop) == 1 else ''} in _zip({', '.join(lists)}):"]
+    src += _message_source("        ", sentence.type, f"{{{', '.join(scalars)}}}", f"{{{raw}}}", "m")
+    src += ["        append(m)", "    return out"]
+    exec("\n".join(src), ns)  # noqa: S102 - source built from the table above
+    return ns["decode_rows"]
+
+
 _DECODERS = {name: _compile(s) for name, s in SENTENCES.items()}
+#: Column decoders (:func:`_compile_rows`) by type name, for the framer's batches.
+ROW_DECODERS = {name: _compile_rows(s) for name, s in SENTENCES.items()}
 #: Compiled decoders of all body tokens, by first token (``"HEHDT"``) — ``$PIXSE`` ones by second
 #: token (``"ATITUD"``) in :data:`PIXSE_DECODERS`. A ValueError/ArithmeticError from one means
 #: "use :func:`decode_fields`", which names the problem.

@@ -22,8 +22,11 @@ fields ``sentence``, ``error``, ``tokens``).
 
 from __future__ import annotations
 
+import gc
 import re
 from collections.abc import Callable
+from functools import partial
+from operator import itemgetter
 
 import numpy as np
 
@@ -31,6 +34,7 @@ from acq.errors import ProtocolError
 from acq.message import Frame, FramerStats, Message
 from acq.nmea_codec import (
     PIXSE_DECODERS,
+    ROW_DECODERS,
     TOKEN_DECODERS,
     decode_columns,
     decode_fields,
@@ -95,6 +99,10 @@ def _decode_slow(name: str, tokens: list[str]) -> tuple[str, Message]:
 
 
 _new_frame = tuple.__new__  # Frame(raw, message, offset) without the NamedTuple __new__ call
+_frame_of = partial(_new_frame, Frame)  # Frame of a (raw, message, offset) tuple
+#: A buffer at least this long (bytes) is decoded a sentence type at a time (:meth:`NmeaFramer._batch`);
+#: shorter ones (a live read of a burst or two) sentence by sentence.
+_BATCH_BYTES = 2048
 #: Decoded sentences remembered per framer. Status words, std devs and heave repeat from burst to
 #: burst, and a Message is immutable, so a repeat costs one dict look-up instead of a decode.
 _CACHE_SIZE = 512
@@ -132,6 +140,99 @@ class NmeaFramer:
         return self._run(self._buf, final=True)
 
     def _run(self, buf: bytes, final: bool) -> list[Frame]:
+        if len(buf) >= _BATCH_BYTES:
+            split = len(buf) if final else buf.rfind(b"$")  # every sentence before the last '$' is complete
+            if split > 0:
+                # The frames and messages hold no reference cycles: the cyclic collector would only
+                # traverse them (and the heap) again and again while they pile up (cf. acq.gx3_framer).
+                enabled = gc.isenabled()
+                gc.disable()
+                try:
+                    frames = self._batch(buf[:split])
+                finally:
+                    if enabled:
+                        gc.enable()
+                return frames + self._scalar(buf[split:], final)
+        return self._scalar(buf, final)
+
+    def _batch(self, head: bytes) -> list[Frame]:
+        """Frames of ``head``, a buffer whose sentences are all complete (it ends before a ``$``
+        or at the end of the stream): found with numpy (the frame rule, as in
+        :func:`decode_capture`), each known type's well-formed sentences decoded together
+        (:data:`acq.nmea_codec.ROW_DECODERS`; a sentence equal to the one before it of its type
+        shares its message, as the cache does), the rest one by one as in :meth:`_scalar`; the
+        same frames, messages, statistics and ``on_error`` calls, in stream order."""
+        base, stats = self._offset, self.stats
+        arr = np.frombuffer(head + bytes(_PAD), dtype=np.uint8)
+        start, star, end, good = _find_sentences(arr, len(head))
+        rows = np.flatnonzero(good)
+        decoded: list = [None] * len(start)
+        left = len(rows)  # good sentences not decoded by type
+        if len(rows):
+            g_start, g_star = start[rows], star[rows]
+            key_end, keys, inverse = _table_keys(arr, g_start, g_star)
+            names = [k.rstrip(b"\0").decode("latin-1") for k in keys]
+            n_fields = np.array([len(SENTENCES[n].fields) if n in ROW_DECODERS else -1 for n in names])
+            commas = np.flatnonzero(arr == 0x2C)
+            fit = np.flatnonzero(n_fields[inverse] == np.where(key_end < g_star, _count(commas, key_end, g_star), 0))
+            order = fit[np.argsort(inverse[fit], kind="stable")]  # by type, in stream order within a type
+            group = inverse[order]
+            first = _first_of_runs(arr, g_start[order], g_star[order], group)
+            unique = order[first]
+            tokens = _token_columns(arr, key_end[unique] + 1, g_star[unique], 1)[0]  # all fields, row by row
+            messages: list = []
+            done = np.zeros(len(keys), dtype=bool)
+            pos = 0
+            for g, count in enumerate(np.bincount(group[first], minlength=len(keys)).tolist()):
+                if not count:
+                    continue
+                n = int(n_fields[g])
+                flat = tokens[pos:pos + count * n]
+                pos += count * n
+                try:
+                    messages += ROW_DECODERS[names[g]]([flat[j::n] for j in range(n)])
+                    done[g] = True
+                except (ValueError, ArithmeticError):  # a token that does not parse: one by one below
+                    messages += [None] * count
+            which = np.full(len(start), len(messages), dtype=np.intp)  # → None: not decoded by type
+            which[rows[order]] = np.cumsum(first) - 1
+            messages.append(None)
+            decoded = list(itemgetter(*which.tolist())(messages)) if len(start) > 1 else [messages[which[0]]]
+            for g, count in enumerate(np.bincount(group, minlength=len(keys)).tolist()):
+                if count and done[g]:
+                    stats.frames[names[g]] += count
+                    left -= count
+        offsets = (start + base).tolist()
+        if left == 0 and len(rows) == len(start):  # every candidate a good, decoded sentence
+            frames = list(map(_frame_of, zip([head[s:e] for s, e in zip(start.tolist(), end.tolist(),
+                                                                          strict=True)],
+                                              decoded, offsets, strict=True)))
+        else:
+            frames = self._ordered(head, start.tolist(), star.tolist(), end.tolist(), good.tolist(), decoded,
+                                   offsets)
+        stats.skipped_bytes += len(head) - int(np.sum(end[rows] - start[rows]))
+        self._offset = base + len(head)
+        return frames
+
+    def _ordered(self, head, starts, stars, ends, goods, decoded, offsets) -> list[Frame]:
+        """Frames of :meth:`_batch` in stream order when some candidates are bad or not decoded yet."""
+        on_error, cache, frames, names = self.on_error, self._cache, [], []
+        for s, h, e, ok, message, offset in zip(starts, stars, ends, goods, decoded, offsets, strict=True):
+            if not ok:
+                self.stats.bad_checksums += 1
+                if on_error is not None:
+                    on_error("bad_checksum", head[s:e], offset)
+                continue
+            raw = head[s:e]
+            if message is None:
+                body = head[s + 1:h].decode("ascii")
+                name, message = cache.get(body) or self._decode(body, raw, offset)
+                names.append(name)
+            frames.append(_new_frame(Frame, (raw, message, offset)))
+        self.stats.frames.update(names)
+        return frames
+
+    def _scalar(self, buf: bytes, final: bool) -> list[Frame]:
         # The hot loop (checksum test, decoder look-up and cache inlined): about 3 µs per sentence.
         matches, keep = _scan(buf.decode("latin-1"), final)
         frames, names, base, pos, skipped = [], [], self._offset, 0, 0
@@ -271,6 +372,42 @@ def _find_sentences(arr: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np
     cr, lf = arr[star + 3] == 0x0D, arr[star + 3] == 0x0A
     end = star + 3 + np.where(cr & (arr[star + 4] == 0x0A), 2, cr | lf)
     return start, star, end, good
+
+
+def _first_of_runs(arr: np.ndarray, start: np.ndarray, star: np.ndarray, group: np.ndarray) -> np.ndarray:
+    """For sentences ``[start, star)`` in ``group`` order: True where a body differs from the one
+    before it in the same group (the first of each group is True). Only neighbours of equal
+    length and checksum digits are compared byte by byte."""
+    first = np.ones(len(start), dtype=bool)
+    length = star - start
+    digits = arr[star + 1].astype(np.int32) << 8 | arr[star + 2]
+    maybe = np.flatnonzero((group[1:] == group[:-1]) & (length[1:] == length[:-1]) & (digits[1:] == digits[:-1])) + 1
+    if len(maybe):
+        span = np.arange(int(length[maybe].max()))
+        inside = span < length[maybe][:, None]
+        idx = np.where(inside, start[maybe][:, None] + span, 0)
+        prev = np.where(inside, start[maybe - 1][:, None] + span, 0)
+        first[maybe] = np.any(arr[idx] != arr[prev], axis=1)
+    return first
+
+
+_PIXSE = np.frombuffer(b"PIXSE,", dtype=np.uint8)
+_DELIMITERS = np.array([0x2C, 0x2A], dtype=np.uint8)  # ',' '*'
+
+
+def _table_keys(arr: np.ndarray, start: np.ndarray, star: np.ndarray) -> tuple[np.ndarray, list[bytes], np.ndarray]:
+    """Type names of the sentences ``[start, star)`` as :data:`~acq.nmea_table.SENTENCES` spells
+    them — five letters, or ``PIXSE,`` and six — where they end (``key_end``), the distinct names
+    and each sentence's index among them. A sentence named otherwise gets a name no table entry
+    has (it is decoded one by one)."""
+    head = arr[(start + 1)[:, None] + np.arange(13)]  # arr is padded past the last sentence
+    pixse = np.all(head[:, :6] == _PIXSE, axis=1) & np.isin(head[:, 12], _DELIMITERS) & (start + 13 <= star)
+    five = ~pixse & np.isin(head[:, 5], _DELIMITERS) & (start + 6 <= star)
+    block = np.ascontiguousarray(head[:, :12])
+    block[~pixse, 5:] = 0
+    block[~(pixse | five), 0] = 0x24  # '$': in no name
+    keys, inverse = np.unique(block.view("S12").ravel(), return_inverse=True)
+    return start + 1 + np.where(pixse, 12, 5), [bytes(k) for k in keys], inverse.ravel()
 
 
 def _count(positions: np.ndarray, begin, stop) -> np.ndarray:

@@ -84,6 +84,11 @@ class Kind:
         """Like ``parse``; numeric kinds also accept an empty token (→ NaN)."""
         return self.parse(token)
 
+    def parse_column(self, tokens: list[str]) -> list:
+        """``[parse(t) for t in tokens]`` (the same values, a ValueError if one does not parse),
+        checked for the whole column at once where the kind allows."""
+        return list(map(self.parse, tokens))
+
     def format(self, value) -> str:
         raise NotImplementedError
 
@@ -135,6 +140,11 @@ class Int(Kind):
         self.spec = f"0{width}d"
         self.parse = _parse_uint
 
+    def parse_column(self, tokens: list[str]) -> list[int]:
+        if all(tokens) and "".join(tokens).isdigit() and "".join(tokens).isascii():  # every token digits only
+            return list(map(int, tokens))
+        return super().parse_column(tokens)  # raises ValueError naming the bad token
+
     def format(self, value) -> str:
         return format(int(value), self.spec)
 
@@ -170,6 +180,9 @@ class Hex(Kind):
                 return np.bitwise_or.reduce(nibbles << _NIBBLE_SHIFT, axis=1)
         return super().column(tokens)  # raises ValueError naming the bad token
 
+    def parse_column(self, tokens: list[str]) -> list[int]:
+        return self.column(tokens).tolist()
+
     def format(self, value) -> str:
         return f"{int(value):08X}"
 
@@ -188,6 +201,11 @@ class Letter(Kind):
             return token
         self.parse = parse
 
+    def parse_column(self, tokens: list[str]) -> list[str]:
+        if self.choices.issuperset(tokens):
+            return list(tokens)
+        return super().parse_column(tokens)  # raises ValueError naming the bad token
+
     def format(self, value) -> str:
         return self.parse(str(value))
 
@@ -198,11 +216,15 @@ class Text(Kind):
     dtype = str
     parse = staticmethod(str)
 
+    def parse_column(self, tokens: list[str]) -> list[str]:
+        return list(map(str, tokens))
+
     def format(self, value) -> str:
         return str(value)
 
 
 _CLOCK = re.compile(r"([01]\d|2[0-3])([0-5]\d)([0-5]\d|60)(\.\d+)?")
+_CLOCKS = re.compile(r"(?:(?:[01]\d|2[0-3])[0-5]\d(?:[0-5]\d|60)(?:\.\d+)?\n)*")  # one per line
 
 
 def _parse_clock(token: str) -> str:
@@ -220,6 +242,11 @@ class Clock(Kind):
 
     def __init__(self, decimals: int):
         self.decimals = decimals
+
+    def parse_column(self, tokens: list[str]) -> list[str]:
+        if _CLOCKS.fullmatch("".join(t + "\n" for t in tokens)):  # one regular-expression pass for all
+            return list(tokens)
+        return super().parse_column(tokens)  # raises ValueError naming the bad token
 
     def format(self, value) -> str:
         if isinstance(value, str):

@@ -312,3 +312,61 @@ def _missing(value) -> bool:
     if isinstance(value, (np.ndarray, float)):
         return bool(np.all(np.isnan(value)))
     return value in (0, "")
+
+
+# --------------------------------------------------------------------------------------------
+# long buffers (decoded a sentence type at a time) = short reads (sentence by sentence)
+
+
+def _same_value(a, b) -> bool:
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, np.ndarray):
+        return (a.dtype == b.dtype and a.shape == b.shape and a.flags.writeable == b.flags.writeable
+                and np.array_equal(a, b, equal_nan=True))
+    if isinstance(a, float):
+        return a == b or (a != a and b != b)
+    return a == b
+
+
+def _same_message(a, b) -> bool:
+    """Equal type, fields and raw values, key order and Python/numpy types included."""
+    return (a.protocol, a.type) == (b.protocol, b.type) and all(
+        list(x) == list(y) and all(_same_value(x[k], y[k]) for k in x)
+        for x, y in ((a.fields, b.fields), (a.raw, b.raw)))
+
+
+def _framed(data: bytes, chunk: int):
+    errors = []
+    framer = NmeaFramer(on_error=lambda kind, raw, offset: errors.append((kind, raw, offset)))
+    frames = [f for i in range(0, len(data), chunk) for f in framer.feed(data[i:i + chunk])] + framer.flush()
+    return frames, framer.stats, errors
+
+
+def _assert_batch_equals_scalar(data: bytes) -> None:
+    long_frames, long_stats, long_errors = _framed(data, 1 << 20)  # one buffer: decoded by type
+    short_frames, short_stats, short_errors = _framed(data, 1000)  # every buffer < 2 kB: one by one
+    assert frames_key(long_frames) == frames_key(short_frames)
+    assert all(_same_message(a.message, b.message) for a, b in zip(long_frames, short_frames, strict=True))
+    assert long_stats == short_stats and long_errors == short_errors
+
+
+def test_long_buffers_decode_like_short_reads():
+    odd = [frame_body(b) for b in ("PIXSE,ATITUD,,1.000", "PIXSE,ATITUD,1.000,bad", "HEHDT,1.0,T,extra",
+                                   "PIXSE,ALGSTS,0000abcd,00000001", "PIXSE,ALGSTS,0000ABCG,00000001",
+                                   "PIXSE,NOSUCH,1,2", "PIXSE,SPEED_,1,2", "PIXSE", "HEHDT", "XXHDT,1.0,T",
+                                   "PIXSE,TIME__,256000.000", "PIXSE,TIME__,125960.5")]
+    rng = np.random.default_rng(4)
+    parts = [ROCK_BURST] * 30 + [_mixed_stream(s, 60) for s in range(8)] + odd * 3 + [
+        bytes(rng.integers(0, 256, 300, dtype=np.uint8))]
+    data = b"".join(parts[i] for i in rng.permutation(len(parts)))
+    assert len(data) > 30_000
+    _assert_batch_equals_scalar(data)
+    _, sentences = _burst_stream(300)  # every sentence of the burst changes from burst to burst
+    _assert_batch_equals_scalar(b"".join(s + b"\r\n" for _, s in sentences))
+
+
+@settings(max_examples=40, deadline=None)
+@given(pieces=st.lists(_pieces, min_size=100, max_size=300))
+def test_fuzz_long_buffers_decode_like_short_reads(pieces):
+    _assert_batch_equals_scalar(b"".join(pieces))
