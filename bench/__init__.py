@@ -2,5 +2,5 @@
 
 Each ``bench/bench_<name>.py`` defines ``run(quick: bool = False) -> list[Result]``; every
 result times the polecal code and a baseline in the same process and prints their ratio.
-Results are recorded by hand in bench/RESULTS.md.
+Each run writes the benchmark's section of bench/RESULTS.md (:func:`bench.common.write_section`).
 """

@@ -1,26 +1,33 @@
-"""Run every benchmark (``python -m bench``) or those named (``python -m bench gx3 nmea``)."""
+"""Run every benchmark (``python -m bench``) or those named (``python -m bench gx3 nmea``); each
+writes its section of bench/RESULTS.md (``--no-write``: print only)."""
 
 from __future__ import annotations
 
 import argparse
 import importlib
 import pkgutil
+import time
 
 import bench
-from bench.common import report
+from bench.common import command_line, report, write_section
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__)
     parser.add_argument("names", nargs="*", help="benchmark names (bench_<name>.py); default all")
     parser.add_argument("--quick", action="store_true", help="smaller inputs, for a smoke run")
+    parser.add_argument("--no-write", action="store_true", help="print the results, leave bench/RESULTS.md alone")
     args = parser.parse_args()
     names = args.names or sorted(m.name[6:] for m in pkgutil.iter_modules(bench.__path__)
                                  if m.name.startswith("bench_"))
     for name in names:
         module = importlib.import_module(f"bench.bench_{name}")
         print(f"== {name}", flush=True)
-        report(module.run(quick=args.quick))
+        started = time.time()
+        results = module.run(quick=args.quick)
+        report(results)
+        if not args.no_write:
+            write_section(name, module, results, command_line(), started)
 
 
 if __name__ == "__main__":

@@ -3,8 +3,10 @@
 Stream: 100 Hz, device clock +50 ppm, latency 3 ms + uniform(0, 10 ms), 1 % of samples start
 a 100 ms stall (FIFO burst after it). Baseline, in the same process: at every sample, refit a
 least-squares line (``np.polyfit``) to the host−device offsets of the last 1000 samples — the
-obvious "fit the offset" approach. It is slower, and biased by the mean latency, which is why
-polecal fits the lower envelope instead; the accuracy of both is printed too.
+obvious "fit the offset" approach (timed on the first 20 000 samples). It is slower, and biased
+by the mean latency, which is why polecal fits the lower envelope instead; the accuracy of both
+is printed too. Every line is the best of 3 wall-clock tries, polecal's and the baseline's
+interleaved.
 """
 
 from __future__ import annotations
@@ -12,9 +14,10 @@ from __future__ import annotations
 import numpy as np
 
 from acq.clock import ClockDiscipline, discipline_offline
-from bench.common import Result, best_time
+from bench.common import Result, best_times
 
 BASE_S = 3e-3
+TRIES = 3
 
 
 def _stream(duration_s: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -58,11 +61,11 @@ def run(quick: bool = False) -> list[Result]:
         cd = ClockDiscipline()
         return [cd.update(a, b) for a, b in zip(d.tolist(), h.tolist(), strict=True)]
 
-    t_scalar = best_time(scalar, repeat=2)
-    t_many = best_time(lambda: ClockDiscipline().update_many(d, h))
-    t_off = best_time(lambda: discipline_offline(d, h), repeat=2)
-    t_naive = best_time(lambda: _naive(d[:n_naive], h[:n_naive]), repeat=1)
-    naive_rate = n_naive / t_naive
+    t = best_times({"naive": lambda: _naive(d[:n_naive], h[:n_naive]), "scalar": scalar,
+                    "many": lambda: ClockDiscipline().update_many(d, h), "offline": lambda: discipline_offline(d, h)},
+                   TRIES)
+    t_scalar, t_many, t_off = t["scalar"], t["many"], t["offline"]
+    naive_rate = n_naive / t["naive"]
 
     y_scalar = np.array(scalar())
     y_many = ClockDiscipline().update_many(d, h)
@@ -74,11 +77,11 @@ def run(quick: bool = False) -> list[Result]:
            f"polyfit baseline {_rms_after_60s(y_naive, ref2) * 1e3:.2f} ms")
     return [
         Result("clock update() per sample", n / t_scalar, "samples/s", naive_rate,
-               target="≫ 100 Hz", note=f"{t_scalar / n * 1e6:.2f} µs/sample"),
+               target="≫ 100 Hz", note=f"{t_scalar / n * 1e6:.2f} µs/sample", tries=TRIES),
         Result("clock update_many()", n / t_many, "samples/s", naive_rate,
-               note=f"{t_many / n * 1e6:.3f} µs/sample"),
+               note=f"{t_many / n * 1e6:.3f} µs/sample", tries=TRIES),
         Result("discipline_offline()", n / t_off, "samples/s", naive_rate,
-               note=f"{t_off / n * 1e6:.3f} µs/sample"),
+               note=f"{t_off / n * 1e6:.3f} µs/sample", tries=TRIES),
         Result("accuracy", _rms_after_60s(y_many, ref) * 1e6, "µs RMS", None, target="< 200 µs", note=acc),
     ]
 

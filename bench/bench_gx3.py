@@ -7,6 +7,7 @@ the batch decoder returns SI columns for the whole capture. The baseline is the
 straightforward parser: a byte-at-a-time state machine that waits for 0xCC, collects 79
 bytes, checks the sum and unpacks with ``struct``, building the same Frame and Message.
 Targets (issue 3): streaming ≥ 300 000 frames/s, batch ≥ 5 000 000 frames/s, one core.
+Every line is the best of 3 wall-clock tries, polecal's and the baseline's interleaved.
 """
 
 from __future__ import annotations
@@ -19,7 +20,9 @@ from scipy.spatial.transform import Rotation
 from acq.gx3_batch import decode_capture, encode_frames
 from acq.gx3_framer import Gx3Framer
 from acq.message import Frame, Message
-from bench.common import Result, best_time
+from bench.common import Result, best_times
+
+TRIES = 3
 
 G = 9.80665
 CHUNK = 64 * 1024
@@ -82,13 +85,14 @@ def run(quick: bool = False) -> list[Result]:
         raise AssertionError("bench stream did not decode completely")
     if len(naive_parse(base_data)) != n_base:
         raise AssertionError("baseline did not decode the stream")
-    baseline = n_base / best_time(lambda: naive_parse(base_data), repeat=2)
-    streaming = n / best_time(lambda: _stream(data), repeat=3)
-    batch = n / best_time(lambda: decode_capture(data), repeat=5)
+    t = best_times({"naive": lambda: naive_parse(base_data), "stream": lambda: _stream(data),
+                    "batch": lambda: decode_capture(data)}, TRIES)
+    baseline = n_base / t["naive"]
+    note = f"{n} frames 0xCC; baseline on the first {n_base}"
     return [
-        Result("gx3 streaming framer, 64 KiB chunks", streaming, "frames/s", baseline, "≥ 300,000",
-               f"{n} frames 0xCC"),
-        Result("gx3 batch decode_capture", batch, "frames/s", baseline, "≥ 5,000,000", f"{n} frames 0xCC"),
+        Result("gx3 streaming framer, 64 KiB chunks", n / t["stream"], "frames/s", baseline, "≥ 300,000", note,
+               TRIES),
+        Result("gx3 batch decode_capture", n / t["batch"], "frames/s", baseline, "≥ 5,000,000", note, TRIES),
     ]
 
 

@@ -8,7 +8,8 @@ tables for the whole capture. The baseline is the straightforward parser: a byte
 state machine that waits for 75 65, reads the length, collects the packet, checks the
 Fletcher sums and decodes it with :func:`acq.mip_codec.decode` (the same Frames and
 Messages). The emulator line times :class:`acq.mip_emulator.MipEmulator` producing the
-synthetic stream. Target (issue 3): streaming ≥ 200 000 packets/s, one core.
+synthetic stream. Target (issue 3): streaming ≥ 200 000 packets/s, one core. Every line is the best of 3
+wall-clock tries, polecal's and the baseline's interleaved.
 """
 
 from __future__ import annotations
@@ -20,10 +21,11 @@ from acq.mip_batch import decode_capture
 from acq.mip_codec import decode
 from acq.mip_emulator import MipEmulator
 from acq.mip_framer import MipFramer
-from bench.common import Result, best_time
+from bench.common import Result, best_times
 
 CAPTURE = Path(__file__).resolve().parent.parent / "tests" / "data" / "mip" / "mip_static.bin"
 CHUNKS = (4096, 65536, 1 << 20)
+TRIES = 3
 
 
 def naive_parse(data: bytes) -> list[Frame]:
@@ -74,31 +76,31 @@ def run(quick: bool = False) -> list[Result]:
     n_base = len(naive_parse(base_data))
     if n_base != 288 * (4 if quick else 20):
         raise AssertionError("baseline did not decode the capture")
-    baseline = n_base / best_time(lambda: naive_parse(base_data), repeat=2)
-    results = []
     for chunk in CHUNKS:
         if _stream(data, chunk) != n:
             raise AssertionError("framer did not decode the capture")
-        rate = n / best_time(lambda chunk=chunk: _stream(data, chunk), repeat=5)
-        results.append(Result(f"mip streaming framer, {chunk // 1024} KiB chunks", rate, "packets/s",
-                              baseline, "≥ 200,000", f"{n} packets, real capture"))
     if len(decode_capture(data).frames) != n:
         raise AssertionError("batch decoder did not decode the capture")
-    batch = n / best_time(lambda: decode_capture(data), repeat=3)
-    results.append(Result("mip batch decode_capture", batch, "packets/s", baseline, "", f"{n} packets"))
-
     seconds = 10 if quick else 100
-    emulator = MipEmulator(imu_format=((0x04, 1), (0x05, 1), (0x0E, 1)))
-    synthetic = emulator.poll(seconds - 0.0005)
+    synthetic = MipEmulator(imu_format=((0x04, 1), (0x05, 1), (0x0E, 1))).poll(seconds - 0.0005)
     m = seconds * 1000
     if _stream(synthetic, 65536) != m:
         raise AssertionError("framer did not decode the emulator stream")
-    rate = m / best_time(lambda: _stream(synthetic, 65536), repeat=5)
-    results.append(Result("mip streaming framer, 64 KiB, accel+gyro+ticks", rate, "packets/s", baseline,
-                          "≥ 200,000", f"{m} packets of 62 B"))
-    emulate = m / best_time(lambda: MipEmulator(imu_format=((0x04, 1), (0x05, 1), (0x0E, 1)))
-                            .poll(seconds - 0.0005), repeat=3)
-    results.append(Result("mip emulator streaming", emulate, "packets/s", note=f"{m} packets of 62 B"))
+    fns = {"naive": lambda: naive_parse(base_data)}
+    fns.update({chunk: lambda chunk=chunk: _stream(data, chunk) for chunk in CHUNKS})
+    fns["batch"] = lambda: decode_capture(data)
+    fns["synthetic"] = lambda: _stream(synthetic, 65536)
+    fns["emulator"] = lambda: MipEmulator(imu_format=((0x04, 1), (0x05, 1), (0x0E, 1))).poll(seconds - 0.0005)
+    t = best_times(fns, TRIES)
+    baseline = n_base / t["naive"]
+    results = [Result(f"mip streaming framer, {chunk // 1024} KiB chunks", n / t[chunk], "packets/s", baseline,
+                      "≥ 200,000", f"{n} packets, real capture", TRIES) for chunk in CHUNKS]
+    results.append(Result("mip batch decode_capture", n / t["batch"], "packets/s", baseline, "", f"{n} packets",
+                          TRIES))
+    results.append(Result("mip streaming framer, 64 KiB, accel+gyro+ticks", m / t["synthetic"], "packets/s",
+                          baseline, "≥ 200,000", f"{m} packets of 62 B", TRIES))
+    results.append(Result("mip emulator streaming", m / t["emulator"], "packets/s", note=f"{m} packets of 62 B",
+                          tries=TRIES))
     return results
 
 

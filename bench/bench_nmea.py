@@ -1,4 +1,4 @@
-"""PHINS NMEA decoding speed: streaming framer (+ decode) and batch decoder vs a naive per-byte parser.
+"""PHINS NMEA decoding speed: streaming framer (+ decode) and batch decoder vs pynmea2 and a naive parser.
 
 Input: the "PHINS standard" burst (13 sentences, ~470 bytes) of a moving vehicle at 20 Hz, made by
 :class:`acq.phins_emulator_nmea.PhinsNmeaEmulator`, CR LF line ends. In the *realistic* stream
@@ -7,14 +7,19 @@ stay put, as they do on a navigating PHINS; in the *all-unique* stream those cha
 too, so no sentence ever repeats (the framer's decode cache never hits). The streaming framer is
 fed 64 KiB chunks and returns a Frame with a decoded Message per sentence (dropped after
 counting, as a logger would); the batch decoder returns SI columns per sentence type and the
-epochs. The baseline is the straightforward parser in the same process: a byte-at-a-time state
-machine that collects ``$ … *HH``, XORs the body as it goes and decodes the sentence with the same
-codec (:func:`acq.nmea_codec.decode_body`), building the same Frame.
-Target (issue 3): streaming ≥ 200 000 sentences/s on one core.
+epochs. Baselines, in the same process:
 
-Times are the best of several runs of this process's CPU time (``time.process_time``): the
-one-core throughput even while other jobs share the machine (on an idle machine wall time is
-the same); polecal and the baseline are timed alike.
+* pynmea2 — what a user would pick: ``pynmea2.NMEAStreamReader`` fed the same 64 KiB chunks
+  (as text), each sentence parsed with its checksum checked, then every field as a number
+  (``float``; the status words ``int(…, 16)``; letters skipped): parse + every field as a number;
+* naive — the straightforward parser: a byte-at-a-time state machine that collects ``$ … *HH``,
+  XORs the body as it goes and decodes the sentence with polecal's codec
+  (:func:`acq.nmea_codec.decode_body`), building the same Frame (timed on a twentieth).
+
+Targets: streaming ≥ 200 000 sentences/s on one core (issue 3) and ≥ 2 × pynmea2 on both
+streams (issue 17). Times are CPU seconds of this process (``time.process_time``): the one-core
+throughput even while other jobs share the machine; each line is the best of 5 tries, polecal's
+and the baselines' interleaved.
 """
 
 from __future__ import annotations
@@ -26,11 +31,13 @@ from acq.nmea_codec import decode_body
 from acq.nmea_framer import NmeaFramer, decode_capture
 from acq.phins_emulator_nmea import PhinsNmeaEmulator, nmea_burst
 from acq.samples import NavSamples
-from bench.common import Result, best_cpu_time
+from bench.common import Result, best_cpu_times
 
 CHUNK = 64 * 1024
 
 SENTENCES_PER_BURST = 13
+TRIES = 5
+_HEX_WORDS = frozenset(("ALGSTS", "STATUS", "HT_STS"))  # PIXSE status words, hexadecimal
 
 
 def _samples(n_bursts: int, seed: int) -> NavSamples:
@@ -95,6 +102,25 @@ def naive_parse(data: bytes) -> list[Frame]:
     return frames
 
 
+def pynmea2_parse(data: bytes) -> int:
+    """The pynmea2 baseline (module docstring): sentences parsed, every field read as a number."""
+    import pynmea2
+
+    reader, sentences, count = pynmea2.NMEAStreamReader(errors="ignore"), [], 0
+    for i in range(0, len(data), CHUNK):
+        for msg in reader.next(data[i:i + CHUNK].decode("ascii", "replace")):
+            fields = msg.data
+            if isinstance(msg, pynmea2.ProprietarySentence):  # "$PIXSE,ATITUD,…": data = ["E", "ATITUD", …]
+                sub, fields = fields[1], fields[2:]
+                if sub in _HEX_WORDS:
+                    sentences.append((msg, [int(f, 16) for f in fields]))
+                    continue
+            sentences.append((msg, [float(f) for f in fields if f and not f.isalpha()]))
+        count += len(sentences)
+        sentences.clear()  # dropped after each chunk, as the framer's frames are
+    return count
+
+
 def _stream(data: bytes) -> int:
     framer = NmeaFramer()
     count = 0
@@ -115,14 +141,20 @@ def run(quick: bool = False) -> list[Result]:
         if [f.raw for f in naive_parse(base_data)] != [f.raw for f in NmeaFramer().feed(base_data)]:
             raise AssertionError("baseline and framer disagree")
         n_base = len(naive_parse(base_data))
-        baseline = n_base / best_cpu_time(lambda b=base_data: naive_parse(b), repeat=3)
-        streaming = n / best_cpu_time(lambda d=data: _stream(d), repeat=5)
-        batch = n / best_cpu_time(lambda d=data: decode_capture(d), repeat=5)
+        if pynmea2_parse(data) != n:
+            raise AssertionError("pynmea2 did not parse every sentence")
+        t = best_cpu_times({"naive": lambda b=base_data: naive_parse(b), "pynmea2": lambda d=data: pynmea2_parse(d),
+                            "streaming": lambda d=data: _stream(d), "batch": lambda d=data: decode_capture(d)},
+                           TRIES)
+        naive, pynmea2 = n_base / t["naive"], n / t["pynmea2"]
         note = f"{label}: {n} sentences, {n_bursts} bursts, {len(data) / 1e6:.1f} MB"
         results += [
-            Result(f"nmea streaming framer + decode ({label})", streaming, "sentences/s", baseline,
-                   "≥ 200,000", note),
-            Result(f"nmea batch decode_capture + epochs ({label})", batch, "sentences/s", baseline, "", note),
+            Result(f"nmea streaming framer + decode ({label}) vs pynmea2", n / t["streaming"], "sentences/s",
+                   pynmea2, "≥ 2 × pynmea2", note, TRIES),
+            Result(f"nmea streaming framer + decode ({label}) vs naive", n / t["streaming"], "sentences/s", naive,
+                   "≥ 200,000", note, TRIES),
+            Result(f"nmea batch decode_capture + epochs ({label}) vs pynmea2", n / t["batch"], "sentences/s",
+                   pynmea2, "", note, TRIES),
         ]
     return results
 

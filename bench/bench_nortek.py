@@ -8,14 +8,27 @@ record valid, back to back, fed in 64 KiB chunks):
 * ``velocity + IMU``: the same with an IMU record (86 B, GX3 0xCC reply) after each velocity
   record — a Vector with the IMU option.
 
-Rates are records per CPU second of this process (best of 3, ``time.process_time``). Baseline,
-in the same process: a naive framer that takes one byte at a time into a buffer (state machine
-on sync, id and size), sums the 16-bit words in a Python loop, and decodes each record with
-:func:`acq.nortek_codec.decode_unchecked` (the per-record decoder). "framing only" compares the
-framer's :func:`~acq.nortek_framer.scan` with the same naive framer without decoding.
+Rates are records per CPU second of this process (``time.process_time``); each line is the
+best of 3 tries, polecal's and the baselines' interleaved. Baselines, in the same process:
+
+* naive — a framer that takes one byte at a time into a buffer (state machine on sync, id and
+  size), sums the 16-bit words in a Python loop, and decodes each record with
+  :func:`acq.nortek_codec.decode_unchecked` (the per-record decoder), on a tenth of the stream;
+  "framing only" compares the framer's :func:`~acq.nortek_framer.scan` with the same naive
+  framer without decoding;
+* dolfyn — what a user would pick for a ``.VEC`` file: ``mhkit.dolfyn.read(path, nens=N)``
+  (the dolfyn of MHKiT; without ``nens`` its estimate of the record count from the file size
+  fails on these files), against polecal reading the same file and running
+  :func:`acq.nortek_batch.decode_capture`; velocity stream only, its velocities checked equal.
 """
 
 from __future__ import annotations
+
+import contextlib
+import io
+import tempfile
+import warnings
+from pathlib import Path
 
 import numpy as np
 
@@ -26,10 +39,11 @@ from acq.nortek_emulator import VectorEmulator
 from acq.nortek_framer import NortekFramer, scan
 from acq.nortek_table import RECORDS
 from acq.samples import AdvSamples
-from bench.common import Result, best_cpu_time
+from bench.common import Result, best_cpu_times
 
 CHUNK = 65536
 RATE_HZ = 64.0
+TRIES = 3
 
 
 def _stream(n: int, with_imu: bool, seed: int = 0) -> bytes:
@@ -86,6 +100,19 @@ def _framing(stream: bytes) -> int:
     return count
 
 
+def _dolfyn_read(path: Path, n: int) -> np.ndarray:
+    """The dolfyn baseline: velocities (3, N) m/s of the ``.VEC`` file at ``path``."""
+    from mhkit import dolfyn
+
+    with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+        warnings.simplefilter("ignore")
+        return dolfyn.read(str(path), nens=n)["vel"].values
+
+
+def _polecal_read(path: Path) -> np.ndarray:
+    return decode_capture(path.read_bytes()).velocity["vel_mps"]
+
+
 def _streaming(stream: bytes) -> int:
     framer = NortekFramer()
     return sum(len(framer.feed(stream[i:i + CHUNK])) for i in range(0, len(stream), CHUNK))
@@ -100,17 +127,27 @@ def run(quick: bool = False) -> list[Result]:
         base_stream = stream[: len(stream) // 10]
         base_records = len(naive_records(base_stream))
         assert base_records == _streaming(base_stream)  # the same records, whole stream and tenth
-        t_stream = best_cpu_time(lambda s=stream: _streaming(s))
-        t_naive = best_cpu_time(lambda s=base_stream: naive_records(s), repeat=1)
-        t_batch = best_cpu_time(lambda s=stream: decode_capture(s))
         assert _framing(stream) == records and len(naive_records(base_stream, decode=False)) == base_records
-        t_scan = best_cpu_time(lambda s=stream: _framing(s))
-        t_naive_scan = best_cpu_time(lambda s=base_stream: naive_records(s, decode=False), repeat=1)
-        rate_naive = base_records / t_naive
-        results.append(Result(f"nortek framer+decode, {name}", records / t_stream, "records/s", rate_naive,
-                              note=f"{t_stream / records * 1e6:.1f} µs/record, 64 KiB chunks"))
-        results.append(Result(f"nortek decode_capture, {name}", records / t_batch, "records/s", rate_naive,
-                              note=f"{len(stream) / t_batch / 1e6:.0f} MB/s"))
-        results.append(Result(f"nortek framing only (scan), {name}", records / t_scan, "records/s",
-                              base_records / t_naive_scan, note="baseline: naive framing only"))
+        fns = {"naive": lambda s=base_stream: naive_records(s), "stream": lambda s=stream: _streaming(s),
+               "batch": lambda s=stream: decode_capture(s), "scan": lambda s=stream: _framing(s),
+               "naive_scan": lambda s=base_stream: naive_records(s, decode=False)}
+        with tempfile.TemporaryDirectory() as tmp:
+            vec = Path(tmp) / "bench.vec"
+            vec.write_bytes(stream)
+            if not with_imu:
+                velocities = len(decode_capture(stream).velocity)
+                if not np.allclose(_dolfyn_read(vec, velocities).T, _polecal_read(vec), atol=1e-6):
+                    raise AssertionError("dolfyn and polecal read different velocities")
+                fns.update(dolfyn=lambda p=vec, m=velocities: _dolfyn_read(p, m), file=lambda p=vec: _polecal_read(p))
+            t = best_cpu_times(fns, TRIES)
+        rate_naive = base_records / t["naive"]
+        results.append(Result(f"nortek framer+decode, {name}", records / t["stream"], "records/s", rate_naive,
+                              note=f"{t['stream'] / records * 1e6:.1f} µs/record, 64 KiB chunks", tries=TRIES))
+        results.append(Result(f"nortek decode_capture, {name}", records / t["batch"], "records/s", rate_naive,
+                              note=f"{len(stream) / t['batch'] / 1e6:.0f} MB/s", tries=TRIES))
+        results.append(Result(f"nortek framing only (scan), {name}", records / t["scan"], "records/s",
+                              base_records / t["naive_scan"], note="baseline: naive framing only", tries=TRIES))
+        if "dolfyn" in t:
+            results.append(Result(f"nortek .VEC file → velocities, {name}", velocities / t["file"], "samples/s",
+                                  velocities / t["dolfyn"], note="baseline: mhkit.dolfyn.read", tries=TRIES))
     return results

@@ -7,8 +7,9 @@ Streams (all frames valid, back to back, fed in 64 KiB chunks):
 * ``V3 log``: the 17 real frames of tests/data/stdbin/log_STDBIN_V3.log repeated (729 B, 41
   blocks incl. external sensors, 178 raw values) — the heaviest layout in the test data.
 
-Rates are frames per CPU second of this process (best of 3, ``time.process_time``): "on one
-core" even when the machine is shared. Baseline, in the same process: a naive framer that
+Rates are frames per CPU second of this process (``time.process_time``): "on one core" even
+when the machine is shared; each line is the best of 3 tries, polecal's and the baseline's
+interleaved (the baseline on a twentieth of the stream). Baseline, in the same process: a naive framer that
 takes one byte at a time into a buffer (state machine on ``IX``, version, header, length),
 checks the sum, then decodes by walking the table field by field (one ``struct.unpack_from``
 and one conversion per field) into the same fields and raw dicts.
@@ -27,7 +28,9 @@ from acq.stdbin_batch import decode_capture
 from acq.stdbin_codec import encode_raw, utc_seconds
 from acq.stdbin_framer import StdbinFramer
 from acq.stdbin_table import HEADERS, TICKS_PER_S, layout, layout_for_blocks
-from bench.common import Result, best_cpu_time
+from bench.common import Result, best_cpu_times
+
+TRIES = 3
 
 CHUNK = 65536
 V3_LOG = Path(__file__).resolve().parent.parent / "tests" / "data" / "stdbin" / "log_STDBIN_V3.log"
@@ -116,12 +119,13 @@ def run(quick: bool = False) -> list[Result]:
         base_stream = stream[: len(stream) // 20]
         base_frames = len(naive_frames(base_stream))
         assert abs(base_frames - frames / 20) <= 1
-        t_stream = best_cpu_time(lambda s=stream: _streaming(s))
-        t_naive = best_cpu_time(lambda s=base_stream: naive_frames(s), repeat=1)
-        t_batch = best_cpu_time(lambda s=stream: decode_capture(s))
-        rate_naive = base_frames / t_naive
+        t = best_cpu_times({"naive": lambda s=base_stream: naive_frames(s), "stream": lambda s=stream: _streaming(s),
+                            "batch": lambda s=stream: decode_capture(s)}, TRIES)
+        t_stream, t_batch = t["stream"], t["batch"]
+        rate_naive = base_frames / t["naive"]
         results.append(Result(f"stdbin framer+decode, {name}", frames / t_stream, "frames/s", rate_naive,
-                              target=target, note=f"{t_stream / frames * 1e6:.1f} µs/frame, 64 KiB chunks"))
+                              target=target, note=f"{t_stream / frames * 1e6:.1f} µs/frame, 64 KiB chunks",
+                              tries=TRIES))
         results.append(Result(f"stdbin decode_capture, {name}", frames / t_batch, "frames/s", rate_naive,
-                              note=f"{len(stream) / t_batch / 1e6:.0f} MB/s"))
+                              note=f"{len(stream) / t_batch / 1e6:.0f} MB/s", tries=TRIES))
     return results

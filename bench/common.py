@@ -1,17 +1,40 @@
-"""Timing, memory and reporting helpers shared by the benchmarks."""
+"""Timing, memory and reporting helpers shared by the benchmarks.
+
+Fair timing (:func:`best_times`): polecal and every baseline of a measurement are timed with
+the same number of tries, interleaved (A, B, C, A, B, C, …) so that a burst of load from other
+jobs hits them alike, and the best try of each is kept. :class:`Result` says how many tries.
+
+Reporting (:func:`write_section`): each benchmark's section of bench/RESULTS.md is written by
+the benchmark itself — date, machine, the exact command, the benchmark's docstring (workload
+and baselines) and its results — between ``<!-- bench:NAME -->`` and ``<!-- /bench:NAME -->``;
+the summary table at the top of the file is rebuilt from the results of every written section.
+Nothing in a written section is edited by hand: run the benchmark again.
+"""
 
 from __future__ import annotations
 
+import datetime
+import inspect
+import json
+import os
+import platform
+import re
 import resource
+import sys
 import time
 import tracemalloc
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+RESULTS = Path(__file__).with_name("RESULTS.md")
+"""The results file the benchmarks write."""
 
 
 @dataclass
 class Result:
-    """One benchmark line: a throughput (or time) of polecal and of a baseline."""
+    """One benchmark line: a throughput (or time) of polecal and of a baseline, and the number of
+    tries each was timed with (the best kept)."""
 
     name: str
     value: float
@@ -19,27 +42,45 @@ class Result:
     baseline: float | None = None
     target: str = ""
     note: str = ""
+    tries: int | None = None
+
+    def ratio(self) -> str:
+        return f"×{self.value / self.baseline:,.2f}" if self.baseline else ""
 
     def line(self) -> str:
-        ratio = f"  ×{self.value / self.baseline:,.1f} vs baseline ({self.baseline:,.0f} {self.unit})" \
-            if self.baseline else ""
+        ratio = f"  {self.ratio()} vs baseline ({self.baseline:,.0f} {self.unit})" if self.baseline else ""
         target = f"  [target {self.target}]" if self.target else ""
+        tries = f"  best of {self.tries}" if self.tries else ""
         note = f"  ({self.note})" if self.note else ""
-        return f"{self.name:<48} {self.value:>14,.1f} {self.unit}{ratio}{target}{note}"
+        return f"{self.name:<48} {self.value:>14,.1f} {self.unit}{ratio}{target}{tries}{note}"
 
 
-def best_time(fn: Callable[[], object], repeat: int = 3, clock: Callable[[], float] = time.perf_counter) -> float:
-    """Shortest time of ``repeat`` calls of ``fn`` (s) by ``clock`` (default: wall time)."""
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = clock()
-        fn()
-        best = min(best, clock() - t0)
+def best_times(fns: Mapping[str, Callable[[], object]], tries: int = 3,
+               clock: Callable[[], float] = time.perf_counter) -> dict[str, float]:
+    """Shortest time (s, by ``clock``) of each of ``fns`` over ``tries`` tries, the tries of all
+    of them interleaved: every callable — polecal's and the baselines' — gets the same number."""
+    best = dict.fromkeys(fns, float("inf"))
+    for _ in range(tries):
+        for name, fn in fns.items():
+            t0 = clock()
+            fn()
+            best[name] = min(best[name], clock() - t0)
     return best
 
 
+def best_cpu_times(fns: Mapping[str, Callable[[], object]], tries: int = 3) -> dict[str, float]:
+    """:func:`best_times` in CPU seconds of this process (one core's work on a shared machine)."""
+    return best_times(fns, tries, time.process_time)
+
+
+def best_time(fn: Callable[[], object], repeat: int = 3, clock: Callable[[], float] = time.perf_counter) -> float:
+    """Shortest time of ``repeat`` calls of ``fn`` (s). Time polecal and its baselines together
+    with :func:`best_times` instead, so that they get the same tries."""
+    return best_times({"fn": fn}, repeat, clock)["fn"]
+
+
 def best_cpu_time(fn: Callable[[], object], repeat: int = 3) -> float:
-    """Fewest CPU seconds of this process over ``repeat`` calls of ``fn`` (robust on a shared machine)."""
+    """Fewest CPU seconds of this process over ``repeat`` calls of ``fn`` (see :func:`best_time`)."""
     return best_time(fn, repeat, time.process_time)
 
 
@@ -62,3 +103,90 @@ def max_rss_bytes() -> float:
 def report(results: list[Result]) -> None:
     for r in results:
         print(r.line(), flush=True)
+
+
+def machine() -> str:
+    """CPU model and count, memory, Python and numpy versions, load average now."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            cpu = next(line.split(":", 1)[1].strip() for line in fh if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    try:
+        memory = f", {os.sysconf('SC_PAGE_SIZE') * os.sysconf('SC_PHYS_PAGES') / 2**30:.0f} GiB"
+    except (ValueError, OSError):
+        memory = ""
+    import numpy
+
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    return (f"{os.cpu_count()} × {cpu}{memory}; Python {platform.python_version()}, numpy {numpy.__version__}; "
+            f"load average {load} (1, 5, 15 min) when the results were written")
+
+
+def _description(module) -> str:
+    doc = inspect.getdoc(module) or ""
+    return doc.strip()
+
+
+_SECTION = re.compile(r"<!-- bench:(?P<name>[\w ]+) -->\n.*?<!-- /bench:(?P=name) -->\n", re.S)
+_DATA = re.compile(r"<!-- results (?P<json>\[.*?\]) -->")
+_SUMMARY_START, _SUMMARY_END = "<!-- bench summary -->\n", "<!-- /bench summary -->\n"
+
+
+def section_markdown(name: str, module, results: list[Result], command: str, started: float) -> str:
+    """The section of benchmark ``name``: header, docstring, results table, raw output."""
+    when = datetime.datetime.fromtimestamp(started, datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    rows = ["| measurement | polecal | baseline | ratio | target | tries | note |", "|---|---:|---:|---:|---|---:|---|"]
+    for r in results:
+        base = f"{r.baseline:,.6g} {r.unit}" if r.baseline else ""
+        rows.append(f"| {r.name} | {r.value:,.6g} {r.unit} | {base} | {r.ratio()} | {r.target} | "
+                    f"{r.tries or ''} | {r.note.replace('|', '/')} |")
+    data = json.dumps([asdict(r) for r in results], ensure_ascii=False)
+    return "\n".join([
+        f"<!-- bench:{name} -->", f"## `{name}`", "",
+        f"Written by `{command}` on {when}, {time.time() - started:.0f} s. Machine: {machine()}.", "",
+        _description(module), "", *rows, "", "Output:", "", "```", *(r.line() for r in results), "```",
+        f"<!-- results {data} -->", f"<!-- /bench:{name} -->", ""])
+
+
+def _summary(text: str) -> str:
+    rows = ["| benchmark | measurement | polecal | baseline (same run) | ratio | target |",
+            "|---|---|---:|---:|---:|---|"]
+    for m in _SECTION.finditer(text):
+        data = _DATA.search(m.group(0))
+        for r in (Result(**d) for d in json.loads(data.group("json"))) if data else ():
+            if r.baseline or r.target:
+                base = f"{r.baseline:,.6g} {r.unit}" if r.baseline else ""
+                rows.append(f"| `{m.group('name')}` | {r.name} | {r.value:,.6g} {r.unit} | {base} | {r.ratio()} | "
+                            f"{r.target} |")
+    return _SUMMARY_START + "\n".join(["## Summary", "", "Rebuilt from the sections below by each benchmark run "
+                                       "(bench/common.py); each section gives its date, machine and command.", "",
+                                       *rows, ""]) + "\n" + _SUMMARY_END
+
+
+def write_section(name: str, module, results: list[Result], command: str, started: float,
+                  path: Path = RESULTS) -> None:
+    """Put benchmark ``name``'s section into ``path`` (replacing its last one, else appended) and
+    rebuild the summary."""
+    text = path.read_text() if path.exists() else "# polecal benchmark results\n\n"
+    section = section_markdown(name, module, results, command, started)
+    pattern = re.compile(rf"<!-- bench:{re.escape(name)} -->\n.*?<!-- /bench:{re.escape(name)} -->\n", re.S)
+    if pattern.search(text):
+        text = pattern.sub(lambda _: section, text, count=1)
+    else:
+        text = text.rstrip("\n") + "\n\n" + section
+    summary = re.compile(re.escape(_SUMMARY_START) + ".*?" + re.escape(_SUMMARY_END), re.S)
+    new_summary = _summary(text)
+    if summary.search(text):
+        text = summary.sub(lambda _: new_summary, text, count=1)
+    else:
+        first = text.find("\n## ")
+        text = (text + "\n" + new_summary) if first < 0 else text[:first + 1] + new_summary + "\n" + text[first + 1:]
+    path.write_text(text)
+
+
+def command_line() -> str:
+    """The command as typed: ``python -m bench NAME …``."""
+    prog = "python -m bench" if sys.argv and sys.argv[0].endswith("__main__.py") else f"python {sys.argv[0]}"
+    return " ".join([prog, *sys.argv[1:]])
