@@ -129,6 +129,17 @@ def _description(module) -> str:
     return doc.strip()
 
 
+HEADER = """# polecal benchmark results
+
+Written by the benchmarks, not by hand: `python -m bench NAME` runs `bench/bench_NAME.py` and
+replaces its section below (between `<!-- bench:NAME -->` markers) with the date, the machine,
+the exact command, the benchmark's description (its docstring: workload, baselines, targets) and
+its results; the summary is rebuilt from every such section. polecal and each baseline run in
+the same process with the same number of tries. Sections without markers were written before
+the benchmarks wrote this file and are not produced by any script as they stand.
+
+"""
+
 _SECTION = re.compile(r"<!-- bench:(?P<name>[\w ]+) -->\n.*?<!-- /bench:(?P=name) -->\n", re.S)
 _DATA = re.compile(r"<!-- results (?P<json>\[.*?\]) -->")
 _SUMMARY_START, _SUMMARY_END = "<!-- bench summary -->\n", "<!-- /bench summary -->\n"
@@ -167,23 +178,22 @@ def _summary(text: str) -> str:
 
 def write_section(name: str, module, results: list[Result], command: str, started: float,
                   path: Path = RESULTS) -> None:
-    """Put benchmark ``name``'s section into ``path`` (replacing its last one, else appended) and
-    rebuild the summary."""
-    text = path.read_text() if path.exists() else "# polecal benchmark results\n\n"
+    """Put benchmark ``name``'s section into ``path`` (replacing its last one, else appended after
+    the written sections) and rebuild the header and the summary."""
+    text = path.read_text() if path.exists() else ""
+    at = text.find(_SUMMARY_END)
+    body = text[at + len(_SUMMARY_END):] if at >= 0 else text[len(HEADER):] if text.startswith(HEADER) else text
     section = section_markdown(name, module, results, command, started)
     pattern = re.compile(rf"<!-- bench:{re.escape(name)} -->\n.*?<!-- /bench:{re.escape(name)} -->\n", re.S)
-    if pattern.search(text):
-        text = pattern.sub(lambda _: section, text, count=1)
+    if pattern.search(body):
+        body = pattern.sub(lambda _: section, body, count=1)
     else:
-        text = text.rstrip("\n") + "\n\n" + section
-    summary = re.compile(re.escape(_SUMMARY_START) + ".*?" + re.escape(_SUMMARY_END), re.S)
-    new_summary = _summary(text)
-    if summary.search(text):
-        text = summary.sub(lambda _: new_summary, text, count=1)
-    else:
-        first = text.find("\n## ")
-        text = (text + "\n" + new_summary) if first < 0 else text[:first + 1] + new_summary + "\n" + text[first + 1:]
-    path.write_text(text)
+        written = list(_SECTION.finditer(body))
+        end = written[-1].end() if written else 0
+        rest = body[end:].lstrip("\n")
+        body = body[:end] + "\n" + section + ("\n" + rest if rest else "")
+    body = "\n" + body.lstrip("\n")
+    path.write_text(HEADER + _summary(body) + body)
 
 
 def command_line() -> str:

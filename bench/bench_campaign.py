@@ -1,0 +1,83 @@
+"""A campaign of 4 logs on a local Dask cluster of 2 workers against the same 4 logs fused one by one.
+
+Input: 4 simulated ``dive`` logs (seeds 1–4, 100 Hz GX3, 20 Hz Std Bin PHINS, 16 Hz ADV; 20 min
+each, ``--quick``: 5 min) written by :func:`polecal.sim_log.write_sim_log`. Measured, wall
+clock from the command's start to its end (cluster start-up and shutdown included):
+``polecal fuse LOG1 … LOG4 --out-dir DIR --workers 2`` (:mod:`polecal.campaign`: one task per
+log, each the streaming fusion in one worker process). Baselines, in the same process: the 4
+logs fused one after the other
+
+* with ``polecal fuse LOG --out OUT.mcap``, as a user does today: each run reads and writes in
+  two child processes (:mod:`fusion.fuse_log`), so it already keeps part of a second core busy;
+* with the same work as a campaign task (:func:`fusion.fuse_log.fuse_log` in one process,
+  ``background=False``): the ratio a second worker buys.
+
+All get the same number of tries (1), interleaved. Target (issue 17): the campaign ≥ 1.7 ×
+faster than one by one. On a machine whose cores are shared with other jobs the campaign cannot
+have its two cores to itself, and the scheduler gives the three processes of a one-by-one run a
+larger share than two workers: read the ratios with the load average printed beside them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import tempfile
+from pathlib import Path
+
+from bench.common import Result, best_times
+
+LOGS = 4
+WORKERS = 2
+
+
+def _make_logs(tmp: Path, duration_s: float) -> list[str]:
+    from fusion.sim import simulate
+    from polecal.sim_log import write_sim_log
+
+    return [str(write_sim_log(simulate("dive", duration_s, seed), tmp / f"dive{seed}.mcap", phins_protocol="stdbin"))
+            for seed in range(1, LOGS + 1)]
+
+
+def _quiet(argv: list[str]) -> int:
+    from polecal.cli import main
+
+    with contextlib.redirect_stderr(io.StringIO()):
+        return main(argv)
+
+
+def run(quick: bool = False) -> list[Result]:
+    duration = 300.0 if quick else 1200.0
+    tries = 1
+    with tempfile.TemporaryDirectory() as tmp:
+        logs = _make_logs(Path(tmp), duration)
+
+        def one_by_one() -> None:
+            for log in logs:
+                if _quiet(["fuse", log, "--out", str(Path(tmp) / "single.mcap")]) != 0:
+                    raise RuntimeError(f"polecal fuse {log} failed")
+
+        def single_process() -> None:
+            from calib.config import load_config
+            from fusion.fuse_log import fuse_log
+
+            for log in logs:
+                fuse_log(log, Path(tmp) / "single.mcap", config=load_config(), background=False)
+
+        def campaign() -> None:
+            if _quiet(["fuse", *logs, "--out-dir", str(Path(tmp) / "campaign"), "--workers", str(WORKERS)]) != 0:
+                raise RuntimeError("the campaign failed")
+
+        t = best_times({"one_by_one": one_by_one, "single_process": single_process, "campaign": campaign}, tries)
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    note = f"{LOGS} logs of {duration / 60:g} min; load average {load} at the end"
+    rate = LOGS * duration
+    return [
+        Result(f"campaign, {LOGS} logs on a local cluster of {WORKERS} workers", rate / t["campaign"],
+               "s of log per s", baseline=rate / t["one_by_one"], target="≥ 1.7 × one by one",
+               note=f"{t['campaign']:.1f} s against {t['one_by_one']:.1f} s one by one; {note}", tries=tries),
+        Result(f"campaign, {LOGS} logs on a local cluster of {WORKERS} workers", rate / t["campaign"],
+               "s of log per s", baseline=rate / t["single_process"], target="",
+               note=f"baseline: one by one in one process, {t['single_process']:.1f} s; {note}", tries=tries),
+    ]
