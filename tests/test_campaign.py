@@ -179,3 +179,15 @@ def test_external_scheduler_campaigns_equal_one_by_one(logs, loopback_cluster, t
     assert float(rows[str(deck)]["time_offset_ms"]) == pytest.approx(doc["time_offset_s"] * 1e3, rel=1e-8)
     assert rows[str(good[0])]["status"] == "failed" and "refused" in rows[str(good[0])]["reason"]
     assert "1 of 2 logs done, 1 failed" in err
+
+
+def test_a_log_without_its_calibration_fails_named_and_nothing_runs(logs, tmp_path, capsys):
+    _, good, _, _ = logs
+    (tmp_path / "cal").mkdir()
+    code = main(["fuse", *map(str, good), "--calib-dir", str(tmp_path / "cal"), "--out-dir", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == 1 and "0 of 2 logs done, 2 failed" in err
+    rows = table(tmp_path / "out" / "campaign.csv")
+    for log in good:
+        assert rows[str(log)]["status"] == "failed" and f"{log.name[:-5]}.json" in rows[str(log)]["reason"]
+    assert not (tmp_path / "out" / good[0].name).exists()
