@@ -41,6 +41,7 @@ import io
 import math
 import os
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -524,16 +525,22 @@ class CampaignProgress:
         self.fraction: dict[int, float] = {}
         self.finished_logs: set[int] = set()
         self.started = time.perf_counter()
+        self._lock = threading.Lock()  # events arrive on the Dask client's thread
 
     def event(self, event) -> None:
         """A Dask event ``(timestamp, {"index", "fraction"})`` of :data:`TOPIC`."""
         _, msg = event
         i = int(msg["index"])
-        if i not in self.finished_logs:
-            self.fraction[i] = float(msg["fraction"])
-            self._status()
+        with self._lock:
+            if i not in self.finished_logs:
+                self.fraction[i] = float(msg["fraction"])
+                self._status()
 
     def finished(self, index: int, outcome: Outcome) -> None:
+        with self._lock:
+            self._finished(index, outcome)
+
+    def _finished(self, index: int, outcome: Outcome) -> None:
         self.finished_logs.add(index)
         self.fraction[index] = 1.0
         if self.tty:

@@ -191,3 +191,24 @@ def test_a_log_without_its_calibration_fails_named_and_nothing_runs(logs, tmp_pa
     for log in good:
         assert rows[str(log)]["status"] == "failed" and f"{log.name[:-5]}.json" in rows[str(log)]["reason"]
     assert not (tmp_path / "out" / good[0].name).exists()
+
+
+def test_progress_on_a_terminal_shows_each_running_log_and_the_whole():
+    import io
+
+    from polecal.campaign import CampaignProgress, Outcome
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    out = Terminal()
+    progress = CampaignProgress("fuse", ["a/d1.mcap", "a/d2.mcap"], stream=out)
+    progress.event((0.0, {"index": 0, "fraction": 0.5}))
+    progress.event((0.0, {"index": 1, "fraction": 0.25}))
+    assert "37.5 %" in out.getvalue() and "d1 50 %" in out.getvalue() and "d2 25 %" in out.getvalue()
+    progress.finished(0, Outcome("a/d1.mcap", output="o/d1.mcap", wall_s=1.0))
+    line = out.getvalue().rsplit("\r", 1)[-1]
+    assert "1/2 logs" in line and "d2 25 %" in line and "d1 " not in line.split("running:")[-1]
+    assert progress.done([Outcome("a/d1.mcap"), Outcome("a/d2.mcap", "failed", "bad")], "t.csv") == 1
+    assert "failed: a/d2.mcap: bad" in out.getvalue()
