@@ -77,7 +77,7 @@ def run(quick: bool = False) -> list[Result]:
         Result(f"campaign, {LOGS} logs on a local cluster of {WORKERS} workers", rate / t["campaign"],
                "s of log per s", baseline=rate / t["one_by_one"], target="≥ 1.7 × one by one",
                note=f"{t['campaign']:.1f} s against {t['one_by_one']:.1f} s one by one; {note}", tries=tries),
-        Result(f"campaign, {LOGS} logs on a local cluster of {WORKERS} workers", rate / t["campaign"],
+        Result(f"campaign, {LOGS} logs, {WORKERS} workers, vs one by one in one process", rate / t["campaign"],
                "s of log per s", baseline=rate / t["single_process"], target="",
                note=f"baseline: one by one in one process, {t['single_process']:.1f} s; {note}", tries=tries),
     ]

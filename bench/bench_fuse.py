@@ -11,11 +11,16 @@ interpreter and imports included) is its own:
 * throughput baseline, timed in the same benchmark run: the previous pipeline of the same
   command — the live stream decoders fed read by read (``iter_log_windows(batch=False)``),
   ``json.dumps`` per message, read and written in the fusing process;
+* I/O floor (issue 17): reading every message of LOG with the plain ``mcap`` reader plus writing
+  every message of FUSED.mcap (held in memory first) with the plain ``mcap`` Writer (zstd, its
+  default chunks), timed in a child; the issue's target is ``polecal fuse`` ≤ 0.75 × this floor
+  (a ratio ≥ 1.33 below, as throughputs);
 * memory baseline: the in-memory path on the same log — :func:`acq.log_arrays.load_log_arrays`,
   :func:`fusion.inputs.align_inputs`, :func:`fusion.filters.run_offline` (exact RTS) and
   :func:`fusion.current.current_ned`, without writing anything.
 
 Throughput is GX3 samples per wall-clock second of the whole command (start-up included).
+Each command runs once (one try each, polecal and the baselines alike).
 Bounded memory shows as a peak RSS that stays flat from 20 min to 2 h, where the in-memory
 path grows with the duration; the child processes' largest peak RSS is reported beside it
 (``RUSAGE_CHILDREN``: forked, it counts the pages shared with the parent again).
@@ -70,6 +75,33 @@ print(json.dumps({"code": 0, "wall_s": wall, "rss": resource.getrusage(resource.
                   "samples": len(result)}))
 """
 
+_FLOOR = """
+import json, sys, time
+from mcap.reader import make_reader
+from mcap.writer import Writer
+log, fused, out = sys.argv[1:4]
+t = time.perf_counter()
+with open(log, "rb") as f:
+    n_in = sum(1 for _ in make_reader(f).iter_messages())
+read_s = time.perf_counter() - t
+with open(fused, "rb") as f:
+    reader = make_reader(f)
+    summary = reader.get_summary()
+    messages = [(m.channel_id, m.log_time, m.publish_time, m.data) for _, _, m in reader.iter_messages()]
+t = time.perf_counter()
+with open(out, "wb") as f:
+    writer = Writer(f)
+    writer.start()
+    schemas = {i: writer.register_schema(s.name, s.encoding, s.data) for i, s in summary.schemas.items()}
+    channels = {i: writer.register_channel(c.topic, c.message_encoding, schemas.get(c.schema_id, 0))
+                for i, c in summary.channels.items()}
+    for channel, log_time, publish_time, data in messages:
+        writer.add_message(channels[channel], log_time, data, publish_time)
+    writer.finish()
+write_s = time.perf_counter() - t
+print(json.dumps({"read_s": read_s, "write_s": write_s, "n_in": n_in, "n_out": len(messages)}))
+"""
+
 _MAKE = """
 import sys
 from fusion.sim import simulate
@@ -93,11 +125,18 @@ def run(quick: bool = False) -> list[Result]:
             base = _child(_MEMORY, log)
             previous = _child(_FUSE, log, Path(tmp) / "fused.mcap", "previous")
             fused = _child(_FUSE, log, Path(tmp) / "fused.mcap", "batch")
+            floor = _child(_FLOOR, log, Path(tmp) / "fused.mcap", Path(tmp) / "plain.mcap")
             n = base["samples"]
             label = f"{duration / 60:.0f} min"
             results.append(Result(f"fuse {label} log: throughput", n / fused["wall_s"], "samples/s",
                                   baseline=n / previous["wall_s"], target="≥ 4× (35 000 samples/s)",
                                   note="baseline: previous pipeline (stream decoders, json.dumps, one process)"))
+            io_s = floor["read_s"] + floor["write_s"]
+            results.append(Result(f"fuse {label} log: against the mcap read + write floor", n / fused["wall_s"],
+                                  "samples/s", baseline=n / io_s, target="≥ 1.33 (fuse ≤ 0.75 × the floor)",
+                                  note=f"floor: mcap reader {floor['read_s']:.1f} s for {floor['n_in']:,} messages"
+                                       f" + Writer {floor['write_s']:.1f} s for {floor['n_out']:,}; fuse "
+                                       f"{fused['wall_s']:.1f} s incl. start-up"))
             results.append(Result(f"fuse {label} log: in-memory path", n / base["wall_s"], "samples/s",
                                   note="load_log_arrays + run_offline, no output"))
             results.append(Result(f"fuse {label} log: peak RSS", fused["rss"] / 2**20, "MiB",

@@ -145,13 +145,18 @@ _DATA = re.compile(r"<!-- results (?P<json>\[.*?\]) -->")
 _SUMMARY_START, _SUMMARY_END = "<!-- bench summary -->\n", "<!-- /bench summary -->\n"
 
 
+def _number(value: float, unit: str) -> str:
+    text = f"{value:,.0f}" if abs(value) >= 1000 else f"{value:.4g}"
+    return f"{text} {unit}"
+
+
 def section_markdown(name: str, module, results: list[Result], command: str, started: float) -> str:
     """The section of benchmark ``name``: header, docstring, results table, raw output."""
     when = datetime.datetime.fromtimestamp(started, datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     rows = ["| measurement | polecal | baseline | ratio | target | tries | note |", "|---|---:|---:|---:|---|---:|---|"]
     for r in results:
-        base = f"{r.baseline:,.6g} {r.unit}" if r.baseline else ""
-        rows.append(f"| {r.name} | {r.value:,.6g} {r.unit} | {base} | {r.ratio()} | {r.target} | "
+        base = _number(r.baseline, r.unit) if r.baseline else ""
+        rows.append(f"| {r.name} | {_number(r.value, r.unit)} | {base} | {r.ratio()} | {r.target} | "
                     f"{r.tries or ''} | {r.note.replace('|', '/')} |")
     data = json.dumps([asdict(r) for r in results], ensure_ascii=False)
     return "\n".join([
@@ -168,8 +173,8 @@ def _summary(text: str) -> str:
         data = _DATA.search(m.group(0))
         for r in (Result(**d) for d in json.loads(data.group("json"))) if data else ():
             if r.baseline or r.target:
-                base = f"{r.baseline:,.6g} {r.unit}" if r.baseline else ""
-                rows.append(f"| `{m.group('name')}` | {r.name} | {r.value:,.6g} {r.unit} | {base} | {r.ratio()} | "
+                base = _number(r.baseline, r.unit) if r.baseline else ""
+                rows.append(f"| `{m.group('name')}` | {r.name} | {_number(r.value, r.unit)} | {base} | {r.ratio()} | "
                             f"{r.target} |")
     return _SUMMARY_START + "\n".join(["## Summary", "", "Rebuilt from the sections below by each benchmark run "
                                        "(bench/common.py); each section gives its date, machine and command.", "",
