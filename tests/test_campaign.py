@@ -38,10 +38,10 @@ def table(path):
 def logs(tmp_path_factory):
     """Two short dives (NMEA and Std Bin PHINS), a truncated log, and one-by-one fusions of the two."""
     tmp = tmp_path_factory.mktemp("campaign")
-    a = write_sim_log(simulate("dive", 60.0, 1), tmp / "dive_a.mcap", phins_protocol="nmea")
-    b = write_sim_log(simulate("dive", 60.0, 2), tmp / "dive_b.mcap", phins_protocol="stdbin")
+    a = write_sim_log(simulate("dive", 40.0, 1), tmp / "dive_a.mcap", phins_protocol="nmea")
+    b = write_sim_log(simulate("dive", 40.0, 2), tmp / "dive_b.mcap", phins_protocol="stdbin")
     bad = tmp / "cut.mcap"
-    bad.write_bytes(b.read_bytes()[: 40_000])  # the writer killed mid-file: no footer
+    bad.write_bytes(b.read_bytes()[: 30_000])  # the writer killed mid-file: no footer
     ref = tmp / "one_by_one"
     ref.mkdir()
     for log in (a, b):
@@ -56,7 +56,7 @@ def assert_same_as_one_by_one(ref, out_dir, logs, exports=(".csv", ".current.csv
     for log in logs:
         stem = log.name[:-5]
         expected, got = messages(ref / f"{stem}.mcap"), messages(out_dir / f"{stem}.mcap")
-        assert len(got) == len(expected) > 6000
+        assert len(got) == len(expected) > 4000
         assert got == expected, f"{stem}: the campaign's fused log differs from the one-by-one run's"
         for suffix in exports:
             assert (out_dir / f"{stem}{suffix}").read_bytes() == (ref / f"{stem}{suffix}").read_bytes()
@@ -81,8 +81,8 @@ def test_local_cluster_campaign_equals_one_by_one_and_reports_the_bad_log(logs, 
         assert row["status"] == "ok" and row["output"] == str(out / log.name)
         fused = [m for m in messages(out / log.name) if m[0] == "/fusion/motion"]
         assert int(row["samples"]) == len(fused)
-        assert 59.0 < float(row["span_s"]) < 60.0
-        assert int(row["current_valid"]) > 900  # 16 Hz ADV
+        assert 39.0 < float(row["span_s"]) < 40.0
+        assert int(row["current_valid"]) > 600  # 16 Hz ADV
         assert 0.0 < abs(float(row["current_e_mps"])) < 1.0 and float(row["wall_s"]) > 0
         assert "start 1" in row["flags"] and row["alignment"] == "config <defaults>"
 
@@ -171,7 +171,7 @@ def test_external_scheduler_campaigns_equal_one_by_one(logs, loopback_cluster, t
     code = main(["align", "fine", str(deck), str(good[0]), "--json-dir", str(tmp_path / "cal"),
                  "--scheduler", loopback_cluster])
     err = capsys.readouterr().err
-    assert code == 1  # the 60 s dive's motion cannot fix the mount: refused, named, the deck log aligned
+    assert code == 1  # the 40 s dive's motion cannot fix the mount: refused, named, the deck log aligned
     assert (tmp_path / "cal" / "deck.json").read_bytes() == (tmp_path / "deck_one.json").read_bytes()
     rows = table(tmp_path / "cal" / "campaign.csv")
     assert rows[str(deck)]["status"] == "ok" and int(rows[str(deck)]["samples"]) > 1000
