@@ -16,6 +16,7 @@ fast recursion), :mod:`~fusion.filters.smoother` (RTS), :mod:`~fusion.filters.mo
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterable, Iterator
 
 import numpy as np
@@ -29,9 +30,11 @@ from fusion.filters.result import RECORD_KEYS, FusionEvent, FusionResult
 from fusion.filters.seed import SeedModel
 from fusion.inputs import FusionInputs, Geometry
 from fusion.noise import ImuNoise
+from fusion.strapdown import StrapdownOptions, blend_velocity
 
 __all__ = ["MODELS", "RECORD_KEYS", "EngineOptions", "FullOptions", "FusionEvent", "FusionResult", "LiveFilter",
-           "MonitorOptions", "build_model", "iter_offline", "make_filter", "nominal_step", "run_offline"]
+           "MonitorOptions", "StrapdownOptions", "build_model", "iter_offline", "make_filter", "nominal_step",
+           "run_offline"]
 
 MODELS = ("full", "seed")
 """Selectable models; the first is the default."""
@@ -103,12 +106,27 @@ def iter_offline(chunks: Iterable[FusionInputs], model: str = "full", geometry: 
 def run_offline(inputs: FusionInputs, model: str = "full", geometry: Geometry | None = None,
                 noise: ImuNoise | None = None, *, smooth: bool = True, chunk: int = 65536,
                 lag_s: float | None = None, iterations: int | None = None, options: EngineOptions | None = None,
-                full_options: FullOptions | None = None) -> FusionResult:
+                full_options: FullOptions | None = None, strapdown: StrapdownOptions | None = None) -> FusionResult:
     """Fuse a whole run held in memory: forward filter (and, with ``smooth``, the RTS smoother —
-    exact unless ``lag_s`` is given); returns one :class:`FusionResult`."""
+    exact unless ``lag_s`` is given); returns one :class:`FusionResult`.
+
+    strapdown : with the PHINS epoch rate, also blend the Microstrain and head velocities with the
+        GX3's strapdown velocity (:mod:`fusion.strapdown`: the PHINS below ~0.1–0.2 Hz, the GX3's
+        accelerometers above; DESIGN.md §5.10) — a smoother, so offline and with ``smooth`` only.
+    """
     if len(inputs) < 3:
         raise FusionError(f"need at least 3 samples to fuse, got {len(inputs)}")
+    if strapdown is not None and not smooth:
+        raise FusionError("the strapdown velocity blend is a smoother: it needs smooth=True")
+    geometry = geometry or Geometry.from_config()
+    noise = noise or ImuNoise.from_config()
     parts = list(iter_offline(inputs.chunks(chunk), model, geometry, noise, smooth=smooth, lag_s=lag_s,
                               iterations=iterations, dt=nominal_step(inputs.t_s), options=options,
                               full_options=full_options))
-    return FusionResult.concatenate(parts)
+    result = FusionResult.concatenate(parts)
+    if strapdown is None:
+        return result
+    columns = {name: getattr(result, name) for name in ("v_mu_ned_mps", "v_adv_ned_mps", "sigma_v_mu_ned_mps",
+                                                        "sigma_v_adv_ned_mps", "sigma_dv_b_mps", "flex_tilt_rad",
+                                                        "accel_bias_mps2")}
+    return dataclasses.replace(result, **blend_velocity(inputs, geometry, noise, columns, strapdown))
