@@ -99,3 +99,18 @@ def test_deck_command_takes_an_adv_port(tmp_path):
     adv = next(s for s in app.session.specs if s.kind == "adv")
     assert adv.url == "/dev/null-adv" and adv.options["coord_system"] == "xyz"
     assert app.session.has_adv
+
+
+def test_the_nis_plot_is_judged_against_the_monitored_innovations_degrees_of_freedom():
+    """The live NIS is that of the 2 gyro-innovation components across the pole (fusion.quality.NIS_DOF):
+    its 95 % bound is χ²₂'s 5.99 (scipy-independent: −2 ln 0.05), not χ²₃'s 7.81."""
+    import math
+
+    import pytest
+
+    from fusion.quality import NIS_DOF
+    from polecal.deck.fusion_screen import NIS_95, PLOTS
+
+    assert NIS_DOF == 2
+    assert NIS_95 == pytest.approx(-2.0 * math.log(0.05), rel=1e-9)
+    assert dict(PLOTS)["fz-nis"] == "NIS (2 ok, 6.0 95%)"

@@ -4,7 +4,8 @@ The session's :class:`fusion.live_feed.LiveFeed` (attached by :meth:`DeckApp.sta
 on first view) filters in the session's fusion thread; this screen only reads its recent
 estimates, about seven times a second, and redraws six plots: Δv (b), ADV-head velocity (NED),
 the current (NED, from the ADV's water velocity; "no ADV" without an ADV), the normalised innovation squared (filter
-health; ≈ 3 when healthy, 7.8 is its 95 % bound), gyro and accelerometer biases (μ).
+health: the monitored gyro innovation has ``fusion.quality.NIS_DOF`` = 2 components, so a healthy NIS is χ²₂ —
+mean 2, median 1.39 — and 5.99 is its 95 % bound), gyro and accelerometer biases (μ).
 """
 
 from __future__ import annotations
@@ -12,18 +13,22 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from scipy.stats import chi2
 from textual.app import ComposeResult
 from textual.containers import Grid
 from textual.screen import Screen
 from textual.widgets import Footer, Header, Static
 from textual_plotext import PlotextPlot
 
+from fusion.quality import NIS_DOF
+
 REFRESH_S = 0.15  # s: ≥ 5 Hz with margin for timer jitter
 SPAN_S = 30.0     # seconds of history plotted
 MAX_POINTS = 60   # per series, "hd" markers: a redraw of all six plots builds in ~25 ms
+NIS_95 = float(chi2.ppf(0.95, NIS_DOF))  # χ²(2) 95 % point, 5.99
 PLOTS = (("fz-dv", "Δv b mm/s xyz"), ("fz-adv", "ADV head m/s NED"), ("fz-current", "current m/s NED"),
-         ("fz-nis", "NIS (3 ok, 7.8 95%)"), ("fz-bg", "gyro bias mrad/s xyz"), ("fz-ba", "acc bias mm/s² xyz"))
-NIS_95 = 7.81  # χ²(3) 95 % point
+         ("fz-nis", f"NIS ({NIS_DOF} ok, {NIS_95:.1f} 95%)"), ("fz-bg", "gyro bias mrad/s xyz"),
+         ("fz-ba", "acc bias mm/s² xyz"))
 
 
 class FusionScreen(Screen):
