@@ -2,7 +2,7 @@
 
 Pipeline: :func:`acq.log_windows.iter_log_windows` (raw channels → disciplined GX3, PHINS and
 ADV samples, a few minutes at a time) → :func:`fusion.inputs.align_inputs` per window, the
-GX3 times mapped onto the PHINS clock by the alignment, with the PHINS epochs of ``pad_s``
+PHINS times mapped onto the GX3 timeline by the alignment (time base below), with the PHINS epochs of ``pad_s``
 either side of the window so that the interpolating splines never end inside it →
 :func:`fusion.filters.iter_offline` (forward filter and fixed-lag RTS smoother, lag 300 s) →
 :class:`fusion.fused_log.CurrentStream` and the writers of :mod:`fusion.fused_log`, as results
@@ -17,9 +17,16 @@ Alignment (:class:`Alignment`): the fine alignment's JSON (``polecal align fine 
 a reference epoch, ``t_ref`` is the log's first PHINS epoch. The mount and the gyro bias go
 into the :class:`~fusion.inputs.Geometry` (the bias as the filter's prior).
 
-ADV times are disciplined host times like the PHINS ones; the PHINS times lag the PHINS
-validity by its output latency, so ADV times are put on the PHINS clock by adding the
-configured ``phins.latency_s`` (0 by default).
+Time base of the outputs (issue 15): the host timeline of the GX3 and the ADV, not the PHINS
+clock. Both are disciplined host times (DESIGN.md §4), the GX3 and the ADV stamping their own
+samples; the PHINS epochs' disciplined times lag their validity by the PHINS output latency —
+exactly the alignment's time offset τ (GX3 time + τ = PHINS time; 100 ms measured by
+``polecal align fine`` on a simulated NMEA PHINS with a 100 ms latency). The PHINS epochs are
+therefore moved onto the GX3 timeline by the inverse of the alignment's time map, the GX3 and ADV
+samples keep their times, and every output is stamped when its sample was measured. (Stamped on
+the PHINS clock instead, the world velocity ``v_μ,w`` of a correct fusion was late by τ: 11 mm/s
+RMS, 5-s means up to 9 mm/s in 4.8 °/s turns, while the relative Δv_b was unaffected.) Without a
+measured time offset, the configured ``phins.latency_s`` is τ (:meth:`Alignment.from_config`).
 
 A PHINS that sends no body rates or specific force (NMEA only) has them derived from its
 attitude and velocity (:mod:`fusion.nav_derived`, in :func:`~fusion.inputs.align_inputs`), with
@@ -42,7 +49,7 @@ import numpy as np
 from acq.errors import LogFileError
 from acq.log_windows import LogWindow, iter_log_windows
 from acq.mcap_read import open_log
-from acq.samples import AdvSamples, NavSamples
+from acq.samples import NavSamples
 from calib.config import Config, to_dict
 from calib.errors import ConfigError
 from fusion.errors import FusionError
@@ -80,6 +87,12 @@ class Alignment:
         tau, scale = self.time_offset_s, 1.0 / (1.0 + self.clock_skew_ppm * _PPM)
         return lambda t: t_ref + (np.asarray(t, dtype=float) - t_ref + tau) * scale
 
+    def inverse_time_map(self, t_ref_default: float) -> Callable[[np.ndarray], np.ndarray]:
+        """PHINS time → GX3 time (s): the inverse of :meth:`time_map` with the same reference."""
+        t_ref = self.reference_epoch_s if self.reference_epoch_s is not None else t_ref_default
+        tau, skew = self.time_offset_s, 1.0 + self.clock_skew_ppm * _PPM
+        return lambda t: t_ref + (np.asarray(t, dtype=float) - t_ref) * skew - tau
+
     def elsewhere(self) -> Alignment:
         """This alignment applied to a log other than the one it was computed on: its mount, gyro
         bias and time offset (the two devices' fixed latencies, which carry over), not its clock
@@ -95,9 +108,12 @@ class Alignment:
 
     @classmethod
     def from_config(cls, config: Config) -> Alignment:
+        """The configuration's mount and ``[calibration]``; without a calibrated time offset, the
+        known PHINS output latency ``phins.latency_s`` is the offset (module docstring)."""
         cal = config.calibration
         bias = None if cal.gyro_bias_radps is None else np.asarray(cal.gyro_bias_radps, dtype=float)
-        return cls(np.asarray(config.microstrain.q_b_to_mu, dtype=float), bias, float(cal.time_offset_s or 0.0),
+        tau = cal.time_offset_s if cal.time_offset_s is not None else config.phins.latency_s
+        return cls(np.asarray(config.microstrain.q_b_to_mu, dtype=float), bias, float(tau or 0.0),
                    float(cal.clock_skew_ppm or 0.0), None, f"config {config.source}")
 
 
@@ -168,15 +184,14 @@ class _Inputs:
     """Windows → fusion input chunks (one window behind, for the PHINS epochs after it)."""
 
     def __init__(self, windows: Iterator[LogWindow], alignment: Alignment, current: CurrentStream | None,
-                 adv_shift_s: float, summary: FuseSummary, path, on_window: Callable[[float], None]):
+                 summary: FuseSummary, path, on_window: Callable[[float], None]):
         self.windows = windows
         self.on_window = on_window
         self.alignment = alignment
         self.current = current
-        self.adv_shift_s = adv_shift_s
         self.summary = summary
         self.path = path
-        self.time_map = None
+        self.to_gx3_time = None
         self.utc_offset_s = 0.0
         self.read_s = math.nan
 
@@ -201,13 +216,12 @@ class _Inputs:
     def _check(self, window: LogWindow) -> None:
         self.summary.windows += 1
         self.summary.gx3_read += 0 if window.gx3 is None else len(window.gx3)
-        if window.phins is not None and self.time_map is None:
-            self.time_map = self.alignment.time_map(float(window.phins.t_s[0]))
-            self.utc_offset_s = float(np.median(window.phins.utc_s - window.phins.t_s))  # fusion.export.utc_offset
+        if window.phins is not None and self.to_gx3_time is None:
+            self.to_gx3_time = self.alignment.inverse_time_map(float(window.phins.t_s[0]))
+            # fusion.export.utc_offset, of the output (GX3) timeline
+            self.utc_offset_s = float(np.median(window.phins.utc_s - self.to_gx3_time(window.phins.t_s)))
         if window.adv is not None and self.current is not None:
-            adv = window.adv
-            self.current.add_adv(AdvSamples(adv.t_s + self.adv_shift_s, adv.vel_xyz_mps, adv.correlation_pct,
-                                            adv.pressure_dbar))
+            self.current.add_adv(window.adv)  # host timeline, as the GX3 (module docstring)
 
     @staticmethod
     def _tail(phins: NavSamples | None) -> NavSamples | None:
@@ -218,7 +232,7 @@ class _Inputs:
     def _align(self, window: LogWindow, before: NavSamples | None, after: NavSamples | None) -> FusionInputs | None:
         if window.gx3 is None:
             return None
-        if window.phins is None or self.time_map is None:  # GX3 samples without PHINS: a gap
+        if window.phins is None or self.to_gx3_time is None:  # GX3 samples without PHINS: a gap
             self.summary.skipped_windows += 1
             return None
         parts = [p for p in (before, window.phins) if p is not None]
@@ -226,8 +240,10 @@ class _Inputs:
             parts.append(_nav_rows(after, after.t_s <= after.t_s[0] + PAD_S))
         nav = _nav_cat(parts)
         keep = np.concatenate([[True], np.diff(nav.t_s) > 0])
+        nav = _nav_rows(nav, keep)
+        nav = dataclasses.replace(nav, t_s=self.to_gx3_time(nav.t_s))
         try:
-            chunk = align_inputs(window.gx3, _nav_rows(nav, keep), time_map=self.time_map)
+            chunk = align_inputs(window.gx3, nav)
         except FusionError:
             self.summary.skipped_windows += 1
             return None
@@ -295,7 +311,7 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
         if progress is not None:
             progress(_fraction(read_s, lo, hi), summary)
 
-    inputs = _Inputs(windows, alignment, current, config.phins.latency_s, summary, log, on_window)
+    inputs = _Inputs(windows, alignment, current, summary, log, on_window)
     motion_csv = MotionCsv(csv) if csv is not None else None
     first_t = last_t = None
     try:
