@@ -10,7 +10,7 @@ once per window, then evaluated for all the samples it releases at once), and fi
 samples in one :meth:`~fusion.filters.live.LiveFilter.step_many` call, in time order (the same
 estimates as one ``step`` per sample).
 
-Latency. A GX3 sample at PHINS time ``t`` is *processable* once ``lookahead`` PHINS epochs
+Latency. A GX3 sample at time ``t`` is *processable* once ``lookahead`` PHINS epochs
 after the one following ``t`` have arrived, so that the splines are evaluated away from their
 free end (``lookahead = 0``: interpolation up to the newest epoch, with the spline's end
 effects). The filter thus lags the newest PHINS epoch by between ``lookahead`` and
@@ -56,7 +56,7 @@ CURRENT_WINDOW = 64
 
 @dataclass(frozen=True)
 class Estimate:
-    """The filter's output for one GX3 sample (PHINS time ``t_s``, s); vectors (3,), frames as
+    """The filter's output for one GX3 sample (GX3 host time ``t_s``, s); vectors (3,), frames as
     :mod:`fusion.filters.result`: Δv in b, velocities NED, biases μ. ``nis``: normalised
     innovation squared (≈ its degrees of freedom, 3, when healthy); ``alpha``: process-noise scale."""
 
@@ -76,7 +76,7 @@ class Estimate:
 
 @dataclass(frozen=True)
 class Current:
-    """Ocean current at one ADV sample (PHINS time ``t_s``, s): ``current_ned_mps`` (3,) and its
+    """Ocean current at one ADV sample (host time ``t_s``, s): ``current_ned_mps`` (3,) and its
     1σ (3,), m/s, NED (:func:`fusion.current.current_ned`)."""
 
     t_s: float
@@ -116,7 +116,10 @@ class LiveFeed:
     ----------
     live_filter : from :func:`fusion.filters.make_filter`.
     time_map : GX3 time → PHINS time (s), e.g. ``lambda t: t + τ`` with the fine alignment's
-        offset; None: the two clocks agree (both disciplined to the host clock).
+        offset (affine); None: the two clocks agree (both disciplined to the host clock). The
+        PHINS epochs are moved onto the GX3 timeline by its inverse, so estimates and currents
+        are stamped on the host timeline the GX3 and the ADV share, when their samples were
+        measured — as :mod:`fusion.fuse_log` does (the PHINS clock lags by its output latency).
     lookahead : PHINS epochs required after the interval holding a GX3 sample (module notes).
     max_gap_s : a PHINS step longer than this is a gap (GX3 samples inside it are dropped).
     history : estimates kept in :attr:`estimates` for display.
@@ -144,8 +147,9 @@ class LiveFeed:
         self._lock = threading.Lock()  # guards estimates, currents and stats against readers in other threads
         self._gx3: list[tuple] = []    # pending (t_phins, gyro, accel, perf queued), time order
         self._phins: list[tuple] = []  # window (t, roll, pitch, heading, rates, accel, vel, perf queued)
-        self._last_t = -np.inf         # PHINS time of the last sample filtered
+        self._last_t = -np.inf         # time of the last sample filtered
         self._interp: _PhinsInterpolant | None = None
+        self._inverse: tuple[float, float, float] | None = None  # (t, time_map(t), slope) of the inverse
 
     # -- any thread ------------------------------------------------------------------------
     def add_gx3(self, t_s: float, gyro_radps, accel_mps2) -> None:
@@ -205,14 +209,25 @@ class LiveFeed:
         while self._queue:
             kind, row, queued = self._queue.popleft()
             if kind == "g":
-                t = float(row[0]) if self.time_map is None else float(self.time_map(np.asarray([row[0]]))[0])
-                self._gx3.append((t, row[1], row[2], queued))
+                self._gx3.append((float(row[0]), row[1], row[2], queued))
             elif kind == "a":
                 self.adv_seen = True
                 self._adv.append((float(row[0]), np.asarray(row[1], dtype=float)))
-            elif not self._phins or row[0] > self._phins[-1][0]:
-                self._phins.append((*row, queued))
+            else:
+                row = (self._to_gx3_time(float(row[0])), *row[1:])
+                if not self._phins or row[0] > self._phins[-1][0]:
+                    self._phins.append((*row, queued))
         self._gx3.sort(key=lambda r: r[0])  # two recorder threads: arrival order is nearly, not exactly, time order
+
+    def _to_gx3_time(self, t_phins: float) -> float:
+        """PHINS time → GX3 time: the inverse of the affine ``time_map``, from two of its values."""
+        if self.time_map is None:
+            return t_phins
+        if self._inverse is None:
+            lo, hi = (float(v) for v in self.time_map(np.array([t_phins, t_phins + 1.0])))
+            self._inverse = (t_phins, lo, hi - lo)
+        t_ref, f_ref, slope = self._inverse
+        return t_ref + (t_phins - f_ref) / slope
 
     def _processable(self):
         """(GX3 rows, PHINS window, perf time processable) of the next batch, or None."""
@@ -346,7 +361,7 @@ class _PhinsInterpolant:
 
     def samples(self, t_s: np.ndarray, gyro_radps: np.ndarray, accel_mps2: np.ndarray
                 ) -> tuple[FusionInputs | None, np.ndarray]:
-        """The fusion inputs of GX3 samples at PHINS times ``t_s`` (L,) (increasing) with rates and
+        """The fusion inputs of GX3 samples at times ``t_s`` (L,) (increasing) with rates and
         specific force (L, 3), for those inside the spans (None if none), and which those are (L,) bool."""
         used = np.zeros(len(t_s), dtype=bool)
         parts: dict[str, list[np.ndarray]] = {name: [] for name in FIELDS}

@@ -17,6 +17,7 @@ from fusion.inputs import FIELDS, FusionInputs, Geometry, align_inputs
 from fusion.live_feed import LiveFeed
 from fusion.noise import ImuNoise
 from fusion.sim import simulate
+from fusion.sim.world import World, chunked
 
 
 class RecordingFilter(LiveFilter):
@@ -133,3 +134,29 @@ def test_negative_lookahead_is_refused():
 
     with pytest.raises(FusionError, match="lookahead"):
         LiveFeed(make_filter("seed", Geometry.from_config(), dt=0.01), lookahead=-1)
+
+
+def test_a_late_phins_clock_leaves_the_estimates_on_the_gx3_timeline():
+    """A PHINS whose epochs are stamped τ = 0.1 s late (its output latency), the alignment's
+    ``time_map`` t → t + τ: the feed moves the PHINS epochs back onto the GX3 timeline, so the
+    estimates carry the GX3 sample times and equal the filter on the unshifted record (and the
+    ADV head velocity follows the truth at those times) — the offline path of fusion.fuse_log."""
+    tau = 0.1
+    sim = simulate("dive", 20.0, 5)
+    geometry = Geometry.from_config(None, q_b_to_mu=sim.params.q_b_to_mu_true)
+    feed = LiveFeed(make_filter("full", geometry, dt=0.01), time_map=lambda t: np.asarray(t) + tau)
+    g, p = sim.gx3, sim.phins
+    for i in range(len(p)):
+        feed.add_phins(p.t_s[i] + tau, p.roll_rad[i], p.pitch_rad[i], p.heading_rad[i], p.rates_b_radps[i],
+                       p.accel_b_mps2[i], p.vel_ned_mps[i])
+    for k in range(len(g)):
+        feed.add_gx3(g.t_s[k], g.gyro_radps[k], g.accel_mps2[k])
+    feed.process()
+    t_live = np.array([e.t_s for e in feed.estimates])
+    inputs = align_inputs(sim.gx3, sim.phins)
+    idx = np.searchsorted(inputs.t_s, t_live)
+    assert len(t_live) > 1500 and np.allclose(inputs.t_s[idx], t_live, atol=1e-9, rtol=0.0)
+    truth = chunked(World(sim.params).truth, t_live)
+    v_adv = np.array([e.v_adv_ned_mps for e in feed.estimates])
+    late = t_live > t_live[0] + 10.0
+    assert np.sqrt(np.mean((v_adv - truth["v_adv_ned_mps"])[late] ** 2)) < 0.01
