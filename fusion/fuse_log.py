@@ -4,7 +4,8 @@ Pipeline: :func:`acq.log_windows.iter_log_windows` (raw channels → disciplined
 ADV samples, a few minutes at a time) → :func:`fusion.inputs.align_inputs` per window, the
 PHINS times mapped onto the GX3 timeline by the alignment (time base below), with the PHINS epochs of ``pad_s``
 either side of the window so that the interpolating splines never end inside it →
-:func:`fusion.filters.iter_offline` (forward filter and fixed-lag RTS smoother, lag 300 s) →
+:func:`fusion.filters.iter_offline` (forward filter and fixed-lag RTS smoother, lag 300 s; smoothed,
+the Microstrain and head velocities blended with the GX3's strapdown velocity, :mod:`fusion.strapdown`) →
 :class:`fusion.fused_log.CurrentStream` and the writers of :mod:`fusion.fused_log`, as results
 come. By default the reading and the writing run in child processes, overlapping the fusion
 on a second core. Memory: a window of samples and the smoother's lag, whatever the log's
@@ -53,7 +54,7 @@ from acq.samples import NavSamples
 from calib.config import Config, to_dict
 from calib.errors import ConfigError
 from fusion.errors import FusionError
-from fusion.filters import iter_offline
+from fusion.filters import StrapdownOptions, iter_offline
 from fusion.fused_log import CurrentExport, CurrentStream, FusedLogWriter, MotionCsv
 from fusion.inputs import FusionInputs, Geometry, align_inputs
 from fusion.nav_derived import derived_noise, needs_derivation
@@ -299,6 +300,9 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
     windows = iter_log_windows(log, window_s=window_s, span=absolute, info=info, background=background,
                                adv_settings=adv_settings)
     first = next(windows, None)
+    strapdown = None
+    if first is not None and first.phins is not None and len(first.phins) > 1 and smooth:
+        strapdown = StrapdownOptions(phins_rate_hz=1.0 / float(np.median(np.diff(first.phins.t_s))))
     if first is not None and first.phins is not None and needs_derivation(first.phins):
         ph = first.phins
         noise = derived_noise(noise, 1.0 / float(np.median(np.diff(ph.t_s))), lever_arm_m=geometry.lever_arm_m,
@@ -330,7 +334,8 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
                 if export is not None:
                     export(batch, events, inputs.utc_offset_s)
 
-            for result in iter_offline(inputs, model, geometry, noise, smooth=smooth, lag_s=lag_s):
+            for result in iter_offline(inputs, model, geometry, noise, smooth=smooth, lag_s=lag_s,
+                                       strapdown=strapdown):
                 writer.write_motion(result)
                 if motion_csv is not None:
                     motion_csv.write(result)

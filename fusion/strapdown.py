@@ -31,19 +31,19 @@ for the head, what its rotation part adds, from the Δv covariance).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
+from calib.rates import GRAVITY_MPS2
 from fusion.errors import FusionError
-from fusion.filters.seed import GRAVITY_MPS2
 from fusion.inputs import FusionInputs, Geometry
 from fusion.noise import ImuNoise
 from fusion.rowwise import matvec, quat_matrix, rotate_by
 
-__all__ = ["StrapdownOptions", "blend_velocity", "measured_velocity_variance", "strapdown_velocity"]
+__all__ = ["StrapdownOptions", "VelocityBlend", "measured_velocity_variance", "strapdown_velocity"]
 
 
 @dataclass(frozen=True)
@@ -53,104 +53,205 @@ class StrapdownOptions:
     phins_rate_hz : the PHINS epoch rate, Hz (sets how many independent velocity errors ``d``
         holds per second). accel_error_walk_mps3_rthz : ``√q_b``, how fast the strapdown's
         acceleration error may wander (left-over bias, gravity through tilt error), m/s³/√Hz.
+    lag_s : fixed lag of the streaming smoother, s (its time constants are seconds: 60 s of later
+        data make it exact to well under a µm/s).
     """
 
     phins_rate_hz: float = 20.0
     accel_error_walk_mps3_rthz: float = 2e-4
+    lag_s: float = 60.0
 
     def __post_init__(self):
-        for name in ("phins_rate_hz", "accel_error_walk_mps3_rthz"):
+        for name in ("phins_rate_hz", "accel_error_walk_mps3_rthz", "lag_s"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
                 raise FusionError(f"strapdown option {name} must be positive, got {value!r}")
 
 
-def strapdown_velocity(inputs: FusionInputs, geometry: Geometry, tilt: np.ndarray, accel_bias: np.ndarray
+def world_acceleration(inputs: FusionInputs, geometry: Geometry, tilt: np.ndarray, accel_bias: np.ndarray
                        ) -> np.ndarray:
-    """``v_s`` (N, 3) m/s, NED, from 0 at the first sample: the GX3 specific force (bias ``accel_bias``
-    (N, 3) m/s², μ, removed) turned into NED through the flex tilt ``tilt`` (N, 3) rad, b, the mount
-    and the PHINS attitude, gravity added, integrated exactly through a cubic spline (fourth order: the trapezoid's
-    ``(ωΔt)²/12`` would cost 0.4 mm/s on 0.2° of flex at 3 Hz)."""
+    """``a_μ,w`` (N, 3) m/s², NED: the GX3 specific force (bias ``accel_bias`` (N, 3) m/s², μ, removed)
+    turned into NED through the flex tilt ``tilt`` (N, 3) rad, b, the mount and the PHINS attitude,
+    gravity added (module docstring)."""
     f_b = (inputs.f_mu_mps2 - accel_bias) @ geometry.R_mu_b.T
     (f_tip,) = rotate_by(tilt, f_b)
     a = matvec(quat_matrix(inputs.q_b_to_w), f_tip)
     a[:, 2] += GRAVITY_MPS2
-    return CubicSpline(inputs.t_s, a, axis=0).antiderivative()(inputs.t_s)
+    return a
 
 
-def _smooth(t: np.ndarray, d: np.ndarray, r: np.ndarray, q_v: float, q_a: float
-            ) -> tuple[np.ndarray, np.ndarray]:
-    """RTS-smoothed drift ``e`` (M, 3) and its variance (M,) from ``d`` (M, 3) at times ``t`` (M,)
-    with measurement variances ``r`` (M,) (the same model on every axis)."""
-    m = len(t)
-    x = np.zeros((m, 3, 2))
-    P = np.zeros((m, 2, 2))
-    xp = np.zeros((m, 3, 2))
-    Pp = np.zeros((m, 2, 2))
-    Phis = np.zeros((m, 2, 2))
-    xk = np.zeros((3, 2))
-    xk[:, 0] = d[0]
-    Pk = np.diag([r[0], 1e-4])
-    for k in range(m):
-        if k:
-            h = t[k] - t[k - 1]
+def strapdown_velocity(t_s: np.ndarray, accel: np.ndarray, history: tuple | None = None
+                       ) -> tuple[np.ndarray, tuple]:
+    """``v_s`` (N, 3) m/s: ``accel`` (N, 3) m/s² at times ``t_s`` (N,) integrated step by step with the
+    third-order Adams–Moulton rule ``h (5a_k + 8a_{k−1} − a_{k−2})/12`` (as the Δv filter's inputs,
+    :mod:`fusion.filters.model`; the trapezoid's ``(ωΔt)²/12`` would cost 0.4 mm/s on 0.2° of
+    flex at 3 Hz, this rule ~0.04), the trapezoid after a start or an irregular step.
+    ``history``: the previous call's (last two times, accelerations, last velocity), so that
+    consecutive chunks integrate as one; the first call starts from 0. Returns ``v_s`` and the
+    history for the next call."""
+    t_s = np.asarray(t_s, dtype=float)
+    if history is None:
+        t_h, a_h, v0 = t_s[:1], accel[:1], np.zeros(3)
+        t_all, a_all, first = t_s, accel, 1
+    else:
+        t_h, a_h, v0 = history
+        t_all, a_all, first = np.concatenate([t_h, t_s]), np.concatenate([a_h, accel]), len(t_h)
+    h = np.diff(t_all)
+    step = float(np.median(h)) if len(h) else 0.0
+    regular = np.abs(h - step) <= 0.25 * step
+    inc = 0.5 * h[:, None] * (a_all[1:] + a_all[:-1])
+    am3 = np.zeros(len(h), dtype=bool)
+    am3[1:] = regular[1:] & regular[:-1]
+    k = np.flatnonzero(am3)
+    inc[k] = h[k, None] * (5.0 * a_all[k + 1] + 8.0 * a_all[k] - a_all[k - 1]) / 12.0
+    if history is None:
+        out = np.concatenate([v0[None], v0 + np.cumsum(inc, axis=0)])
+    else:  # the increments after the history's last sample
+        out = v0 + np.cumsum(inc[first - 1:], axis=0)
+    keep = min(2, len(t_all))
+    return out, (t_all[-keep:], a_all[-keep:], out[-1])
+
+
+class _Drift:
+    """Kalman filter over ``d`` at the measurement rows, kept for the fixed-lag RTS pass (one model,
+    three axes): per row ``t``, filtered ``x`` (3, 2), ``P`` (2, 2), predicted ``xp``, ``Pp``, and
+    ``Phi`` into it."""
+
+    def __init__(self, q_v: float, q_a: float):
+        self.q_v, self.q_a = q_v, q_a
+        self.t: list[float] = []
+        self.x: list[np.ndarray] = []
+        self.P: list[np.ndarray] = []
+        self.xp: list[np.ndarray] = []
+        self.Pp: list[np.ndarray] = []
+        self.Phi: list[np.ndarray] = []
+
+    def update(self, t: float, d: np.ndarray, r: float) -> None:
+        if not self.t:
+            xk, Pk = np.zeros((3, 2)), np.diag([r, 1e-4])
+            xk[:, 0] = d
+            Phi = np.eye(2)
+        else:
+            h = t - self.t[-1]
             Phi = np.array([[1.0, h], [0.0, 1.0]])
+            q_v, q_a = self.q_v, self.q_a
             Q = np.array([[q_v * h + q_a * h**3 / 3.0, q_a * h * h / 2.0], [q_a * h * h / 2.0, q_a * h]])
-            xk = xk @ Phi.T
-            Pk = Phi @ Pk @ Phi.T + Q
-            Phis[k] = Phi
-        xp[k], Pp[k] = xk, Pk
-        s = Pk[0, 0] + r[k]
-        gain = Pk[:, 0] / s
-        xk = xk + (d[k] - xk[:, 0])[:, None] * gain[None, :]
-        Pk = Pk - np.outer(gain, Pk[0, :])
-        x[k], P[k] = xk, Pk
-    xs, Ps = x.copy(), P.copy()
-    for k in range(m - 2, -1, -1):
-        C = P[k] @ Phis[k + 1].T @ np.linalg.inv(Pp[k + 1])
-        xs[k] = x[k] + (xs[k + 1] - xp[k + 1]) @ C.T
-        Ps[k] = P[k] + C @ (Ps[k + 1] - Pp[k + 1]) @ C.T
-    return xs[:, :, 0], Ps[:, 0, 0]
+            xk = self.x[-1] @ Phi.T
+            Pk = Phi @ self.P[-1] @ Phi.T + Q
+        self.xp.append(xk)
+        self.Pp.append(Pk)
+        self.Phi.append(Phi)
+        gain = Pk[:, 0] / (Pk[0, 0] + r)
+        self.x.append(xk + (d - xk[:, 0])[:, None] * gain[None, :])
+        self.P.append(Pk - np.outer(gain, Pk[0, :]))
+        self.t.append(t)
+
+    def smoothed(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Times (M,), smoothed drift ``e`` (M, 3) and its variance (M,) at the rows held."""
+        m = len(self.t)
+        xs, Ps = [None] * m, [None] * m
+        xs[-1], Ps[-1] = self.x[-1], self.P[-1]
+        for k in range(m - 2, -1, -1):
+            C = self.P[k] @ self.Phi[k + 1].T @ np.linalg.inv(self.Pp[k + 1])
+            xs[k] = self.x[k] + (xs[k + 1] - self.xp[k + 1]) @ C.T
+            Ps[k] = self.P[k] + C @ (Ps[k + 1] - self.Pp[k + 1]) @ C.T
+        return np.array(self.t), np.array([x[:, 0] for x in xs]), np.array([P[0, 0] for P in Ps])
+
+    def drop_before(self, t: float) -> None:
+        """Forget the rows before the last one at or before ``t`` (that one stays, for interpolation)."""
+        k = max(0, int(np.searchsorted(self.t, t, side="right")) - 1)
+        for rows in (self.t, self.x, self.P, self.xp, self.Pp, self.Phi):
+            del rows[:k]
+
+
+BLENDED = ("v_mu_ned_mps", "v_adv_ned_mps", "sigma_v_mu_ned_mps", "sigma_v_adv_ned_mps")
+"""Result columns the blend replaces."""
+
+
+class VelocityBlend:
+    """The complementary stage (module docstring) over result chunks as the Δv filter emits them:
+    :meth:`push` each result chunk with its inputs, get back the blended chunks that are final
+    (``lag_s`` of later data seen; None: everything held to :meth:`flush`, exact RTS)."""
+
+    def __init__(self, geometry: Geometry, noise: ImuNoise, options: StrapdownOptions | None = None, *,
+                 exact: bool = False):
+        self.geometry, self.noise = geometry, noise
+        self.options = options = options or StrapdownOptions()
+        self.exact = exact
+        q_v = noise.accel_white_mps2_rthz**2 + (GRAVITY_MPS2 * noise.phins_attitude_rad) ** 2 / options.phins_rate_hz
+        self.drift = _Drift(q_v, options.accel_error_walk_mps3_rthz**2)
+        self.held: list[tuple[object, np.ndarray]] = []  # (result chunk, v_s) not yet emitted
+        self.tail: tuple | None = None  # strapdown_velocity's history
+        self.next_row_t = -np.inf
+        self.spreads: list[float] = []
+        self.prev_d: np.ndarray | None = None
+
+    def _velocity(self, t: np.ndarray, a: np.ndarray) -> np.ndarray:
+        v, self.tail = strapdown_velocity(t, a, self.tail)
+        return v
+
+    def push(self, inputs: FusionInputs, result) -> list:
+        """Blended chunks that are final after ``result`` (rows = ``inputs``' rows)."""
+        if len(result) == 0:
+            return []
+        if not np.array_equal(inputs.t_s, result.t_s):
+            raise FusionError("velocity blend: the result rows are not the inputs' rows")
+        a = world_acceleration(inputs, self.geometry, result.flex_tilt_rad, result.accel_bias_mps2)
+        v_s = self._velocity(inputs.t_s, a)
+        d_all = result.v_mu_ned_mps - v_s
+        period = 1.0 / self.options.phins_rate_hz
+        var_dv = np.mean(result.sigma_dv_b_mps**2, axis=1)
+        for k in np.flatnonzero(inputs.t_s >= self.next_row_t - 1e-9):
+            t = float(inputs.t_s[k])
+            if t < self.next_row_t - 1e-9:
+                continue
+            if self.prev_d is not None:
+                self.spreads.extend(np.abs(d_all[k] - self.prev_d).tolist())
+            self.prev_d = d_all[k]
+            self.next_row_t = t + period * (1.0 - 1e-6)
+            self.drift.update(t, d_all[k], self._variance() + float(var_dv[k]))
+        self.held.append((result, v_s))
+        return [] if self.exact else self._emit(float(inputs.t_s[-1]) - self.options.lag_s)
+
+    def _variance(self) -> float:
+        """``σ_v²`` from the differences seen so far (:func:`measured_velocity_variance`'s rule), or the
+        configured PHINS velocity noise until there are a few."""
+        if len(self.spreads) < 24:
+            return self.noise.phins_velocity_mps**2
+        mad = float(np.median(self.spreads[-30000:]))  # |Δd| about 0: the MAD of a zero-mean difference
+        return (1.4826 * mad) ** 2 / 2.0
+
+    def flush(self) -> list:
+        """Everything still held, blended."""
+        return self._emit(np.inf)
+
+    def _emit(self, t_cut: float) -> list:
+        ready = [i for i, (res, _) in enumerate(self.held) if res.t_s[-1] <= t_cut]
+        if not ready or not self.drift.t:
+            return []
+        t_rows, e, var_e = self.drift.smoothed()
+        out = []
+        for res, v_s in self.held[:ready[-1] + 1]:
+            t = res.t_s
+            e_all = np.stack([np.interp(t, t_rows, e[:, i]) for i in range(3)], axis=1)
+            var = np.interp(t, t_rows, var_e)
+            v = v_s + e_all
+            rot2 = np.maximum(res.sigma_v_adv_ned_mps**2 - res.sigma_v_mu_ned_mps**2, 0.0)
+            out.append(dataclasses.replace(res, v_mu_ned_mps=v, v_adv_ned_mps=res.v_adv_ned_mps + v - res.v_mu_ned_mps,
+                                           sigma_v_mu_ned_mps=np.repeat(np.sqrt(var)[:, None], 3, axis=1),
+                                           sigma_v_adv_ned_mps=np.sqrt(var[:, None] + rot2)))
+        del self.held[:ready[-1] + 1]
+        if self.held:
+            self.drift.drop_before(float(self.held[0][0].t_s[0]))
+        return out
 
 
 def measured_velocity_variance(d: np.ndarray) -> float:
     """Variance (m²/s²) of the white part of ``d`` (M, 3) m/s sampled once per PHINS epoch: consecutive
     differences hold it twice (plus the strapdown's own increments, N_a² Δt_p ≈ (0.35 mm/s)² at
-    5 Hz — a floor), read robustly (median absolute deviation of the differences, all axes)."""
-    diffs = np.diff(d, axis=0).ravel()
+    5 Hz — a floor), read robustly (median absolute difference, all axes; :class:`VelocityBlend`
+    applies the same rule to the differences seen so far)."""
+    diffs = np.abs(np.diff(d, axis=0)).ravel()
     if diffs.size < 8:
         raise FusionError(f"the velocity blend needs at least 4 PHINS epochs, got {len(d)}")
-    mad = float(np.median(np.abs(diffs - np.median(diffs))))
-    return (1.4826 * mad) ** 2 / 2.0
-
-
-def blend_velocity(inputs: FusionInputs, geometry: Geometry, noise: ImuNoise, outputs: dict[str, np.ndarray],
-                   options: StrapdownOptions | None = None) -> dict[str, np.ndarray]:
-    """``outputs`` (of :func:`fusion.filters.result.compute_outputs`, the Δv filter's) with
-    ``v_mu_ned_mps``, ``v_adv_ned_mps`` and their 1σ replaced by the complementary blend (module
-    docstring); the other columns are returned unchanged."""
-    options = options or StrapdownOptions()
-    t = inputs.t_s
-    if len(t) < 3:
-        return outputs
-    v_c = outputs["v_mu_ned_mps"]
-    v_s = strapdown_velocity(inputs, geometry, outputs["flex_tilt_rad"], outputs["accel_bias_mps2"])
-    step = float(np.median(np.diff(t)))
-    stride = max(1, int(round(1.0 / (options.phins_rate_hz * step))))
-    rows = np.arange(0, len(t), stride)
-    d = (v_c - v_s)[rows]
-    var_dv = np.mean(outputs["sigma_dv_b_mps"][rows] ** 2, axis=1)
-    r = measured_velocity_variance(d) + var_dv
-    q_v = noise.accel_white_mps2_rthz**2 + (GRAVITY_MPS2 * noise.phins_attitude_rad) ** 2 / options.phins_rate_hz
-    e, var_e = _smooth(t[rows], d, r, q_v, options.accel_error_walk_mps3_rthz**2)
-    e_all = np.stack([np.interp(t, t[rows], e[:, i]) for i in range(3)], axis=1)
-    var_all = np.interp(t, t[rows], var_e)
-    v = v_s + e_all
-    shift = v - v_c
-    out = dict(outputs)
-    out["v_mu_ned_mps"] = v
-    out["v_adv_ned_mps"] = outputs["v_adv_ned_mps"] + shift
-    sig_rot2 = np.maximum(outputs["sigma_v_adv_ned_mps"] ** 2 - outputs["sigma_v_mu_ned_mps"] ** 2, 0.0)
-    out["sigma_v_mu_ned_mps"] = np.repeat(np.sqrt(var_all)[:, None], 3, axis=1)
-    out["sigma_v_adv_ned_mps"] = np.sqrt(var_all[:, None] + sig_rot2)
-    return out
+    return (1.4826 * float(np.median(diffs))) ** 2 / 2.0

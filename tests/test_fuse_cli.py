@@ -20,7 +20,7 @@ from acq.mcap_read import iter_raw, open_log
 from calib.config import load_config
 from fusion.current import current_ned
 from fusion.deltas import truth_delta_v
-from fusion.filters import RECORD_KEYS, run_offline
+from fusion.filters import RECORD_KEYS, StrapdownOptions, run_offline
 from fusion.fuse_log import Alignment, fuse_log
 from fusion.fused_log import CurrentStream, FusedLogWriter, json_rows
 from fusion.inputs import Geometry, align_inputs
@@ -85,7 +85,8 @@ def in_memory(dive):
     alignment = Alignment(np.array(p.q_b_to_mu_true), np.array(p.gyro_bias_radps), 0.0, 0.0, None, "truth")
     geometry = Geometry.from_config(config, q_b_to_mu=alignment.q_b_to_mu, gyro_bias_radps=alignment.gyro_bias_radps)
     inputs = align_inputs(arrays.gx3, arrays.phins, time_map=alignment.time_map(arrays.phins.t_s[0]))
-    result = run_offline(inputs, "full", geometry, ImuNoise.from_config(config))
+    result = run_offline(inputs, "full", geometry, ImuNoise.from_config(config),
+                         strapdown=StrapdownOptions(phins_rate_hz=p.phins_rate_hz))  # as fuse (fusion.strapdown)
     current = current_ned(result, inputs.q_b_to_w, arrays.adv, geometry.q_b_to_adv)
     return arrays, alignment, geometry, inputs, result, current
 

@@ -29,7 +29,7 @@ def test_outputs_are_stamped_when_measured_not_when_the_phins_delivered(tmp_path
     truth = chunked(World(sim.params).truth, tt)
     err = stack(rows, "v_mu_ned_mps") - truth["v_mu_ned_mps"]
     keep = tt > tt[0] + 60.0
-    assert np.sqrt(np.mean(np.sum(err[keep] ** 2, axis=1))) < 2e-3
+    assert np.sqrt(np.mean(np.sum(err[keep] ** 2, axis=1))) < 1.5e-3
     yaw = np.degrees(np.abs(truth["omega_b_radps"][:, 2]))
     n = 500
     turning = [i for i in range(0, len(err) - n, n) if keep[i] and yaw[i:i + n].mean() > 2.0]

@@ -16,7 +16,6 @@ fast recursion), :mod:`~fusion.filters.smoother` (RTS), :mod:`~fusion.filters.mo
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Iterable, Iterator
 
 import numpy as np
@@ -30,7 +29,7 @@ from fusion.filters.result import RECORD_KEYS, FusionEvent, FusionResult
 from fusion.filters.seed import SeedModel
 from fusion.inputs import FusionInputs, Geometry
 from fusion.noise import ImuNoise
-from fusion.strapdown import StrapdownOptions, blend_velocity
+from fusion.strapdown import StrapdownOptions, VelocityBlend
 
 __all__ = ["MODELS", "RECORD_KEYS", "EngineOptions", "FullOptions", "FusionEvent", "FusionResult", "LiveFilter",
            "MonitorOptions", "StrapdownOptions", "build_model", "iter_offline", "make_filter", "nominal_step",
@@ -80,7 +79,8 @@ def make_filter(model: str = "full", geometry: Geometry | None = None, noise: Im
 def iter_offline(chunks: Iterable[FusionInputs], model: str = "full", geometry: Geometry | None = None,
                  noise: ImuNoise | None = None, *, smooth: bool = True, lag_s: float | None = 300.0,
                  iterations: int | None = None, dt: float | None = None, options: EngineOptions | None = None,
-                 full_options: FullOptions | None = None) -> Iterator[FusionResult]:
+                 full_options: FullOptions | None = None, strapdown: StrapdownOptions | None = None
+                 ) -> Iterator[FusionResult]:
     """Fuse consecutive input chunks, yielding result chunks as they are final.
 
     ``lag_s``: fixed-lag smoothing — a sample is emitted once at least ``lag_s`` of later data
@@ -88,19 +88,43 @@ def iter_offline(chunks: Iterable[FusionInputs], model: str = "full", geometry: 
     samples); None: exact RTS, everything held to the end. ``dt``: the
     nominal step (default: from the first chunk). Chunks of any size are worked through in
     blocks of :data:`BLOCK` samples, and results come in blocks too.
+
+    strapdown : with the PHINS epoch rate, blend the Microstrain and head velocities with the
+        GX3's strapdown velocity (:class:`fusion.strapdown.VelocityBlend`: the PHINS below
+        ~0.1–0.2 Hz, the GX3's accelerometers above; DESIGN.md §5.10) — a smoother of its own
+        (fixed lag ``strapdown.lag_s`` more, exact when ``lag_s`` is None), so with ``smooth`` only.
     """
+    if strapdown is not None and not smooth:
+        raise FusionError("the strapdown velocity blend is a smoother: it needs smooth=True")
+    geometry = geometry or Geometry.from_config()
+    noise = noise or ImuNoise.from_config()
+    blend = None if strapdown is None else VelocityBlend(geometry, noise, strapdown, exact=lag_s is None)
+    pending: list[FusionInputs] = []  # input blocks whose results the pipeline still holds
+
+    def blended(results: Iterable[FusionResult]) -> Iterator[FusionResult]:
+        for res in results:
+            if blend is None:
+                yield res
+                continue
+            rows = FusionInputs.concatenate(pending) if len(pending) > 1 else pending[0]
+            pending[:] = [rows.slice(len(res), len(rows))] if len(rows) > len(res) else []
+            yield from blend.push(rows.slice(0, len(res)), res)
+
     pipeline = None
     for chunk in _blocks(chunks, BLOCK):
         if pipeline is None:
             step = dt if dt is not None else nominal_step(chunk.t_s)
-            obj = build_model(model, geometry or Geometry.from_config(), noise or ImuNoise.from_config(), step,
-                              full_options=full_options)
+            obj = build_model(model, geometry, noise, step, full_options=full_options)
             lag = None if lag_s is None or not smooth else max(1, int(round(lag_s / step)))
             pipeline = Pipeline(obj, smooth=smooth, iterations=iterations or ITERATIONS[model], lag=lag,
                                 options=options)
-        yield from pipeline.push(chunk)
+        if blend is not None:
+            pending.append(chunk)
+        yield from blended(pipeline.push(chunk))
     if pipeline is not None:
-        yield from pipeline.flush()
+        yield from blended(pipeline.flush())
+    if blend is not None:
+        yield from blend.flush()
 
 
 def run_offline(inputs: FusionInputs, model: str = "full", geometry: Geometry | None = None,
@@ -116,17 +140,7 @@ def run_offline(inputs: FusionInputs, model: str = "full", geometry: Geometry | 
     """
     if len(inputs) < 3:
         raise FusionError(f"need at least 3 samples to fuse, got {len(inputs)}")
-    if strapdown is not None and not smooth:
-        raise FusionError("the strapdown velocity blend is a smoother: it needs smooth=True")
-    geometry = geometry or Geometry.from_config()
-    noise = noise or ImuNoise.from_config()
     parts = list(iter_offline(inputs.chunks(chunk), model, geometry, noise, smooth=smooth, lag_s=lag_s,
                               iterations=iterations, dt=nominal_step(inputs.t_s), options=options,
-                              full_options=full_options))
-    result = FusionResult.concatenate(parts)
-    if strapdown is None:
-        return result
-    columns = {name: getattr(result, name) for name in ("v_mu_ned_mps", "v_adv_ned_mps", "sigma_v_mu_ned_mps",
-                                                        "sigma_v_adv_ned_mps", "sigma_dv_b_mps", "flex_tilt_rad",
-                                                        "accel_bias_mps2")}
-    return dataclasses.replace(result, **blend_velocity(inputs, geometry, noise, columns, strapdown))
+                              full_options=full_options, strapdown=strapdown))
+    return FusionResult.concatenate(parts)
