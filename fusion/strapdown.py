@@ -15,18 +15,27 @@ holds no motion at all, only the PHINS and Δv errors (wide-band) minus the stra
 (integrated accelerometer noise, and a slowly varying acceleration error: bias left over,
 gravity through tilt and mount errors). Modelling the drift per NED axis as
 
-    d/dt e = a + w_a (intensity N_a² + g² σ_θ² Δt_p),   d/dt a = w_b (intensity q_b)
+    d/dt e = a + w_a (intensity q_v),   d/dt a = w_b (intensity q_b)
 
-and ``d`` as ``e`` plus white noise of variance ``σ_v² + σ_Δv²`` per PHINS epoch (``σ_v`` measured
-from ``d`` itself, :func:`measured_velocity_variance`: the configured 3 mm/s is a bound, a
-DVL-aided PHINS is often far better, and the crossover should follow what the data hold), a Kalman
-filter and RTS smoother over ``d`` (sampled once per PHINS epoch, DESIGN.md §5.8) estimate
-``e``; the output ``v_s + ê`` is the complementary filter of the two: PHINS below the
-crossover ``f_c ≈ (N_a² f_p / σ_v²)^{1/2} / 2π`` (≈ 0.1 Hz at 5 Hz NMEA, 0.2 Hz at 20 Hz Std
-Bin), the GX3 above, with the weights the noise levels set. The ADV head's velocity gets the
-same translational correction ``v_s + ê − v_c`` (the PHINS error is common to every point of
-the rigid vehicle; the pole's rotation part is Δv's). 1σ: the smoother's ``e`` variance (and,
-for the head, what its rotation part adds, from the Δv covariance).
+and ``d`` as ``e`` plus white noise of variance ``σ² + σ_Δv²`` per PHINS epoch, a Kalman filter and
+RTS smoother over ``d`` (sampled once per PHINS epoch, DESIGN.md §5.8; streaming with a fixed
+lag, :class:`VelocityBlend`) estimate ``e``; the output ``v_s + ê`` is the complementary filter
+of the two: PHINS below the crossover ``f_c ≈ (q_v f_p / σ²)^{1/2} / 2π`` (≈ 0.1 Hz at 5 Hz NMEA,
+0.2 Hz at 20 Hz Std Bin), the GX3 above, with the weights the noise levels set. ``σ²`` and
+``q_v`` are measured per axis from ``d`` itself (:func:`structure_fit`, at fixed row counts so
+the result does not depend on how a run is cut): the configured 3 mm/s is a bound — a
+DVL-aided PHINS is often far better — and the crossover should follow what the data hold;
+``q_v`` is floored at ``N_a² + g² σ_θ²/f_p`` (accelerometer white noise, PHINS attitude noise
+through gravity). The ADV head's velocity gets the same translational correction
+``v_s + ê − v_c`` (the PHINS error is common to every point of the rigid vehicle; the pole's
+rotation part is Δv's). 1σ: the smoother's ``e`` variance (and, for the head, what its rotation
+part adds, from the Δv covariance).
+
+Known limit (bench/RESULTS.md ``motion``): the reported σ is 1.2× (Std Bin) to 1.55× (NMEA) too
+small. The strapdown's acceleration error is gravity through the filter's flex-tilt error, and
+with an NMEA PHINS that tilt error comes mostly from the derived specific force (the PHINS
+velocity differentiated) — so it is correlated with the PHINS velocity noise in ``d`` and the
+fit cannot see it (horizontal axes only: 1.4 mm/s RMS against 0.8–0.9 reported, vertical honest).
 """
 
 from __future__ import annotations
@@ -43,7 +52,11 @@ from fusion.inputs import FusionInputs, Geometry
 from fusion.noise import ImuNoise
 from fusion.rowwise import matvec, quat_matrix, rotate_by
 
-__all__ = ["StrapdownOptions", "VelocityBlend", "measured_velocity_variance", "strapdown_velocity"]
+FIT_LAG_S = 5.0
+"""Longest lag of :func:`structure_fit`, s: the acceleration error of the strapdown (the flex tilt's
+error through gravity) sits at the vehicle's 0.05–0.3 Hz motions, so it looks white over a few s."""
+
+__all__ = ["StrapdownOptions", "VelocityBlend", "structure_fit", "strapdown_velocity"]
 
 
 @dataclass(frozen=True)
@@ -113,59 +126,87 @@ def strapdown_velocity(t_s: np.ndarray, accel: np.ndarray, history: tuple | None
 
 
 class _Drift:
-    """Kalman filter over ``d`` at the measurement rows, kept for the fixed-lag RTS pass (one model,
-    three axes): per row ``t``, filtered ``x`` (3, 2), ``P`` (2, 2), predicted ``xp``, ``Pp``, and
-    ``Phi`` into it."""
+    """Per-axis Kalman filter over ``d`` at the measurement rows, kept for the fixed-lag RTS pass:
+    per row ``t``, filtered ``x`` (3, 2) and ``P`` (3, 2, 2), predicted ``xp``, ``Pp``, and the step
+    ``h`` into it. Process intensities per axis: ``q_v`` (3,) (white acceleration error) and
+    ``q_a`` (scalar, acceleration-error walk), set before each :meth:`update`."""
 
-    def __init__(self, q_v: float, q_a: float):
-        self.q_v, self.q_a = q_v, q_a
+    def __init__(self, q_a: float):
+        self.q_a = q_a
         self.t: list[float] = []
         self.x: list[np.ndarray] = []
         self.P: list[np.ndarray] = []
         self.xp: list[np.ndarray] = []
         self.Pp: list[np.ndarray] = []
-        self.Phi: list[np.ndarray] = []
+        self.h: list[float] = []
 
-    def update(self, t: float, d: np.ndarray, r: float) -> None:
+    def update(self, t: float, d: np.ndarray, r: np.ndarray, q_v: np.ndarray) -> None:
+        """Row at ``t``: ``d`` (3,) m/s, measurement variances ``r`` (3,), white intensities ``q_v`` (3,)."""
         if not self.t:
-            xk, Pk = np.zeros((3, 2)), np.diag([r, 1e-4])
+            xk = np.zeros((3, 2))
             xk[:, 0] = d
-            Phi = np.eye(2)
+            Pk = np.zeros((3, 2, 2))
+            Pk[:, 0, 0], Pk[:, 1, 1] = r, 1e-4
+            h = 0.0
         else:
             h = t - self.t[-1]
             Phi = np.array([[1.0, h], [0.0, 1.0]])
-            q_v, q_a = self.q_v, self.q_a
-            Q = np.array([[q_v * h + q_a * h**3 / 3.0, q_a * h * h / 2.0], [q_a * h * h / 2.0, q_a * h]])
+            q_a = self.q_a
+            Q = np.zeros((3, 2, 2))
+            Q[:, 0, 0] = q_v * h + q_a * h**3 / 3.0
+            Q[:, 0, 1] = Q[:, 1, 0] = q_a * h * h / 2.0
+            Q[:, 1, 1] = q_a * h
             xk = self.x[-1] @ Phi.T
             Pk = Phi @ self.P[-1] @ Phi.T + Q
         self.xp.append(xk)
         self.Pp.append(Pk)
-        self.Phi.append(Phi)
-        gain = Pk[:, 0] / (Pk[0, 0] + r)
-        self.x.append(xk + (d - xk[:, 0])[:, None] * gain[None, :])
-        self.P.append(Pk - np.outer(gain, Pk[0, :]))
+        self.h.append(h)
+        gain = Pk[:, :, 0] / (Pk[:, 0, 0] + r)[:, None]            # (3, 2)
+        self.x.append(xk + (d - xk[:, 0])[:, None] * gain)
+        self.P.append(Pk - gain[:, :, None] * Pk[:, 0, None, :])
         self.t.append(t)
 
     def smoothed(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Times (M,), smoothed drift ``e`` (M, 3) and its variance (M,) at the rows held."""
+        """Times (M,), smoothed drift ``e`` (M, 3) and its variance (M, 3) at the rows held."""
         m = len(self.t)
         xs, Ps = [None] * m, [None] * m
         xs[-1], Ps[-1] = self.x[-1], self.P[-1]
         for k in range(m - 2, -1, -1):
-            C = self.P[k] @ self.Phi[k + 1].T @ np.linalg.inv(self.Pp[k + 1])
-            xs[k] = self.x[k] + (xs[k + 1] - self.xp[k + 1]) @ C.T
-            Ps[k] = self.P[k] + C @ (Ps[k + 1] - self.Pp[k + 1]) @ C.T
-        return np.array(self.t), np.array([x[:, 0] for x in xs]), np.array([P[0, 0] for P in Ps])
+            Phi = np.array([[1.0, self.h[k + 1]], [0.0, 1.0]])
+            C = self.P[k] @ Phi.T @ np.linalg.inv(self.Pp[k + 1])    # (3, 2, 2)
+            xs[k] = self.x[k] + np.einsum("aij,aj->ai", C, xs[k + 1] - self.xp[k + 1])
+            Ps[k] = self.P[k] + C @ (Ps[k + 1] - self.Pp[k + 1]) @ np.transpose(C, (0, 2, 1))
+        return np.array(self.t), np.array([x[:, 0] for x in xs]), np.array([P[:, 0, 0] for P in Ps])
 
     def drop_before(self, t: float) -> None:
         """Forget the rows before the last one at or before ``t`` (that one stays, for interpolation)."""
         k = max(0, int(np.searchsorted(self.t, t, side="right")) - 1)
-        for rows in (self.t, self.x, self.P, self.xp, self.Pp, self.Phi):
+        for rows in (self.t, self.x, self.P, self.xp, self.Pp, self.h):
             del rows[:k]
+
+
+def structure_fit(d: np.ndarray, period_s: float, max_lag_s: float = FIT_LAG_S) -> tuple[np.ndarray, np.ndarray]:
+    """``σ²`` (3,) m²/s² and ``q_v`` (3,) m²/s³ per axis from ``d`` (M, 3) m/s, one row per ``period_s``:
+    the robust variance of ``d_{k+m} − d_k`` (1.4826 × median absolute difference, squared) is
+    ``2σ² + q_v m Δt`` for a white error of variance σ² on a random walk of intensity q_v; a least-
+    squares line over the lags m Δt ≤ ``max_lag_s`` gives both (clipped at ≥ 0)."""
+    lags = np.arange(1, max(2, int(round(max_lag_s / period_s))) + 1)
+    lags = lags[lags < len(d)]
+    if len(lags) < 2:
+        raise FusionError(f"the velocity blend needs more than {len(d)} rows to fit its noise")
+    D = np.array([(1.4826 * np.median(np.abs(d[m:] - d[:-m]), axis=0)) ** 2 for m in lags])  # (L, 3)
+    A = np.stack([np.full(len(lags), 2.0), lags * period_s], axis=1)
+    coef, *_ = np.linalg.lstsq(A, D, rcond=None)
+    return np.maximum(coef[0], 0.0), np.maximum(coef[1], 0.0)
 
 
 BLENDED = ("v_mu_ned_mps", "v_adv_ned_mps", "sigma_v_mu_ned_mps", "sigma_v_adv_ned_mps")
 """Result columns the blend replaces."""
+FIT_AT = frozenset((40, 80, 160, 320))
+"""Row counts at which the noise is first fitted (then every :data:`FIT_EVERY` rows)."""
+FIT_EVERY = 600
+FIT_ROWS_MAX = 6000
+"""Rows the fit looks back over (20 min at 5 Hz, 5 min at 20 Hz)."""
 
 
 class VelocityBlend:
@@ -178,13 +219,16 @@ class VelocityBlend:
         self.geometry, self.noise = geometry, noise
         self.options = options = options or StrapdownOptions()
         self.exact = exact
-        q_v = noise.accel_white_mps2_rthz**2 + (GRAVITY_MPS2 * noise.phins_attitude_rad) ** 2 / options.phins_rate_hz
-        self.drift = _Drift(q_v, options.accel_error_walk_mps3_rthz**2)
+        self.q_floor = noise.accel_white_mps2_rthz**2 + (GRAVITY_MPS2 * noise.phins_attitude_rad) ** 2 \
+            / options.phins_rate_hz
+        self.sigma2 = np.full(3, noise.phins_velocity_mps**2)   # until the first fit
+        self.q_v = np.full(3, self.q_floor)
+        self.drift = _Drift(options.accel_error_walk_mps3_rthz**2)
         self.held: list[tuple[object, np.ndarray]] = []  # (result chunk, v_s) not yet emitted
         self.tail: tuple | None = None  # strapdown_velocity's history
         self.next_row_t = -np.inf
-        self.spreads: list[float] = []
-        self.prev_d: np.ndarray | None = None
+        self.rows_d: list[np.ndarray] = []  # d at the rows, the last FIT_ROWS_MAX of them
+        self.count = 0
 
     def _velocity(self, t: np.ndarray, a: np.ndarray) -> np.ndarray:
         v, self.tail = strapdown_velocity(t, a, self.tail)
@@ -200,26 +244,27 @@ class VelocityBlend:
         v_s = self._velocity(inputs.t_s, a)
         d_all = result.v_mu_ned_mps - v_s
         period = 1.0 / self.options.phins_rate_hz
-        var_dv = np.mean(result.sigma_dv_b_mps**2, axis=1)
+        var_dv = result.sigma_dv_b_mps**2
         for k in np.flatnonzero(inputs.t_s >= self.next_row_t - 1e-9):
             t = float(inputs.t_s[k])
             if t < self.next_row_t - 1e-9:
                 continue
-            if self.prev_d is not None:
-                self.spreads.extend(np.abs(d_all[k] - self.prev_d).tolist())
-            self.prev_d = d_all[k]
             self.next_row_t = t + period * (1.0 - 1e-6)
-            self.drift.update(t, d_all[k], self._variance() + float(var_dv[k]))
+            self.rows_d.append(d_all[k])
+            self.count += 1
+            if self.count in FIT_AT or self.count % FIT_EVERY == 0:
+                self._fit(period)
+            self.drift.update(t, d_all[k], self.sigma2 + var_dv[k], self.q_v)
         self.held.append((result, v_s))
         return [] if self.exact else self._emit(float(inputs.t_s[-1]) - self.options.lag_s)
 
-    def _variance(self) -> float:
-        """``σ_v²`` from the differences seen so far (:func:`measured_velocity_variance`'s rule), or the
-        configured PHINS velocity noise until there are a few."""
-        if len(self.spreads) < 24:
-            return self.noise.phins_velocity_mps**2
-        mad = float(np.median(self.spreads[-30000:]))  # |Δd| about 0: the MAD of a zero-mean difference
-        return (1.4826 * mad) ** 2 / 2.0
+    def _fit(self, period: float) -> None:
+        """σ_v² and q_v from the rows so far (:func:`structure_fit`), at fixed row counts (so the
+        result does not depend on how the run is cut into chunks)."""
+        del self.rows_d[:-FIT_ROWS_MAX]
+        sigma2, q_v = structure_fit(np.array(self.rows_d), period)
+        self.sigma2 = np.maximum(sigma2, 1e-10)
+        self.q_v = np.maximum(q_v, self.q_floor)
 
     def flush(self) -> list:
         """Everything still held, blended."""
@@ -234,24 +279,12 @@ class VelocityBlend:
         for res, v_s in self.held[:ready[-1] + 1]:
             t = res.t_s
             e_all = np.stack([np.interp(t, t_rows, e[:, i]) for i in range(3)], axis=1)
-            var = np.interp(t, t_rows, var_e)
+            var = np.stack([np.interp(t, t_rows, var_e[:, i]) for i in range(3)], axis=1)
             v = v_s + e_all
             rot2 = np.maximum(res.sigma_v_adv_ned_mps**2 - res.sigma_v_mu_ned_mps**2, 0.0)
             out.append(dataclasses.replace(res, v_mu_ned_mps=v, v_adv_ned_mps=res.v_adv_ned_mps + v - res.v_mu_ned_mps,
-                                           sigma_v_mu_ned_mps=np.repeat(np.sqrt(var)[:, None], 3, axis=1),
-                                           sigma_v_adv_ned_mps=np.sqrt(var[:, None] + rot2)))
+                                           sigma_v_mu_ned_mps=np.sqrt(var), sigma_v_adv_ned_mps=np.sqrt(var + rot2)))
         del self.held[:ready[-1] + 1]
         if self.held:
             self.drift.drop_before(float(self.held[0][0].t_s[0]))
         return out
-
-
-def measured_velocity_variance(d: np.ndarray) -> float:
-    """Variance (m²/s²) of the white part of ``d`` (M, 3) m/s sampled once per PHINS epoch: consecutive
-    differences hold it twice (plus the strapdown's own increments, N_a² Δt_p ≈ (0.35 mm/s)² at
-    5 Hz — a floor), read robustly (median absolute difference, all axes; :class:`VelocityBlend`
-    applies the same rule to the differences seen so far)."""
-    diffs = np.abs(np.diff(d, axis=0)).ravel()
-    if diffs.size < 8:
-        raise FusionError(f"the velocity blend needs at least 4 PHINS epochs, got {len(d)}")
-    return (1.4826 * float(np.median(diffs))) ** 2 / 2.0

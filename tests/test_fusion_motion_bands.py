@@ -106,3 +106,34 @@ def test_the_reported_sigma_covers_the_blended_velocity_error(nmea_turn):
     z = (polecal.v_mu_ned_mps - case.truth["v_mu_ned_mps"])[k] / polecal.sigma_v_mu_ned_mps[k]
     rms = np.sqrt(np.mean(z**2, axis=0))
     assert np.all((rms > 0.6) & (rms < 2.5)), rms
+
+
+def test_structure_fit_recovers_white_noise_on_a_random_walk():
+    """d = white (σ = 3 mm/s) + random walk (√q = 2e-3 m/s/√s), one row per 0.2 s: the fit's σ²
+    and q within 10 % (robust variance of lagged differences is 2σ² + q m Δt)."""
+    from fusion.strapdown import structure_fit
+
+    rng = np.random.default_rng(7)
+    n, dt, sigma, q = 20000, 0.2, 3e-3, (2e-3) ** 2
+    d = sigma * rng.standard_normal((n, 3)) + np.cumsum(np.sqrt(q * dt) * rng.standard_normal((n, 3)), axis=0)
+    s2, qv = structure_fit(d, dt)
+    np.testing.assert_allclose(s2, sigma**2, rtol=0.1)
+    np.testing.assert_allclose(qv, q, rtol=0.1)
+
+
+def test_the_blend_does_not_depend_on_how_the_run_is_cut(nmea_turn):
+    """Fed in chunks of 3 000 or 17 000 samples, the blend is the one of the whole run to within
+    what the Δv filter's own result changes with the cut (its re-linearised passes work per
+    block: ~1e-5 m/s); the blend adds no cut dependence of its own."""
+    from fusion.filters import iter_offline, nominal_step
+    from fusion.filters.result import FusionResult
+
+    case, inputs, polecal, _ = nmea_turn
+    noise = derived_noise(case.noise, 5.0, lever_arm_m=case.geometry.lever_arm_m)
+    for size in (3000, 17000):
+        parts = list(iter_offline(inputs.chunks(size), "full", case.geometry, noise, lag_s=None,
+                                  dt=nominal_step(inputs.t_s), strapdown=StrapdownOptions(phins_rate_hz=5.0)))
+        cut = FusionResult.concatenate(parts)
+        dv = np.abs(cut.dv_b_mps - polecal.dv_b_mps).max()
+        assert dv < 1e-4
+        assert np.abs(cut.v_mu_ned_mps - polecal.v_mu_ned_mps).max() < 2.0 * dv + 1e-8
