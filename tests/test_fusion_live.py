@@ -247,3 +247,27 @@ def test_other_models_take_the_generic_path_with_the_same_results(case, base):
         assert_same([r[key] for r in got], [r[key] for r in want])
     for key, value in lean.last.items():
         assert_same(generic.last[key], value)
+
+
+def test_live_filter_recovers_from_a_divergence_as_the_offline_one_does():
+    """Deck run: hand rotations of the Microstrain (0–80 s, no fusion model holds: the sensor
+    turns on its mount) raise divergence alarms; then crane swings, which the model does hold.
+    The live filter re-initialises its estimate with its covariance (it is its own linearisation
+    point: kept, a diverged estimate fed the nonlinear flex terms and the NIS grew to 1e27) and,
+    like the offline forward filter, is healthy again once its noise scales have re-adapted: the
+    NIS of the 2 monitored components near χ²₂ (median 1.39) over the last 20 s."""
+    from fusion.filters import run_offline
+
+    case = make_case("deck", 200.0, 3)
+    live = make_filter("full", case.geometry, case.noise, dt=0.01)
+    nis = []
+    for k in range(0, len(case.inputs), 5):
+        live.step_many(case.inputs.slice(k, min(k + 5, len(case.inputs))))
+        nis.append(live.columns["nis"].copy())
+    nis = np.concatenate(nis)
+    offline = run_offline(case.inputs, "full", case.geometry, case.noise, smooth=False)
+    assert any(e.kind == "divergence" for e in live.events)
+    late = case.inputs.t_s > 180.0
+    live_median, offline_median = np.median(nis[late]), np.median(offline.nis[late])
+    assert 0.7 < live_median < 2.0 and 0.7 < offline_median < 2.0
+    assert abs(live_median - offline_median) < 0.3 * offline_median

@@ -19,8 +19,10 @@ sample. The engine switches between two modes:
 The innovation monitor (:mod:`fusion.filters.monitor`) sees every innovation; at the end of
 each adaptation period it may move α, β (or the jitter) to another rung: the filter takes the
 new level's steady gain at once and its covariance moves there exactly (the difference is
-carried as an excess). A divergence alarm re-initialises the covariance to ``P0`` (state
-kept) and records an event.
+carried as an excess). A divergence alarm re-initialises the covariance to ``P0`` and the state to the prior (zero:
+the diverged estimate is what failed; the live filter, which linearises at its own estimate,
+never recovered with it kept — NIS 1e27 after hand rotations on a deck run, issue 15) and
+records an event.
 
 Smoothing: :class:`Smoother` keeps the forward results and runs the RTS recursion backward
 (steady segments vectorised, exact ones step by step, the segment boundaries exactly; the
@@ -255,6 +257,7 @@ class ForwardFilter:
 
     def _reset(self, out: ForwardBlock, t: float, why: str) -> None:
         self.P = self.lin.P0.copy()
+        self.x = np.zeros(self.lin.n)  # the diverged estimate goes too: the next step starts from the prior
         self.excess = None
         self.monitor.diverged()
         out.events.append(FusionEvent(t, "divergence", f"{why}; covariance re-initialised"))

@@ -2,8 +2,8 @@
 
 :class:`LiveFilter` runs the textbook filter (predict, Joseph update) on every GX3 sample
 with the covariance propagated, linearised at its own previous estimate — the model,
-quadrature, innovation monitor, α/β adaptation and divergence recovery are those of the
-offline engine (:mod:`fusion.filters.engine`), which is its fast equivalent once the
+quadrature, innovation monitor, α/β adaptation and divergence recovery (covariance and state
+re-initialised) are those of the offline engine (:mod:`fusion.filters.engine`), which is its fast equivalent once the
 covariance has converged. No smoothing (it would need the future).
 
 Per-sample cost (issue 6: an estimate within 5 ms of its sample becoming processable; one
@@ -73,6 +73,7 @@ class LiveFilter:
         self._gaps: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self.x: np.ndarray | None = None
         self.P: np.ndarray | None = None
+        self._restart = False  # a divergence reset: the next step predicts from the prior state
         self.count = 0
         self.converged = False
         self.events: list[FusionEvent] = []
@@ -194,7 +195,9 @@ class LiveFilter:
                 Phi, Qd = self._transition(h)
                 Q = lev.alpha * Qd
                 self.events.append(FusionEvent(t, "gap", f"step of {h:.4f} s propagated exactly"))
-            x_pred = Phi @ self.x + b
+            x_prev = np.zeros(lin.n) if self._restart else self.x
+            self._restart = False
+            x_pred = Phi @ x_prev + b
             P_pred = Phi @ self.P @ Phi.T + Q
             P_pred = 0.5 * (P_pred + P_pred.T)
         self.x, self.P, nu, S, _ = joseph_update(x_pred, P_pred, y, disc.H, lev.R, self._eye, _solve)
@@ -205,6 +208,7 @@ class LiveFilter:
             mon.jit_count += 1
         if alarm:
             self.P = lin.P0.copy()
+            self._restart = True  # the next step predicts from the prior state (as the engine's reset)
             self.converged = False
             mon.diverged()
             self.events.append(FusionEvent(t, "divergence", f"innovation test T = {T:.0f}; covariance re-initialised"))
