@@ -9,7 +9,9 @@ the head motion of each method, in the same run:
 * ``rigid`` — the rigid-body head motion from the PHINS and the lever arm (Δv = 0, no flex tilt);
 * ``dolfyn`` — rigid body plus dolfyn's ``correct_motion`` pole term (fusion.baselines.dolfyn_delta_v
   at the ADV head), no flex tilt;
-* ``seed`` / ``full`` — the fusion models (smoothed), with their flex tilt (zero for ``seed``).
+* ``seed`` / ``full`` — the fusion models (smoothed), with their flex tilt (zero for ``seed``);
+* ``polecal`` — ``full`` with the complementary strapdown velocity (:mod:`fusion.strapdown`),
+  what ``polecal fuse`` gives (issue 15).
 
 Error of a 1-minute mean: the 3-D norm of (mean of the estimate − mean of the true current at
 the same ADV samples), over the complete bins that start after a 60 s start-up. Target: ``full``
@@ -28,12 +30,12 @@ import numpy as np
 from bench.common import Result
 from fusion.baselines import dolfyn_delta_v
 from fusion.current import current_ned
-from fusion.filters import run_offline
+from fusion.filters import StrapdownOptions, run_offline
 from fusion.rowwise import cross, matvec, quat_matrix
 from fusion.sim.world import World
 from tests.test_fusion_cases import BURN_IN_S, make_case
 
-METHODS = ("raw", "rigid", "dolfyn", "seed", "full")
+METHODS = ("raw", "rigid", "dolfyn", "seed", "full", "polecal")
 SCENARIOS = ("dive", "flex")
 SEEDS = (1, 2, 3)
 TARGET_MPS = 5e-3
@@ -86,6 +88,9 @@ def evaluate(scenario: str, duration_s: float, seed: int, methods: tuple[str, ..
     if "seed" in methods:
         results["seed"] = run_offline(inp, "seed", geo, case.noise)
     results["full"] = full
+    if "polecal" in methods:
+        results["polecal"] = run_offline(inp, "full", geo, case.noise,
+                                         strapdown=StrapdownOptions(phins_rate_hz=case.sim.params.phins_rate_hz))
     adv_noise = case.sim.params.adv_noise_mps
     return {m: errors(case, current_ned(results[m], inp.q_b_to_w, case.sim.adv, geo.q_b_to_adv,
                                                adv_noise_mps=adv_noise))

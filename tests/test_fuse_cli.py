@@ -131,7 +131,8 @@ def test_streamed_equals_in_memory(dive, in_memory):
     np.testing.assert_allclose(stack(crow, "current_ned_mps"), current.current_ned_mps, atol=1e-7, rtol=0)
     _, bins = read_topic(out, "/fusion/current_1min")
     np.testing.assert_array_equal(stack(bins, "count"), current.avg_1min.count)
-    np.testing.assert_allclose(stack(bins, "sigma_current_ned_mps"), current.avg_1min.sigma_mps, rtol=1e-9)
+    # rtol 1e-7: the head velocity's σ comes from the strapdown blend, fixed-lag in fuse, exact here
+    np.testing.assert_allclose(stack(bins, "sigma_current_ned_mps"), current.avg_1min.sigma_mps, rtol=1e-7)
 
 
 def test_short_windows_leave_no_seams(dive, in_memory, tmp_path):

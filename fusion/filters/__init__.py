@@ -22,7 +22,7 @@ import numpy as np
 
 from fusion.errors import FusionError
 from fusion.filters.engine import EngineOptions, Pipeline
-from fusion.filters.full import FullModel, FullOptions
+from fusion.filters.full import FullModel, FullOptions, identify_flex_tilt_rms
 from fusion.filters.live import LiveFilter
 from fusion.filters.monitor import MonitorOptions
 from fusion.filters.result import RECORD_KEYS, FusionEvent, FusionResult
@@ -43,6 +43,9 @@ ITERATIONS = {"full": 3, "seed": 1}
 
 BLOCK = 16384
 """Samples the engine works on at a time (large arrays cost page faults; these stay in cache)."""
+
+IDENTIFY_S = 120.0
+"""Seconds of data the full model's flex prior is identified from (offline, :func:`iter_offline`)."""
 
 
 def _blocks(chunks: Iterable[FusionInputs], size: int) -> Iterator[FusionInputs]:
@@ -89,6 +92,10 @@ def iter_offline(chunks: Iterable[FusionInputs], model: str = "full", geometry: 
     nominal step (default: from the first chunk). Chunks of any size are worked through in
     blocks of :data:`BLOCK` samples, and results come in blocks too.
 
+    full_options : None — the full model's defaults with the flex prior identified from the first
+        :data:`IDENTIFY_S` (:func:`fusion.filters.full.identify_flex_tilt_rms`; held back before
+        the filter starts, so the result does not depend on how the run is cut; the live filter,
+        with no data ahead, keeps the configured 0.5°).
     strapdown : with the PHINS epoch rate, blend the Microstrain and head velocities with the
         GX3's strapdown velocity (:class:`fusion.strapdown.VelocityBlend`: the PHINS below
         ~0.1–0.2 Hz, the GX3's accelerometers above; DESIGN.md §5.10) — a smoother of its own
@@ -111,16 +118,40 @@ def iter_offline(chunks: Iterable[FusionInputs], model: str = "full", geometry: 
             yield from blend.push(rows.slice(0, len(res)), res)
 
     pipeline = None
-    for chunk in _blocks(chunks, BLOCK):
-        if pipeline is None:
-            step = dt if dt is not None else nominal_step(chunk.t_s)
-            obj = build_model(model, geometry, noise, step, full_options=full_options)
-            lag = None if lag_s is None or not smooth else max(1, int(round(lag_s / step)))
-            pipeline = Pipeline(obj, smooth=smooth, iterations=iterations or ITERATIONS[model], lag=lag,
-                                options=options)
+    identify = model == "full" and full_options is None
+    early: list[FusionInputs] = []  # the first IDENTIFY_S of data, held for the identification
+
+    def start(first: FusionInputs):
+        nonlocal full_options
+        step = dt if dt is not None else nominal_step(first.t_s)
+        if identify:
+            span = FusionInputs.concatenate(early) if len(early) > 1 else early[0]
+            span = span.slice(0, int(np.searchsorted(span.t_s, span.t_s[0] + IDENTIFY_S)))
+            full_options = FullOptions(flex_tilt_rms_rad=identify_flex_tilt_rms(span, geometry, noise))
+        obj = build_model(model, geometry, noise, step, full_options=full_options)
+        lag = None if lag_s is None or not smooth else max(1, int(round(lag_s / step)))
+        return Pipeline(obj, smooth=smooth, iterations=iterations or ITERATIONS[model], lag=lag, options=options)
+
+    def feed(chunk: FusionInputs) -> Iterator[FusionResult]:
         if blend is not None:
             pending.append(chunk)
         yield from blended(pipeline.push(chunk))
+
+    for chunk in _blocks(chunks, BLOCK):
+        if pipeline is None:
+            early.append(chunk)
+            if identify and early[-1].t_s[-1] - early[0].t_s[0] < IDENTIFY_S:
+                continue
+            pipeline = start(early[0])
+            for held in early:
+                yield from feed(held)
+            early = []
+            continue
+        yield from feed(chunk)
+    if pipeline is None and early:
+        pipeline = start(early[0])
+        for held in early:
+            yield from feed(held)
     if pipeline is not None:
         yield from blended(pipeline.flush())
     if blend is not None:

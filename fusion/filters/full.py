@@ -64,7 +64,14 @@ from fusion.inputs import FusionInputs, Geometry
 from fusion.noise import ImuNoise
 from fusion.rowwise import cross, cross_matrix_t, matvec_t, quat_matrix, rotate_by, tilt_from_displacement
 
-__all__ = ["FullModel", "FullOptions"]
+__all__ = ["FLEX_PRIOR_FLOOR_RAD", "FLEX_PRIOR_MARGIN", "FullModel", "FullOptions", "identify_flex_tilt_rms"]
+
+FLEX_PRIOR_MARGIN = 1.5
+"""Identified prior: this many times the flex tilt RMS the gyros show (:func:`identify_flex_tilt_rms`)."""
+FLEX_PRIOR_FLOOR_RAD = math.radians(0.05)
+"""…and at least this (the quasi-static sag of a stiff pole, ~0.01–0.07°, module docstring)."""
+HIGHPASS_HZ = 0.2
+"""Corner of the high-pass that takes the gyro-integrated tilt's drift away, Hz."""
 
 SLICES = {"dv": slice(0, 3), "s": slice(3, 6), "bg": slice(6, 9), "ba": slice(9, 12)}
 
@@ -73,7 +80,9 @@ SLICES = {"dv": slice(0, 3), "s": slice(3, 6), "bg": slice(6, 9), "ba": slice(9,
 class FullOptions:
     """Tuning of the full model.
 
-    flex_tilt_rms_rad : expected RMS flex tilt |δθ| of the pole (prior; generous by default).
+    flex_tilt_rms_rad : expected RMS flex tilt |δθ| of the pole (prior; generous by default — offline,
+        :func:`fusion.filters.iter_offline` identifies it from the data instead when no options are
+        given, :func:`identify_flex_tilt_rms`).
     flex_correlation_s : ``T_c`` of the displacement prior, s (its low-frequency spectral density over
         ``σ_s²``; module docstring).
     floor_mps : measurement-noise floor σ_floor per sample, m/s: the along-pole component of the
@@ -93,6 +102,39 @@ class FullOptions:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
                 raise FusionError(f"full-model option {name} must be positive, got {value!r}")
+
+
+def identify_flex_tilt_rms(inputs: FusionInputs, geometry: Geometry, noise: ImuNoise) -> float:
+    """The pole's flex tilt RMS |δθ| (rad) as the gyros show it, for the displacement prior.
+
+    The relative rate ``R_μb (ω̃_μ − b_g) − ω_b`` across the pole (b) is the flex rate (DESIGN.md
+    §5.6); integrated and high-passed at :data:`HIGHPASS_HZ` (a second-order Butterworth run
+    forward and back) it is the flex tilt above that frequency, whose variance, less what the gyro
+    and PHINS rate noise put there (``N²/(4 f_hp)`` per axis for the integral of white noise of
+    density N through that high-pass), is the flex's. Returns
+    ``max(FLEX_PRIOR_MARGIN × that, FLEX_PRIOR_FLOOR_RAD)``: with the configured 0.5° a stiff
+    pole's displacement prior is ten times too wide, and the 1-minute mean tilt — traded against
+    the accelerometer bias, which has the same signature — is known only to ~0.02°; with the
+    identified prior the 1-minute current of a 0.02° pole is 0.57 mm/s against 0.68 (the rigid
+    baseline 0.56; bench/RESULTS.md ``current``).
+    """
+    from scipy.signal import butter, filtfilt
+
+    t = inputs.t_s
+    if len(t) < 64:
+        return FullOptions().flex_tilt_rms_rad
+    dt = float(np.median(np.diff(t)))
+    rel = (inputs.omega_mu_radps - geometry.gyro_bias_radps) @ geometry.R_mu_b.T - inputs.omega_b_radps
+    axis = geometry.pole_m / np.linalg.norm(geometry.pole_m)
+    rel = rel - (rel @ axis)[:, None] * axis
+    tilt = np.cumsum(rel, axis=0) * dt
+    b, a = butter(2, HIGHPASS_HZ * 2.0 * dt, btype="highpass")
+    tilt = filtfilt(b, a, tilt, axis=0)
+    edge = min(len(t) // 4, int(round(1.0 / (HIGHPASS_HZ * dt))))  # the filter's start and end transients
+    var = float(np.sum(np.mean(tilt[edge:len(t) - edge] ** 2, axis=0)))
+    n2 = noise.gyro_white_radps_rthz**2 + noise.phins_gyro_white_radps_rthz**2
+    var_noise = 2.0 * n2 / (4.0 * HIGHPASS_HZ)  # two axes across the pole
+    return max(FLEX_PRIOR_MARGIN * math.sqrt(max(var - var_noise, 0.0)), FLEX_PRIOR_FLOOR_RAD)
 
 
 class FullModel:
