@@ -38,7 +38,9 @@ from fusion.deltas import head_delta_v
 from fusion.filters import StrapdownOptions, run_offline
 from fusion.inputs import FusionInputs, Geometry, align_inputs
 from fusion.nav_derived import derived_noise
+from fusion.noise import ImuNoise
 from fusion.rowwise import cross, matvec, quat_matrix
+from fusion.sim import FLEX_WORLDS
 from tests.test_fusion_cases import make_case
 
 RESULTS = Path(__file__).with_name("RESULTS.md")
@@ -53,7 +55,19 @@ SCENARIOS = {
     "nmea flex 0.5° 1 Hz": {"nmea": True, "flex_rms_deg": 0.5, "flex_hz": 1.0},
     "stdbin flex 0.1° 5 Hz": {"nmea": False, "flex_rms_deg": 0.1, "flex_hz": 5.0},
     "nmea rigid, clean PHINS velocity": {"nmea": True, "rigid": True, "clean": True},
+    "nmea broadband flex": {"nmea": True, "world": "broadband"},
+    "nmea narrowband flex": {"nmea": True, "world": "narrowband"},
+    "stdbin two-mode flex": {"nmea": False, "world": "two-mode"},
+    "nmea torsion": {"nmea": True, "world": "torsion"},
+    "stdbin GX3 noise ×2 (filter told ×1)": {"nmea": False, "flex_rms_deg": 0.3, "flex_hz": 2.0,
+                                             "sim": {"gyro_white_radps_rthz": 2 * 5.235988e-4,
+                                                     "accel_white_mps2_rthz": 2 * 7.84532e-4}},
+    "nmea bias τ 10 s (filter told 100 s)": {"nmea": True, "flex_rms_deg": 0.3, "flex_hz": 2.0,
+                                             "sim": {"bias_instability_tau_s": 10.0},
+                                             "filter_noise": {"bias_instability_tau_s": 100.0}},
 }
+"""Worlds: flex 0.1–0.5° at 1–5 Hz, rigid, fusion.sim.FLEX_WORLDS (issue 14: broadband, narrowband,
+second mode, torsion) and misconfigured noise — none of the last four the filter assumes."""
 BASELINES = ("rigid", "mhkit", "dolfyn+PHINS", "seed", "gyro")
 METHODS = ("polecal", "full") + BASELINES
 KEYS = ("v_mu_ned_mps", "v_adv_ned_mps")
@@ -106,17 +120,22 @@ def run_scenario(name: str, duration_s: float, seed: int = 1) -> dict:
     kw["phins_rate_hz"] = 5.0 if spec["nmea"] else 20.0
     if spec.get("rigid"):
         kw.update(flex_random_rms_rad=1e-7, flex_vehicle_gain=0.0)
+    elif "world" in spec:
+        kw.update(FLEX_WORLDS[spec["world"]])
     else:
         kw.update(flex_rms_deg=spec["flex_rms_deg"], flex_hz=spec["flex_hz"])
     if spec.get("clean"):
         kw.update(phins_velocity_noise_mps=1e-4)
+    kw.update(spec.get("sim", {}))
     case = make_case("dive", duration_s, seed, **kw)
     geo, sim = case.geometry, case.sim
+    told = ImuNoise.from_config(**spec.get("filter_noise",
+                                           {"bias_instability_tau_s": sim.params.bias_instability_tau_s}))
     if spec["nmea"]:
         inputs = align_inputs(sim.gx3, _strip(sim.phins))
-        noise = derived_noise(case.noise, kw["phins_rate_hz"], lever_arm_m=geo.lever_arm_m)
+        noise = derived_noise(told, kw["phins_rate_hz"], lever_arm_m=geo.lever_arm_m)
     else:
-        inputs, noise = case.inputs, case.noise
+        inputs, noise = case.inputs, told
     started = time.perf_counter()
     polecal = run_offline(inputs, "full", geo, noise, strapdown=StrapdownOptions(phins_rate_hz=kw["phins_rate_hz"]))
     wall = time.perf_counter() - started
@@ -133,7 +152,13 @@ def run_scenario(name: str, duration_s: float, seed: int = 1) -> dict:
                    for m in METHODS} for key in KEYS}
     z = {key: band_z(t, (getattr(polecal, key) - case.truth[key])[keep], getattr(polecal, "sigma_" + key)[keep])
          for key in KEYS}
-    return {"bands": bands, "z": z, "wall": wall}
+    err = (polecal.dv_b_mps - case.dv_true)[keep]
+    nees = float(np.mean(np.einsum("ni,nij,nj->n", err, np.linalg.inv(polecal.cov_dv_b[keep]), err)))
+    nis = polecal.nis[keep]
+    nis = nis[np.isfinite(nis)]
+    honesty = {"nees": nees, "nis mean": float(np.mean(nis)), "nis median": float(np.median(nis)),
+               "alpha": float(np.median(polecal.alpha[keep])), "beta": float(np.median(polecal.beta[keep]))}
+    return {"bands": bands, "z": z, "wall": wall, "honesty": honesty}
 
 
 def verdict(bands: dict[str, dict | None]) -> tuple[bool, list[str]]:
@@ -170,6 +195,10 @@ def markdown(rows: dict[str, dict], duration_s: float, wall: float, mhkit_missin
             z = r["z"][key]
             out.append("| polecal z | " + " | ".join("—" if n not in z else f"{z[n]:.2f}" for n in BAND_NAMES) + " |")
             out += ["", "targets met" if ok else "targets missed: " + "; ".join(misses), ""]
+        h = r["honesty"]
+        out += [f"Δv_b (smoothed): NEES {h['nees']:.2f} (3 when consistent); forward NIS of the 2 monitored gyro "
+                f"components mean {h['nis mean']:.2f} / median {h['nis median']:.2f} (χ²₂: 2 / 1.39); "
+                f"α {h['alpha']:.2f}, β {h['beta']:.2f} (median).", ""]
     out += [f"Wall time {wall:.0f} s.", ""]
     return "\n".join(out)
 
