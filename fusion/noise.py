@@ -10,7 +10,15 @@ random walk of intensity ``K² + 2 σ_GM²/τ`` (:meth:`ImuNoise.gyro_bias_inten
 
 Safety factors (report eq. 3.30–3.31) ``R ← 1.5 R`` and ``Q_c ← α Q_c`` with ``α = 10`` to
 start: :data:`R_SAFETY`, :data:`ALPHA_START`; the innovation monitor
-(:mod:`fusion.filters.monitor`) moves both from there. ``P0`` of eq. 3.32: :func:`report_p0`.
+(:mod:`fusion.filters.monitor`) moves both from there, down to the specified noise (α = β = 1)
+when the innovations say so (DESIGN.md §5: "adapt α from innovation statistics"). Why not the
+report's fixed "2 once trusted" (:data:`ALPHA_TRUSTED`, with R × 1.5): on simulated dives
+(400 s, tests/test_fusion_nees.py ``test_adaptive_scales_stay_honest_where_fixed_ones_do_not``)
+the Δv error is the same within 1–3 %, but the fixed factors are honest only where the noise
+is as configured — there they overstate σ (smoothed NEES 1.2–1.7 against 3; adaptive
+1.6–2.5, NIS mean 2.0 = χ²₂) — and with the GX3 noise twice the configured density they
+understate it (NEES 4.9, NIS 5.6), where the adaptive scales rise (α 9.5, β 4) and stay
+honest (NEES 1.6, NIS 2.0). ``P0`` of eq. 3.32: :func:`report_p0`.
 """
 
 from __future__ import annotations
@@ -34,7 +42,8 @@ ALPHA_START = 10.0
 """Initial process-noise safety factor α, report eq. 3.31 ("start with α much larger, e.g. 10")."""
 
 ALPHA_TRUSTED = 2.0
-"""The report's α "once confidence has been established" (eq. 3.31)."""
+"""The report's α "once confidence has been established" (eq. 3.31): kept to compare the fixed
+scheme with the adaptive one (module docstring)."""
 
 GM_ALLAN_PEAK = 0.6174
 """Peak Allan deviation of a first-order Gauss–Markov process, in units of its σ."""

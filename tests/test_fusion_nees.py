@@ -96,3 +96,33 @@ def test_linearisation_cov_is_the_variance_of_the_along_pole_delta_change():
         change = (np.cross(w[k], r + s + ds) - np.cross(w[k], r + s)) @ axis
         np.testing.assert_allclose(got[k], np.var(change) * np.outer(axis, axis), rtol=0.05, atol=1e-14)
     assert math.isclose(float(np.trace(got[0])), float(got[0] @ axis @ axis), rel_tol=1e-12)
+
+
+def _nees_nis(case, options=None):
+    from fusion.noise import ImuNoise
+
+    noise = ImuNoise.from_config(bias_instability_tau_s=case.sim.params.bias_instability_tau_s)  # told: ×1
+    res = run_offline(case.inputs, "full", case.geometry, noise, options=options)
+    k = case.keep
+    e = (res.dv_b_mps - case.dv_true)[k]
+    nees = float(np.mean(np.einsum("ni,nij,nj->n", e, np.linalg.inv(res.cov_dv_b[k]), e)))
+    nis = res.nis[k]
+    return nees, float(np.mean(nis[np.isfinite(nis)])), case.rms(res.dv_b_mps)
+
+
+def test_adaptive_scales_stay_honest_where_fixed_ones_do_not():
+    """The GX3 noise twice the configured density (a world the filter is not told of): the report's
+    fixed factors (α = ALPHA_TRUSTED = 2, R × R_SAFETY) leave the smoothed Δv NEES well above 3
+    and the NIS above its χ²₂ mean of 2; the adaptive α, β (DESIGN.md §5) bring both back, at
+    the same error (fusion.noise module docstring)."""
+    from fusion.filters import EngineOptions, MonitorOptions
+    from fusion.noise import ALPHA_TRUSTED, R_SAFETY
+
+    case = make_case("dive", 240.0, 2, flex_rms_deg=0.3, flex_hz=2.0, gyro_white_radps_rthz=2 * 5.235988e-4,
+                     accel_white_mps2_rthz=2 * 7.84532e-4)
+    fixed = EngineOptions(monitor=MonitorOptions(adapt=False, alpha_start=ALPHA_TRUSTED, beta_start=R_SAFETY))
+    nees_f, nis_f, err_f = _nees_nis(case, fixed)
+    nees_a, nis_a, err_a = _nees_nis(case)
+    assert nees_f > 4.0 and nis_f > 4.0
+    assert 1.0 < nees_a < 4.0 and 1.7 < nis_a < 2.3
+    assert err_a < 1.1 * err_f
