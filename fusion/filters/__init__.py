@@ -6,7 +6,16 @@ and earth-rate terms with a zero-mean prior on the pole's displacement (:mod:`~f
 
 * offline: :func:`run_offline` (arrays in, :class:`FusionResult` out; forward filter and RTS
   smoother) and :func:`iter_offline` (chunks in, result chunks out, bounded memory with a
-  fixed-lag smoother) — :mod:`~fusion.filters.engine`;
+  fixed-lag smoother) — :mod:`~fusion.filters.engine`; the full model's flex prior identified
+  from the first :data:`IDENTIFY_S` of data; with ``strapdown``, the Microstrain and head
+  velocities blended with the GX3's strapdown velocity (:mod:`fusion.strapdown`).
+
+Each sensor where it is best (DESIGN.md §5.10, issue 15): the PHINS below ~0.1–0.2 Hz (its
+velocity, through the lever arm: report eq. 2.4), the GX3's gyros for the pole's rotation
+(the Δv filter's measurement, §5.4) and its accelerometers for the translation above the
+crossover (the strapdown stage), the pole's flex in between (the displacement states, their
+prior's amplitude identified from the gyros). bench/RESULTS.md ``motion``: at least as good as
+every baseline in every band on 12 of 13 simulated worlds;
 * live: :func:`make_filter` → :class:`~fusion.filters.live.LiveFilter`, ``step(sample)`` per GX3 sample.
 
 Common pieces: :mod:`~fusion.filters.kalman` (predict, Joseph update, NIS, steady state,
