@@ -16,7 +16,8 @@ the head motion of each method, in the same run:
 Error of a 1-minute mean: the 3-D norm of (mean of the estimate − mean of the true current at
 the same ADV samples), over the complete bins that start after a 60 s start-up. Target: ``full``
 ≤ 5 mm/s. Also the per-sample current error (3-D RMS). ``python -m bench.bench_current`` prints
-the markdown of the table (the ``current`` section of bench/RESULTS.md).
+the markdown of the table and writes it as the ``current`` section of bench/RESULTS.md (and its
+summary row).
 """
 
 from __future__ import annotations
@@ -124,7 +125,35 @@ def markdown(rows, wall: float) -> str:
                    + " |")
     out += ["", f"Target (full: every 1-minute mean within 5 mm/s): {'met' if ok else 'NOT met'}. "
                 f"Wall time {wall:.0f} s.", ""]
+    versus = [(f"{scenario}, seed {seed}", _rms(errs["polecal"]) / _rms(errs["rigid"]),
+               _rms(errs["full"]) / _rms(errs["rigid"])) for scenario, seed, errs in rows]
+    out += [f"`polecal` / `rigid` 1-minute RMS: {', '.join(f'{n} {p:.2f}' for n, p, _ in versus)} "
+            f"(`full` / `rigid`: {min(f for *_, f in versus):.2f}–{max(f for *_, f in versus):.2f}); "
+            f"`polecal` ≤ `rigid` on {sum(p <= 1.0 for _, p, _ in versus)} of {len(versus)} runs.", "",
+            "Methods, all in the same run with the same ADV samples and fusion.current: `raw` — no motion "
+            "correction (dolfyn's `vel_raw` in earth axes: still holds the vehicle's ~1 m/s); `rigid` — PHINS "
+            "velocity + ω × lever arm, no pole term, no flex tilt; `dolfyn` — rigid plus dolfyn's "
+            "`correct_motion` pole term (fusion.baselines.dolfyn_delta_v at the head, 0.03 Hz filters); `seed`, "
+            "`full` — the fusion models, RTS-smoothed (`full` with its flex prior identified from the data); "
+            "`polecal` — `full` with the strapdown blend (fusion.strapdown), what `polecal fuse` writes. The "
+            "simulator's field: seeded steady 0.05–0.3 m/s, M2 tidal ellipse 5 cm/s, Gauss–Markov turbulence "
+            "1 cm/s RMS, τ 5 s; ADV noise 1 cm/s per axis at 16 Hz, ≈ 0.45 mm/s in a 1-minute mean — the floor "
+            "every method shares.", ""]
     return "\n".join(out)
+
+
+def summary_row(rows) -> str:
+    """The summary-table row of this benchmark."""
+    pol = [_rms(e["polecal"]) for *_, e in rows]
+    rig = [_rms(e["rigid"]) for *_, e in rows]
+    dol = [_rms(e["dolfyn"]) for *_, e in rows]
+    worst = max(float(np.max(e["polecal"].minute)) for *_, e in rows)
+    better = sum(p <= r for p, r in zip(pol, rig, strict=True))
+    return (f"| 1-minute mean current (`current`) | `polecal` (= `full` + strapdown blend): RMS {1e3 * min(pol):.2f}–"
+            f"{1e3 * max(pol):.2f} mm/s, max {1e3 * worst:.2f} mm/s (dive, flex; 3 seeds) | `rigid` "
+            f"{1e3 * min(rig):.2f}–{1e3 * max(rig):.2f} (polecal ≤ rigid on {better} of {len(rows)}); dolfyn-style "
+            f"{1e3 * min(dol):.1f}–{1e3 * max(dol):.1f}; uncorrected ≈ 920 mm/s | ≤ 5 mm/s | "
+            f"{'yes' if worst <= TARGET_MPS else 'no'} |")
 
 
 def run(quick: bool = False) -> list[Result]:
@@ -140,6 +169,10 @@ def run(quick: bool = False) -> list[Result]:
 
 
 if __name__ == "__main__":
+    from bench.bench_motion import write_section
+
     start = time.perf_counter()
     table_rows = table(quick=False)
-    print(markdown(table_rows, time.perf_counter() - start))
+    text = markdown(table_rows, time.perf_counter() - start)
+    print(text)
+    write_section(text, "## `current`", summary=("| 1-minute mean current (`current`)", summary_row(table_rows)))

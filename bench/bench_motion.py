@@ -203,17 +203,43 @@ def markdown(rows: dict[str, dict], duration_s: float, wall: float, mhkit_missin
     return "\n".join(out)
 
 
-def write_section(text: str, path: Path = RESULTS) -> None:
-    """Replace (or append) the ``motion`` section of bench/RESULTS.md with ``text``."""
+def write_section(text: str, section: str = SECTION, path: Path = RESULTS, summary: tuple[str, str] | None = None
+                  ) -> None:
+    """Replace (or append) ``section`` (its ``## `name``` heading line) of bench/RESULTS.md with
+    ``text``; ``summary``: (start of a row of the summary table, the row that replaces it — or that
+    is added at the table's end)."""
     doc = path.read_text()
-    block = f"{SECTION}\n\n{text}\n"
-    start = doc.find(SECTION + "\n")
+    block = f"{section}\n\n{text}\n"
+    start = doc.find(section + "\n")
     if start < 0:
         doc = doc.rstrip("\n") + "\n\n" + block
     else:
-        nxt = doc.find("\n## `", start + len(SECTION))
+        nxt = doc.find("\n## `", start + len(section))
         doc = doc[:start] + block + ("" if nxt < 0 else doc[nxt + 1:])
+    if summary is not None:
+        prefix, row = summary
+        lines = doc.split("\n")
+        hits = [i for i, line in enumerate(lines) if line.startswith(prefix)]
+        if hits:
+            lines[hits[0]] = row
+        else:
+            top = lines.index("## Summary")
+            end = next(i for i in range(top + 3, len(lines)) if not lines[i].startswith("|"))
+            lines.insert(end, row)
+        doc = "\n".join(lines)
     path.write_text(doc)
+
+
+def summary_row(rows: dict[str, dict]) -> str:
+    """The summary-table row of this benchmark."""
+    met = sum(verdict(r["bands"][k])[0] for r in rows.values() for k in KEYS)
+    ratios = [r["bands"][k]["polecal"]["total"] / min(r["bands"][k][m]["total"] for m in BASELINES
+                                                       if r["bands"][k][m] is not None)
+              for r in rows.values() for k in KEYS]
+    z = [r["z"][k]["total"] for r in rows.values() for k in KEYS]
+    return (f"| head motion by band (`motion`) | polecal total {min(ratios):.2f}–{max(ratios):.2f} × the best "
+            f"baseline; RMS z {min(z):.2f}–{max(z):.2f} | rigid, mhkit, dolfyn+PHINS, seed, gyro, same runs | "
+            f"every band ≤ 1.25 × best + 0.25 mm/s, total ≤ 0.6 × best | {met} of {2 * len(rows)} |")
 
 
 def table(quick: bool) -> tuple[dict[str, dict], float]:
@@ -229,7 +255,7 @@ def run(quick: bool = False) -> list[Result]:
     text = markdown(rows, duration, time.perf_counter() - began, mhkit_missing)
     print(text)
     if not quick:
-        write_section(text)
+        write_section(text, summary=("| head motion by band (`motion`)", summary_row(rows)))
     results = []
     for name, r in rows.items():
         for key in KEYS:
