@@ -20,7 +20,7 @@ from acq.mcap_read import iter_raw, open_log
 from calib.config import load_config
 from fusion.current import current_ned
 from fusion.deltas import truth_delta_v
-from fusion.filters import RECORD_KEYS, run_offline
+from fusion.filters import RECORD_KEYS, StrapdownOptions, run_offline
 from fusion.fuse_log import Alignment, fuse_log
 from fusion.fused_log import CurrentStream, FusedLogWriter, json_rows
 from fusion.inputs import Geometry, align_inputs
@@ -85,7 +85,8 @@ def in_memory(dive):
     alignment = Alignment(np.array(p.q_b_to_mu_true), np.array(p.gyro_bias_radps), 0.0, 0.0, None, "truth")
     geometry = Geometry.from_config(config, q_b_to_mu=alignment.q_b_to_mu, gyro_bias_radps=alignment.gyro_bias_radps)
     inputs = align_inputs(arrays.gx3, arrays.phins, time_map=alignment.time_map(arrays.phins.t_s[0]))
-    result = run_offline(inputs, "full", geometry, ImuNoise.from_config(config))
+    result = run_offline(inputs, "full", geometry, ImuNoise.from_config(config),
+                         strapdown=StrapdownOptions(phins_rate_hz=p.phins_rate_hz))  # as fuse (fusion.strapdown)
     current = current_ned(result, inputs.q_b_to_w, arrays.adv, geometry.q_b_to_adv)
     return arrays, alignment, geometry, inputs, result, current
 
@@ -130,7 +131,8 @@ def test_streamed_equals_in_memory(dive, in_memory):
     np.testing.assert_allclose(stack(crow, "current_ned_mps"), current.current_ned_mps, atol=1e-7, rtol=0)
     _, bins = read_topic(out, "/fusion/current_1min")
     np.testing.assert_array_equal(stack(bins, "count"), current.avg_1min.count)
-    np.testing.assert_allclose(stack(bins, "sigma_current_ned_mps"), current.avg_1min.sigma_mps, rtol=1e-9)
+    # rtol 1e-7: the head velocity's σ comes from the strapdown blend, fixed-lag in fuse, exact here
+    np.testing.assert_allclose(stack(bins, "sigma_current_ned_mps"), current.avg_1min.sigma_mps, rtol=1e-7)
 
 
 def test_short_windows_leave_no_seams(dive, in_memory, tmp_path):
