@@ -12,12 +12,14 @@ import shlex
 import threading
 
 from polecal.commands.options import non_negative_int, positive_float
+from polecal.commands.simulate import SCENARIO_CHOICES
 
 HELP = "emulated GX3, PHINS and ADV on pseudo-terminals (no hardware needed)"
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--scenario", choices=("deck", "dive", "flex", "lawnmower"), default="dive")
+    parser.add_argument("--scenario", choices=SCENARIO_CHOICES, default="dive",
+                        help="motion preset (default dive; static: everything at rest, a log for polecal allan)")
     parser.add_argument("--duration", type=positive_float, default=3600.0, metavar="S",
                         help="simulated seconds to serve (default 3600)")
     parser.add_argument("--seed", type=non_negative_int, default=1)

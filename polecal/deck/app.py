@@ -3,7 +3,9 @@
 Modes: ``devices`` (start), ``axis`` (axis-check wizard), ``coarse`` (coarse alignment),
 ``fine`` (fine alignment), ``fusion`` (live fusion plots). The logger runs in a thread worker
 (:meth:`DeckApp.run_session`), live fusion in the session's fusion thread, solvers in thread
-workers; screens poll on timers, so a blocked or unplugged device never blocks the UI.
+workers; screens poll on timers, so a blocked or unplugged device never blocks the UI. A port-check
+line of the logger (a port carrying another device, or nothing, or bytes at the wrong baud) shows on
+the Devices screen and, on any other screen, as a notification.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+from rich.markup import escape
 from textual import work
 from textual.app import App
 from textual.binding import Binding
@@ -53,11 +56,24 @@ class DeckApp(App):
         self.config = config
         self.config_out = Path(config_out)
         self.log_on_start = log_on_start
+        self._notices_shown = 0
 
     def on_mount(self) -> None:
         self.switch_mode("devices")
         if self.log_on_start:
             self.run_session()
+        self.set_interval(0.5, self.announce_port_checks)
+
+    def announce_port_checks(self) -> None:
+        """Each new port-check line as a notification, unless the Devices screen (which lists them) is in view."""
+        notices = self.session.notices[self._notices_shown:]
+        self._notices_shown += len(notices)
+        if isinstance(self.screen, DevicesScreen):
+            return
+        for note in notices:
+            self.notify(escape(note.detail) + ("" if note.good else " — d: Devices"),
+                        title=f"{note.device or 'port'}: port check",
+                        severity="information" if note.good else "warning", timeout=10)
 
     @work(thread=True, exclusive=True, group="logger")
     def run_session(self) -> None:

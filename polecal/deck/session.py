@@ -11,20 +11,27 @@ queues every GX3 and PHINS sample into it, and a fusion thread of the session (s
 joined by :meth:`DeckSession.run`, never the UI thread) filters them as they become
 processable. :meth:`snapshot_log` gives a complete copy of the log being written, for the
 offline solvers.
+
+A mis-cabled port is named as ``polecal log`` names it: the logger's port check
+(:mod:`acq.port_probe`) gives one :class:`PortNotice` per finding (what is on the port, the
+options that would cure it), kept in :attr:`DeckSession.notices`; :meth:`port_findings` gives
+what each port without valid frames carries.
 """
 
 from __future__ import annotations
 
 import threading
 from collections import deque
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from acq.logger import DeviceSpec, run_logger
+from acq.logger import OPTION, DeviceSpec, run_logger
+from acq.port_probe import Finding
 from acq.recorder import RecorderStatus
 
-__all__ = ["DeckSession", "next_log_path"]
+__all__ = ["DeckSession", "PortNotice", "next_log_path"]
 
 BUFFER_S = 600.0  # seconds of decoded samples kept for the wizards
 
@@ -37,6 +44,41 @@ def next_log_path(out: Path) -> Path:
     while (candidate := out.with_name(f"{out.stem}-{n}{out.suffix}")).exists():
         n += 1
     return candidate
+
+
+@dataclass(frozen=True)
+class PortNotice:
+    """One port-check line of the logger (:func:`acq.logger.port_notice`).
+
+    device : the device name (``gx3``, ``phins``, …) it is about, None if no device's port
+    matches. text : the whole line: the option and port, what is on the port and the likely
+    cause. fix : device option → the value that would cure it (None: leave the option out), or
+    None when there is no fix to give.
+    """
+
+    device: str | None
+    text: str
+    fix: dict | None = None
+
+    @property
+    def good(self) -> bool:
+        """True for the line of a port that gives valid frames now (after a failed check)."""
+        return self.text.endswith("frames now")
+
+    @property
+    def detail(self) -> str:
+        """The line without its leading ``--option PORT:`` (what is on the port, the likely cause)."""
+        head, sep, rest = self.text.partition(": ")
+        return rest if sep and head.startswith("--") else self.text
+
+    def fix_text(self) -> str:
+        """The fix as deck options to restart with (``""`` when none), e.g. ``--gx3 B --phins A``."""
+        if not self.fix:
+            return ""
+        given = " ".join(f"{option} {value}" for option, value in self.fix.items() if value is not None)
+        dropped = " ".join(option for option, value in self.fix.items() if value is None)
+        return "restart with " + " and ".join(
+            part for part in (given, f"without {dropped}" if dropped else "") if part)
 
 
 class DeckSession:
@@ -68,6 +110,8 @@ class DeckSession:
         self.feed = None  # a fusion.live_feed.LiveFeed, fed by the tap while attached
         self.fusion_error: str | None = None
         self.adv_note: str | None = None  # why the ADV velocity cannot give a current, if it cannot
+        self.notices: list[PortNotice] = []  # every port-check line of the session, in order
+        self._run_notices = 0  # index in notices where the current logging run's begin
 
     # -- logging ---------------------------------------------------------------------------
     @property
@@ -83,12 +127,15 @@ class DeckSession:
         self.recorders = []
         path = next_log_path(self.out)
         self.paths.append(path)
+        with self._lock:
+            self._run_notices = len(self.notices)
         self._running.set()
         fusion = threading.Thread(target=self._fuse, name="deck-fusion", daemon=True)
         fusion.start()
         try:
             self.summaries.append(run_logger(self.specs, path, config=self.config, stop=self._stop,
-                                             on_samples=self._on_samples, on_start=self._on_start))
+                                             on_samples=self._on_samples, on_start=self._on_start,
+                                             on_notice=self._on_notice))
             self.error = None
         except PolecalError as exc:
             self.error = str(exc)
@@ -142,6 +189,18 @@ class DeckSession:
                 return True
         return False
 
+    def port_notes(self) -> dict[str, PortNotice]:
+        """Device name → the latest port-check line of the current logging run about it."""
+        with self._lock:
+            return {n.device: n for n in self.notices[self._run_notices:] if n.device is not None}
+
+    def port_findings(self) -> dict[str, Finding]:
+        """Device name → what the port check found on its port, for each device that gave no
+        valid frame since (empty when not logging)."""
+        if not self.logging:
+            return {}
+        return {r.name: r.finding for r in self.recorders if r.finding is not None}
+
     @property
     def has_adv(self) -> bool:
         """True when an ADV is among the devices."""
@@ -181,6 +240,12 @@ class DeckSession:
 
     def _on_start(self, recorders) -> None:
         self.recorders = list(recorders)
+
+    def _on_notice(self, text: str, fix: dict | None) -> None:
+        """The logger's port-check line: each begins with the device's option and port (``--gx3 URL:``)."""
+        device = next((s.name for s in self.specs if text.startswith(f"{OPTION[s.kind]} {s.url}:")), None)
+        with self._lock:
+            self.notices.append(PortNotice(device, text, fix))
 
     def _on_samples(self, name: str, samples, times) -> None:
         kind = next((s.kind for s in self.specs if s.name == name), None)
