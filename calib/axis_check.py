@@ -626,9 +626,6 @@ def _guided_message(i, p, reading, partial, trials, sensor, options) -> tuple[st
                                   f"{axis_label(i, -have)} rotation too.")
         return "ok", (f"{name} ok: rotations about +{name} and -{name} read as +{name} and -{name} "
                       f"(purity {p['purity']:.2f}).")
-    if axis == i:
-        return "negated", (f"{name} reads negated: a rotation about +{name} was measured as -{name}. "
-                           f"Check the {sensor} driver's sign convention for the {name} gyro.")
     other = AXES[axis]
     back = partial[axis]["readings"]
     measured = axis_label(axis, sign)
@@ -638,6 +635,15 @@ def _guided_message(i, p, reading, partial, trials, sensor, options) -> tuple[st
         return "inconsistent", (f"rotations about {name} and {sharing[0]} both read as {other}: no wiring fault "
                                 f"does that, so the rotations did not follow the prompts; repeat the {name} "
                                 f"rotations.")
+    shared = _shared_channel(partial)
+    if shared is not None:  # the readings together are no wiring fault, so this one proves none either
+        a, b, channel = shared
+        return "inconsistent", (f"{name} read as {measured}, but the rotations about {a} and {b} both read as "
+                                f"{channel}: no wiring fault does that, so the rotations did not follow the "
+                                f"prompts; repeat the rotations.")
+    if axis == i:
+        return "negated", (f"{name} reads negated: a rotation about +{name} was measured as -{name}. "
+                           f"Check the {sensor} driver's sign convention for the {name} gyro.")
     if len(back) == 1 and next(iter(back))[0] == i:
         first, second = sorted((name, other))
         return f"swapped-with-{other}", (
@@ -645,6 +651,19 @@ def _guided_message(i, p, reading, partial, trials, sensor, options) -> tuple[st
             f"about +{other} as {axis_label(*next(iter(back)))}. Check the {sensor} driver's axis order.")
     return f"swapped-with-{other}", (f"{name} reads as {measured}: a rotation about +{name} was measured as "
                                      f"{measured}. Check the {sensor} driver's axis order.")
+
+
+def _shared_channel(partial) -> tuple[str, str, str] | None:
+    """Two axes whose rotations read as one channel (axis, axis, channel), or None. A wiring fault
+    (swap, sign) maps each axis to a channel of its own, so such readings show no fault."""
+    seen: dict[int, int] = {}
+    for j, q in partial.items():
+        if len(q["readings"]) == 1:
+            channel = next(iter(q["readings"]))[0]
+            if channel in seen:
+                return AXES[seen[channel]], AXES[j], AXES[channel]
+            seen[channel] = j
+    return None
 
 
 def _unguided_verdicts(segments: list[RotationSegment], options: AxisCheckOptions) -> dict[str, AxisVerdict]:

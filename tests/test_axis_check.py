@@ -389,14 +389,48 @@ def test_wizard_opened_late_judges_only_the_prompted_rotations(sim, when):
     assert all(s.rotation_s >= times[0, 0] - 3.0 + shift for s in wizard.steps)  # none from before the prompts
 
 
-def test_wizard_opened_late_on_the_deck_mock_blames_no_axis(sim):
-    """``polecal deck --mock`` opened 60 s in: the simulated hand turns do not follow the prompts (the
-    +Z/−Z turns, then the vehicle's swings), so the check cannot pass, but a healthy GX3 is not called
-    faulty: the verdict says the rotations were not as prompted."""
+@pytest.mark.parametrize("open_s", [30.0, 54.0, 60.0])
+def test_wizard_opened_late_on_the_deck_mock_blames_no_axis(sim, open_s):
+    """``polecal deck --mock`` opened 30, 54 or 60 s in: the simulated hand turns do not follow the prompts
+    (the later hand turns, then the vehicle's swings), so the check cannot pass, but a healthy GX3 is not
+    called faulty: the verdict says the rotations were not as prompted (at 30 s two axes' prompts both
+    read as Z: the readings together are no wiring fault, so none of them proves one)."""
     t, w = sim.gx3.t_s, sim.gx3.gyro_radps
-    wizard = _run_wizard(t, w, open_s=60.0)
+    wizard = _run_wizard(t, w, open_s=open_s)
     result = wizard.result
     assert result is not None
     assert not result.fault_found, result.summary_text()
     assert result.verdict_word == "INCOMPLETE" and "FAIL" not in result.summary_text()
     assert any("did not follow the prompts" in v.message or "repeat" in v.message for v in result.axes.values())
+
+
+def test_wizard_passes_over_the_vehicles_own_rotations(sim):
+    """Opened during the crane swings (80 s in): the GX3 turns with the vehicle in its mount, which reads
+    as a consistent axis permutation through the mount. With the PHINS rates the wizard passes over
+    those rotations: no step is done by them and no axis is blamed; opened before the hand turns, the
+    same wizard passes."""
+    from calib import frames
+    from calib.rates import rates_from_attitude
+
+    t, w = sim.gx3.t_s, sim.gx3.gyro_radps
+    nav = sim.phins
+    t_v, omega_b = rates_from_attitude(nav.t_s, frames.quat_from_rph(nav.roll_rad, nav.pitch_rad, nav.heading_rad))
+    vehicle_rate = np.linalg.norm(omega_b, axis=1)
+    assert _run_wizard(t, w, open_s=80.0).result.fault_found  # without the PHINS: a false FAIL
+
+    def run(open_s):
+        from polecal.deck.axis_steps import AxisWizard
+
+        wizard = AxisWizard("GX3")
+        wizard.begin(open_s)
+        now = open_s
+        while wizard.result is None and now < t[-1]:
+            now += 0.5
+            keep, kv = (t >= wizard.since_s) & (t <= now), (t_v >= wizard.since_s) & (t_v <= now)
+            wizard.update(t[keep], w[keep], (t_v[kv], vehicle_rate[kv]))
+        return wizard
+
+    swings = run(80.0)
+    assert swings.result is None and not any(s.done for s in swings.steps)
+    early = run(4.0)
+    assert early.result is not None and early.result.passed, early.result.summary_text()

@@ -12,6 +12,7 @@ import json
 
 import numpy as np
 from textual.app import ComposeResult
+from textual.binding import Binding
 from textual.screen import Screen
 from textual.widgets import Footer, Header, Static
 
@@ -20,6 +21,8 @@ from polecal.deck.axis_steps import AxisWizard, prompt
 GAUGE_FULL_RADPS = 2.0
 GAUGE_HALF_WIDTH = 24
 LIVE_WINDOW_S = 0.3
+STEP = Binding.Group("step")
+"""The footer shows ↑ and ↓ as one group, ``↑↓ step``: with the global keys it fits 80 columns."""
 
 
 def gauge(label: str, rate_radps: float) -> str:
@@ -33,8 +36,9 @@ def gauge(label: str, rate_radps: float) -> str:
 class AxisCheckScreen(Screen):
     """Guided hand rotations about ±X, ±Y, ±Z of the GX3."""
 
-    BINDINGS = [("up", "select(-1)", "Prev step"), ("down", "select(1)", "Next step"),
-                ("r", "retry", "Retry step"), ("s", "save", "Save summary")]
+    BINDINGS = [Binding("up", "select(-1)", "Prev step", group=STEP),
+                Binding("down", "select(1)", "Next step", group=STEP),
+                ("r", "retry", "Retry"), ("s", "save", "Save summary")]
 
     def __init__(self):
         super().__init__()
@@ -60,9 +64,21 @@ class AxisCheckScreen(Screen):
             self.wizard.begin(now)
         if self.wizard.t0_s is not None and self.wizard.current is not None:
             t, omega = session.gx3_rates(self.wizard.since_s)
-            if self.wizard.update(t, omega) and self.wizard.result is not None and not self.saved:
+            if self.wizard.update(t, omega, self.vehicle_rates()) and self.wizard.result is not None and not self.saved:
                 self.action_save()
         self.show(now)
+
+    def vehicle_rates(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(t (M,) s, ‖ω_b‖ (M,) rad/s) of the vehicle since the wizard's record starts, from the PHINS
+        attitude (None without PHINS attitude): the wizard passes over the rotations it made."""
+        from calib import frames
+        from calib.rates import rates_from_attitude
+
+        t_b, rph = self.app.session.phins_attitude(self.wizard.since_s)
+        if len(t_b) < 3 or np.any(np.diff(t_b) <= 0.0):
+            return None
+        t_mid, omega_b = rates_from_attitude(t_b, frames.quat_from_rph(*rph.T))
+        return t_mid, np.linalg.norm(omega_b, axis=1)
 
     def show(self, now: float | None) -> None:
         session = self.app.session

@@ -6,7 +6,9 @@ rates since the wizard started, shows a rotation and its way back
 for ``settle_s`` after the return. Only the rotation the technician made for the step counts: a
 rotation made or under way before the step was prompted (the record starts ``LOOK_BACK_S``
 before the wizard opened, so a turn held when it opened is seen), and that rotation's way back,
-are passed over, and so is a lone rotation without its return. The window
+are passed over, and so is a lone rotation without its return, and a rotation the vehicle made
+(the PHINS turned at least ``VEHICLE_FRACTION`` of the GX3's rate meanwhile: a crane swing turns
+the GX3 in its mount, no hand does). The window
 ``(label, start of that rotation, t_end)`` of each step then goes to
 :func:`calib.axis_check.axis_check` in guided windowed mode, which gives the verdict per axis
 and the technician's message.
@@ -26,6 +28,9 @@ __all__ = ["AxisWizard", "STEPS", "prompt"]
 STEPS = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
 MARGIN_S = 0.1
 """s: a step's window for the verdict opens this long before its rotation starts."""
+VEHICLE_FRACTION = 0.5
+"""A rotation during which the vehicle's mean rate (PHINS) was at least this fraction of the GX3's is the
+vehicle's, not a hand turn."""
 LOOK_BACK_S = 10.0
 """s of record before the wizard opened that it looks at, only to pass over the way back of a turn
 made before it opened (the sensor held turned when the wizard opened)."""
@@ -86,8 +91,13 @@ class AxisWizard:
         self.steps[index].start_s, self.steps[index].end_s, self.steps[index].rotation_s = t_s, None, None
         self.result = None
 
-    def update(self, t_s: np.ndarray, omega: np.ndarray) -> bool:
-        """Check the record since :attr:`since_s` (t (N,) s, ω (N, 3) rad/s); True when a step finished."""
+    def update(self, t_s: np.ndarray, omega: np.ndarray, vehicle: tuple[np.ndarray, np.ndarray] | None = None
+               ) -> bool:
+        """Check the record since :attr:`since_s` (t (N,) s, ω (N, 3) rad/s); True when a step finished.
+
+        vehicle : (t (M,) s, ‖ω_b‖ (M,) rad/s) the vehicle's rate over the same time (PHINS), to pass
+        over the rotations it made; None when there is no PHINS.
+        """
         i = self.current
         if i is None or self.t0_s is None or len(t_s) < 50:
             return False
@@ -101,6 +111,7 @@ class AxisWizard:
         under_way = t_s[0] + AxisCheckOptions().smooth_s  # a rotation starting here began before the record
         begun = [k for k, s in enumerate(segments) if s.start_s < step.start_s or s.start_s <= under_way]
         skip = set(begun) | {k + 1 for k in begun if k + 1 < len(segments) and _way_back(segments[k], segments[k + 1])}
+        skip |= {k for k, s in enumerate(segments) if _vehicle_turned(s, vehicle)}
         after = [s for k, s in enumerate(segments) if k not in skip]
         pair = next((k for k in range(len(after) - 1) if is_return(after[k], after[k + 1])), None)
         if pair is None or t_s[-1] - after[pair + 1].end_s < self.settle_s:
@@ -126,6 +137,18 @@ class AxisWizard:
 def _way_back(a, b) -> bool:
     """Whether ``b`` turns back about ``a``'s axis soon after it (of ``a`` only a part may be seen)."""
     return a.axis == b.axis and a.sign != b.sign and b.start_s - a.end_s <= AxisCheckOptions().max_return_gap_s
+
+
+def _vehicle_turned(segment, vehicle: tuple[np.ndarray, np.ndarray] | None) -> bool:
+    """Whether the vehicle turned with ``segment`` (its mean rate ≥ VEHICLE_FRACTION of the GX3's)."""
+    if vehicle is None or len(vehicle[0]) < 2:
+        return False
+    t_v, rate_v = vehicle
+    span = segment.end_s - segment.start_s
+    inside = (t_v >= segment.start_s) & (t_v <= segment.end_s)
+    if span <= 0.0 or not inside.any():
+        return False
+    return float(rate_v[inside].mean()) >= VEHICLE_FRACTION * segment.path_rad / span
 
 
 def _num(x) -> float | None:

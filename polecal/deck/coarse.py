@@ -25,6 +25,9 @@ from calib.errors import CalibrationError
 
 WINDOW_S = 10.0
 RELATIVE_RATE_LIMIT_RADPS = 0.05  # |GX3 rate| − |vehicle rate| beyond this: the GX3 is not in its mount
+SCATTER_LIMIT_DEG = 1.0
+"""deg RMS: an estimate whose samples scatter more than this about it is refused. Two AHRS on one
+rigid mount agree to ~0.1°; more means the GX3 was held turned (out of its mount) in the window."""
 
 
 def quat_text(q) -> str:
@@ -54,19 +57,24 @@ class CoarseScreen(Screen):
     def show(self) -> None:
         q_cfg = coarse_from_config(self.app.config)
         source = self.app.config.source
-        lines = [f"configured mount q_b_to_mu  {quat_text(q_cfg)}   "
-                 f"({'packaged defaults' if source == '<defaults>' else 'from ' + source})",
+        lines = [f"configured mount  q_b_to_mu {quat_text(q_cfg)}",
+                 f"                  ({'packaged defaults' if source == '<defaults>' else 'from ' + source})",
                  f"GX3 heading used: {'yes' if self.heading_trusted else 'no (roll/pitch only)'}", ""]
         if self.estimate is None:
             lines.append("press e to estimate from the last "
                          f"{WINDOW_S:.0f} s of GX3 orientation and PHINS attitude")
         else:
             est = self.estimate
-            lines += [f"AHRS estimate  q_b_to_mu  {quat_text(est.q_b_to_mu)}   ({est.method})",
-                      f"angle between them: [b]{angle_between_deg(q_cfg, est.q_b_to_mu):.2f}°[/]   "
-                      f"scatter {est.scatter_rms_deg:.2f}° RMS over {est.samples_used} samples",
+            lines += [f"AHRS estimate     q_b_to_mu {quat_text(self.estimate_q())}",
+                      f"angle between them: [b]{angle_between_deg(q_cfg, est.q_b_to_mu):.2f}°[/]",
                       est.message, "", "enter accepts the estimate into the config"]
         self.query_one("#coarse", Static).update("\n".join(lines))
+
+    def estimate_q(self) -> np.ndarray:
+        """The estimated ``q_b_to_mu`` with the sign of the configured one (q and −q are the same
+        rotation: the nearer sign makes the two read alike when they are close)."""
+        q = np.asarray(self.estimate.q_b_to_mu, float)
+        return -q if float(np.dot(q, coarse_from_config(self.app.config))) < 0.0 else q
 
     def action_toggle_heading(self) -> None:
         self.heading_trusted = not self.heading_trusted
@@ -96,6 +104,13 @@ class CoarseScreen(Screen):
         except CalibrationError as exc:
             self.notify(str(exc), severity="error")
             return
+        if self.estimate.scatter_rms_deg > SCATTER_LIMIT_DEG:
+            scatter, self.estimate = self.estimate.scatter_rms_deg, None
+            self.notify(f"no estimate: the samples scatter {scatter:.1f}° RMS about it (limit {SCATTER_LIMIT_DEG:g}°) "
+                        f"— the GX3 was out of its mount in the last {WINDOW_S:.0f} s: hold it still in its "
+                        "mount and press e again", severity="warning", timeout=10)
+            self.show()
+            return
         self.app.session.write_json("/polecal/coarse_align",
                                     {"device": "gx3", "kind": "coarse_align", **self.estimate.to_dict()},
                                     "polecal.DeviceEvent")
@@ -117,7 +132,7 @@ class CoarseScreen(Screen):
         if self.estimate is None:
             self.notify("no estimate to accept: press e first", severity="warning")
             return
-        q = [float(x) for x in np.asarray(self.estimate.q_b_to_mu)]
+        q = [float(x) for x in self.estimate_q()]
         try:
             path = self.app.accept_config(self.app.config.replace("microstrain", mount_q_b_to_mu=q))
         except (PolecalError, OSError) as exc:

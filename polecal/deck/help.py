@@ -18,9 +18,12 @@ in view (↑ ↓ scroll this help).
 
 [b]Devices[/b]
   r  reconnect the selected device now (reopen, re-configure)
-  ↑ ↓  select a device. A red device is disconnected; it reconnects
-  by itself when it returns. Link table: state, protocol, reconnects,
-  ID; stream table: rate, samples, bad checksums, skipped bytes, clock.
+  ↑ ↓  select a device. Red: disconnected (it reconnects by itself
+  when it returns), or no valid frame — WRONG DEVICE, WRONG BAUD?,
+  NO BYTE, NO FRAME: the ID column says what is on the port, the
+  lines below the tables the likely cause and the fix.
+  Link table: state, protocol, reconnects, ID; stream table: rate,
+  samples, bad checksums, skipped bytes, clock.
 
 [b]Axis check[/b]
   Follow the prompt: each step is detected when the rotation out and
@@ -51,3 +54,6 @@ class HelpScreen(ModalScreen):
     def compose(self) -> ComposeResult:
         with VerticalScroll(id="help"):
             yield Static(HELP_TEXT)
+
+    def on_mount(self) -> None:
+        self.query_one("#help").focus()  # ↑ ↓ scroll the help at once
