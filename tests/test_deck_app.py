@@ -128,6 +128,38 @@ def test_devices_unplug_help_and_coarse(tmp_path):
     assert paths and paths[0].exists() and paths[0].stat().st_size > 10_000
 
 
+def test_coarse_refuses_an_estimate_while_the_gx3_is_held_turned(tmp_path):
+    """Pressed while the technician holds the GX3 turned 60° out of its mount (after 4 s in it): the
+    window mixes two mounts, so the screen refuses, names the cause and writes nothing."""
+    sim = deck_sim(20.0)
+
+    def held_turned(app) -> bool:
+        now = app.session.now_s()
+        t, omega = app.session.gx3_rates(None if now is None else now - 1.0)
+        rate = np.linalg.norm(omega, axis=1)
+        return len(t) > 50 and rate.max() > 1.0 and rate[-10:].max() < 0.2
+
+    async def main():
+        with MockDevices(sim) as mock:
+            app = make_app(mock, tmp_path)
+            async with app.run_test(size=(80, 24), notifications=True) as pilot:
+                await wait_for(pilot, lambda: held_turned(app), 15.0, "the GX3 held turned")
+                await pilot.press("c", "e")
+                await pilot.pause(0.3)
+                screen = app.screen
+                shown = str(screen.query_one("#coarse").render())
+                notes = [n.message for n in app._notifications]
+                await pilot.press("enter")
+                await pilot.pause(0.2)
+                await pilot.press("q")
+            return screen.estimate, shown, notes
+
+    estimate, shown, notes = asyncio.run(main())
+    assert estimate is None and "press e to estimate" in shown
+    assert any("the GX3 was out of its mount" in n and "scatter" in n for n in notes), notes
+    assert not (tmp_path / "deck.toml").exists()
+
+
 def test_a_session_that_never_logged_says_so(tmp_path):
     specs = device_specs(gx3="/dev/null-gx3", phins=["/dev/null-phins"], gx3_baud=115200, phins_baud=115200,
                          gx3_protocol="gx3", phins_protocol="nmea", configure=True, gx3_rate_hz=100.0)

@@ -16,6 +16,7 @@ from textual.binding import Binding
 from textual.screen import Screen
 from textual.widgets import Footer, Header, Static
 
+from calib.axis_check import USER_SIDE
 from polecal.deck.axis_steps import AxisWizard, prompt
 
 GAUGE_FULL_RADPS = 2.0
@@ -111,9 +112,8 @@ class AxisCheckScreen(Screen):
         colour = "green" if result.passed else "red" if result.fault_found else "yellow"
         head = f"[b {colour}]{result.verdict_word}[/]"
         rows = [f"{head}  {result.sensor} axis check"]
-        for axis, v in result.axes.items():
-            colour = "green" if v.ok else "red"
-            rows.append(f"[{colour}]{axis}: {v.verdict}[/] — {v.message}")
+        for v in result.axes.values():  # each message names its axis and says what to do
+            rows.append(f"[{'green' if v.ok else 'red' if v.verdict not in USER_SIDE else 'yellow'}]{v.message}[/]")
         return "\n".join(rows)
 
     def action_select(self, delta: int) -> None:

@@ -45,6 +45,7 @@ class CoarseScreen(Screen):
         super().__init__()
         self.heading_trusted = True
         self.estimate = None
+        self.accepted = None  # the config file the shown estimate was accepted into
 
     def compose(self) -> ComposeResult:
         yield Header()
@@ -55,7 +56,7 @@ class CoarseScreen(Screen):
         self.show()
 
     def show(self) -> None:
-        q_cfg = coarse_from_config(self.app.config)
+        q_cfg = self.app.config.microstrain.q_b_to_mu  # as the file writes it (its sign too)
         source = self.app.config.source
         lines = [f"configured mount  q_b_to_mu {quat_text(q_cfg)}",
                  f"                  ({'packaged defaults' if source == '<defaults>' else 'from ' + source})",
@@ -67,18 +68,20 @@ class CoarseScreen(Screen):
             est = self.estimate
             lines += [f"AHRS estimate     q_b_to_mu {quat_text(self.estimate_q())}",
                       f"angle between them: [b]{angle_between_deg(q_cfg, est.q_b_to_mu):.2f}°[/]",
-                      est.message, "", "enter accepts the estimate into the config"]
+                      est.message, "",
+                      f"[green]accepted into {self.accepted}[/]" if self.accepted
+                      else "enter accepts the estimate into the config"]
         self.query_one("#coarse", Static).update("\n".join(lines))
 
     def estimate_q(self) -> np.ndarray:
         """The estimated ``q_b_to_mu`` with the sign of the configured one (q and −q are the same
         rotation: the nearer sign makes the two read alike when they are close)."""
         q = np.asarray(self.estimate.q_b_to_mu, float)
-        return -q if float(np.dot(q, coarse_from_config(self.app.config))) < 0.0 else q
+        return -q if float(np.dot(q, self.app.config.microstrain.q_b_to_mu)) < 0.0 else q
 
     def action_toggle_heading(self) -> None:
         self.heading_trusted = not self.heading_trusted
-        self.estimate = None
+        self.estimate, self.accepted = None, None
         self.show()
 
     def action_estimate(self) -> None:
@@ -111,6 +114,7 @@ class CoarseScreen(Screen):
                         "mount and press e again", severity="warning", timeout=10)
             self.show()
             return
+        self.accepted = None
         self.app.session.write_json("/polecal/coarse_align",
                                     {"device": "gx3", "kind": "coarse_align", **self.estimate.to_dict()},
                                     "polecal.DeviceEvent")
@@ -138,5 +142,6 @@ class CoarseScreen(Screen):
         except (PolecalError, OSError) as exc:
             self.notify(f"config not written: {exc}", severity="error")
             return
+        self.accepted = path
         self.notify(f"mount written to {path}")
         self.show()
