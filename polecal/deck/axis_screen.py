@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+from rich.markup import escape
 from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.screen import Screen
@@ -85,7 +86,7 @@ class AxisCheckScreen(Screen):
         session = self.app.session
         i = self.wizard.current
         if now is None:
-            text = "[yellow]waiting for GX3 samples — is logging on (l)?[/]"
+            text = f"[yellow]waiting for GX3 samples — {escape(session.why_no_samples('gx3'))}[/]"
         elif i is None:
             text = "[b]all steps done[/]"
         else:

@@ -8,6 +8,7 @@ writes ``microstrain.q_b_to_mu`` into the config file.
 from __future__ import annotations
 
 import numpy as np
+from rich.markup import escape
 from textual.app import ComposeResult
 from textual.screen import Screen
 from textual.widgets import Footer, Header, Static
@@ -88,7 +89,7 @@ class CoarseScreen(Screen):
         session = self.app.session
         now = session.now_s()
         if now is None:
-            self.notify("no GX3 samples yet — is logging on (l)?", severity="warning")
+            self.notify(f"no GX3 samples yet — {escape(session.why_no_samples('gx3'))}", severity="warning")
             return
         t_mu, m = session.gx3_orientation(now - WINDOW_S)
         t_b, rph = session.phins_attitude(now - WINDOW_S - 1.0)

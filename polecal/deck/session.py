@@ -201,6 +201,20 @@ class DeckSession:
             return {}
         return {r.name: r.finding for r in self.recorders if r.finding is not None}
 
+    def why_no_samples(self, kind: str = "gx3") -> str:
+        """Why no sample of the ``kind`` device (gx3, phins, adv) has come, for a screen waiting for one."""
+        from acq.port_probe import DEVICE_NAMES
+
+        names = [s.name for s in self.specs if s.kind == kind]
+        if not names:
+            return f"no {DEVICE_NAMES[kind]} among the devices"
+        if not self.logging:
+            return "logging is off: press l"
+        found = self.port_findings()
+        if names[0] in found:
+            return f"its port carries {found[names[0]].describe()}, not the {DEVICE_NAMES[kind]}: see Devices (d)"
+        return f"no valid {DEVICE_NAMES[kind]} frame yet: see Devices (d)"
+
     @property
     def has_adv(self) -> bool:
         """True when an ADV is among the devices."""
