@@ -30,7 +30,9 @@ in view (↑ ↓ scroll this help).
   back is done; turns made before the prompt do not count. PASS, FAIL
   (an axis reads wrong) or INCOMPLETE (turns not as prompted: retry).
   ↑ ↓  select a step   r  retry the selected step
-  s  save summary (log + report)
+  s  save summary (log + report). Turns the vehicle makes (PHINS) are
+  not steps. With --mock the simulated hand turns begin 10 s after
+  the start, in the prompts' order: open this screen within 10 s.
 
 [b]Coarse alignment[/b]
   e  estimate the mount from the two AHRS (GX3 orientation vs PHINS)
