@@ -1,13 +1,15 @@
 """The deck terminal UI: devices, axis-check wizard, coarse and fine alignment, live fusion.
 
 Everything the session sees goes into its MCAP log (``--out``; each restart of logging with
-``l`` writes a new file ``<out>-2.mcap`` …). Accepted calibrations are written to the
-``--config`` file (or ``polecal-deck.toml`` beside the log when none was given). ``--adv PORT``
-adds the Nortek Vector (its water velocity gives the live current). ``--mock`` runs against the
-GX3, PHINS (Std Bin unless ``--phins-protocol`` says otherwise: live fusion needs its body rates
-and specific force) and ADV emulators on pseudo-terminals (the ``deck`` scenario). ``--foxglove [HOST:]PORT`` serves
-what the session logs — decoded samples, clocks, events, live fusion and the pole's frames —
-live to Foxglove or Lichtblick (:mod:`acq.foxglove_live`).
+``l`` writes a new file ``<out>-0001.mcap`` …, named as the parts of a split log). Accepted
+calibrations are written to the ``--config`` file, changed keys only (or ``polecal-deck.toml``
+beside the log when none was given). ``--adv PORT`` adds the Nortek Vector (its water velocity
+gives the live current). ``--mock`` runs against the GX3, PHINS (Std Bin unless
+``--phins-protocol`` says otherwise: live fusion needs its body rates and specific force) and ADV
+emulators on pseudo-terminals (the ``deck`` scenario). ``--foxglove [HOST:]PORT`` serves what the
+session logs — decoded samples, clocks, events, live fusion and the pole's frames — live to
+Foxglove or Lichtblick (:mod:`acq.foxglove_live`). Exit status 3, as ``polecal log``, when a
+device never gave a valid frame.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from polecal.commands.log import add_foxglove_argument, start_live_view
+from polecal.commands.log import EXIT_NO_VALID_FRAME, add_foxglove_argument, start_live_view
 from polecal.commands.options import add_device_arguments, positive_float
 
 HELP = "terminal UI for deck checks: devices, axis check, coarse and fine alignment, live fusion"
@@ -72,7 +74,8 @@ def run(args) -> int:
     if app.session.error:
         print(f"error: {app.session.error}")
         return 1
-    return 0
+    silent = any(summary.silent_devices for summary in app.session.summaries)
+    return EXIT_NO_VALID_FRAME if silent else 0  # as polecal log: a device never gave a valid frame
 
 
 def _run_app(app, args) -> None:

@@ -125,7 +125,10 @@ def fixed_command(args, fix: dict[str, str | None]) -> str:
             continue
         option = "--" + dest.replace("_", "-")
         for one in value if isinstance(value, list) else [value]:
-            text = ":".join(map(str, one)) if isinstance(one, tuple) else str(one)  # --foxglove (host, port)
+            if isinstance(one, tuple):  # --foxglove (host, port)
+                text = ":".join(map(str, one))
+            else:  # a float as typed: --duration 7, not 7.0
+                text = str(int(one)) if isinstance(one, float) and one.is_integer() else str(one)
             pairs.append((option, None if one is True else text))
     out: list[str] = []
     todo = dict(fix)

@@ -18,7 +18,7 @@ from textual import work
 from textual.app import App
 from textual.binding import Binding
 
-from calib.config import Config, dump_config, to_dict
+from calib.config import Config, to_dict, update_config_file
 from polecal.deck.axis_screen import AxisCheckScreen
 from polecal.deck.coarse import CoarseScreen
 from polecal.deck.devices import DevicesScreen
@@ -119,9 +119,10 @@ class DeckApp(App):
         self.session.feed = LiveFeed(live, time_map=(lambda t: t + tau) if tau else None)
 
     def accept_config(self, config: Config) -> Path:
-        """Make ``config`` the one in force (also for the live filter, restarted) and write it to
-        :attr:`config_out`; return the path."""
-        self.config_out.write_text(dump_config(config))
+        """Make ``config`` the one in force (also for the live filter, restarted) and write what changed
+        into :attr:`config_out`, keeping its comments and layout (:func:`calib.config.update_config_file`);
+        return the path."""
+        update_config_file(self.config_out, config)
         self.config = dataclasses.replace(config, source=str(self.config_out))  # in force now, from that file
         self.session.write_json("/polecal/config", {**to_dict(config), "source": str(self.config_out)})
         if self.session.feed is not None:

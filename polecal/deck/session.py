@@ -37,11 +37,12 @@ BUFFER_S = 600.0  # seconds of decoded samples kept for the wizards
 
 
 def next_log_path(out: Path) -> Path:
-    """``out`` if free, else ``<stem>-2<suffix>``, ``-3`` …: each logging run gets its own file."""
-    if not out.exists():
-        return out
-    n = 2
-    while (candidate := out.with_name(f"{out.stem}-{n}{out.suffix}")).exists():
+    """``out`` if free, else the first free ``<stem>-0001<suffix>``, ``-0002`` …: each logging run gets
+    its own file, named as ``polecal log`` names the parts of a split log (:func:`acq.mcap_log.part_path`)."""
+    from acq.mcap_log import part_path
+
+    n = 0
+    while (candidate := part_path(out, n)).exists():
         n += 1
     return candidate
 
