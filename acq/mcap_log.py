@@ -59,6 +59,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 from mcap.data_stream import RecordBuilder
 from mcap.records import DataEnd, Footer
 from mcap.well_known import MessageEncoding, SchemaEncoding
@@ -322,6 +323,35 @@ class LogWriter:
         :meth:`write_json` would log it — for writers that format many rows at once."""
         self._write_json(topic, data, log_time_ns, schema_name)
 
+    def write_encoded_many(self, topic: str, payloads: list[bytes], log_times_ns: list[int],
+                           schema_name: str | None = None) -> None:
+        """:meth:`write_encoded` of each of ``payloads`` at the matching ``log_times_ns`` (ns), in
+        one call: the schema and channel are looked up and the lock taken once for the batch (the
+        flush interval is checked after it)."""
+        if len(payloads) != len(log_times_ns):
+            raise ValueError(f"{len(payloads)} payloads for {len(log_times_ns)} log times on {topic}")
+        if not payloads:
+            return
+        schema_name = _schema_for(topic, schema_name)
+        times = list(map(operator.index, log_times_ns))  # ints and numpy integers; floats would lose nanoseconds
+        if min(times) < 0 or max(times) >= _U64:
+            bad = next(t for t in times if not 0 <= t < _U64)
+            raise ValueError(f"log time {bad} ns is outside 0 … 2**64 − 1")
+        with self._lock:
+            part = self._writable()
+            channel_id = self._json_channel(part, topic, schema_name)
+            add, mirror = part.writer.add_message, self._mirror
+            sequence = self._sequence.get(topic, 0)
+            for i, (log_time, data) in enumerate(zip(times, payloads, strict=True)):
+                add(channel_id, log_time, data, log_time, (sequence + i) & 0xFFFFFFFF)
+                if mirror is not None:
+                    mirror(topic, schema_name, data, log_time)
+            self._sequence[topic] = sequence + len(times)
+            self._written += len(times)
+            now = self._clock()
+            if now - self._last_flush >= self._flush_interval:
+                self._flush_part(now, part)
+
     def write_event(self, device: str, kind: str, *, log_time_ns: int | None = None, **details: Any) -> None:
         """Log a device event (connect, disconnect, reset, configuration, checksum_errors, …) on
         ``/<device>/events``, and the same event as a ``foxglove.Log`` on ``/<device>/log``."""
@@ -420,23 +450,22 @@ class LogWriter:
 
     def _write_json(self, topic: str, payload: bytes, log_time_ns: int,
                     schema_name: str | None = None) -> None:
-        if schema_name is None:
-            schema_name = schema_name_for_topic(topic)
-            if schema_name is None:
-                raise ValueError(f"topic {topic!r} has no default schema: pass schema_name")
-        elif schema_name not in SCHEMAS:
-            raise ValueError(f"unknown schema {schema_name!r} (known: {', '.join(sorted(SCHEMAS))})")
+        schema_name = _schema_for(topic, schema_name)
         log_time = _time(log_time_ns)
         with self._lock:
             part = self._writable()
-            channel_id = part.channels.get(topic)
-            if channel_id is None:
-                if not _TOPIC.match(topic):
-                    raise ValueError(f"bad topic {topic!r}: expected /name[/name…] of letters, digits, _")
-                channel_id = part.channel(topic, MessageEncoding.JSON, schema_name, _JSON_METADATA)
+            channel_id = self._json_channel(part, topic, schema_name)
             self._add(part, topic, channel_id, log_time, payload)
             if self._mirror is not None:
                 self._mirror(topic, schema_name, payload, log_time)
+
+    def _json_channel(self, part: _Part, topic: str, schema_name: str) -> int:
+        channel_id = part.channels.get(topic)
+        if channel_id is None:
+            if not _TOPIC.match(topic):
+                raise ValueError(f"bad topic {topic!r}: expected /name[/name…] of letters, digits, _")
+            channel_id = part.channel(topic, MessageEncoding.JSON, schema_name, _JSON_METADATA)
+        return channel_id
 
     def _add(self, part: _Part, topic: str, channel_id: int, log_time: int, data: bytes) -> None:
         sequence = self._sequence.get(topic, 0)
@@ -504,6 +533,17 @@ def _check_device(device: str) -> str:
     return device
 
 
+def _schema_for(topic: str, schema_name: str | None) -> str:
+    """``schema_name`` checked against :data:`acq.schemas.SCHEMAS`; by default the topic's own."""
+    if schema_name is None:
+        schema_name = schema_name_for_topic(topic)
+        if schema_name is None:
+            raise ValueError(f"topic {topic!r} has no default schema: pass schema_name")
+    elif schema_name not in SCHEMAS:
+        raise ValueError(f"unknown schema {schema_name!r} (known: {', '.join(sorted(SCHEMAS))})")
+    return schema_name
+
+
 def _time(t_ns) -> int:
     t = operator.index(t_ns)  # ints and numpy integers; floats would lose nanoseconds
     if not 0 <= t < _U64:
@@ -517,12 +557,13 @@ def _json_bytes(obj: dict[str, Any]) -> bytes:
     flat, row-major."""
     if not isinstance(obj, dict):
         raise TypeError(f"a decoded message must be a dict, got {type(obj).__name__}")
-    try:  # fast path: plain values, numpy arrays through the default hook
-        text = _ENCODER.encode(obj)
-        if "null" not in text:  # no None anywhere (a string holding "null" just takes the slow path)
-            return text.encode()
-    except ValueError:  # NaN or ±inf somewhere
-        pass
+    try:  # fast path: orjson (NaN, ±inf and None come out as null), numpy values through the default hook
+        data = orjson.dumps(obj, default=_json_default)
+        if b"null" not in data:  # no missing value anywhere (a string holding "null" just takes the slow path)
+            return data
+    except orjson.JSONEncodeError as exc:  # non-string keys, huge ints, or a value the hook refused
+        if isinstance(exc.__cause__, TypeError):
+            raise exc.__cause__ from None
     return _PLAIN_ENCODER.encode(_clean(obj)).encode()
 
 

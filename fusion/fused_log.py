@@ -226,9 +226,7 @@ def _apply(log: LogWriter, ops: list[tuple]) -> None:
     for op in ops:
         if op[0] == "rows":
             _, topic, schema, names, columns, t_s = op
-            write = log.write_encoded
-            for t, data in zip(_ns(t_s), json_rows(names, columns), strict=True):
-                write(topic, data, t, schema)
+            log.write_encoded_many(topic, json_rows(names, columns), _ns(t_s), schema)
         elif op[0] == "json":
             _, topic, obj, t_ns, schema = op
             log.write_json(topic, obj, t_ns, schema_name=schema)
