@@ -15,6 +15,9 @@ interpreter and imports included) is its own:
   every message of FUSED.mcap (held in memory first) with the plain ``mcap`` Writer (zstd, its
   default chunks), timed in a child; the issue's target is ``polecal fuse`` ≤ 0.75 × this floor
   (a ratio ≥ 1.33 below, as throughputs);
+* the same comparison in CPU seconds (``time.process_time``, the fuse's child processes
+  included through ``RUSAGE_CHILDREN``), which the load of a shared machine distorts far less
+  than wall time;
 * memory baseline: the in-memory path on the same log — :func:`acq.log_arrays.load_log_arrays`,
   :func:`fusion.inputs.align_inputs`, :func:`fusion.filters.run_offline` (exact RTS) and
   :func:`fusion.current.current_ned`, without writing anything.
@@ -38,7 +41,7 @@ from bench.common import Result
 
 _FUSE = """
 import json, resource, sys, time
-t = time.perf_counter()
+t, cpu = time.perf_counter(), time.process_time()
 if sys.argv[3] == "previous":  # the pipeline before the batch decoders (see the module docstring)
     import acq.mcap_log, fusion.fuse_log, fusion.fused_log
     from acq.log_windows import iter_log_windows
@@ -52,7 +55,10 @@ if sys.argv[3] == "previous":  # the pipeline before the batch decoders (see the
 from polecal.cli import main
 code = main(["fuse", sys.argv[1], "--out", sys.argv[2]])
 wall = time.perf_counter() - t
-print(json.dumps({"code": code, "wall_s": wall, "rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+children = resource.getrusage(resource.RUSAGE_CHILDREN)
+cpu = time.process_time() - cpu + children.ru_utime + children.ru_stime
+print(json.dumps({"code": code, "wall_s": wall, "cpu_s": cpu,
+                  "rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
                   "child_rss": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024}))
 """
 
@@ -81,15 +87,15 @@ import json, sys, time
 from mcap.reader import make_reader
 from mcap.writer import Writer
 log, fused, out = sys.argv[1:4]
-t = time.perf_counter()
+t, cpu = time.perf_counter(), time.process_time()
 with open(log, "rb") as f:
     n_in = sum(1 for _ in make_reader(f).iter_messages())
-read_s = time.perf_counter() - t
+read_s, read_cpu = time.perf_counter() - t, time.process_time() - cpu
 with open(fused, "rb") as f:
     reader = make_reader(f)
     summary = reader.get_summary()
     messages = [(m.channel_id, m.log_time, m.publish_time, m.data) for _, _, m in reader.iter_messages()]
-t = time.perf_counter()
+t, cpu = time.perf_counter(), time.process_time()
 with open(out, "wb") as f:
     writer = Writer(f)
     writer.start()
@@ -99,8 +105,9 @@ with open(out, "wb") as f:
     for channel, log_time, publish_time, data in messages:
         writer.add_message(channels[channel], log_time, data, publish_time)
     writer.finish()
-write_s = time.perf_counter() - t
-print(json.dumps({"read_s": read_s, "write_s": write_s, "n_in": n_in, "n_out": len(messages)}))
+write_s, write_cpu = time.perf_counter() - t, time.process_time() - cpu
+print(json.dumps({"read_s": read_s, "write_s": write_s, "read_cpu_s": read_cpu, "write_cpu_s": write_cpu,
+                   "n_in": n_in, "n_out": len(messages)}))
 """
 
 _MAKE = """
@@ -138,6 +145,14 @@ def run(quick: bool = False) -> list[Result]:
                                   note=f"floor: mcap reader {floor['read_s']:.1f} s for {floor['n_in']:,} messages"
                                        f" + Writer {floor['write_s']:.1f} s for {floor['n_out']:,}; fuse "
                                        f"{fused['wall_s']:.1f} s incl. start-up"))
+            io_cpu = floor["read_cpu_s"] + floor["write_cpu_s"]
+            results.append(Result(f"fuse {label} log: CPU time against the mcap read + write floor",
+                                  n / fused["cpu_s"], "samples/CPU s", baseline=n / io_cpu,
+                                  target="≥ 1.33 (fuse ≤ 0.75 × the floor)",
+                                  note=f"CPU seconds (process_time, child processes included), robust to the "
+                                       f"machine's load: fuse {fused['cpu_s']:.1f} s (its floor ratio "
+                                       f"{fused['cpu_s'] / io_cpu:.2f} × the floor), floor: reader "
+                                       f"{floor['read_cpu_s']:.1f} s + Writer {floor['write_cpu_s']:.1f} s"))
             results.append(Result(f"fuse {label} log: in-memory path", n / base["wall_s"], "samples/s",
                                   note="load_log_arrays + run_offline, no output"))
             results.append(Result(f"fuse {label} log: peak RSS", fused["rss"] / 2**20, "MiB",
