@@ -46,6 +46,7 @@ from itertools import chain
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from acq.errors import LogFileError
 from acq.log_windows import LogWindow, iter_log_windows
@@ -260,6 +261,13 @@ class _Inputs:
         return chunk
 
 
+BLAS_THREADS = 1
+"""BLAS threads while fusing: the filter's matrices are tens of states wide, too small for a
+second thread to help, and idle OpenBLAS threads spin — on a loaded machine they took 3 of the
+4.7 CPU seconds of the forward filter (20-min dive, bench/bench_fuse.py)."""
+
+
+@threadpool_limits.wrap(limits=BLAS_THREADS, user_api="blas")
 def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, model: str = "full",
              smooth: bool = True, span: tuple[float, float] | None = None, csv=None,
              export: CurrentExport | None = None, progress: Callable[[float, FuseSummary], None] | None = None,
