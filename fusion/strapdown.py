@@ -25,17 +25,33 @@ of the two: PHINS below the crossover ``f_c ≈ (q_v f_p / σ²)^{1/2} / 2π`` (
 ``q_v`` are measured per axis from ``d`` itself (:func:`structure_fit`, at fixed row counts so
 the result does not depend on how a run is cut): the configured 3 mm/s is a bound — a
 DVL-aided PHINS is often far better — and the crossover should follow what the data hold;
-``q_v`` is floored at ``N_a² + g² σ_θ²/f_p`` (accelerometer white noise, PHINS attitude noise
-through gravity). The ADV head's velocity gets the same translational correction
-``v_s + ê − v_c`` (the PHINS error is common to every point of the rigid vehicle; the pole's
-rotation part is Δv's). 1σ: the smoother's ``e`` variance (and, for the head, what its rotation
-part adds, from the Δv covariance).
+``q_v`` is floored at ``β N_a² + g² σ_θ²/f_p`` (accelerometer white noise, PHINS attitude noise
+through gravity), then the flex-tilt term below is added. The ADV head's velocity gets the same
+translational correction ``v_s + ê − v_c`` (the PHINS error is common to every point of the rigid
+vehicle; the pole's rotation part is Δv's). 1σ: the smoother's ``e`` variance (and, for the head,
+what its rotation part adds, from the Δv covariance).
 
-Known limit (bench/RESULTS.md ``motion``): the reported σ is 1.2× (Std Bin) to 1.55× (NMEA) too
-small. The strapdown's acceleration error is gravity through the filter's flex-tilt error, and
-with an NMEA PHINS that tilt error comes mostly from the derived specific force (the PHINS
-velocity differentiated) — so it is correlated with the PHINS velocity noise in ``d`` and the
-fit cannot see it (horizontal axes only: 1.4 mm/s RMS against 0.8–0.9 reported, vertical honest).
+What ``d`` cannot show, and the model therefore takes from the noise model (1σ honesty, issue 15):
+
+* Flex-tilt error through gravity (DESIGN.md §5.5: ``R_μb(t) = Exp(δθ) R_μb``). The filter's
+  tilt is fixed by the GX3 specific force against the PHINS one, ``f_b``, so below the tilt
+  states' bandwidth ``g δθ̂`` carries the error of ``f_b`` and ``a_μ,w`` carries it on the
+  horizontal axes: the strapdown drifts with intensity ``N_f²`` (``phins_accel_white_mps2_rthz``,
+  for an NMEA PHINS the widened density of the velocity differentiated,
+  :func:`fusion.nav_derived.derived_noise`). With an NMEA PHINS that error *is* the PHINS
+  velocity noise differentiated: it appears in ``v_s`` as the PHINS noise low-passed and cancels
+  from ``d`` (which is then blind to it) while it stays in ``v_s + ê``. Added to ``q_v`` on N and
+  E (the vertical is untouched by a small tilt), it moves the crossover to where the strapdown
+  really is better; measured on 300 s dives (bench/RESULTS.md ``motion``) it lowers the RMS z of
+  ``v_mu`` from 1.5 to 1.1 and the error from 2.15 to 1.99 mm/s (NMEA, flex 0.2° at 3 Hz).
+* The GX3's accelerometer white noise ``N_a``: the Δv filter integrates the same accelerometers,
+  so it is common to ``v_c`` and ``v_s`` and cancels from ``d`` as well. The configured density
+  is scaled by the Δv filter's measured measurement-noise scale ``β`` (:mod:`fusion.filters.monitor`,
+  the NIS of the same IMU's gyros; DESIGN.md §5, the report's safety factors adapted from
+  innovation statistics) — the one data-driven measure of how far this IMU is from its datasheet;
+  taking it for the accelerometers too is an assumption (the same unit, the same electronics),
+  which on a GX3 twice as noisy as configured (β = 4) halves the over-confidence (z 2.0 → 1.4).
+
 """
 
 from __future__ import annotations
@@ -219,10 +235,11 @@ class VelocityBlend:
         self.geometry, self.noise = geometry, noise
         self.options = options = options or StrapdownOptions()
         self.exact = exact
-        self.q_floor = noise.accel_white_mps2_rthz**2 + (GRAVITY_MPS2 * noise.phins_attitude_rad) ** 2 \
-            / options.phins_rate_hz
+        self.q_accel = noise.accel_white_mps2_rthz**2
+        self.q_attitude = (GRAVITY_MPS2 * noise.phins_attitude_rad) ** 2 / options.phins_rate_hz
         self.sigma2 = np.full(3, noise.phins_velocity_mps**2)   # until the first fit
-        self.q_v = np.full(3, self.q_floor)
+        self.q_tilt = np.array([1.0, 1.0, 0.0]) * noise.phins_accel_white_mps2_rthz**2
+        self.q_fit = np.zeros(3)  # until the first fit
         self.drift = _Drift(options.accel_error_walk_mps3_rthz**2)
         self.held: list[tuple[object, np.ndarray]] = []  # (result chunk, v_s) not yet emitted
         self.tail: tuple | None = None  # strapdown_velocity's history
@@ -254,7 +271,7 @@ class VelocityBlend:
             self.count += 1
             if self.count in FIT_AT or self.count % FIT_EVERY == 0:
                 self._fit(period)
-            self.drift.update(t, d_all[k], self.sigma2 + var_dv[k], self.q_v)
+            self.drift.update(t, d_all[k], self.sigma2 + var_dv[k], self._intensity(float(result.beta[k])))
         self.held.append((result, v_s))
         return [] if self.exact else self._emit(float(inputs.t_s[-1]) - self.options.lag_s)
 
@@ -264,7 +281,14 @@ class VelocityBlend:
         del self.rows_d[:-FIT_ROWS_MAX]
         sigma2, q_v = structure_fit(np.array(self.rows_d), period)
         self.sigma2 = np.maximum(sigma2, 1e-10)
-        self.q_v = np.maximum(q_v, self.q_floor)
+        self.q_fit = q_v
+
+    def _intensity(self, beta: float) -> np.ndarray:
+        """q_v (3,) m²/s³ of a row: the fit, floored by the GX3's accelerometer white noise (scaled by
+        the Δv filter's measured white-noise scale ``beta`` ≥ 1) and the PHINS attitude noise through
+        gravity, plus the flex-tilt term the fit cannot see (module docstring)."""
+        floor = max(beta, 1.0) * self.q_accel + self.q_attitude
+        return np.maximum(self.q_fit, floor) + self.q_tilt
 
     def flush(self) -> list:
         """Everything still held, blended."""
