@@ -29,7 +29,7 @@ DVL-aided PHINS is often far better — and the crossover should follow what the
 through gravity), then the flex-tilt term below is added. The ADV head's velocity gets the same
 translational correction ``v_s + ê − v_c`` (the PHINS error is common to every point of the rigid
 vehicle; the pole's rotation part is Δv's). 1σ: the smoother's ``e`` variance (and, for the head,
-what its rotation part adds, from the Δv covariance).
+what its rotation part adds, from the Δv covariance, and the torsion term below).
 
 What ``d`` cannot show, and the model therefore takes from the noise model (1σ honesty, issue 15):
 
@@ -51,6 +51,16 @@ What ``d`` cannot show, and the model therefore takes from the noise model (1σ 
   innovation statistics) — the one data-driven measure of how far this IMU is from its datasheet;
   taking it for the accelerometers too is an assumption (the same unit, the same electronics),
   which on a GX3 twice as noisy as configured (β = 4) halves the over-confidence (z 2.0 → 1.4).
+* Torsion of the pole (DESIGN.md §5.10, the pole's modes between the two sensors). The head's
+  rotation part (:func:`fusion.deltas.head_delta_v`) bends the pole without torsion; a twist
+  rate ``ω_t`` about the pole axis ``ê`` moves a head off that axis (``r_a⊥``) at
+  ``R_bw (ê × r_a⊥) ω_t``, which no state holds. The GX3 sees the twist: its rate about ``ê``
+  relative to the PHINS, ``ê·(R_μb(ω̃_μ − b_g) − ω_b)``, is ``ω_t`` plus gyro noise. Its running
+  mean square (:data:`TORSION_WINDOW_S`, causal, so it does not depend on the chunking) less the
+  noise's variance (``β N_g²/Δt`` of the GX3, ``N_ω² f_p`` of the PHINS or derived rates, DESIGN.md
+  §5: σ² = Ω/Δt) is the twist's variance; ``|R_bw (ê × r_a⊥)|²`` times it is added to the head's
+  variance. Only the σ: the raw rate × ``r_a⊥`` as a correction would add ~1 mm/s of gyro noise
+  to every head velocity to remove 2 mm/s of twist in the one world that has it.
 
 """
 
@@ -61,6 +71,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.signal import lfilter
 
 from calib.rates import GRAVITY_MPS2
 from fusion.errors import FusionError
@@ -216,6 +227,10 @@ def structure_fit(d: np.ndarray, period_s: float, max_lag_s: float = FIT_LAG_S) 
     return np.maximum(coef[0], 0.0), np.maximum(coef[1], 0.0)
 
 
+TORSION_WINDOW_S = 10.0
+"""Time constant of the running mean of the GX3's rate about the pole axis, s (:meth:`VelocityBlend._torsion`):
+many periods of the pole's modes (1–5 Hz), short against how a sea state changes."""
+
 BLENDED = ("v_mu_ned_mps", "v_adv_ned_mps", "sigma_v_mu_ned_mps", "sigma_v_adv_ned_mps")
 """Result columns the blend replaces."""
 FIT_AT = frozenset((40, 80, 160, 320))
@@ -241,11 +256,16 @@ class VelocityBlend:
         self.q_tilt = np.array([1.0, 1.0, 0.0]) * noise.phins_accel_white_mps2_rthz**2
         self.q_fit = np.zeros(3)  # until the first fit
         self.drift = _Drift(options.accel_error_walk_mps3_rthz**2)
-        self.held: list[tuple[object, np.ndarray]] = []  # (result chunk, v_s) not yet emitted
+        self.held: list[tuple[object, np.ndarray, np.ndarray]] = []  # (result chunk, v_s, torsion variance)
         self.tail: tuple | None = None  # strapdown_velocity's history
         self.next_row_t = -np.inf
         self.rows_d: list[np.ndarray] = []  # d at the rows, the last FIT_ROWS_MAX of them
         self.count = 0
+        pole = geometry.pole_m / np.linalg.norm(geometry.pole_m)
+        head = geometry.adv_pole_m - (geometry.adv_pole_m @ pole) * pole  # head off the pole axis, m, b
+        self.pole_axis, self.torsion_arm = pole, np.cross(pole, head)
+        self.noise_step = 0.01  # GX3 step, s, until a chunk shows it
+        self.torsion_power: float | None = None  # running mean of the axial rate², rad²/s²
 
     def _velocity(self, t: np.ndarray, a: np.ndarray) -> np.ndarray:
         v, self.tail = strapdown_velocity(t, a, self.tail)
@@ -272,7 +292,7 @@ class VelocityBlend:
             if self.count in FIT_AT or self.count % FIT_EVERY == 0:
                 self._fit(period)
             self.drift.update(t, d_all[k], self.sigma2 + var_dv[k], self._intensity(float(result.beta[k])))
-        self.held.append((result, v_s))
+        self.held.append((result, v_s, self._torsion(inputs, result)))
         return [] if self.exact else self._emit(float(inputs.t_s[-1]) - self.options.lag_s)
 
     def _fit(self, period: float) -> None:
@@ -290,24 +310,42 @@ class VelocityBlend:
         floor = max(beta, 1.0) * self.q_accel + self.q_attitude
         return np.maximum(self.q_fit, floor) + self.q_tilt
 
+    def _torsion(self, inputs: FusionInputs, result) -> np.ndarray:
+        """Variance (N, 3) m²/s², NED, the pole's torsion adds to the head velocity (module docstring):
+        ``|R_bw (ê × r_a⊥)|²`` per axis times the axial rate's variance above its noise."""
+        w = (inputs.omega_mu_radps - result.gyro_bias_radps) @ self.geometry.R_mu_b.T - inputs.omega_b_radps
+        x = (w @ self.pole_axis) ** 2
+        t = inputs.t_s
+        dt = float(np.median(np.diff(t))) if len(t) > 1 else self.noise_step
+        self.noise_step = dt
+        noise = np.maximum(result.beta, 1.0) * self.noise.gyro_white_radps_rthz**2 / dt \
+            + self.noise.phins_gyro_white_radps_rthz**2 * self.options.phins_rate_hz
+        a = math.exp(-dt / TORSION_WINDOW_S)
+        prev = float(noise[0]) if self.torsion_power is None else self.torsion_power
+        power, _ = lfilter([1.0 - a], [1.0, -a], x, zi=[a * prev])
+        self.torsion_power = float(power[-1])
+        arm = matvec(quat_matrix(inputs.q_b_to_w), np.broadcast_to(self.torsion_arm, (len(t), 3)))
+        return arm**2 * np.maximum(power - noise, 0.0)[:, None]
+
     def flush(self) -> list:
         """Everything still held, blended."""
         return self._emit(np.inf)
 
     def _emit(self, t_cut: float) -> list:
-        ready = [i for i, (res, _) in enumerate(self.held) if res.t_s[-1] <= t_cut]
+        ready = [i for i, (res, _, _) in enumerate(self.held) if res.t_s[-1] <= t_cut]
         if not ready or not self.drift.t:
             return []
         t_rows, e, var_e = self.drift.smoothed()
         out = []
-        for res, v_s in self.held[:ready[-1] + 1]:
+        for res, v_s, var_torsion in self.held[:ready[-1] + 1]:
             t = res.t_s
             e_all = np.stack([np.interp(t, t_rows, e[:, i]) for i in range(3)], axis=1)
             var = np.stack([np.interp(t, t_rows, var_e[:, i]) for i in range(3)], axis=1)
             v = v_s + e_all
             rot2 = np.maximum(res.sigma_v_adv_ned_mps**2 - res.sigma_v_mu_ned_mps**2, 0.0)
             out.append(dataclasses.replace(res, v_mu_ned_mps=v, v_adv_ned_mps=res.v_adv_ned_mps + v - res.v_mu_ned_mps,
-                                           sigma_v_mu_ned_mps=np.sqrt(var), sigma_v_adv_ned_mps=np.sqrt(var + rot2)))
+                                           sigma_v_mu_ned_mps=np.sqrt(var),
+                                           sigma_v_adv_ned_mps=np.sqrt(var + rot2 + var_torsion)))
         del self.held[:ready[-1] + 1]
         if self.held:
             self.drift.drop_before(float(self.held[0][0].t_s[0]))
