@@ -97,15 +97,17 @@ def test_the_world_velocity_follows_the_truth_through_the_turn(nmea_turn):
 
 
 def test_the_reported_sigma_covers_the_blended_velocity_error(nmea_turn):
-    """RMS z of polecal's v_mu per axis within 0.6–2.5. Not yet the issue's 0.7–1.3: the blend's σ
-    is too small by up to ~2× on the horizontal axes (bench/RESULTS.md `motion`: 1.3–1.7 in total,
-    1.1–1.4 in 0.1–1 Hz), the strapdown's acceleration error from the flex-tilt error being
-    larger than its drift model allows; this bound guards against it growing."""
+    """Issue 15 "1σ honest" on the NMEA turn: RMS z of polecal's v_mu and v_adv (error over the
+    reported 1σ) over the axes within 0.7–1.3, and each NED axis within 0.7–1.4 (measured: 1.27 /
+    1.34 / 1.09 for v_mu; the horizontal axes were 1.4–1.7 before the blend's model took the
+    flex-tilt drift, fusion.strapdown)."""
     case, inputs, polecal, _ = nmea_turn
     k = case.keep
-    z = (polecal.v_mu_ned_mps - case.truth["v_mu_ned_mps"])[k] / polecal.sigma_v_mu_ned_mps[k]
-    rms = np.sqrt(np.mean(z**2, axis=0))
-    assert np.all((rms > 0.6) & (rms < 2.5)), rms
+    for key in KEYS:
+        z = (getattr(polecal, key) - case.truth[key])[k] / getattr(polecal, "sigma_" + key)[k]
+        rms = np.sqrt(np.mean(z**2, axis=0))
+        assert 0.7 < np.sqrt(np.mean(rms**2)) < 1.3, (key, rms)
+        assert np.all((rms > 0.7) & (rms < 1.4)), (key, rms)
 
 
 def test_structure_fit_recovers_white_noise_on_a_random_walk():
@@ -137,3 +139,107 @@ def test_the_blend_does_not_depend_on_how_the_run_is_cut(nmea_turn):
         dv = np.abs(cut.dv_b_mps - polecal.dv_b_mps).max()
         assert dv < 1e-4
         assert np.abs(cut.v_mu_ned_mps - polecal.v_mu_ned_mps).max() < 2.0 * dv + 1e-8
+
+
+FLEX_CASES = {
+    # world: (NMEA-only PHINS, simulator overrides, seed) — none of these the filter assumes
+    "nmea torsion": (True, {"world": "torsion"}, 3),
+    "nmea broadband": (True, {"world": "broadband"}, 4),
+    "nmea narrowband": (True, {"world": "narrowband"}, 5),
+    "stdbin two-mode": (False, {"world": "two-mode"}, 6),
+    "stdbin GX3 noise ×2": (False, {"flex_rms_deg": 0.3, "flex_hz": 2.0, "gyro_white_radps_rthz": 2 * 5.235988e-4,
+                                    "accel_white_mps2_rthz": 2 * 7.84532e-4}, 7),
+}
+
+
+class _FitOnlyBlend:
+    """The blend as it was before the noise-model terms (fusion.strapdown docstring, "What d cannot
+    show"): q_v from the fit and the configured floor only, no torsion variance — the accuracy
+    reference the honest model must not fall behind."""
+
+    @staticmethod
+    def make(geo, noise, options):
+        from fusion.strapdown import VelocityBlend
+
+        class FitOnly(VelocityBlend):
+            def _intensity(self, beta):
+                return np.maximum(self.q_fit, self.q_accel + self.q_attitude)
+
+            def _torsion(self, inputs, result):
+                return np.zeros((len(result), 3))
+
+        return FitOnly(geo, noise, options, exact=True)
+
+
+def _blend(blend, inputs, result):
+    from fusion.filters.result import FusionResult
+
+    return FusionResult.concatenate(blend.push(inputs, result) + blend.flush())
+
+
+@pytest.fixture(scope="module")
+def flex_worlds():
+    """240 s dives (the first turn inside) in the flex worlds of fusion.sim.FLEX_WORLDS and a GX3 twice
+    as noisy as configured, Std Bin (20 Hz) or NMEA-only (5 Hz) PHINS: the Δv filter run once, then
+    blended with the honest model and with the fit-only one."""
+    from fusion.sim import FLEX_WORLDS
+    from fusion.strapdown import VelocityBlend
+
+    out = {}
+    for name, (nmea, spec, seed) in FLEX_CASES.items():
+        kw = dict(TURN, phins_rate_hz=5.0 if nmea else 20.0)
+        spec = dict(spec)
+        kw.update(FLEX_WORLDS[spec.pop("world")] if "world" in spec else {})
+        kw.update(spec)
+        case = make_case("dive", 240.0, seed, **kw)
+        geo = case.geometry
+        if nmea:
+            import dataclasses
+            nan = np.full_like(case.sim.phins.rates_b_radps, np.nan)
+            inputs = align_inputs(case.sim.gx3, dataclasses.replace(case.sim.phins, rates_b_radps=nan,
+                                                                    accel_b_mps2=nan))
+            noise = derived_noise(case.noise, 5.0, lever_arm_m=geo.lever_arm_m)
+        else:
+            inputs, noise = case.inputs, case.noise
+        options = StrapdownOptions(phins_rate_hz=kw["phins_rate_hz"])
+        full = run_offline(inputs, "full", geo, noise)
+        honest = _blend(VelocityBlend(geo, noise, options, exact=True), inputs, full)
+        fit_only = _blend(_FitOnlyBlend.make(geo, noise, options), inputs, full)
+        out[name] = (case, inputs, honest, fit_only)
+    return out
+
+
+NOT_YET_HONEST = {
+    "stdbin two-mode": "z 1.53 (v_mu): the strapdown's 10–50 Hz error (0.8 mm/s where the 5 Hz mode's "
+                       "harmonics move the tip) is in no σ term yet",
+    "stdbin GX3 noise ×2": "z 1.36 (v_mu; 2.0 before the β-scaled floor): the flex-tilt error from gyro noise ×2 "
+                           "is in no σ term yet",
+}
+"""Worlds where the blended σ is still over-confident beyond 1.3 (strict: the mark fails once it is honest)."""
+
+
+@pytest.mark.parametrize("world", [pytest.param(w, marks=pytest.mark.xfail(w in NOT_YET_HONEST, strict=True,
+                                                                           reason=NOT_YET_HONEST.get(w, "")))
+                                   for w in FLEX_CASES])
+def test_the_blended_sigma_is_honest_in_worlds_the_filter_does_not_assume(flex_worlds, world):
+    """Issue 15 "1σ honest": RMS z of v_mu and v_adv (error against the simulator's truth over the
+    reported 1σ, per axis) within 0.7–1.3 in total, and no band over-confident beyond 1.3."""
+    case, inputs, honest, _ = flex_worlds[world]
+    k = case.keep
+    for key in KEYS:
+        z = band_z(inputs.t_s[k], (getattr(honest, key) - case.truth[key])[k], getattr(honest, "sigma_" + key)[k])
+        assert 0.7 <= z["total"] <= 1.3, (key, z)
+        assert max(z[b] for b in BAND_NAMES[:4]) <= 1.3, (key, z)
+
+
+@pytest.mark.parametrize("world", list(FLEX_CASES))
+def test_the_honest_noise_model_costs_no_accuracy_in_any_band(flex_worlds, world):
+    """The terms that make the σ honest change the blend's gains too: per band (and 1-minute means,
+    total) the error is no worse than the fit-only blend's (5 % + 0.05 mm/s)."""
+    case, inputs, honest, fit_only = flex_worlds[world]
+    k = case.keep
+    for key in KEYS:
+        new = band_errors(inputs.t_s[k], (getattr(honest, key) - case.truth[key])[k])
+        old = band_errors(inputs.t_s[k], (getattr(fit_only, key) - case.truth[key])[k])
+        worse = {b: (1e3 * new[b], 1e3 * old[b]) for b in BAND_NAMES if new[b] > 1.05 * old[b] + 0.05e-3}
+        assert not worse, (key, worse)
