@@ -42,15 +42,15 @@ What ``d`` cannot show, and the model therefore takes from the noise model (1σ 
   velocity noise differentiated: it appears in ``v_s`` as the PHINS noise low-passed and cancels
   from ``d`` (which is then blind to it) while it stays in ``v_s + ê``. Added to ``q_v`` on N and
   E (the vertical is untouched by a small tilt), it moves the crossover to where the strapdown
-  really is better; measured on 300 s dives (bench/RESULTS.md ``motion``) it lowers the RMS z of
-  ``v_mu`` from 1.5 to 1.1 and the error from 2.15 to 1.99 mm/s (NMEA, flex 0.2° at 3 Hz).
+  really is better; on the 600 s NMEA dives of bench/RESULTS.md ``motion`` it lowers the RMS z
+  of ``v_mu`` from 1.53–1.63 to 1.11–1.18 and the error from 2.17 to 2.01 mm/s (flex 0.2° at 3 Hz).
 * The GX3's accelerometer white noise ``N_a``: the Δv filter integrates the same accelerometers,
   so it is common to ``v_c`` and ``v_s`` and cancels from ``d`` as well. The configured density
   is scaled by the Δv filter's measured measurement-noise scale ``β`` (:mod:`fusion.filters.monitor`,
   the NIS of the same IMU's gyros; DESIGN.md §5, the report's safety factors adapted from
   innovation statistics) — the one data-driven measure of how far this IMU is from its datasheet;
   taking it for the accelerometers too is an assumption (the same unit, the same electronics),
-  which on a GX3 twice as noisy as configured (β = 4) halves the over-confidence (z 2.0 → 1.4).
+  which on a GX3 twice as noisy as configured (β = 4) lowers the RMS z from 2.0 to 1.5.
 * Torsion of the pole (DESIGN.md §5.10, the pole's modes between the two sensors). The head's
   rotation part (:func:`fusion.deltas.head_delta_v`) bends the pole without torsion; a twist
   rate ``ω_t`` about the pole axis ``ê`` moves a head off that axis (``r_a⊥``) at
@@ -64,7 +64,7 @@ What ``d`` cannot show, and the model therefore takes from the noise model (1σ 
 
 Known limits (tests/test_fusion_motion_bands.py, strict xfails): a mode at 5 Hz (two-mode world,
 Std Bin) leaves 0.8 mm/s of strapdown error at 10–50 Hz that no σ term holds (z 1.5); a GX3 whose
-gyros too are twice as noisy as configured leaves the tilt error they cause uncounted (z 1.36).
+gyros too are twice as noisy as configured leaves the tilt error they cause uncounted (z 1.4–1.5).
 """
 
 from __future__ import annotations
