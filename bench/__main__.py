@@ -9,7 +9,7 @@ import pkgutil
 import time
 
 import bench
-from bench.common import command_line, report, write_section
+from bench.common import command_line, report, unpack, write_section
 
 
 def main() -> None:
@@ -24,10 +24,10 @@ def main() -> None:
         module = importlib.import_module(f"bench.bench_{name}")
         print(f"== {name}", flush=True)
         started = time.time()
-        results = module.run(quick=args.quick)
+        results, tables = unpack(module.run(quick=args.quick))
         report(results)
         if not args.no_write:
-            write_section(name, module, results, command_line(), started)
+            write_section(name, module, results, command_line(), started, tables=tables)
 
 
 if __name__ == "__main__":

@@ -15,9 +15,8 @@ the head motion of each method, in the same run:
 
 Error of a 1-minute mean: the 3-D norm of (mean of the estimate − mean of the true current at
 the same ADV samples), over the complete bins that start after a 60 s start-up. Target: ``full``
-≤ 5 mm/s. Also the per-sample current error (3-D RMS). ``python -m bench.bench_current`` prints
-the markdown of the table and writes it as the ``current`` section of bench/RESULTS.md (and its
-summary row).
+≤ 5 mm/s. Also the per-sample current error (3-D RMS). Full: 900 s runs, seeds 1–3; ``--quick``:
+300 s, seed 1. Baseline of each result line: ``rigid``, the strongest simple method.
 """
 
 from __future__ import annotations
@@ -28,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench.common import Result
+from bench.common import Report, Result
 from fusion.baselines import dolfyn_delta_v
 from fusion.current import current_ned
 from fusion.filters import StrapdownOptions, run_offline
@@ -98,27 +97,31 @@ def evaluate(scenario: str, duration_s: float, seed: int, methods: tuple[str, ..
             for m in methods}
 
 
+def duration_s(quick: bool) -> float:
+    """Length of each simulated run (s)."""
+    return 300.0 if quick else 900.0
+
+
 def table(quick: bool) -> list[tuple[str, int, dict[str, Errors]]]:
     seeds = SEEDS[:1] if quick else SEEDS
-    duration = 300.0 if quick else 900.0
-    return [(scenario, seed, evaluate(scenario, duration, seed)) for scenario in SCENARIOS for seed in seeds]
+    return [(scenario, seed, evaluate(scenario, duration_s(quick), seed)) for scenario in SCENARIOS for seed in seeds]
 
 
 def _rms(e: Errors) -> float:
     return float(np.sqrt(np.mean(e.minute**2)))
 
 
-def markdown(rows, wall: float) -> str:
+def markdown(rows, wall: float, duration: float) -> str:
     head = " | ".join(f"{m} RMS | {m} max" for m in METHODS)
-    out = ["Written by bench/bench_current.py (`python -m bench.bench_current`).", "",
-           "1-minute mean current error, 3-D norm (mm/s), complete bins after a 60 s start-up; 900 s runs.", "",
+    out = ["### 1-minute mean current error", "",
+           f"3-D norm (mm/s), complete bins after a 60 s start-up; {duration:.0f} s runs.", "",
            f"| run | bins | {head} |", "|---|---|" + "---|---|" * len(METHODS)]
     ok = True
     for scenario, seed, errs in rows:
         ok &= bool(np.max(errs["full"].minute) <= TARGET_MPS)
         cells = " | ".join(f"{1e3 * _rms(errs[m]):.2f} | {1e3 * np.max(errs[m].minute):.2f}" for m in METHODS)
         out.append(f"| {scenario}, seed {seed} | {len(errs['full'].minute)} | {cells} |")
-    out += ["", "Per-sample current error, 3-D RMS (mm/s) after the start-up (ADV noise alone: 17.3):", "",
+    out += ["", "### Per-sample current error", "", "3-D RMS (mm/s) after the start-up (ADV noise alone: 17.3):", "",
             "| run | " + " | ".join(METHODS) + " |", "|---|" + "---|" * len(METHODS)]
     for scenario, seed, errs in rows:
         out.append(f"| {scenario}, seed {seed} | " + " | ".join(f"{1e3 * errs[m].sample_rms:.2f}" for m in METHODS)
@@ -142,37 +145,17 @@ def markdown(rows, wall: float) -> str:
     return "\n".join(out)
 
 
-def summary_row(rows) -> str:
-    """The summary-table row of this benchmark."""
-    pol = [_rms(e["polecal"]) for *_, e in rows]
-    rig = [_rms(e["rigid"]) for *_, e in rows]
-    dol = [_rms(e["dolfyn"]) for *_, e in rows]
-    worst = max(float(np.max(e["polecal"].minute)) for *_, e in rows)
-    better = sum(p <= r for p, r in zip(pol, rig, strict=True))
-    return (f"| 1-minute mean current (`current`) | `polecal` (= `full` + strapdown blend): RMS {1e3 * min(pol):.2f}–"
-            f"{1e3 * max(pol):.2f} mm/s, max {1e3 * worst:.2f} mm/s (dive, flex; 3 seeds) | `rigid` "
-            f"{1e3 * min(rig):.2f}–{1e3 * max(rig):.2f} (polecal ≤ rigid on {better} of {len(rows)}); dolfyn-style "
-            f"{1e3 * min(dol):.1f}–{1e3 * max(dol):.1f}; uncorrected ≈ 920 mm/s | ≤ 5 mm/s | "
-            f"{'yes' if worst <= TARGET_MPS else 'no'} |")
-
-
-def run(quick: bool = False) -> list[Result]:
+def run(quick: bool = False) -> Report:
+    began = time.perf_counter()
     rows = table(quick)
     results = []
     for scenario, seed, errs in rows:
         results.append(Result(f"1-min current err full, {scenario} seed {seed}", 1e3 * _rms(errs["full"]),
-                              "mm/s RMS", baseline=1e3 * _rms(errs["dolfyn"]), target="max ≤ 5 mm/s",
+                              "mm/s RMS", baseline=1e3 * _rms(errs["rigid"]), target="max ≤ 5 mm/s",
                               note=f"max {1e3 * np.max(errs['full'].minute):.2f}; " +
                                    ", ".join(f"{m} {1e3 * _rms(errs[m]):.1f}" for m in METHODS[:-1]) +
-                                   "; baseline = dolfyn-style"))
-    return results
-
-
-if __name__ == "__main__":
-    from bench.bench_motion import write_section
-
-    start = time.perf_counter()
-    table_rows = table(quick=False)
-    text = markdown(table_rows, time.perf_counter() - start)
-    print(text)
-    write_section(text, "## `current`", summary=("| 1-minute mean current (`current`)", summary_row(table_rows)))
+                                   "; baseline = rigid"))
+        results.append(Result(f"1-min current err polecal, {scenario} seed {seed}", 1e3 * _rms(errs["polecal"]),
+                              "mm/s RMS", baseline=1e3 * _rms(errs["rigid"]), target="max ≤ 5 mm/s",
+                              note=f"max {1e3 * np.max(errs['polecal'].minute):.2f}; baseline = rigid"))
+    return Report(results, markdown(rows, time.perf_counter() - began, duration_s(quick)))

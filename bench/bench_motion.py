@@ -19,19 +19,18 @@ against the truth by band (:mod:`fusion.bands`, after a 60 s start-up), mm/s. Ta
 polecal ≤ 1.25 × the best baseline + 0.25 mm/s; total ≤ 0.6 × the best baseline's total.
 Honesty: polecal's RMS z (error / reported 1σ, per axis) in total and per band.
 
-``python -m bench motion`` prints the tables and writes the ``motion`` section of bench/RESULTS.md
-(not with ``--quick``).
+``python -m bench motion`` prints the tables; bench.common writes them into the ``motion`` section
+of bench/RESULTS.md (``--quick``: the first two scenarios, 300 s).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import time
-from pathlib import Path
 
 import numpy as np
 
-from bench.common import Result
+from bench.common import Report, Result
 from fusion import baselines
 from fusion.bands import BAND_NAMES, band_errors, band_z
 from fusion.deltas import head_delta_v
@@ -43,8 +42,6 @@ from fusion.rowwise import cross, matvec, quat_matrix
 from fusion.sim import FLEX_WORLDS
 from tests.test_fusion_cases import make_case
 
-RESULTS = Path(__file__).with_name("RESULTS.md")
-SECTION = "## `motion`"
 TURN = {"turn_s": 82.0, "leg_s": 60.0}
 """180° turns of 82 s: peak yaw rate 180°·35/16/82 = 4.8 °/s (fusion.sim.profiles)."""
 SCENARIOS = {
@@ -174,8 +171,7 @@ def verdict(bands: dict[str, dict | None]) -> tuple[bool, list[str]]:
 
 
 def markdown(rows: dict[str, dict], duration_s: float, wall: float, mhkit_missing: bool) -> str:
-    out = ["Written by bench/bench_motion.py (`python -m bench motion`).", "",
-           f"Simulated `dive` runs of {duration_s:.0f} s (seed 1), 180° turns peaking at 4.8 °/s, reference noise "
+    out = [f"Simulated `dive` runs of {duration_s:.0f} s (seed 1), 180° turns peaking at 4.8 °/s, reference noise "
            "levels, alignment = answer key. Error 3-D RMS after a 60 s start-up by band (FFT split, "
            "`fusion.bands`), 1-minute means and total, mm/s. `polecal` = `full` + RTS smoother + complementary "
            "strapdown velocity (`fusion.strapdown`); `full` = without that stage. Target: per band ≤ 1.25 × best "
@@ -203,59 +199,18 @@ def markdown(rows: dict[str, dict], duration_s: float, wall: float, mhkit_missin
     return "\n".join(out)
 
 
-def write_section(text: str, section: str = SECTION, path: Path = RESULTS, summary: tuple[str, str] | None = None
-                  ) -> None:
-    """Replace (or append) ``section`` (its ``## `name``` heading line) of bench/RESULTS.md with
-    ``text``; ``summary``: (start of a row of the summary table, the row that replaces it — or that
-    is added at the table's end)."""
-    doc = path.read_text()
-    block = f"{section}\n\n{text}\n"
-    start = doc.find(section + "\n")
-    if start < 0:
-        doc = doc.rstrip("\n") + "\n\n" + block
-    else:
-        nxt = doc.find("\n## `", start + len(section))
-        doc = doc[:start] + block + ("" if nxt < 0 else doc[nxt + 1:])
-    if summary is not None:
-        prefix, row = summary
-        lines = doc.split("\n")
-        hits = [i for i, line in enumerate(lines) if line.startswith(prefix)]
-        if hits:
-            lines[hits[0]] = row
-        else:
-            top = lines.index("## Summary")
-            end = next(i for i in range(top + 3, len(lines)) if not lines[i].startswith("|"))
-            lines.insert(end, row)
-        doc = "\n".join(lines)
-    path.write_text(doc)
-
-
-def summary_row(rows: dict[str, dict]) -> str:
-    """The summary-table row of this benchmark."""
-    met = sum(verdict(r["bands"][k])[0] for r in rows.values() for k in KEYS)
-    ratios = [r["bands"][k]["polecal"]["total"] / min(r["bands"][k][m]["total"] for m in BASELINES
-                                                       if r["bands"][k][m] is not None)
-              for r in rows.values() for k in KEYS]
-    z = [r["z"][k]["total"] for r in rows.values() for k in KEYS]
-    return (f"| head motion by band (`motion`) | polecal total {min(ratios):.2f}–{max(ratios):.2f} × the best "
-            f"baseline; RMS z {min(z):.2f}–{max(z):.2f} | rigid, mhkit, dolfyn+PHINS, seed, gyro, same runs | "
-            f"every band ≤ 1.25 × best + 0.25 mm/s, total ≤ 0.6 × best | {met} of {2 * len(rows)} |")
-
-
 def table(quick: bool) -> tuple[dict[str, dict], float]:
     duration = 300.0 if quick else 600.0
     names = list(SCENARIOS)[:2] if quick else list(SCENARIOS)
     return {name: run_scenario(name, duration) for name in names}, duration
 
 
-def run(quick: bool = False) -> list[Result]:
+def run(quick: bool = False) -> Report:
     began = time.perf_counter()
     rows, duration = table(quick)
     mhkit_missing = any(r["bands"][KEYS[0]]["mhkit"] is None for r in rows.values())
     text = markdown(rows, duration, time.perf_counter() - began, mhkit_missing)
     print(text)
-    if not quick:
-        write_section(text, summary=("| head motion by band (`motion`)", summary_row(rows)))
     results = []
     for name, r in rows.items():
         for key in KEYS:
@@ -266,7 +221,7 @@ def run(quick: bool = False) -> list[Result]:
                                   target="≤ 0.6 × best baseline; bands ≤ 1.25 × best + 0.25",
                                   note=("met" if ok else "missed: " + "; ".join(misses))
                                   + f"; z {r['z'][key]['total']:.2f}"))
-    return results
+    return Report(results, text)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,9 @@ Reporting (:func:`write_section`): each benchmark's section of bench/RESULTS.md 
 the benchmark itself — date, machine, the exact command, the benchmark's docstring (workload
 and baselines) and its results — between ``<!-- bench:NAME -->`` and ``<!-- /bench:NAME -->``;
 the summary table at the top of the file is rebuilt from the results of every written section.
-Nothing in a written section is edited by hand: run the benchmark again.
+A benchmark whose results need tables returns a :class:`Report` (its results and the markdown of
+the tables), which goes into its section too. Nothing in a written section is edited by hand: run
+the benchmark again.
 """
 
 from __future__ import annotations
@@ -53,6 +55,20 @@ class Result:
         tries = f"  best of {self.tries}" if self.tries else ""
         note = f"  ({self.note})" if self.note else ""
         return f"{self.name:<48} {self.value:>14,.1f} {self.unit}{ratio}{target}{tries}{note}"
+
+
+@dataclass
+class Report:
+    """What a benchmark's ``run`` may return instead of its bare results: the results and the
+    markdown of the tables that give them in full (headings ``###``), put into its section."""
+
+    results: list[Result]
+    markdown: str = ""
+
+
+def unpack(out: Report | list[Result]) -> tuple[list[Result], str]:
+    """(results, tables markdown) of what a benchmark's ``run`` returned."""
+    return (out.results, out.markdown) if isinstance(out, Report) else (list(out), "")
 
 
 def best_times(fns: Mapping[str, Callable[[], object]], tries: int = 3,
@@ -150,8 +166,9 @@ def _number(value: float, unit: str) -> str:
     return f"{text} {unit}"
 
 
-def section_markdown(name: str, module, results: list[Result], command: str, started: float) -> str:
-    """The section of benchmark ``name``: header, docstring, results table, raw output."""
+def section_markdown(name: str, module, results: list[Result], command: str, started: float,
+                     tables: str = "") -> str:
+    """The section of benchmark ``name``: header, docstring, results table, ``tables`` (markdown), raw output."""
     when = datetime.datetime.fromtimestamp(started, datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     rows = ["| measurement | polecal | baseline | ratio | target | tries | note |", "|---|---:|---:|---:|---|---:|---|"]
     for r in results:
@@ -162,7 +179,8 @@ def section_markdown(name: str, module, results: list[Result], command: str, sta
     return "\n".join([
         f"<!-- bench:{name} -->", f"## `{name}`", "",
         f"Written by `{command}` on {when}, {time.time() - started:.0f} s. Machine: {machine()}.", "",
-        _description(module), "", *rows, "", "Output:", "", "```", *(r.line() for r in results), "```",
+        _description(module), "", *rows, "", *([tables.strip("\n"), ""] if tables else []),
+        "Output:", "", "```", *(r.line() for r in results), "```",
         f"<!-- results {data} -->", f"<!-- /bench:{name} -->", ""])
 
 
@@ -181,17 +199,27 @@ def _summary(text: str) -> str:
                                        *rows, ""]) + "\n" + _SUMMARY_END
 
 
+def _unmarked(name: str) -> re.Pattern:
+    """A section of benchmark ``name`` in the format before the markers: from its heading
+    (``## `name```, or with spaces for underscores) to the next such heading, marker or the end."""
+    heads = "|".join(re.escape(n) for n in dict.fromkeys((name, name.replace("_", " "))))
+    return re.compile(rf"^## `(?:{heads})`\n.*?(?=^## `|^<!-- bench|\Z)", re.S | re.M)
+
+
 def write_section(name: str, module, results: list[Result], command: str, started: float,
-                  path: Path = RESULTS) -> None:
-    """Put benchmark ``name``'s section into ``path`` (replacing its last one, else appended after
-    the written sections) and rebuild the header and the summary."""
+                  path: Path = RESULTS, tables: str = "") -> None:
+    """Put benchmark ``name``'s section into ``path`` (replacing its last one or its section in the
+    format before the markers, else appended after the written sections) and rebuild the header
+    and the summary."""
     text = path.read_text() if path.exists() else ""
     at = text.find(_SUMMARY_END)
     body = text[at + len(_SUMMARY_END):] if at >= 0 else text[len(HEADER):] if text.startswith(HEADER) else text
-    section = section_markdown(name, module, results, command, started)
+    section = section_markdown(name, module, results, command, started, tables)
     pattern = re.compile(rf"<!-- bench:{re.escape(name)} -->\n.*?<!-- /bench:{re.escape(name)} -->\n", re.S)
     if pattern.search(body):
         body = pattern.sub(lambda _: section, body, count=1)
+    elif _unmarked(name).search(body):
+        body = _unmarked(name).sub(lambda _: section + "\n", body, count=1)
     else:
         written = list(_SECTION.finditer(body))
         end = written[-1].end() if written else 0
