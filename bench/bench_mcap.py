@@ -10,8 +10,12 @@ log written without them.
 
 Logs are written with a simulated clock, so a chunk holds one simulated second (as in a
 real dive) however fast the benchmark runs; ``fsync`` is off for throughput and timed on
-its own. Baselines, in the same process: the same raw reads written to a plain binary file
-(``f.write`` per read); ``json.dumps`` + write for JSON; the mcap library's own reader for reads.
+its own. Baselines, in the same process, each timed with the same number of tries as polecal
+(``TRIES``, interleaved, best kept): for writing, the plain mcap ``Writer`` with its defaults (zstd,
+1 MiB chunks, all indexes; one channel per device, ``add_message`` per read, ``json.dumps`` for the
+decoded messages) — what a user would write with — and, as the naive floor, the raw reads written
+to a plain binary file (``f.write`` per read) and ``json.dumps`` + write of the decoded messages;
+the same log without message indexes; the mcap library's own reader for reads.
 """
 
 from __future__ import annotations
@@ -19,15 +23,16 @@ from __future__ import annotations
 import json
 import os
 import tempfile
-import time
 from functools import reduce
 from pathlib import Path
 
 import numpy as np
 
-from bench.common import Result, best_time
+from bench.common import Result, best_times
 
 T0_NS = 1_760_000_000_000_000_000
+TRIES = 3
+"""Tries of every timed measurement, polecal's and its baselines' alike."""
 _GX3 = np.dtype([("header", "u1"), ("accel", ">f4", 3), ("rate", ">f4", 3), ("mag", ">f4", 3),
                  ("matrix", ">f4", 9), ("timer", ">u4"), ("checksum", ">u2")])
 
@@ -140,6 +145,25 @@ def _write_plain(path: Path, reads) -> None:
             f.write(data)
 
 
+def _write_mcap_plain(path: Path, items) -> None:
+    """``items`` written with the mcap library's ``Writer`` and its defaults, as a user would:
+    one channel per topic, the raw bytes as they are, the decoded messages through ``json.dumps``."""
+    from mcap.writer import Writer
+
+    with open(path, "wb") as f:
+        writer = Writer(f)
+        writer.start("polecal-bench", "plain")
+        channels: dict[str, int] = {}
+        for _, t, kind, name, value in items:
+            topic = f"/{name}/raw" if kind == 0 else name
+            channel = channels.get(topic)
+            if channel is None:
+                channel = channels[topic] = writer.register_channel(
+                    topic, "application/octet-stream" if kind == 0 else "json", 0)
+            writer.add_message(channel, t, value if kind == 0 else json.dumps(value).encode(), t)
+        writer.finish()
+
+
 def run(quick: bool = False) -> list[Result]:
     from mcap.reader import NonSeekingReader, make_reader
     from mcap.writer import CompressionType, IndexType, Writer
@@ -158,72 +182,88 @@ def run(quick: bool = False) -> list[Result]:
         raw_log, full_log, plain = tmp / "raw.mcap", tmp / "full.mcap", tmp / "plain.bin"
 
         raw_items, all_items = _items(reads), _items(reads, messages)
-        t_log = best_time(lambda: _write_log(raw_log, raw_items))
-        t_plain = best_time(lambda: _write_plain(plain, reads))
-        results.append(Result("raw write (GX3 1–4 frames/read + PHINS bursts)", len(reads) / t_log, "msg/s",
-                              len(reads) / t_plain, note=f"{len(reads) / seconds:.0f} reads/s needed"))
-        results.append(Result("raw write", raw_bytes / t_log / 1e6, "MB/s", raw_bytes / t_plain / 1e6))
-        results.append(Result("raw write, cost per read", t_log / len(reads) * 1e6, "µs",
-                              t_plain / len(reads) * 1e6, note="CPU per read at 60 reads/s: "
-                              f"{t_log / seconds * 100:.3f} % of one core"))
+        raw = best_times({"polecal": lambda: _write_log(raw_log, raw_items),
+                          "mcap": lambda: _write_mcap_plain(tmp / "mcap_raw.mcap", raw_items),
+                          "plain": lambda: _write_plain(plain, reads)}, TRIES)
+        note = f"{len(reads) / seconds:.0f} reads/s needed"
+        results.append(Result("raw write (GX3 1–4 frames/read + PHINS bursts)", len(reads) / raw["polecal"], "msg/s",
+                              len(reads) / raw["mcap"], note=f"{note}; baseline: plain mcap Writer", tries=TRIES))
+        results.append(Result("raw write vs f.write (naive floor)", len(reads) / raw["polecal"], "msg/s",
+                              len(reads) / raw["plain"], note=f"{note}; baseline: f.write per read", tries=TRIES))
+        results.append(Result("raw write", raw_bytes / raw["polecal"] / 1e6, "MB/s", raw_bytes / raw["mcap"] / 1e6,
+                              note="baseline: plain mcap Writer", tries=TRIES))
+        results.append(Result("raw write, cost per read", raw["polecal"] / len(reads) * 1e6, "µs",
+                              raw["mcap"] / len(reads) * 1e6, note="baseline: plain mcap Writer; CPU per read at "
+                              f"60 reads/s: {raw['polecal'] / seconds * 100:.3f} % of one core", tries=TRIES))
 
         per_hour = 3600 / seconds
         raw_mb_h = raw_bytes * per_hour / 1e6
         results.append(Result("log size, raw channels only", os.path.getsize(raw_log) * per_hour / 1e6,
-                              "MB/h", raw_mb_h, note="baseline: the raw bytes in a plain file"))
-        t_full = best_time(lambda: _write_log(full_log, all_items), repeat=1)
-        full_mb_h = os.path.getsize(full_log) * per_hour / 1e6
-        results.append(Result("log size, raw + decoded JSON + clock", full_mb_h, "MB/h", raw_mb_h,
-                              note=f"{len(messages) / seconds:.0f} decoded msg/s"))
+                              "MB/h", os.path.getsize(tmp / "mcap_raw.mcap") * per_hour / 1e6,
+                              note=f"baseline: plain mcap Writer; the raw bytes themselves {raw_mb_h:.1f} MB/h"))
 
         # message indexes (what @mcap/core, Foxglove's and Lichtblick's reader, needs): their cost in
         # size and write time against the same log without them (polecal's layout before issue 16)
+        unindexed = tmp / "unindexed.mcap"
         indexed_writer = acq.mcap_log.new_mcap_writer
-        acq.mcap_log.new_mcap_writer = lambda stream: Writer(
-            stream, chunk_size=acq.mcap_log.CHUNK_SIZE, compression=CompressionType.ZSTD,
-            index_types=IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA)
-        try:
-            unindexed = tmp / "unindexed.mcap"
-            t_unindexed = best_time(lambda: _write_log(unindexed, all_items), repeat=1)
-        finally:
-            acq.mcap_log.new_mcap_writer = indexed_writer
-        results.append(Result("log size with message indexes, raw + decoded", full_mb_h, "MB/h",
-                              os.path.getsize(unindexed) * per_hour / 1e6,
-                              note="baseline: the same log without message indexes (before issue 16)"))
-        results.append(Result("write raw + decoded with message indexes", (len(reads) + len(messages)) / t_full,
-                              "msg/s", (len(reads) + len(messages)) / t_unindexed,
-                              note="baseline: without message indexes"))
+
+        def write_unindexed():
+            acq.mcap_log.new_mcap_writer = lambda stream: Writer(
+                stream, chunk_size=acq.mcap_log.CHUNK_SIZE, compression=CompressionType.ZSTD,
+                index_types=IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA)
+            try:
+                _write_log(unindexed, all_items)
+            finally:
+                acq.mcap_log.new_mcap_writer = indexed_writer
 
         def plain_json():
             with open(tmp / "plain.jsonl", "wb") as f:
                 for _, obj, _ in messages:
                     f.write(json.dumps(obj, separators=(",", ":")).encode())
-        n_all = len(reads) + len(messages)
-        results.append(Result("write raw + decoded", n_all / t_full, "msg/s",
-                              len(messages) / best_time(plain_json, repeat=1),
-                              note="baseline: json.dumps + write of the decoded only"))
 
-        def flushes_with_fsync(fsync: bool) -> float:
+        full = best_times({"polecal": lambda: _write_log(full_log, all_items),
+                           "mcap": lambda: _write_mcap_plain(tmp / "mcap_full.mcap", all_items),
+                           "unindexed": write_unindexed, "json": plain_json}, TRIES)
+        full_mb_h = os.path.getsize(full_log) * per_hour / 1e6
+        results.append(Result("log size, raw + decoded JSON + clock", full_mb_h, "MB/h",
+                              os.path.getsize(tmp / "mcap_full.mcap") * per_hour / 1e6,
+                              note=f"{len(messages) / seconds:.0f} decoded msg/s; baseline: plain mcap Writer "
+                                   "(no /gx3/tf, /phins/tf)"))
+        results.append(Result("log size with message indexes, raw + decoded", full_mb_h, "MB/h",
+                              os.path.getsize(unindexed) * per_hour / 1e6,
+                              note="baseline: the same log without message indexes (before issue 16)"))
+        n_all = len(reads) + len(messages)
+        results.append(Result("write raw + decoded", n_all / full["polecal"], "msg/s", n_all / full["mcap"],
+                              note="baseline: plain mcap Writer + json.dumps (polecal also writes /gx3/tf, /phins/tf)",
+                              tries=TRIES))
+        results.append(Result("write raw + decoded with message indexes", n_all / full["polecal"],
+                              "msg/s", n_all / full["unindexed"], note="baseline: without message indexes",
+                              tries=TRIES))
+        results.append(Result("write raw + decoded vs json.dumps (naive floor)", n_all / full["polecal"], "msg/s",
+                              len(messages) / full["json"], note="baseline: json.dumps + write of the decoded only",
+                              tries=TRIES))
+
+        def flushes_with_fsync(fsync: bool) -> None:
             from acq.mcap_log import LogWriter
 
             with LogWriter(tmp / "fsync.mcap", fsync=fsync, overwrite=True) as log:
-                t0 = time.perf_counter()
                 for k, (device, data, t) in enumerate(reads[:60 * 50]):
                     log.write_raw(device, data, t)
                     if k % 60 == 59:  # one second of reads per flush
                         log.flush()
-                return (time.perf_counter() - t0) / 50
-        results.append(Result("one second of reads + flush, fsync on", flushes_with_fsync(True) * 1e3, "ms",
-                              flushes_with_fsync(False) * 1e3, note="baseline: same without fsync"))
+        flushes = best_times({"on": lambda: flushes_with_fsync(True), "off": lambda: flushes_with_fsync(False)}, TRIES)
+        results.append(Result("one second of reads + flush, fsync on", flushes["on"] / 50 * 1e3, "ms",
+                              flushes["off"] / 50 * 1e3, note="baseline: same without fsync; incl. open and close",
+                              tries=TRIES))
 
         n_gx3 = sum(1 for r in reads if r[0] == "gx3")
 
         def mcap_raw():
             with open(raw_log, "rb") as f:
                 return sum(1 for _ in make_reader(f).iter_messages(topics=["/gx3/raw"], log_time_order=False))
-        t_read = best_time(lambda: sum(1 for _ in iter_raw(raw_log, "gx3")))
-        results.append(Result("read iter_raw(gx3)", n_gx3 / t_read, "msg/s", n_gx3 / best_time(mcap_raw),
-                              note="baseline: mcap make_reader, file order"))
+        read = best_times({"polecal": lambda: sum(1 for _ in iter_raw(raw_log, "gx3")), "mcap": mcap_raw}, TRIES)
+        results.append(Result("read iter_raw(gx3)", n_gx3 / read["polecal"], "msg/s", n_gx3 / read["mcap"],
+                              note="baseline: mcap make_reader, file order", tries=TRIES))
 
         n_imu = sum(1 for m in messages if m[0] == "/gx3/imu")
         keys = ["ticks", "accel_mps2", "gyro_radps", "mag_gauss"]
@@ -233,14 +273,14 @@ def run(quick: bool = False) -> list[Result]:
                 rows = [json.loads(m.data) for _, _, m in
                         make_reader(f).iter_messages(topics=["/gx3/imu"], log_time_order=False)]
             return {k: np.array([r[k] for r in rows]) for k in keys}
-        t_arrays = best_time(lambda: json_to_arrays(full_log, "/gx3/imu", keys), repeat=2)
-        results.append(Result("json_to_arrays(/gx3/imu, 4 keys)", n_imu / t_arrays, "msg/s",
-                              n_imu / best_time(mcap_json, repeat=2),
-                              note="baseline: mcap reader + json.loads + np.array"))
+        arrays = best_times({"polecal": lambda: json_to_arrays(full_log, "/gx3/imu", keys), "mcap": mcap_json},
+                            TRIES)
+        results.append(Result("json_to_arrays(/gx3/imu, 4 keys)", n_imu / arrays["polecal"], "msg/s",
+                              n_imu / arrays["mcap"], note="baseline: mcap reader + json.loads + np.array",
+                              tries=TRIES))
 
         data = full_log.read_bytes()
         (tmp / "cut.mcap").write_bytes(data[:len(data) - 1000])
-        t_rec = best_time(lambda: recover(tmp / "cut.mcap", tmp / "rec.mcap", overwrite=True), repeat=1)
 
         def mcap_pass():
             with open(tmp / "cut.mcap", "rb") as f:
@@ -249,7 +289,10 @@ def run(quick: bool = False) -> list[Result]:
                         pass
                 except Exception:  # noqa: BLE001 - the cut file ends in an error by design
                     pass
-        results.append(Result("recover (cut log)", len(data) / t_rec / 1e6, "MB/s",
-                              len(data) / best_time(mcap_pass, repeat=1) / 1e6,
-                              note=f"{n_all / t_rec:,.0f} msg/s; baseline: mcap NonSeekingReader pass"))
+        rec = best_times({"polecal": lambda: recover(tmp / "cut.mcap", tmp / "rec.mcap", overwrite=True),
+                          "mcap": mcap_pass}, TRIES)
+        results.append(Result("recover (cut log)", len(data) / rec["polecal"] / 1e6, "MB/s",
+                              len(data) / rec["mcap"] / 1e6,
+                              note=f"{n_all / rec['polecal']:,.0f} msg/s; baseline: mcap NonSeekingReader pass "
+                                   "(read only)", tries=TRIES))
     return results

@@ -50,7 +50,7 @@ class Result:
         return f"×{self.value / self.baseline:,.2f}" if self.baseline else ""
 
     def line(self) -> str:
-        ratio = f"  {self.ratio()} vs baseline ({self.baseline:,.0f} {self.unit})" if self.baseline else ""
+        ratio = f"  {self.ratio()} vs baseline ({_number(self.baseline, self.unit)})" if self.baseline else ""
         target = f"  [target {self.target}]" if self.target else ""
         tries = f"  best of {self.tries}" if self.tries else ""
         note = f"  ({self.note})" if self.note else ""
