@@ -11,12 +11,18 @@
    :func:`fusion.filters.iter_offline` (three forward passes and the fixed-lag RTS smoother) in
    chunks from a generator — a simulated 1-hour dive played 12 times back to back (each join
    is a jump in every signal: the monitor catches it and the filter restarts its covariance).
-   Baseline in the same process: the textbook per-sample Kalman filter (the live filter).
+   Baseline in the same process, the same number of tries (``TRIES``, interleaved, best kept):
+   filterpy's ``KalmanFilter`` — the textbook filter a user would pick — with the ``full`` model's
+   dimensions and matrices (12 states, 6 measurements; F = expm(F_c dt), Q = Q_c dt, H, R, P0 of
+   :attr:`linear`), ``predict`` + ``update`` per sample on ``FILTERPY_SAMPLES`` samples (its rate
+   does not depend on the values; it keeps no smoother, no flex terms, no monitor).
 3. Live latency: :class:`fusion.filters.live.LiveFilter` per GX3 sample, ``step`` and ``step_many``
-   on bursts of 5 (one PHINS epoch's worth). Baseline in the same process: the offline forward
-   filter fed one sample at a time.
+   on bursts of 5 (one PHINS epoch's worth). Baselines in the same process, on as many samples:
+   filterpy's ``KalmanFilter`` as above (``predict`` + ``update``), and the offline forward filter
+   fed one sample at a time (the per-sample path polecal's live filter took before).
 
-Writes bench/results_fusion.md (not with ``--quick``).
+Full: 600 s error runs on the whole grid, seeds 1–3, a 12-hour stream, 10 000 live samples;
+``--quick``: 300 s runs on 3 grid points and the dive preset, seed 1, 6 × 10 min, 2000 samples.
 """
 
 from __future__ import annotations
@@ -24,19 +30,21 @@ from __future__ import annotations
 import os
 import time
 import tracemalloc
-from pathlib import Path
 
 import numpy as np
+from scipy.linalg import expm
 from scipy.stats import chi2
 
-from bench.common import Result, max_rss_bytes
+from bench.common import Report, Result, best_times, max_rss_bytes
 from fusion import baselines
 from fusion.filters import EngineOptions, build_model, iter_offline, make_filter, run_offline
 from fusion.filters.engine import ForwardFilter, make_result
 from fusion.inputs import FIELDS, FusionInputs
 from tests.test_fusion_cases import make_case
 
-RESULTS = Path(__file__).with_name("results_fusion.md")
+TRIES = 3
+"""Tries of the throughput measurement, polecal's and filterpy's alike."""
+FILTERPY_SAMPLES = 20_000
 FLEX_GRID = [(0.1, 1.0), (0.1, 3.0), (0.1, 5.0), (0.3, 1.0), (0.3, 3.0), (0.3, 5.0), (0.5, 1.0), (0.5, 3.0),
              (0.5, 5.0)]
 SEEDS = (1, 2, 3)
@@ -96,33 +104,51 @@ def _tiles(tile: FusionInputs, repeats: int, chunk: int):
                                   for name in FIELDS})
 
 
-def throughput(quick: bool) -> tuple[float, tuple[float, float], int, float, list]:
-    """(samples/s, peak traced bytes of a 1-tile and of the full stream, samples, wall s, divergence
-    events) of the 12-hour stream (1 hour when quick). Timed once as is, then run again under
-    tracemalloc for the peak memory (tracing slows the allocations down, so it is kept out of the
-    timing)."""
+def textbook_filter(case):
+    """filterpy's ``KalmanFilter`` with the ``full`` model's dimensions and matrices (module docstring)."""
+    from filterpy.kalman import KalmanFilter
+
+    lin = build_model("full", case.geometry, case.noise, 0.01).linear
+    n, m = lin.F.shape[0], lin.H.shape[0]
+    kf = KalmanFilter(dim_x=n, dim_z=m)
+    kf.F, kf.Q, kf.H, kf.R, kf.P = expm(lin.F * lin.dt), lin.Qc * lin.dt, lin.H, lin.R, lin.P0.copy()
+    z = np.random.default_rng(0).multivariate_normal(np.zeros(m), lin.R, FILTERPY_SAMPLES)
+    return kf, z
+
+
+def throughput(quick: bool) -> tuple[float, float, tuple[float, float], int, list]:
+    """(samples/s of polecal, samples/s of filterpy's KalmanFilter, peak traced bytes of a 1-tile and
+    of the full stream, samples, divergence events) of the 12-hour stream (1 hour when quick).
+    Timed as is, then run again under tracemalloc for the peak memory (tracing slows the
+    allocations down, so it is kept out of the timing)."""
     case = make_case("dive", 600.0 if quick else 3600.0, 1)
     repeats = 6 if quick else 12
     tile, geo, noise = case.inputs, case.geometry, case.noise
+    kf, z = textbook_filter(case)
     del case
+    counted: list = []
 
-    def stream(n: int) -> tuple[int, list]:
+    def stream(n: int) -> None:
         count, events = 0, []
         for part in iter_offline(_tiles(tile, n, 131_072), "full", geo, noise, lag_s=300.0):
             count += len(part)
             events.extend(e for e in part.events if e.kind == "divergence")
-        return count, events
+        counted[:] = [count, events]
 
-    start = time.perf_counter()
-    count, events = stream(repeats)
-    wall = time.perf_counter() - start
+    def textbook() -> None:
+        for row in z:
+            kf.predict()
+            kf.update(row)
+
+    best = best_times({"polecal": lambda: stream(repeats), "filterpy": textbook}, TRIES)
+    count, events = counted
     peaks = []
     for n in (1, repeats):  # bounded: the peak must not grow with the length of the log
         tracemalloc.start()
         stream(n)
         peaks.append(tracemalloc.get_traced_memory()[1])
         tracemalloc.stop()
-    return count / wall, (float(peaks[0]), float(peaks[1])), count, wall, events
+    return count / best["polecal"], len(z) / best["filterpy"], (float(peaks[0]), float(peaks[1])), count, events
 
 
 def _samples(inputs: FusionInputs, n: int):
@@ -156,7 +182,8 @@ def live(quick: bool) -> dict[str, tuple[float, float, float]]:
     """Live filter (``full``, 100 Hz dive) per GX3 sample: ``step`` one at a time, and ``step_many``
     on bursts of 5 (what one 20 Hz PHINS epoch releases) — per-sample cost (burst / 5) and the
     burst (the wait of its last sample); wall and thread-CPU seconds, (median, p99, max) each; the
-    offline per-sample baseline; the load average meanwhile. The first 200 samples are left out."""
+    baselines (filterpy, offline per sample) on as many samples; the load average meanwhile. The
+    first 200 samples are left out."""
     case = make_case("dive", 120.0, 2)
     n = min(2000 if quick else 10_000, len(case.inputs))
     samples = list(_samples(case.inputs, n))
@@ -180,8 +207,16 @@ def live(quick: bool) -> dict[str, tuple[float, float, float]]:
     out["burst"], out["burst cpu"] = _stats(wall[40:]), _stats(cpu[40:])
     out["burst per sample"], out["burst per sample cpu"] = _stats(wall[40:] / 5), _stats(cpu[40:] / 5)
     load.append(os.getloadavg()[0])
-    m = min(n, 1000 if quick else 3000)
-    out["offline per sample"] = _stats(_offline_per_sample(case, m)[200:])
+    out["offline per sample"] = _stats(_offline_per_sample(case, n)[200:])
+    load.append(os.getloadavg()[0])
+    kf, z = textbook_filter(case)
+    wall = np.empty(n)
+    for k in range(n):
+        t0 = time.perf_counter()
+        kf.predict()
+        kf.update(z[k % len(z)])
+        wall[k] = time.perf_counter() - t0
+    out["filterpy per sample"] = _stats(wall[200:])
     load.append(os.getloadavg()[0])
     out["load"] = (min(load), float(np.mean(load)), max(load))
     return out
@@ -195,36 +230,28 @@ def live_markdown(lat: dict[str, tuple[float, float, float]]) -> list[str]:
         cpu_cell = "" if cpu is None else f"{1e3 * cpu[0]:.3f} / {1e3 * cpu[1]:.3f}"
         return f"| {name} | {med:.3f} | {p99:.3f} | {worst:.2f} | {cpu_cell} |"
 
-    base, fast = lat["offline per sample"][0], lat["burst per sample"][0]
+    fast = lat["burst per sample"][0]
     lo, mean, hi = lat["load"]
-    return ["## Live latency (full, per GX3 sample)", "",
-            "`LiveFilter` on a simulated 100 Hz dive, the first 200 samples (start-up) left out; wall "
-            "time (perf counter) and the calling thread's CPU time. `step_many` bursts of 5 are what one "
-            "20 Hz PHINS epoch releases (fusion/live_feed.py makes one call per epoch); the burst time is "
-            "the wait of its last sample. Baseline in the same process: the offline forward filter fed "
-            "one sample at a time (validated one-row inputs, exact mode, outputs), the per-sample path "
-            f"the live filter used to take. Load average {lo:.1f}–{hi:.1f} (mean {mean:.1f}) on the 2 "
-            "cores during the run.", "",
+    return ["### Live latency (full, per GX3 sample)", "",
+            "Wall time (perf counter) and the calling thread's CPU time, the first 200 samples left out; "
+            f"load average {lo:.1f}–{hi:.1f} (mean {mean:.1f}) during the run.", "",
             "| path | median ms | p99 ms | max ms | CPU median / p99 ms |",
             "|---|---|---|---|---|",
             row("`step_many`, bursts of 5: per sample", "burst per sample"),
             row("`step_many`, bursts of 5: whole burst", "burst"),
             row("`step`, one sample", "step"),
+            row("baseline: filterpy `KalmanFilter` predict + update", "filterpy per sample"),
             row("baseline: offline forward filter per sample", "offline per sample"),
             "",
-            f"Per sample {base / fast:.1f}× faster than the baseline in bursts of 5 (target: median ≤ 0.15 ms, "
-            "p99 ≤ 1 ms; a burst of 5 well within 5 ms). Results equal those of sequential `step` calls "
-            "and of the offline forward filter within 1e-12 relative (tests/test_fusion_live.py).", ""]
+            f"Per sample in bursts of 5: ×{lat['filterpy per sample'][0] / fast:.2f} filterpy's rate, "
+            f"×{lat['offline per sample'][0] / fast:.1f} the offline per-sample path (target: median ≤ 0.15 ms, "
+            "p99 ≤ 1 ms; a burst of 5 well within 5 ms).", ""]
 
 
-def _markdown(rows, thr, lat) -> str:
-    rate, peak, count, wall, events = thr
-    out = ["# Fusion benchmark (`python -m bench fusion`)", "",
-           "Machine: the 2-core container (shared). Written by bench/bench_fusion.py.", "",
-           "## Δv_b error, 3-D RMS after a 60 s start-up (mm/s)", "",
-           "Simulated 600 s dives (fusion.sim) at the reference noise levels; the alignment is taken as "
-           "perfect (true mount, true constant gyro bias as prior, σ 2e-4 rad/s). `seed` and `full` run "
-           "with their defaults (α from 10, R × 1.5, adapted); smoothed = RTS.", "",
+def _markdown(rows, thr, lat, quick: bool) -> str:
+    rate, textbook, peak, count, events = thr
+    out = ["### Δv_b error, 3-D RMS after a 60 s start-up (mm/s)", "",
+           "`seed` and `full` with their defaults (α from 10, R × 1.5, adapted); smoothed = RTS.", "",
            "| case | " + " | ".join(METHODS) + " | full/none | full/best | NEES fwd (in 95 %) "
            "| NEES smooth (in 95 %) |",
            "|---|" + "---|" * (len(METHODS) + 4)]
@@ -239,44 +266,49 @@ def _markdown(rows, thr, lat) -> str:
         out.append(f"| {name} | {cells} | {100 * ratio_none:.1f} % | {100 * ratio_best:.0f} % | "
                    f"{r['nees fwd']:.2f} ({100 * r['in95 fwd']:.0f} %) | "
                    f"{r['nees smooth']:.2f} ({100 * r['in95 smooth']:.0f} %) |")
+    hours = "6 × 10 min" if quick else "12 h"
     out += ["", f"Targets (flex rows: full smoothed ≤ 5 % of none and ≤ 50 % of the best of gyro, dolfyn, "
                  f"seed; dive rows: full forward ≤ 3 mm/s): {'all met' if ok else 'NOT all met'}. "
                  "NEES of a consistent 3-D estimate averages 3; 95 % of samples fall inside the per-sample "
                  "χ²₃ interval.", "",
-            "## Offline throughput, 12 h at 100 Hz (full, 3 passes + fixed-lag RTS smoother, lag 300 s)", "",
-            f"- {count:,} samples in {wall:.1f} s: {rate:,.0f} samples/s (target ≥ 200 000, 12 h in < 22 s)",
-            f"- peak traced memory of the fusion (tracemalloc): {peak[1] / 2**20:.0f} MB for the 12 hours, "
-            f"{peak[0] / 2**20:.0f} MB for one hour (bounded); process peak RSS {max_rss_bytes() / 2**20:.0f} MB "
-            "(includes the simulated 1-hour tile and the error-table runs)",
-            f"- divergence restarts at the 11 tile joins (each a jump in every signal): {len(events)}",
+            f"### Offline throughput, {hours} at 100 Hz (full, 3 passes + fixed-lag RTS smoother, lag 300 s)", "",
+            f"- {count:,} samples: {rate:,.0f} samples/s, best of {TRIES} (target ≥ 200 000); filterpy "
+            f"`KalmanFilter` (predict + update, same dimensions) {textbook:,.0f} samples/s, best of {TRIES}",
+            f"- peak traced memory of the fusion (tracemalloc): {peak[1] / 2**20:.0f} MB for the whole stream, "
+            f"{peak[0] / 2**20:.0f} MB for one tile (bounded); process peak RSS {max_rss_bytes() / 2**20:.0f} MB "
+            "(includes the simulated tile and the error-table runs)",
+            f"- divergence restarts at the tile joins (each a jump in every signal): {len(events)}",
             "",
             *live_markdown(lat)]
     return "\n".join(out)
 
 
-def run(quick: bool = False) -> list[Result]:
+def run(quick: bool = False) -> Report:
     rows = error_table(quick)
     thr = throughput(quick)
     lat = live(quick)
-    rate, peak, count, wall, _ = thr
-    live_rate = 1.0 / lat["step"][0]
+    rate, textbook, peak, count, _ = thr
     results = []
     for name, r in rows:
-        results.append(Result(f"Δv err full smoothed, {name}", 1e3 * r["full smooth"], "mm/s",
-                              note=f"none {1e3 * r['none']:.1f}, gyro {1e3 * r['gyro']:.1f}, "
-                                   f"dolfyn {1e3 * r['dolfyn']:.1f}, seed {1e3 * r['seed smooth']:.1f}, "
-                                   f"full fwd {1e3 * r['full fwd']:.2f}"))
+        best = min(r["gyro"], r["dolfyn"], r["seed fwd"], r["seed smooth"])
+        results.append(Result(f"Δv err full smoothed, {name}", 1e3 * r["full smooth"], "mm/s", baseline=1e3 * best,
+                              target="≤ 5 % of none, ≤ 50 % of best" if name.startswith("flex")
+                              else "full fwd ≤ 3 mm/s",
+                              note=f"baseline: best of gyro, dolfyn, seed; none {1e3 * r['none']:.1f}, "
+                                   f"gyro {1e3 * r['gyro']:.1f}, dolfyn {1e3 * r['dolfyn']:.1f}, "
+                                   f"seed {1e3 * r['seed smooth']:.1f}, full fwd {1e3 * r['full fwd']:.2f}"))
     results.append(Result("offline fusion (12 h stream)" if not quick else "offline fusion (6 × 10 min)", rate,
-                          "samples/s", baseline=live_rate, target="≥ 200 000 samples/s",
-                          note=f"{count} samples in {wall:.1f} s, peak {peak[1] / 2**20:.0f} MB traced "
-                               f"({peak[0] / 2**20:.0f} MB for one tile)"))
-    per, burst, base = lat["burst per sample"], lat["burst"], lat["offline per sample"]
-    results.append(Result("live per sample, step_many bursts of 5", 1.0 / per[0], "samples/s",
-                          baseline=1.0 / base[0], target="median ≤ 0.15 ms, p99 ≤ 1 ms",
-                          note=f"median {1e3 * per[0]:.3f} ms, p99 {1e3 * per[1]:.3f} ms; baseline (offline "
-                               f"per sample) median {1e3 * base[0]:.3f} ms"))
+                          "samples/s", baseline=textbook, target="≥ 200 000 samples/s", tries=TRIES,
+                          note=f"baseline: filterpy KalmanFilter predict + update; {count} samples, peak "
+                               f"{peak[1] / 2**20:.0f} MB traced ({peak[0] / 2**20:.0f} MB for one tile)"))
+    per, burst = lat["burst per sample"], lat["burst"]
+    for key, label in (("filterpy per sample", "filterpy KalmanFilter predict + update"),
+                       ("offline per sample", "offline forward filter per sample")):
+        base = lat[key]
+        results.append(Result(f"live per sample, step_many bursts of 5 vs {key.split()[0]}", 1.0 / per[0],
+                              "samples/s", baseline=1.0 / base[0], target="median ≤ 0.15 ms, p99 ≤ 1 ms",
+                              note=f"median {1e3 * per[0]:.3f} ms, p99 {1e3 * per[1]:.3f} ms; baseline: {label}, "
+                                   f"median {1e3 * base[0]:.3f} ms (median of each sample's time)"))
     results.append(Result("live burst of 5 (last sample's wait)", 1e3 * burst[0], "ms", target="≤ 5 ms",
                           note=f"p99 {1e3 * burst[1]:.2f} ms, max {1e3 * burst[2]:.2f} ms; load {lat['load'][1]:.1f}"))
-    if not quick:
-        RESULTS.write_text(_markdown(rows, thr, lat))
-    return results
+    return Report(results, _markdown(rows, thr, lat, quick))
