@@ -6,7 +6,7 @@ shows its live-fusion screen; once the filter has 400 estimates, its refresh tic
 for ``MEASURE_S`` of wall time. Each redraw's own time is measured too. Baseline, in the same
 process and for the same time: a bare textual screen with the same timer interval whose tick
 does nothing — the rate the event loop gives a timer on this machine at this load. Target: the
-live screen ≥ 5 Hz. Writes its section (``## `deck```) into bench/RESULTS.md unless ``--quick``.
+live screen ≥ 5 Hz. ``--quick``: 3 s of ticks instead of ``MEASURE_S``.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from pathlib import Path
 from textual.app import App
 from textual.screen import Screen
 
-from bench.common import Result
+from bench.common import Report, Result
 from polecal.deck import fusion_screen
 from polecal.deck.fusion_screen import FusionScreen
 from polecal.mock_devices import MockDevices
@@ -30,8 +30,6 @@ from tests.test_deck_fine import stdbin_app, swinging_sim
 
 MEASURE_S = 10.0
 TARGET_HZ = 5.0
-RESULTS = Path(__file__).with_name("RESULTS.md")
-SECTION = "## `deck`"
 
 
 def live_screen_rate(measure_s: float) -> tuple[float, list[float]]:
@@ -104,11 +102,8 @@ def markdown(rate_hz: float, durations: list[float], idle_hz: float, measure_s: 
     p95 = durations_ms[int(0.95 * (len(durations_ms) - 1))]
     load = os.getloadavg()[0]
     return "\n".join([
-        SECTION, "",
-        "Written by bench/bench_deck.py (`python -m bench deck`): the deck's live-fusion screen at 80×24 on the",
-        "emulated GX3, Std Bin PHINS and Nortek Vector (swinging vehicle), its refresh ticks counted over",
-        f"{measure_s:.0f} s once the filter runs; baseline: a do-nothing timer at the same interval "
-        f"({fusion_screen.REFRESH_S} s) in a bare textual app, same process, same time.", "",
+        f"Refresh ticks counted over {measure_s:.0f} s once the filter runs; baseline: a do-nothing timer at the "
+        f"same interval ({fusion_screen.REFRESH_S} s) in a bare textual app, same process, same time.", "",
         "| measured | live screen | baseline (idle timer) | target |", "|---|---|---|---|",
         f"| refresh rate | {rate_hz:.2f} Hz | {idle_hz:.2f} Hz | ≥ {TARGET_HZ:.0f} Hz "
         f"({'met' if rate_hz >= TARGET_HZ else 'NOT met'}) |",
@@ -116,23 +111,11 @@ def markdown(rate_hz: float, durations: list[float], idle_hz: float, measure_s: 
         f"Load average at the end: {load:.1f} (2 cores).", ""])
 
 
-def write_section(text: str) -> None:
-    """Replace (or append) this benchmark's section of bench/RESULTS.md with ``text``."""
-    lines = RESULTS.read_text().splitlines()
-    if SECTION in lines:
-        start = lines.index(SECTION)
-        end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")), len(lines))
-        lines[start:end] = text.splitlines()
-    else:
-        lines += [""] + text.splitlines()
-    RESULTS.write_text("\n".join(lines) + "\n")
-
-
-def run(quick: bool = False) -> list[Result]:
+def run(quick: bool = False) -> Report:
     measure_s = 3.0 if quick else MEASURE_S
     rate_hz, durations = live_screen_rate(measure_s)
     idle_hz = idle_timer_rate(measure_s)
-    if not quick:
-        write_section(markdown(rate_hz, durations, idle_hz, measure_s))
-    return [Result("deck live-fusion screen refresh", rate_hz, "Hz", baseline=idle_hz, target=f"≥ {TARGET_HZ:.0f} Hz",
-                   note=f"median redraw {1e3 * statistics.median(durations):.1f} ms; baseline = idle timer")]
+    results = [Result("deck live-fusion screen refresh", rate_hz, "Hz", baseline=idle_hz,
+                      target=f"≥ {TARGET_HZ:.0f} Hz",
+                         note=f"median redraw {1e3 * statistics.median(durations):.1f} ms; baseline = idle timer")]
+    return Report(results, markdown(rate_hz, durations, idle_hz, measure_s))

@@ -15,8 +15,8 @@ NEES (3 when consistent); the 1-minute mean current error (method of bench/bench
 the RMS errors of the derived ω_b, α_b, f_b against the truth. With the full run, also the whole
 raw-channel path: the same run written as a log (``polecal.sim_log.write_sim_log``, NMEA and Std
 Bin), read back by :func:`acq.log_arrays.load_log_arrays` (disciplined times, NMEA print
-precision), aligned and fused. ``python -m bench.bench_nmea_fusion`` prints the markdown
-(the ``nmea fusion`` section of bench/RESULTS.md).
+precision), aligned and fused. ``--quick``: seed 1, 300 s. Baseline of each result line: the
+Std Bin inputs on the same run.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ import numpy as np
 from acq.log_arrays import load_log_arrays
 from bench.bench_current import errors as current_errors
 from bench.bench_fusion import _nees
-from bench.common import Result
+from bench.common import Report, Result
 from fusion.current import current_ned
 from fusion.deltas import truth_delta_v
 from fusion.filters import run_offline
@@ -117,7 +117,7 @@ def table(quick: bool) -> list[tuple[int, dict]]:
 
 def markdown(rows, wall: float, duration_s: float) -> str:
     methods = ("stdbin", "derived", "derived, packaged noise")
-    out = ["Written by bench/bench_nmea_fusion.py (`python -m bench.bench_nmea_fusion`).", "",
+    out = ["### Δv_b and current errors", "",
            f"`full` model on simulated `dive` runs ({duration_s:.0f} s, reference noise levels, alignment = "
            "answer key). Std Bin: the PHINS' own rates and specific force; derived: the same epochs with "
            "them removed (an NMEA PHINS), derived by `fusion.nav_derived` inside `align_inputs`, noise "
@@ -130,7 +130,8 @@ def markdown(rows, wall: float, duration_s: float) -> str:
         cells = " | ".join(f"{1e3 * r[m]['fwd']:.2f} | {1e3 * r[m]['smooth']:.2f} | {r[m]['nees']:.2f} | "
                            f"{1e3 * r[m]['cur']:.2f} / {1e3 * r[m]['cur max']:.2f}" for m in methods)
         out.append(f"| {seed} | {cells} |")
-    out += ["", "Input errors against the truth at the GX3 times (3-D RMS after the start-up), the derived-noise "
+    out += ["", "### Derived inputs and the log path", "",
+            "Input errors against the truth at the GX3 times (3-D RMS after the start-up), the derived-noise "
                 "densities, and the raw-channel log path (write_sim_log → load_log_arrays → align_inputs → full, "
                 "Δv smoothed, mm/s):", "",
             "| seed | ω_b derived / Std Bin (rad/s) | α_b derived / Std Bin (rad/s²) | f_b derived / Std Bin (m/s²) "
@@ -146,9 +147,11 @@ def markdown(rows, wall: float, duration_s: float) -> str:
     return "\n".join(out)
 
 
-def run(quick: bool = False) -> list[Result]:
+def run(quick: bool = False) -> Report:
+    began = time.perf_counter()
+    rows = table(quick)
     results = []
-    for seed, r in table(quick):
+    for seed, r in rows:
         d, s = r["derived"], r["stdbin"]
         results.append(Result(f"nmea-derived Δv err full smooth, seed {seed}", 1e3 * d["smooth"], "mm/s RMS",
                               baseline=1e3 * s["smooth"], target="≤ 2 × Std Bin",
@@ -157,10 +160,4 @@ def run(quick: bool = False) -> list[Result]:
         results.append(Result(f"nmea-derived 1-min current err, seed {seed}", 1e3 * d["cur"], "mm/s RMS",
                               baseline=1e3 * s["cur"], target="max ≤ 5 mm/s",
                               note=f"max {1e3 * d['cur max']:.2f} vs {1e3 * s['cur max']:.2f}; baseline = Std Bin"))
-    return results
-
-
-if __name__ == "__main__":
-    began = time.perf_counter()
-    table_rows = table(quick=False)
-    print(markdown(table_rows, time.perf_counter() - began, 600.0))
+    return Report(results, markdown(rows, time.perf_counter() - began, 300.0 if quick else 600.0))
