@@ -117,5 +117,5 @@ def run(quick: bool = False) -> Report:
     idle_hz = idle_timer_rate(measure_s)
     results = [Result("deck live-fusion screen refresh", rate_hz, "Hz", baseline=idle_hz,
                       target=f"≥ {TARGET_HZ:.0f} Hz",
-                         note=f"median redraw {1e3 * statistics.median(durations):.1f} ms; baseline = idle timer")]
+                      note=f"median redraw {1e3 * statistics.median(durations):.1f} ms; baseline = idle timer")]
     return Report(results, markdown(rate_hz, durations, idle_hz, measure_s))
