@@ -151,8 +151,8 @@ Written by the benchmarks, not by hand: `python -m bench NAME` runs `bench/bench
 replaces its section below (between `<!-- bench:NAME -->` markers) with the date, the machine,
 the exact command, the benchmark's description (its docstring: workload, baselines, targets) and
 its results; the summary is rebuilt from every such section. polecal and each baseline run in
-the same process with the same number of tries. Sections without markers were written before
-the benchmarks wrote this file and are not produced by any script as they stand.
+the same process with the same number of tries. A section without markers was written before
+the benchmarks wrote this file; the next run of its benchmark replaces it in place.
 
 """
 
