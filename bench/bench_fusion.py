@@ -143,7 +143,7 @@ def throughput(quick: bool) -> tuple[float, float, tuple[float, float], int, lis
     best = best_times({"polecal": lambda: stream(repeats), "filterpy": textbook}, TRIES)
     count, events = counted
     peaks = []
-    for n in (1, repeats):  # bounded: the peak must not grow with the length of the log
+    for n in (1, repeats):  # the peak should not grow with the length of the log
         tracemalloc.start()
         stream(n)
         peaks.append(tracemalloc.get_traced_memory()[1])
@@ -250,6 +250,7 @@ def live_markdown(lat: dict[str, tuple[float, float, float]]) -> list[str]:
 
 def _markdown(rows, thr, lat, quick: bool) -> str:
     rate, textbook, peak, count, events = thr
+    repeats = 6 if quick else 12
     out = ["### Δv_b error, 3-D RMS after a 60 s start-up (mm/s)", "",
            "`seed` and `full` with their defaults (α from 10, R × 1.5, adapted); smoothed = RTS.", "",
            "| case | " + " | ".join(METHODS) + " | full/none | full/best | NEES fwd (in 95 %) "
@@ -275,7 +276,8 @@ def _markdown(rows, thr, lat, quick: bool) -> str:
             f"- {count:,} samples: {rate:,.0f} samples/s, best of {TRIES} (target ≥ 200 000); filterpy "
             f"`KalmanFilter` (predict + update, same dimensions) {textbook:,.0f} samples/s, best of {TRIES}",
             f"- peak traced memory of the fusion (tracemalloc): {peak[1] / 2**20:.0f} MB for the whole stream, "
-            f"{peak[0] / 2**20:.0f} MB for one tile (bounded); process peak RSS {max_rss_bytes() / 2**20:.0f} MB "
+            f"{peak[0] / 2**20:.0f} MB for one tile (×{peak[1] / peak[0]:.1f} for ×{repeats} the samples); "
+            f"process peak RSS {max_rss_bytes() / 2**20:.0f} MB "
             "(includes the simulated tile and the error-table runs)",
             f"- divergence restarts at the tile joins (each a jump in every signal): {len(events)}",
             "",
