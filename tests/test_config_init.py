@@ -62,7 +62,7 @@ def test_an_existing_file_is_kept_unless_forced(tmp_path, capsys):
     path.write_text("[phins]\nbaud = 460800\n")
     assert main(["config", "init", str(path)]) == 1
     err = capsys.readouterr().err
-    assert err.startswith("polecal config: error:") and "--force" in err and len(err.splitlines()) == 1
+    assert err.startswith("polecal config init: error:") and "--force" in err and len(err.splitlines()) == 1
     assert path.read_text() == "[phins]\nbaud = 460800\n"
     assert main(["config", "init", str(path), "--force"]) == 0
     assert "# baud = 115200" in path.read_text()

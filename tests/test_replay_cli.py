@@ -19,6 +19,7 @@ from polecal.cli import main
 from polecal.commands.replay import log_command
 
 SIM_S = 8.0
+START_DELAY_S = 6.0  # time for the logger to start before the first replayed byte, on a loaded machine too
 
 
 def test_the_printed_log_line_records_a_stdbin_phins_as_printed(tmp_path, capsys):
@@ -28,7 +29,7 @@ def test_the_printed_log_line_records_a_stdbin_phins_as_printed(tmp_path, capsys
     capsys.readouterr()
     sent_phins = sum(1 for _ in Capture(log, device="phins").frames())
     replay = subprocess.Popen([sys.executable, "-m", "polecal", "replay", str(log), "--speed", "4",
-                               "--start-delay", "3"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                               "--start-delay", str(START_DELAY_S)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = ""
         while not line.startswith("log it:"):
@@ -39,7 +40,7 @@ def test_the_printed_log_line_records_a_stdbin_phins_as_printed(tmp_path, capsys
         assert words[words.index("--phins-protocol") + 1] == "stdbin"
         out = words[words.index("--out") + 1]
         assert out == str(tmp_path / "dive-replayed.mcap")
-        logged = subprocess.run([sys.executable, "-m", *words, "--duration", str(SIM_S / 4 + 2)],
+        logged = subprocess.run([sys.executable, "-m", *words, "--duration", str(START_DELAY_S + SIM_S / 4 + 1)],
                                 capture_output=True, text=True, timeout=60)
         assert logged.returncode == 0, logged.stderr
     finally:
