@@ -15,9 +15,9 @@ environment), :mod:`~fusion.sim.result` (result, ``.npz``), :mod:`~fusion.sim.si
 """
 
 from fusion.sim.errors import SimulationError
-from fusion.sim.params import PRESETS, SCENARIOS, SimParams, resolve
+from fusion.sim.params import FLEX_WORLDS, PRESETS, SCENARIOS, SimParams, resolve
 from fusion.sim.result import SimResult, load_npz
 from fusion.sim.simulator import simulate
 
-__all__ = ["PRESETS", "SCENARIOS", "SimParams", "SimResult", "SimulationError", "load_npz", "resolve",
+__all__ = ["FLEX_WORLDS", "PRESETS", "SCENARIOS", "SimParams", "SimResult", "SimulationError", "load_npz", "resolve",
            "simulate"]

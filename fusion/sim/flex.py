@@ -26,6 +26,17 @@ exactly from the grid state before it. ``δθ = Im η / ω_d``, ``δθ̇ = Re η
 
 The flex rotation is ``Exp(δθ)`` (``R_μb(t) = Exp(δθ) R_μb``); its angular velocity in b is
 ``ω_f = J_l(δθ) δθ̇`` (left Jacobian of SO(3)), and ``α_f = dω_f/dt`` (:func:`flex_rates`).
+
+Other flex worlds (:class:`FlexModes`, all off by default): δθ is a sum of independent modes,
+each such a resonator, so the trajectory stays C2 and exactly consistent —
+
+* the random forcing's spectrum (:data:`SPECTRA`): ``resonant`` (the default above),
+  ``broadband`` (the same forcing on a heavily damped pole, ζ = :data:`BROADBAND_DAMPING`: the
+  tilt spectrum is flat from DC to about f_n instead of a peak) or ``narrowband`` (white noise
+  through a peak filter of quality :data:`NARROWBAND_Q` at f_n, then the resonator: a nearly
+  sinusoidal tilt whose amplitude and phase wander over ~Q/(π f_n) s);
+* a second bending mode (its own frequency and RMS, the pole's damping, random forcing only);
+* torsion: a resonator about the pole axis ``d̂`` (random forcing along ``d̂`` only).
 """
 
 from __future__ import annotations
@@ -33,20 +44,28 @@ from __future__ import annotations
 from math import factorial
 
 import numpy as np
-from scipy.signal import butter, lfilter
+from scipy.signal import butter, iirpeak, lfilter
 
 from fusion.sim import quat
 from fusion.sim.errors import SimulationError
 from fusion.sim.kinematics import cross, dot
 from fusion.sim.trajectory import VehicleState
 
-__all__ = ["G", "MAX_TILT_RAD", "FlexResonator", "flex_rates", "random_forcing", "vehicle_forcing"]
+__all__ = ["BROADBAND_DAMPING", "G", "MAX_TILT_RAD", "NARROWBAND_Q", "SPECTRA", "FlexModes", "FlexResonator",
+           "flex_rates", "random_forcing", "vehicle_forcing"]
 
 G = 9.80665
 """Standard gravity, m/s² (down, NED +z)."""
 
 MAX_TILT_RAD = 0.2
 """Largest flex tilt the small-flex series are used for (their truncation error < 1e-15 there)."""
+
+SPECTRA = ("resonant", "broadband", "narrowband")
+"""Spectra of the random flex forcing (module notes)."""
+BROADBAND_DAMPING = 0.5
+"""Damping ratio of the pole in the ``broadband`` world."""
+NARROWBAND_Q = 30.0
+"""Quality factor of the forcing's peak filter in the ``narrowband`` world."""
 
 _TERMS = 8
 
@@ -103,12 +122,21 @@ def vehicle_forcing(state: VehicleState, pivot: np.ndarray, pole: np.ndarray) ->
             - (omega @ pole)[:, None] * d_cross_omega / length2)
 
 
-def _low_pass(freq_hz: float, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
+def _forcing_filter(spectrum: str, freq_hz: float, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """IIR filter (b, a) that shapes white noise into the random forcing of ``spectrum``."""
+    if spectrum == "narrowband":
+        return iirpeak(freq_hz, NARROWBAND_Q, fs=rate_hz)
     return butter(2, min(3.0 * freq_hz, 0.25 * rate_hz), fs=rate_hz)
 
 
+def mode_damping(spectrum: str, damping: float) -> float:
+    """Damping ratio of the bending resonator in the world of ``spectrum``."""
+    return max(damping, BROADBAND_DAMPING) if spectrum == "broadband" else damping
+
+
 def random_forcing(rng: np.random.Generator, n: int, pole: np.ndarray, freq_hz: float, damping: float,
-                   rate_hz: float, rms_tilt_rad: float) -> np.ndarray:
+                   rate_hz: float, rms_tilt_rad: float, spectrum: str = "resonant",
+                   torsion: bool = False) -> np.ndarray:
     """Random forcing (n, 3) rad/s² on the grid, ⟂ the pole, giving a stationary RMS |δθ| of ``rms_tilt_rad``.
 
     White noise through a 2nd-order Butterworth low-pass at ``min(3 f_n, rate/4)``: a
@@ -116,18 +144,23 @@ def random_forcing(rng: np.random.Generator, n: int, pole: np.ndarray, freq_hz: 
     white forcing would put grid-rate noise straight into the tip acceleration). Scale:
     for unit white input per axis the steady-state tilt variance per bending axis is the sum
     of squares of the grid impulse response of low-pass + resonator; two bending axes share
-    ``rms_tilt_rad²``.
+    ``rms_tilt_rad²``. ``spectrum`` (:data:`SPECTRA`) picks the forcing filter
+    (``narrowband``: a peak filter at f_n); ``damping`` is the resonator's. ``torsion``: the
+    forcing acts along the pole instead (one axis carries ``rms_tilt_rad²``).
     """
-    b, a = _low_pass(freq_hz, rate_hz)
+    b, a = _forcing_filter(spectrum, freq_hz, rate_hz)
     w = 2.0 * np.pi * freq_hz
-    settle = int(max(10.0 / (damping * w), 10.0) * rate_hz)  # ten decay times of the resonance
+    decay = max(1.0 / damping, NARROWBAND_Q / np.pi if spectrum == "narrowband" else 0.0) / w
+    settle = int(max(10.0 * decay, 10.0) * rate_hz)  # ten decay times of the slowest pole
     impulse = np.zeros((settle, 1))
     impulse[0] = 1.0
     response = FlexResonator(freq_hz, damping, rate_hz, lfilter(b, a, impulse, axis=0), check=False)
     variance = float(np.sum((response.eta.imag / response.wd) ** 2))
     u = lfilter(b, a, rng.standard_normal((n, 3)), axis=0)
-    u *= rms_tilt_rad / np.sqrt(2.0 * variance)
     along = pole / np.linalg.norm(pole)
+    if torsion:
+        return (u @ along)[:, None] * along * (rms_tilt_rad / np.sqrt(variance))
+    u *= rms_tilt_rad / np.sqrt(2.0 * variance)
     return u - (u @ along)[:, None] * along
 
 
@@ -171,3 +204,26 @@ class FlexResonator:
         u = u0 + du * (s / self.h)[:, None]
         accel = u - 2.0 * self.zeta * self.w * rate - self.w**2 * tilt
         return tilt, rate, accel
+
+
+class FlexModes:
+    """The pole's tilt as the sum of independent resonator modes (module notes); called like one.
+
+    ``modes``: the :class:`FlexResonator` of each mode. Raises :class:`SimulationError` when the
+    summed tilt on the grid exceeds :data:`MAX_TILT_RAD`.
+    """
+
+    def __init__(self, modes: list[FlexResonator]):
+        self.modes = list(modes)
+        tilt = sum(m.eta.imag / m.wd for m in self.modes)
+        peak = float(np.sqrt(np.max(np.einsum("ij,ij->i", tilt, tilt)))) if len(tilt) else 0.0
+        if not peak <= MAX_TILT_RAD:
+            raise SimulationError(f"pole flex tilt reached {peak:.3f} rad (limit {MAX_TILT_RAD} rad): lower "
+                                  "flex_random_rms_rad, flex_mode2_rms_rad or flex_vehicle_gain, or raise flex_freq_hz")
+
+    def __call__(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Tilt δθ (N, 3) rad, rate δθ̇ (N, 3) rad/s, acceleration δθ̈ (N, 3) rad/s², b, at ``t`` (N,) s."""
+        parts = [m(t) for m in self.modes]
+        if len(parts) == 1:
+            return parts[0]
+        return tuple(sum(p[i] for p in parts) for i in range(3))

@@ -33,8 +33,9 @@ import numpy as np
 from calib import frames
 from calib.config import Config, load_config
 from fusion.sim.errors import SimulationError
+from fusion.sim.flex import SPECTRA
 
-__all__ = ["EARTH_RATE_RADPS", "PRESETS", "SCENARIOS", "SimParams", "resolve", "rng_streams"]
+__all__ = ["EARTH_RATE_RADPS", "FLEX_WORLDS", "PRESETS", "SCENARIOS", "SimParams", "resolve", "rng_streams"]
 
 DEG = math.pi / 180.0
 EARTH_RATE_RADPS = 7.292115e-5
@@ -51,6 +52,19 @@ PRESETS: dict[str, dict[str, object]] = {
                   "flex_random_rms_rad": 0.02 * DEG},
 }
 """Scenario defaults for the preset-dependent fields (those left ``None``)."""
+
+FLEX_WORLDS: dict[str, dict[str, object]] = {
+    "resonant": {"flex_spectrum": "resonant", "flex_freq_hz": 3.0, "flex_random_rms_rad": 0.2 * DEG},
+    "broadband": {"flex_spectrum": "broadband", "flex_freq_hz": 2.0, "flex_random_rms_rad": 0.3 * DEG},
+    "narrowband": {"flex_spectrum": "narrowband", "flex_freq_hz": 4.0, "flex_random_rms_rad": 0.25 * DEG},
+    "two-mode": {"flex_spectrum": "resonant", "flex_freq_hz": 1.5, "flex_random_rms_rad": 0.2 * DEG,
+                 "flex_mode2_freq_hz": 5.0, "flex_mode2_rms_rad": 0.1 * DEG},
+    "torsion": {"flex_spectrum": "resonant", "flex_freq_hz": 2.5, "flex_random_rms_rad": 0.3 * DEG,
+                "flex_torsion_ratio": 0.1},
+}
+"""Flexing-pole worlds (overrides for any scenario, e.g. ``simulate("dive", 1800, 1, **FLEX_WORLDS["torsion"])``):
+the pole's random vibration 0.2–0.3° RMS at 1.5–5 Hz with another forcing spectrum, a second
+bending mode or 10 % torsion (:mod:`fusion.sim.flex`)."""
 
 STREAMS = ("params", "motion", "flex", "gx3", "phins", "adv", "current", "host")
 """Independent random streams, one per part: changing one part's settings leaves the others' draws."""
@@ -106,6 +120,11 @@ class SimParams:
     flex_damping: float | None = None            # damping ratio ζ (0 < ζ < 1)
     flex_random_rms_rad: float | None = None     # RMS |δθ| due to the random forcing
     flex_vehicle_gain: float = 1.0               # scale of the vehicle-motion forcing (0: off)
+    flex_spectrum: str = "resonant"              # random forcing: resonant | broadband | narrowband (flex.SPECTRA)
+    flex_mode2_freq_hz: float = 0.0              # second bending mode's frequency (0: none)
+    flex_mode2_rms_rad: float = 0.0              # its RMS |δθ| (random forcing only)
+    flex_torsion_ratio: float = 0.0              # torsion about the pole axis, RMS / flex_random_rms_rad
+    flex_torsion_freq_hz: float | None = None    # its frequency; default 1.5 × flex_freq_hz
 
     # --- GX3 (None: config [microstrain]) ---
     gx3_rate_hz: float | None = None
@@ -290,6 +309,8 @@ def resolve(params: SimParams, config: Config | None = None) -> SimParams:
     for name, value in scale_misalignment.items():
         default(name, value if params.random_scale_misalignment else _matrix(np.zeros((3, 3)), name))
     out = dataclasses.replace(params, **fill)
+    if out.flex_torsion_freq_hz is None:
+        out = dataclasses.replace(out, flex_torsion_freq_hz=1.5 * out.flex_freq_hz)
     if out.truth_rate_hz is None:
         out = dataclasses.replace(out, truth_rate_hz=out.gx3_rate_hz)
     if out.start_lat_deg is None:
@@ -321,8 +342,8 @@ def _validated(p: SimParams) -> SimParams:
         changes[name] = _matrix(getattr(p, name), name)
     positive = ("gx3_rate_hz", "truth_rate_hz", "internal_rate_hz", "phins_rate_hz", "adv_rate_hz",
                 "survey_speed_mps", "leg_s", "turn_s", "descent_s", "hand_peak_rate_radps",
-                "swing_peak_rate_radps", "flex_freq_hz", "bias_instability_tau_s", "current_tidal_period_s",
-                "current_turbulence_tau_s", "osc_freq_min_hz", "osc_freq_max_hz")
+                "swing_peak_rate_radps", "flex_freq_hz", "flex_torsion_freq_hz", "bias_instability_tau_s",
+                "current_tidal_period_s", "current_turbulence_tau_s", "osc_freq_min_hz", "osc_freq_max_hz")
     for name in positive:
         value = getattr(p, name)
         _check(isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0, name, value,
@@ -333,6 +354,7 @@ def _validated(p: SimParams) -> SimParams:
                     "phins_gyro_white_radps_rthz", "phins_accel_white_mps2_rthz",
                     "phins_attitude_quantum_rad",
                     "adv_noise_mps", "mag_noise_gauss", "flex_random_rms_rad", "flex_vehicle_gain",
+                    "flex_mode2_freq_hz", "flex_mode2_rms_rad", "flex_torsion_ratio",
                     "gx3_clock_offset_s", "descent_rate_mps", "roll_amp_rad", "pitch_amp_rad", "yaw_amp_rad",
                     "heave_amp_mps", "wave_amp_mps", "hand_angle_rad", "swing_angle_rad", "mixed_amp_rad",
                     "current_tidal_amp_mps", "current_turbulence_rms_mps", "host_base_latency_s",
@@ -343,8 +365,12 @@ def _validated(p: SimParams) -> SimParams:
                "must be a number ≥ 0")
     _check(0.0 < p.flex_damping < 1.0, "flex_damping", p.flex_damping,
            "must be in (0, 1) (an underdamped pole)")
-    _check(p.internal_rate_hz >= 10.0 * p.flex_freq_hz, "internal_rate_hz", p.internal_rate_hz,
-           f"must be ≥ 10× flex_freq_hz ({p.flex_freq_hz} Hz)")
+    _check(p.flex_spectrum in SPECTRA, "flex_spectrum", p.flex_spectrum, f"must be one of {', '.join(SPECTRA)}")
+    for name in ("flex_freq_hz", "flex_mode2_freq_hz", "flex_torsion_freq_hz"):
+        _check(p.internal_rate_hz >= 10.0 * getattr(p, name), "internal_rate_hz", p.internal_rate_hz,
+               f"must be ≥ 10× {name} ({getattr(p, name)} Hz)")
+    _check(p.flex_mode2_rms_rad == 0.0 or p.flex_mode2_freq_hz > 0.0, "flex_mode2_freq_hz", p.flex_mode2_freq_hz,
+           f"must be > 0 for a second mode of flex_mode2_rms_rad = {p.flex_mode2_rms_rad}")
     _check(p.gx3_rate_hz <= 1000.0, "gx3_rate_hz", p.gx3_rate_hz, "must be ≤ 1000 Hz")
     _check(p.osc_freq_min_hz <= p.osc_freq_max_hz, "osc_freq_min_hz", p.osc_freq_min_hz,
            f"must be ≤ osc_freq_max_hz ({p.osc_freq_max_hz})")

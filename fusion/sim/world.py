@@ -7,7 +7,8 @@ epochs, the ADV samples and the stored truth all come from the same functions:
 * vehicle: :mod:`fusion.sim.trajectory` (analytic attitude, rates, velocity, acceleration);
 * pole flex: :mod:`fusion.sim.flex` on a grid of ``internal_rate_hz`` (exact discretisation;
   random forcing drawn on that grid, vehicle-motion forcing computed at 25 Hz — it is smooth —
-  and linearly interpolated onto it);
+  and linearly interpolated onto it); optionally another forcing spectrum, a second bending
+  mode and torsion about the pole axis (``flex_spectrum``, ``flex_mode2_*``, ``flex_torsion_*``);
 * Microstrain (DESIGN.md §5.5): ``R_μb(t) = Exp(δθ) R_μb,true H(t)`` (``H`` the deck hand
   rotation, identity otherwise), position ``p + Exp(δθ)(l − p)`` in b;
 * GX3 truth: ``ω_μ = R_bμ(t)(ω_b + ω_f) + ω_hand + R_wμ ω_ie`` (earth rate
@@ -27,7 +28,7 @@ import numpy as np
 
 from fusion.sim import quat
 from fusion.sim.current import CurrentField
-from fusion.sim.flex import FlexResonator, G, flex_rates, random_forcing, vehicle_forcing
+from fusion.sim.flex import FlexModes, FlexResonator, G, flex_rates, mode_damping, random_forcing, vehicle_forcing
 from fusion.sim.kinematics import point_motion, pole_point
 from fusion.sim.params import SimParams, rng_streams
 from fusion.sim.scenarios import build_scenario
@@ -87,14 +88,15 @@ class World:
         self.current = CurrentField(p, self.rngs["current"])
         self.flex = self._flex()
 
-    def _flex(self) -> FlexResonator:
+    def _flex(self) -> FlexModes:
         p = self.p
         n = int(math.ceil(p.duration_s * p.internal_rate_hz)) + 2
         pole = self.lever - self.pivot
+        damping = mode_damping(p.flex_spectrum, p.flex_damping)
         u = np.zeros((n, 3))
         if p.flex_random_rms_rad > 0.0:
-            u = random_forcing(self.rngs["flex"], n, pole, p.flex_freq_hz, p.flex_damping, p.internal_rate_hz,
-                               p.flex_random_rms_rad)
+            u = random_forcing(self.rngs["flex"], n, pole, p.flex_freq_hz, damping, p.internal_rate_hz,
+                               p.flex_random_rms_rad, p.flex_spectrum)
         if p.flex_vehicle_gain > 0.0:
             span = (n - 1) / p.internal_rate_hz
             t_coarse = np.arange(int(math.ceil(span * VEHICLE_FORCING_RATE_HZ)) + 1) / VEHICLE_FORCING_RATE_HZ
@@ -103,7 +105,16 @@ class World:
             t = np.arange(n) / p.internal_rate_hz
             for axis in range(3):
                 u[:, axis] += p.flex_vehicle_gain * np.interp(t, t_coarse, coarse[:, axis])
-        return FlexResonator(p.flex_freq_hz, p.flex_damping, p.internal_rate_hz, u)
+        modes = [FlexResonator(p.flex_freq_hz, damping, p.internal_rate_hz, u, check=False)]
+        # Further modes draw from the flex stream after the first: the first mode's draws stay as they were.
+        extra = ((p.flex_mode2_freq_hz, p.flex_mode2_rms_rad, False),
+                 (p.flex_torsion_freq_hz, p.flex_torsion_ratio * p.flex_random_rms_rad, True))
+        for freq, rms, torsion in extra:
+            if rms > 0.0:
+                forcing = random_forcing(self.rngs["flex"], n, pole, freq, damping, p.internal_rate_hz, rms,
+                                         p.flex_spectrum, torsion=torsion)
+                modes.append(FlexResonator(freq, damping, p.internal_rate_hz, forcing, check=False))
+        return FlexModes(modes)
 
     def _hand(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         parts = [profile(t) for profile in self.scenario.hand]

@@ -6,7 +6,9 @@ One physically consistent world (DESIGN.md §6): the vehicle trajectory of a sce
 legs with 180° turns, pitch/roll/heave oscillation; flex: a dive with strong pole
 vibration; lawnmower: a dive with yaw-only attitude), a flexing pole, and from them the
 GX3, PHINS and ADV samples with noise, biases, clocks and host arrival times, together with
-the truth and the answer key (true mount, biases, time offsets). Read the file back with
+the truth and the answer key (true mount, biases, time offsets). The --flex-* options give the
+pole other worlds: its vibration's RMS and frequency, a broadband or narrowband spectrum, a
+second bending mode, torsion about the pole axis (fusion.sim.flex). Read the file back with
 fusion.sim.load_npz; a .mcap log is read by every offline command like a recorded dive.
 """
 
@@ -19,6 +21,19 @@ from polecal.commands.options import non_negative_int, positive_float
 HELP = "simulate a dive or a deck calibration with known truth (writes .npz, or an .mcap log)"
 
 SCENARIO_CHOICES = ("deck", "dive", "flex", "lawnmower")
+FLEX_WORLD_NAMES = ("resonant", "broadband", "narrowband", "two-mode", "torsion")
+"""Names of :data:`fusion.sim.FLEX_WORLDS` (listed here so that --help imports no numpy)."""
+
+
+def non_negative_float(text: str) -> float:
+    """argparse type: a finite number ≥ 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (value >= 0.0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a number ≥ 0, got {text!r}")
+    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -38,6 +53,38 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="GX3 sample rate (default: config microstrain.sample_rate_hz)")
     parser.add_argument("--phins-rate", type=positive_float, metavar="HZ",
                         help="PHINS output rate (default: config phins.rate_hz)")
+    flex = parser.add_argument_group("pole flex (default: the scenario's)")
+    flex.add_argument("--flex-world", choices=tuple(FLEX_WORLD_NAMES), metavar="NAME",
+                      help=f"a flexing-pole world: {', '.join(FLEX_WORLD_NAMES)} (the options below override it)")
+    flex.add_argument("--flex-rms", type=non_negative_float, metavar="DEG",
+                      help="RMS tilt of the pole's random vibration (first bending mode), degrees")
+    flex.add_argument("--flex-freq", type=positive_float, metavar="HZ", help="first bending mode's frequency")
+    flex.add_argument("--flex-spectrum", choices=("resonant", "broadband", "narrowband"),
+                      help="spectrum of the random vibration's forcing")
+    flex.add_argument("--flex-mode2", type=non_negative_float, metavar="HZ",
+                      help="second bending mode's frequency (with --flex-mode2-rms)")
+    flex.add_argument("--flex-mode2-rms", type=non_negative_float, metavar="DEG",
+                      help="second bending mode's RMS tilt, degrees")
+    flex.add_argument("--flex-torsion", type=non_negative_float, metavar="RATIO",
+                      help="torsion about the pole axis, RMS as a fraction of --flex-rms (e.g. 0.1)")
+
+
+def flex_overrides(args: argparse.Namespace) -> dict:
+    """Simulation parameters of the pole-flex options (:data:`fusion.sim.FLEX_WORLDS`, then each option)."""
+    import math
+
+    from fusion.sim import FLEX_WORLDS
+
+    out = dict(FLEX_WORLDS[args.flex_world]) if args.flex_world else {}
+    for option, name, scale in (("flex_rms", "flex_random_rms_rad", math.pi / 180.0),
+                                ("flex_freq", "flex_freq_hz", 1.0), ("flex_spectrum", "flex_spectrum", None),
+                                ("flex_mode2", "flex_mode2_freq_hz", 1.0),
+                                ("flex_mode2_rms", "flex_mode2_rms_rad", math.pi / 180.0),
+                                ("flex_torsion", "flex_torsion_ratio", 1.0)):
+        value = getattr(args, option)
+        if value is not None:
+            out[name] = value if scale is None else value * scale
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -55,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
         overrides["gx3_rate_hz"] = args.gx3_rate
     if args.phins_rate is not None:
         overrides["phins_rate_hz"] = args.phins_rate
+    overrides.update(flex_overrides(args))
     start = time.perf_counter()
     result = simulate(args.scenario, args.duration, args.seed, config=config, **overrides)
     if str(args.out).endswith(".mcap"):
