@@ -22,14 +22,21 @@ A third line isolates the analytic Jacobian: polecal's own 8-parameter rate mode
 closed-form start, once with the analytic Jacobian and once with a 2-point finite-difference
 one, same tolerances.
 
-Accuracy runs (``PYTHONPATH=. python bench/bench_align.py --sweep | --honesty``): :func:`sweep`
+Accuracy runs (``PYTHONPATH=. python bench/bench_align.py --sweep | --honesty | --flex``): :func:`sweep`
 on the test generator; :func:`honesty` on the truth simulator through the log path, with the
-white-noise Cramér–Rao floors (:func:`white_noise_floor`) beside the reported 1σ.
+white-noise Cramér–Rao floors (:func:`white_noise_floor`) beside the reported 1σ; :func:`flex_study`
+on flexing dives (issue 14: the pole worlds of fusion.sim.FLEX_WORLDS), polecal against the
+closed-form delta-angle aligner (:func:`closed_form_baseline`) on the same runs, with the Whittle
+Cramér–Rao floor of each run (:func:`whittle_floor`); it writes its section of bench/RESULTS.md.
+
+``python -m bench align`` also runs two 30-minute flexing dives (0.2° at 3 Hz) with the baseline
+and the floor.
 """
 
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -147,7 +154,28 @@ def run(quick: bool = False) -> list[Result]:
                note=f"bias err {bias_b:.2e} rad/s; no time offset/skew"),
         Result("rate-model solve, analytic vs finite-diff. J", 1.0 / t_analytic, "solves/s", baseline=1.0 / t_fd,
                note=f"analytic {t_analytic:.3f} s ({nfev_analytic} nfev), 2-point {t_fd:.3f} s ({nfev_fd} nfev)"),
+        *flexing_dives(seeds=(1,) if quick else (1, 2)),
     ]
+
+
+def flexing_dives(seeds=(1, 2), world: str = "resonant", duration_s: float = 1800.0) -> list[Result]:
+    """30-minute dives on a pole vibrating 0.2° RMS at 3 Hz: polecal and the closed-form baseline, same run."""
+    out = []
+    for seed in seeds:
+        t0 = time.perf_counter()
+        run = flex_run(world, duration_s, seed)
+        elapsed = time.perf_counter() - t0
+        rot = float(np.degrees(np.linalg.norm(run["err"][:3])))
+        floor = float(np.degrees(np.linalg.norm(run["floor"][:3])))
+        sigma = float(np.degrees(np.linalg.norm(run["sigma"][:3])))
+        out.append(Result(f"flexing dive {world} seed {seed}: rotation error", rot * 1e3, "mdeg",
+                          baseline=run["base_rot_deg"] * 1e3, target="< 50 mdeg",
+                          note=f"closed-form baseline {run['base_rot_deg'] * 1e3:.1f} mdeg (the ratio: polecal's "
+                               f"error over the baseline's); 1σ {sigma * 1e3:.1f} mdeg, Whittle floor "
+                               f"{floor * 1e3:.1f} mdeg; "
+                               f"bias err {np.abs(run['err'][3:6]).max():.1e} (baseline {run['base_bias']:.1e}) rad/s; "
+                               f"τ err {abs(run['err'][6]) * 1e3:.3f} ms; {elapsed:.1f} s incl. simulation"))
+    return out
 
 
 def sweep(seeds: int = 10) -> str:
@@ -279,6 +307,190 @@ def honesty(deck_seeds=range(1, 21), dive_seeds=range(1, 13), deck_s: float = 60
     return "\n".join([summary_head, *summary, "", floor_text, "", head, *rows])
 
 
+# --- flexing dives (issue 14) -------------------------------------------------------------------------------
+
+FLEX_RUN_WORLDS = ("rigid", "resonant", "broadband", "narrowband", "two-mode", "torsion")
+"""The pole worlds of the flexing-dive study: today's stiff pole (``rigid``: the dive preset), the issue's
+0.2° at 3 Hz (``resonant``) and the four worlds the residual model does not assume (fusion.sim.FLEX_WORLDS)."""
+ESTIMATE_NAMES = ("rot x", "rot y", "rot z", "bias x", "bias y", "bias z", "τ", "skew")
+
+
+def closed_form_baseline(t_gx3, gyro_mu, t_phins, q_b_to_w, interval_s: float = 0.2):
+    """The 30-line closed-form delta-angle aligner a user would write: (q_b_to_mu (4,), bias (3,) rad/s, μ).
+
+    PHINS attitude every ``interval_s`` → body delta angles ``Log(q_k⁻¹ q_k+1)``; the GX3 rates integrated
+    (trapezoid) over the same intervals in the GX3's own times → μ delta angles; Kabsch
+    (:meth:`scipy.spatial.transform.Rotation.align_vectors`) on the centred pairs; the gyro bias is the
+    mean residual rate. No time offset, skew, flex or robust loss.
+    """
+    t_phins = np.asarray(t_phins, dtype=float)
+    step = max(1, int(round(interval_s / float(np.median(np.diff(t_phins))))))
+    idx = np.arange(0, t_phins.size, step)
+    t, att = t_phins[idx], Rotation.from_quat(np.asarray(q_b_to_w)[idx], scalar_first=True)
+    inside = (t[:-1] >= t_gx3[0]) & (t[1:] <= t_gx3[-1])
+    d_body = (att[:-1].inv() * att[1:]).as_rotvec()[inside]
+    cumulative = np.concatenate([np.zeros((1, 3)), np.cumsum(0.5 * (gyro_mu[1:] + gyro_mu[:-1])
+                                                             * np.diff(t_gx3)[:, None], axis=0)])
+    angle = np.stack([np.interp(t, t_gx3, cumulative[:, i]) for i in range(3)], axis=1)
+    d_mu = (angle[1:] - angle[:-1])[inside]
+    rot, _ = Rotation.align_vectors(d_mu - d_mu.mean(axis=0), d_body - d_body.mean(axis=0))
+    dt = (t[1:] - t[:-1])[inside]
+    bias = (d_mu - rot.apply(d_body)).sum(axis=0) / dt.sum()
+    return frames.matrix_to_quat(rot.as_matrix()), bias
+
+
+def flex_run(world: str, duration_s: float, seed: int, scenario: str = "dive", **options) -> dict:
+    """One simulated run, polecal and the closed-form baseline on the same arrays, and the floor.
+
+    The GX3 rates at the true times of their timer readings (a perfect clock discipline; the GX3's
+    validity delay of 0–50 ms left for τ), the PHINS attitude and velocity at its validity times —
+    the arrays `polecal align fine` sees after decoding, without the byte round trip and the
+    discipline's own errors (that path is tests/test_fine_align_honesty.py's). Truth as there: the
+    mount, the window mean of the bias process, and the straight line of (true time − GX3 time)
+    over the window for τ and ε.
+    Returns errors (8,), 1σ (8,), the Whittle floor (8,), the baseline's rotation (deg) and bias
+    (rad/s, max axis) errors, and the result.
+    """
+    from calib.fine_align import FineAlignOptions
+    from fusion.sim import FLEX_WORLDS, simulate
+    from tests.test_fine_align_honesty import bias_process
+
+    overrides = {} if world == "rigid" else dict(FLEX_WORLDS[world])
+    sim = simulate(scenario, duration_s, seed, **overrides)
+    ms, nav = load_config().microstrain, sim.phins
+    q_b_to_w = frames.quat_from_rph(nav.roll_rad, nav.pitch_rad, nav.heading_rad)
+    t_dev = sim.gx3.t_s - sim.params.gx3_time_offset_s  # perfectly disciplined clock times, validity delay left
+    result = fine_align(t_dev, sim.gx3.gyro_radps, nav.t_s, q_b_to_w, pole_b=ms.lever_arm - ms.pivot,
+                        velocity_ned=nav.vel_ned_mps, q_b_to_mu_coarse=ms.q_b_to_mu, noise=ms.noise,
+                        options=FineAlignOptions(**options))
+    e = frames.log_map(frames.compose(frames.conjugate(result.q_b_to_mu), sim.params.q_b_to_mu_true))
+    w0, w1 = result.window
+    inside = (sim.gx3.t_s >= w0) & (sim.gx3.t_s <= w1)
+    bias_true = bias_process(sim)[inside].mean(axis=0)
+    lag = sim.gx3.t_s[inside] - t_dev[inside]
+    A = np.stack([np.ones(lag.size), t_dev[inside] - result.reference_epoch_s], axis=1)
+    tau, slope = np.linalg.lstsq(A, lag, rcond=None)[0]
+    err = np.concatenate([e, result.gyro_bias_radps - bias_true,
+                          [result.time_offset_s - tau, result.clock_skew_ppm + slope * 1e6]])
+    s = result.sigma
+    sigma = np.concatenate([np.asarray(s["rotation_mrad"]) * 1e-3, s["gyro_bias_radps"],
+                            [s["time_offset_s"], s["clock_skew_ppm"]]])
+    floor = whittle_floor(t_dev, sim.gx3.gyro_radps, nav, q_b_to_w, result, err)
+    q_base, b_base = closed_form_baseline(t_dev, sim.gx3.gyro_radps, nav.t_s, q_b_to_w)
+    base_rot = float(np.degrees(frames.angle_between(q_base, sim.params.q_b_to_mu_true)))
+    base_bias = float(np.abs(b_base - bias_true).max())
+    return {"err": err, "sigma": sigma, "floor": floor, "base_rot_deg": base_rot, "base_bias": base_bias,
+            "result": result, "flex_rms_deg": float(np.degrees(sim.derived["flex_tilt_rms_rad"]))}
+
+
+def whittle_floor(t_gx3, gyro_mu, nav, q_b_to_w, result, err) -> np.ndarray:
+    """Cramér–Rao floor (8,) — rotation (rad, b), bias (rad/s), τ (s), skew (ppm) — of the run.
+
+    The Whittle bound ``(Σ_f J̃ᴴ S⁻¹ J̃)⁻¹`` (calib/fine_align_spectrum.py) with ``S`` the spectrum of the
+    *true* residual: polecal's rate model evaluated at the true mount, bias and time model (from the
+    errors ``err`` of ``result``), i.e. the realised pole flex, GX3 and PHINS noise and bias wander of the
+    run — what an estimator that knew the noise's spectrum exactly could reach (the slow bias wander, held
+    at its level above 0.05 Hz as in the estimator, is left out: its share is the configured one).
+    """
+    from calib.fine_align_data import gyro_run, phins_intervals, select_intervals
+    from calib.fine_align_model import FLEX, TIME, flex_term
+    from calib.fine_align_spectrum import ResidualWhitener
+
+    ms = load_config().microstrain
+    phins = phins_intervals(nav.t_s, q_b_to_w, velocity_ned=nav.vel_ned_mps)
+    gyro = gyro_run(t_gx3, gyro_mu)
+    keep = select_intervals(phins, gyro, window=result.window, time_offset_s=result.time_offset_s, margin_s=0.0)
+    t_mid = 0.5 * (phins.t_start + phins.t_end)
+    flex_u = flex_term(ms.lever_arm - ms.pivot, t_mid, phins.gravity_b, phins.omega_b, phins.run, 1.5)[keep]
+    R_true = frames.quat_to_matrix(result.q_b_to_mu) @ frames.quat_to_matrix(frames.exp_map(err[:3]))
+    time_true = (result.time_offset_s - err[6], result.clock_skew_ppm - err[7])
+    model = RateMatchModel(gyro.integral, phins.t_start[keep], phins.t_end[keep], phins.omega_b[keep],
+                           phins.alpha_b[keep], R_true, result.reference_epoch_s, np.ones(3), time_true, True, flex_u)
+    full = np.zeros(9)
+    full[3:6], full[TIME:TIME + 2] = result.gyro_bias_radps - err[3:6], time_true
+    full[FLEX] = result.flex_compliance_rad_per_mps2 or 0.0
+    x = model.pack(full[3:6], full[TIME:TIME + 2], full[FLEX])
+    model.whitener = ResidualWhitener.fit(model.rel_start, model.rel_end, model.raw_residuals(x))
+    J = model.jacobian(x)
+    cov = np.linalg.inv(J.T @ J)
+    return np.sqrt(np.diag(cov))[:8]
+
+
+def _z_table(rows: list[dict]) -> tuple[str, str]:
+    z = np.array([r["err"] / r["sigma"] for r in rows])
+    within = float(np.mean(np.abs(z) <= 3.0))
+    per = np.mean(np.abs(z) <= 3.0, axis=0)
+    rms = np.sqrt(np.mean(z**2, axis=0))
+    return "/".join(f"{v:.2f}" for v in rms), f"{within:.1%} (worst estimate {per.min():.0%})"
+
+
+def flex_study(seeds: int = 20, long_seeds: int = 8, worlds=FLEX_RUN_WORLDS, write: bool = True) -> str:
+    """The flexing-dive study (markdown; written into bench/RESULTS.md with ``write``).
+
+    Per world: ``seeds`` 10-minute dives and ``long_seeds`` 30-minute ones (seeds 1…), polecal with its
+    spectral residual model, polecal with the white per-axis model of before (the same runs), and the
+    closed-form baseline; errors against the truth, the RMS of the normalised errors, the share within
+    3σ and the Whittle floor. Run it niced: ``nice -n 10 python -m bench.bench_align --flex``.
+    """
+    lines = []
+    head = ("| world | dive | runs | model | max rotation error ° (median) | baseline rotation ° max (median) | "
+            "max bias error rad/s | baseline bias max | max τ error ms | max skew error ppm | within 3σ | "
+            "RMS z (rot x/y/z, bias x/y/z, τ, skew) | 1σ / floor, rot (median) | 1σ / floor, τ (median) |\n"
+            + "|---" * 14 + "|")
+    lines.append(head)
+    detail = []
+    for world in worlds:
+        for duration, n in ((600.0, seeds), (1800.0, long_seeds)):
+            if n <= 0:
+                continue
+            for label, opts in (("spectral", {}), ("white (before)", {"spectral_whitening": False})):
+                rows = []
+                for seed in range(1, n + 1):
+                    try:
+                        rows.append(flex_run(world, duration, seed, **opts))
+                    except Exception as exc:  # a refusal is a result too: count it
+                        detail.append(f"- {world}, {duration / 60:.0f} min, seed {seed}, {label}: {exc}")
+                if not rows:
+                    lines.append(f"| {world} | {duration / 60:.0f} min | 0/{n} | {label} | refused | | | | | | | | | |")
+                    continue
+                rot = np.array([np.degrees(np.linalg.norm(r["err"][:3])) for r in rows])
+                base = np.array([r["base_rot_deg"] for r in rows])
+                bias = np.array([np.abs(r["err"][3:6]).max() for r in rows])
+                base_bias = np.array([r["base_bias"] for r in rows])
+                tau = np.array([abs(r["err"][6]) * 1e3 for r in rows])
+                skew = np.array([abs(r["err"][7]) for r in rows])
+                ratio_rot = np.median([np.linalg.norm(r["sigma"][:3]) / np.linalg.norm(r["floor"][:3]) for r in rows])
+                ratio_tau = np.median([r["sigma"][6] / r["floor"][6] for r in rows])
+                rms, within = _z_table(rows)
+                lines.append(
+                    f"| {world} | {duration / 60:.0f} min | {len(rows)}/{n} | {label} | "
+                    f"{rot.max():.4f} ({np.median(rot):.4f}) | "
+                    f"{base.max():.4f} ({np.median(base):.4f}) | {bias.max():.1e} | {base_bias.max():.1e} | "
+                    f"{tau.max():.3f} | {skew.max():.2f} | {within} | {rms} | {ratio_rot:.2f} | {ratio_tau:.2f} |")
+                print(lines[-1], flush=True)
+    text = "\n".join(lines + ([""] + detail if detail else []))
+    if write:
+        write_results_section("flexing dives", text)
+    return text
+
+
+RESULTS_PATH = Path(__file__).with_name("RESULTS.md")
+
+
+def write_results_section(name: str, text: str) -> None:
+    """Replace the block between ``<!-- bench align: NAME -->`` and ``<!-- end bench align: NAME -->`` in
+    bench/RESULTS.md by ``text`` (appended to the ``align`` section the first time)."""
+    begin, end = f"<!-- bench align: {name} -->", f"<!-- end bench align: {name} -->"
+    doc = RESULTS_PATH.read_text()
+    block = f"{begin}\n{text}\n{end}"
+    if begin in doc and end in doc:
+        doc = doc[:doc.index(begin)] + block + doc[doc.index(end) + len(end):]
+    else:
+        anchor = doc.index("## `fusion`")
+        doc = doc[:anchor] + block + "\n\n" + doc[anchor:]
+    RESULTS_PATH.write_text(doc)
+
+
 if __name__ == "__main__":
     import sys
 
@@ -286,6 +498,8 @@ if __name__ == "__main__":
 
     if "--sweep" in sys.argv:
         print(sweep())
+    elif "--flex" in sys.argv:
+        print(flex_study())
     elif "--honesty" in sys.argv:
         print(honesty())
     else:

@@ -15,8 +15,11 @@ axis undetermined.
 ``C = (1/K) Σ ω̃_μ,c ω_b,cᵀ``: the GX3 and PHINS noises are independent, so neither counts as
 excitation (the PHINS rate noise alone would otherwise look like roll/pitch motion).
 
-Refusal (:func:`check_rotation_observable`): one-axis motion is told apart from data that are
-merely too noisy for the motion, so the message says which it is and what would help.
+Refusal (:func:`check_rotation_observable`): one-axis motion, too little motion, too short a
+record and rates that do not match are told apart, so the message says which it is, names the
+axis and what would help. The noise it weighs the motion against is the residual noise *in the
+motion's band* (:func:`calib.fine_align_spectrum.band_noise`): the pole's vibration at its
+modes does not count against slow vehicle motion (DESIGN.md §5.9).
 """
 
 from __future__ import annotations
@@ -27,12 +30,19 @@ import numpy as np
 
 from calib.errors import CalibrationError
 
-__all__ = ["ONE_AXIS_RATIO", "Excitation", "axis_name", "check_rotation_observable", "measure_excitation"]
+__all__ = ["MISMATCH_FRACTION", "MISMATCH_RATIO", "ONE_AXIS_RATIO", "WEAK_MOTION_RADPS", "Excitation", "axis_name",
+           "check_rotation_observable", "measure_excitation"]
 
 _BODY_AXES = ("body X (roll)", "body Y (pitch)", "body Z (yaw)")
 _AXIS_MATCH_COS = np.cos(np.radians(25.0))
 ONE_AXIS_RATIO = 0.2
 """Motion perpendicular to the main axis below this fraction of it counts as one-axis motion."""
+WEAK_MOTION_RADPS = np.radians(0.1)
+"""Motion about the two axes that fix a rotation, together below this RMS (rad/s): no excitation."""
+MISMATCH_RATIO = 5.0
+"""Residual noise in the motion's band above this × the GX3's own: the two sensors' rates do not match."""
+MISMATCH_FRACTION = 0.5
+"""… or above this fraction of the largest body-rate RMS (no GX3 density given): they do not match."""
 _REMEDY = {
     "body X (roll)": "Add pitch or yaw motion",
     "body Y (pitch)": "Add roll or yaw motion",
@@ -65,7 +75,7 @@ class Excitation:
     principal_variances : (3,) (rad/s)², variance of the motion about each principal axis.
     rotation_sigma_rad : (3,) rad, 1σ of the rotation about each principal axis predicted
         from the excitation and white noise of ``noise_radps`` (∞ without excitation).
-    noise_radps : (3,) rad/s, robust residual noise per μ axis.
+    noise_radps : (3,) rad/s, residual noise per μ axis (in the motion's band, from fine alignment).
     samples : number of intervals K.
     """
 
@@ -147,16 +157,27 @@ def measure_excitation(omega_b, omega_mu, R_b_to_mu, alpha_b, noise_radps) -> Ex
 
 
 def check_rotation_observable(excitation: Excitation, max_sigma_rad: float, *, factor: float = 1.0,
-                              covariance_b=None) -> None:
+                              covariance_b=None, duration_s: float | None = None,
+                              expected_noise_radps: float | None = None) -> None:
     """Raise :class:`CalibrationError` when the motion or the data cannot fix the mount rotation.
 
-    * One-axis motion (the excitation perpendicular to the main axis below
+    The message says which of these it is (and names the axis):
+
+    * one-axis motion (the excitation perpendicular to the main axis below
       :data:`ONE_AXIS_RATIO` of it) whose predicted 1σ about that axis exceeds
-      ``factor × max_sigma_rad``: the message names the axis and the motion that would fix it.
-    * Otherwise a rotation 1σ above the limit — from ``covariance_b`` (3, 3) rad², body frame,
-      when given (the fitted, honest one), else predicted from the excitation and the white
-      noise (an early, lenient check with ``factor`` > 1): the residuals are too large for the
-      motion, and the message lists what makes them so.
+      ``factor × max_sigma_rad``: the rotation about it is unobservable; the motion that would
+      fix it is named;
+    * otherwise a rotation 1σ above the limit — from ``covariance_b`` (3, 3) rad², body frame,
+      when given (the fitted, honest one), else predicted from the excitation and its noise (an
+      early, lenient check with ``factor`` > 1):
+
+      - the rates do not match: the residual noise in the motion's band is above
+        :data:`MISMATCH_RATIO` × the GX3's own (``expected_noise_radps``, rad/s per interval
+        mean, from the configured density) or above :data:`MISMATCH_FRACTION` × the motion — a
+        time offset beyond the search, a wrong window or units;
+      - too little excitation about the axes that fix the weakest one (below
+        :data:`WEAK_MOTION_RADPS` RMS), or too short: the data (``duration_s``, s) at this
+        motion would need about (σ/limit)² as long.
     """
     i = excitation.weakest
     name = axis_name(excitation.principal_axes_b[:, i])
@@ -180,17 +201,44 @@ def check_rotation_observable(excitation: Excitation, max_sigma_rad: float, *, f
         )
     if covariance_b is not None:
         lam, vec = np.linalg.eigh(np.asarray(covariance_b, dtype=float))
-        sigma, name = float(np.sqrt(max(lam[-1], 0.0))), axis_name(vec[:, -1])
+        sigma, weak = float(np.sqrt(max(lam[-1], 0.0))), vec[:, -1]
         if np.all(np.isfinite(lam)) and sigma <= max_sigma_rad:
             return
+        bound = max_sigma_rad
     else:
-        sigma = predicted
-        if sigma <= factor * max_sigma_rad:
+        sigma, weak = predicted, excitation.principal_axes_b[:, i]
+        bound = factor * max_sigma_rad
+        if sigma <= bound:
             return
+    name = axis_name(weak)
     noise = np.degrees(excitation.noise_radps)
+    noise_text = f"{noise[0]:.3g}/{noise[1]:.3g}/{noise[2]:.3g} °/s"
+    head = f"fine alignment refused: the rotation about {name} has 1σ {np.degrees(sigma):.3g}° ({limit})"
+    worst = float(np.max(excitation.noise_radps))
+    if expected_noise_radps is not None:
+        mismatch = worst > MISMATCH_RATIO * expected_noise_radps
+        own = (f", {worst / expected_noise_radps:.0f}× the GX3's own noise ({np.degrees(expected_noise_radps):.3g} "
+               f"°/s per interval)")
+    else:
+        mismatch = worst > MISMATCH_FRACTION * float(np.max(excitation.rate_rms_radps))
+        own = ", as large as the motion itself"
+    # Information about the weak axis comes from motion about the two axes perpendicular to it.
+    S = excitation.principal_axes_b @ np.diag(excitation.principal_variances) @ excitation.principal_axes_b.T
+    weak = np.asarray(weak, dtype=float) / np.linalg.norm(weak)
+    across = float(np.sqrt(max(np.trace(S) - weak @ S @ weak, 0.0)))
+    if mismatch and (expected_noise_radps is not None or across >= WEAK_MOTION_RADPS):
+        raise CalibrationError(
+            f"{head} because the GX3 and PHINS rates do not match: the residuals in the motion's band are "
+            f"{noise_text} (μ x/y/z){own}; {rates}. Likely causes: a time offset beyond the search "
+            f"(guess ± time_search_s), a wrong window, wrong units, or a sensor that moved.")
+    if across < WEAK_MOTION_RADPS:
+        raise CalibrationError(
+            f"{head}: too little motion about the axes perpendicular to it ({np.degrees(across):.3g}°/s RMS "
+            f"together; {rates}; residuals {noise_text}). Move the vehicle about those axes "
+            f"(≳ {np.degrees(WEAK_MOTION_RADPS):.2g}°/s RMS), or choose a window that has such motion.")
+    span = "" if duration_s is None else f"{duration_s:.0f} s of "
+    needed = "" if duration_s is None or not np.isfinite(sigma) else \
+        f"; this motion would need about {duration_s * (sigma / (0.9 * bound)) ** 2:.0f} s"
     raise CalibrationError(
-        f"fine alignment refused: the GX3 and PHINS rates do not match well enough — the motion is ample "
-        f"({rates}) but the residuals are {noise[0]:.3g}/{noise[1]:.3g}/{noise[2]:.3g} °/s RMS, so the rotation "
-        f"about {name} has 1σ {np.degrees(sigma):.3g}° ({limit}). Likely causes: a time offset beyond the search "
-        f"(guess ± time_search_s), a wrong window or units, or strong pole vibration; more data also helps."
-    )
+        f"{head}: the record is too short — {span}this motion ({rates}, residuals {noise_text} in the motion's "
+        f"band) is not enough{needed}. Record longer, or move more about the axes perpendicular to it.")

@@ -17,17 +17,23 @@ Steps:
 4. re-weighted Gauss–Newton steps on the normal equations, re-linearising the time model,
    until the steps are below 0.05σ; stretches where the two sensors disagree for seconds
    (the sensor turned by hand on deck) are then dropped; then robust nonlinear least squares
-   (:func:`scipy.optimize.least_squares`, Huber loss on residuals whitened by a robust
-   per-axis noise, analytic Jacobian) for rotation, bias, time offset and clock skew,
-   repeated at a new linearisation point until the solution stays within 0.05σ of it;
-5. covariance: Huber sandwich ``A⁻¹ B A⁻ᵀ`` with a Newey–West (Bartlett) ``B`` over
-   neighbouring intervals, because rates differenced from attitude have correlated errors;
-   with the GX3 noise densities (``noise=``), plus the share of the bias wander (bias
-   instability, rate random walk) over the window (:mod:`calib.fine_align_wander`), which is
+   (:func:`scipy.optimize.least_squares`, Huber loss, analytic Jacobian) for rotation, bias,
+   time offset and clock skew on residuals whitened by their own measured spectrum — the
+   residual model that knows the pole (:mod:`calib.fine_align_spectrum`, DESIGN.md §5.9): the
+   pole's tilt telescopes into the delta angles, so its share of the residual vanishes at the
+   low frequencies of the vehicle's motion and peaks at the pole's modes; generalised least
+   squares on that spectrum reaches the Whittle Cramér–Rao bound where a white model would
+   spread the vibration over every frequency — repeated at a new linearisation point (and a
+   re-measured spectrum) until the solution stays within 0.05σ of it;
+5. covariance: Huber sandwich ``A⁻¹ B A⁻ᵀ`` of the whitened scores with a Newey–West
+   (Bartlett) ``B`` over neighbouring grid slots (what the spectrum estimate missed); with the
+   GX3 noise densities (``noise=``), plus the share of the bias wander (bias instability, rate
+   random walk) over the window (:mod:`calib.fine_align_wander`), which is
    too slow for the Newey–West lags and leaks into the rotation at the period of turns;
 6. refusal (:class:`calib.errors.CalibrationError`) when the motion cannot fix the rotation
-   about some axis (:mod:`calib.excitation`), when the two streams do not match, or, with the
-   time estimated, when the time offset is too uncertain.
+   about some axis (:mod:`calib.excitation`: one-axis motion, too little motion, too short a
+   record — each named, with the axis), when the two streams do not match, or, with the time
+   estimated, when the time offset is too uncertain.
 
 Conventions of the result:
 
@@ -68,6 +74,7 @@ from calib.fine_align_data import (
 )
 from calib.fine_align_init import coarse_time_offset, gauss_newton_steps, robust_closed_form, robust_sigma
 from calib.fine_align_model import FLEX, PARAMETER_NAMES, PPM, TIME, RateMatchModel, flex_term
+from calib.fine_align_spectrum import BANDWIDTH_HZ, ResidualWhitener, band_noise, clipped, flex_band
 from calib.fine_align_wander import BiasWander, wander_covariance
 from calib.rates import earth_rate_body
 
@@ -87,8 +94,10 @@ class FineAlignOptions:
     max_rotation_sigma_deg : refuse when the rotation 1σ about some axis exceeds this.
     max_time_offset_sigma_s : refuse when the time-offset 1σ exceeds this.
     huber_scale : Huber threshold, in units of the whitened noise.
-    hac_span_s : span of the Newey–West covariance's lags (at least 10 intervals), long enough
-        for correlated residuals such as pole vibration.
+    hac_span_s : span of the Newey–West covariance's lags (at least 10 intervals) over the
+        whitened scores: long enough to see, at the periods of the vehicle's motion, what the
+        measured residual spectrum missed there (its estimate is lowest where the fit absorbed
+        the noise along the regressors).
     coning : remove the coning term from attitude-derived rates (interval means).
     phins_gap_factor, gx3_gap_factor : a step longer than this × the median is a gap.
     min_intervals : fewest usable intervals to attempt a fit.
@@ -103,6 +112,10 @@ class FineAlignOptions:
         power stays above this many times the noise's are dropped (hand rotations on deck).
     flex_window_s : span of the local fits for the angular acceleration and its rate in the
         pole-flex term (:func:`calib.fine_align_model.flex_term`).
+    spectral_whitening : weight the fit by the measured residual spectrum (generalised least
+        squares, :mod:`calib.fine_align_spectrum`, DESIGN.md §5.9): the pole's vibration, the
+        PHINS attitude noise and the GX3 noise each where they are; False: per-axis white weights.
+    spectrum_bandwidth_hz : width (Hz) of the kernel smoothing the residual cross-periodogram.
     """
 
     estimate_time: bool = True
@@ -125,13 +138,15 @@ class FineAlignOptions:
     disagreement_window_s: float = 1.0
     disagreement_level: float = 4.0
     flex_window_s: float = 1.5
+    spectral_whitening: bool = True
+    spectrum_bandwidth_hz: float = BANDWIDTH_HZ
 
     def __post_init__(self):
         if self.tr_solver not in ("lsmr", "exact"):
             raise CalibrationError(f"fine-alignment option tr_solver must be 'lsmr' or 'exact', got {self.tr_solver!r}")
         for name in ("time_search_s", "max_rotation_sigma_deg", "max_time_offset_sigma_s", "huber_scale", "hac_span_s",
                      "phins_gap_factor", "gx3_gap_factor", "accel_window_s", "disagreement_window_s",
-                     "disagreement_level", "flex_window_s"):
+                     "disagreement_level", "flex_window_s", "spectrum_bandwidth_hz"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0.0):
                 raise CalibrationError(f"fine-alignment option {name} must be a finite number ≥ 0, got {value!r}")
@@ -166,6 +181,12 @@ class FineAlignResult:
     angle_from_coarse_deg: float | None = None
     nfev: int = 0
     notes: list[str] = field(default_factory=list)
+    residual_model: ResidualWhitener | None = None
+
+    @property
+    def flex(self) -> dict | None:
+        """The pole's vibration as the residual spectrum shows it (:func:`calib.fine_align_spectrum.flex_band`)."""
+        return None if self.residual_model is None else flex_band(self.residual_model)
 
     @property
     def sigma(self) -> dict:
@@ -210,11 +231,22 @@ class FineAlignResult:
                            "matrix": [[float(v) for v in row] for row in self.covariance]},
             "nfev": int(self.nfev),
             "notes": list(self.notes),
+            "residual_model": self._residual_model_dict(),
         }
+
+    def _residual_model_dict(self) -> dict:
+        if self.residual_model is None:
+            return {"kind": "white per μ axis"}
+        band = self.flex
+        return {"kind": "spectral (generalised least squares on the measured residual spectrum)",
+                "bandwidth_hz": float(self.residual_model.bandwidth_hz),
+                "flex_band": None if band is None else {
+                    "low_hz": band["low_hz"], "high_hz": band["high_hz"], "peak_hz": band["peak_hz"],
+                    "tilt_rms_deg": float(np.degrees(band["tilt_rms_rad"]))}}
 
 
 def _sandwich_covariance(J_fit: np.ndarray, J: np.ndarray, r: np.ndarray, c: float, lags: int,
-                         weights: np.ndarray, t_mid: np.ndarray, window: tuple[float, float],
+                         influence_of, t_mid: np.ndarray, window: tuple[float, float],
                          wander: BiasWander | None) -> np.ndarray:
     """Covariance ``A⁻¹ B A⁻ᵀ`` of the Huber estimating equation ``J_fitᵀ ψ(r) = 0``, plus the bias wander's.
 
@@ -225,28 +257,44 @@ def _sandwich_covariance(J_fit: np.ndarray, J: np.ndarray, r: np.ndarray, c: flo
     the bias over ``window`` (dropped stretches included);
     :func:`calib.fine_align_wander.wander_covariance` of those influences is added.
     J_fit, J : (3K, P) whitened Jacobians; r : (3K,) whitened residuals at the solution;
-    weights : (3,) the whitening ``W`` per μ axis (1/(rad/s)); t_mid : (K,) s, interval mid
+    influence_of : maps the inlier-masked ``J_fit`` to its (K, 3, P) influence rows on the raw
+    residuals (:meth:`calib.fine_align_model.RateMatchModel.raw_influence`); t_mid : (K,) s, interval mid
     times; window : (t0, t1) s, PHINS time spanned by the intervals.
     """
     n, P = J.shape
     inlier = np.abs(r) <= c
     A = J_fit[inlier].T @ J[inlier]
     scores = (J_fit * np.clip(r, -c, c)[:, None]).reshape(-1, 3, P).sum(axis=1)
-    B = scores.T @ scores
-    for lag in range(1, min(lags, scores.shape[0] - 1) + 1):
-        G = scores[:-lag].T @ scores[lag:]
-        B += (1.0 - lag / (lags + 1.0)) * (G + G.T)
+    B = _bartlett_long_run(scores, lags)
     try:
         A_inv = np.linalg.inv(A)
     except np.linalg.LinAlgError:
         return np.full((P, P), np.inf)
     cov = A_inv @ B @ A_inv.T * n / max(n - P, 1)
     if wander is not None:
-        u = (J_fit * inlier[:, None]).reshape(-1, 3, P) * weights[None, :, None]
+        u = influence_of(J_fit * inlier[:, None])
         mean_of = np.zeros((3, P))
         mean_of[range(3), range(3, 6)] = 1.0  # the bias error is against the window's mean bias
         cov += wander_covariance(u @ A_inv.T, t_mid, wander, mean_of=mean_of, window=window)
     return 0.5 * (cov + cov.T)
+
+
+def _bartlett_long_run(scores: np.ndarray, lags: int) -> np.ndarray:
+    """Newey–West long-run covariance (P, P) of scores (n, P): ``Σ_|l|≤L (1 − |l|/(L+1)) Γ_l``.
+
+    The autocovariances come from the scores' cross-periodogram (FFT, zero-padded: no wrap), so a
+    span of many seconds costs what a few lags do.
+    """
+    from scipy import fft as sfft
+
+    n, P = scores.shape
+    lags = int(min(lags, n - 1))
+    size = sfft.next_fast_len(n + lags + 1, real=True)
+    spec = sfft.rfft(scores, n=size, axis=0)
+    gamma = sfft.irfft(np.conj(spec)[:, :, None] * spec[:, None, :], n=size, axis=0)[:lags + 1]
+    weights = 1.0 - np.arange(lags + 1) / (lags + 1.0)  # gamma[l][i, j] = Σ_k s_k,i s_k+l,j
+    G = np.tensordot(weights[1:], gamma[1:], axes=1)
+    return gamma[0] + G + G.T
 
 
 def _solve(model: RateMatchModel, x0: np.ndarray, options: FineAlignOptions):
@@ -397,16 +445,31 @@ def fine_align(t_gx3, gyro_mu, t_phins, q_b_to_w=None, *, rates_b=None, rates_in
         time0 = (tau, time0[1])
         notes.append(f"coarse time offset {tau * 1e3:.1f} ms (rate-norm correlation {peak:.2f})")
 
-    def model_at(R, sigma_mu, time):
+    def model_at(R, sigma_mu, time):  # the white per-axis model; whitened() adds the residual spectrum
         return RateMatchModel(gyro.integral, data.t_start, data.t_end, data.omega_b, data.alpha_b, R, t_ref,
                               sigma_mu, time, options.estimate_time, data.flex_u)
+
+    def whitened(model, full, whitener):
+        """``model`` with the spectral whitening (DESIGN.md §5.9) ``whitener``, or, if None, of its residuals
+        at ``full``; and that whitener."""
+        if options.spectral_whitening:
+            if whitener is None:
+                x = model.pack(full[3:6], full[TIME:TIME + 2], full[FLEX])
+                whitener = ResidualWhitener.fit(data.t_start, data.t_end,
+                                                clipped(model.raw_residuals(x), 2.0 * options.huber_scale),
+                                                options.spectrum_bandwidth_hz)
+            model.whitener = whitener
+        return model, whitener
 
     probe = model_at(np.eye(3), np.ones(3), time0)
     R, bias, res = robust_closed_form(data.omega_b, probe.gyro_means, options.huber_scale)
     sigma_mu = robust_sigma(res)
     max_sigma = np.radians(options.max_rotation_sigma_deg)
-    check_rotation_observable(measure_excitation(data.omega_b, probe.gyro_means, R, data.alpha_b, sigma_mu),
-                              max_sigma, factor=10.0)
+    expected = None if noise is None else _interval_noise(noise, data)
+    check_rotation_observable(measure_excitation(data.omega_b, probe.gyro_means, R, data.alpha_b,
+                                                 band_noise(data.t_start, data.t_end,
+                                                            clipped(res, options.huber_scale), data.omega_b)),
+                              max_sigma, factor=10.0, duration_s=_duration(data), expected_noise_radps=expected)
     full = np.zeros(len(PARAMETER_NAMES))
     full[3:6], full[TIME:TIME + 2] = bias, time0
     model, full, gn_steps = gauss_newton_steps(model_at, probe.with_anchor(R, sigma_mu), full,
@@ -422,8 +485,9 @@ def fine_align(t_gx3, gyro_mu, t_phins, q_b_to_w=None, *, rates_b=None, rates_in
                                                options.gauss_newton_steps, STEP_TOL_SIGMAS)
         gn_steps += more
 
-    nfev, converged, fit = 0, False, None
+    nfev, converged, fit, whitener = 0, False, None, None
     for _ in range(options.max_relinearisations):
+        model, whitener = whitened(model, full, whitener)
         fit, sigma_time = _solve(model, model.pack(full[3:6], full[TIME:TIME + 2], full[FLEX]), options)
         nfev += fit.nfev
         full = model.unpack(fit.x)
@@ -433,27 +497,31 @@ def fine_align(t_gx3, gyro_mu, t_phins, q_b_to_w=None, *, rates_b=None, rates_in
         full[:3] = 0.0
         keep = covered(gyro, *model.gx3_edges(full[TIME], full[TIME + 1]))
         if not keep.all():
-            data = data.subset(keep)
+            data, whitener = data.subset(keep), None
             notes.append(f"{int((~keep).sum())} intervals dropped: their GX3 image touched a gap")
         elif near:
             converged = fit.status > 0
             break
         model = model_at(model.R_anchor, 1.0 / model.weights, (full[TIME], full[TIME + 1]))
+    model, whitener = whitened(model, full, whitener)
 
     R, x = model.R_anchor, model.pack(full[3:6], full[TIME:TIME + 2], full[FLEX])
     cov = np.zeros((len(PARAMETER_NAMES), len(PARAMETER_NAMES)))
     cov[np.ix_(model.free, model.free)] = _sandwich_covariance(
         model.jacobian(x), model.jacobian_exact_time(x), model.residuals(x), options.huber_scale,
         max(10, int(round(options.hac_span_s / float(np.median(data.t_end - data.t_start))))),
-        model.weights, 0.5 * (data.t_start + data.t_end), (float(data.t_start[0]), float(data.t_end[-1])), wander)
-    excitation = measure_excitation(data.omega_b, model.gyro_means, R, data.alpha_b, 1.0 / model.weights)
-    _check(excitation, cov, max_sigma, options)
+        model.raw_influence, 0.5 * (data.t_start + data.t_end), (float(data.t_start[0]), float(data.t_end[-1])),
+        wander)
+    excitation = measure_excitation(data.omega_b, model.gyro_means, R, data.alpha_b,
+                                    band_noise(data.t_start, data.t_end, model.raw_residuals(x), data.omega_b))
+    _check(excitation, cov, max_sigma, options, _duration(data), expected)
 
     q = frames.matrix_to_quat(R)
     if converged:
-        message = f"converged: {gn_steps} Gauss–Newton steps, then {nfev} least-squares evaluations: {fit.message}"
+        message = (f"converged: {gn_steps} Gauss–Newton steps, then {nfev} least-squares evaluations; "
+                   f"{_stopping_words(fit.status, options)}")
     elif fit.status <= 0:
-        message = f"did not converge: {fit.message}"
+        message = f"did not converge: {_stopping_words(fit.status, options)}"
     else:
         message = f"did not converge: the time model still moved after {options.max_relinearisations} passes"
     return FineAlignResult(
@@ -466,7 +534,7 @@ def fine_align(t_gx3, gyro_mu, t_phins, q_b_to_w=None, *, rates_b=None, rates_in
         flex_compliance_rad_per_mps2=None if pole_b is None else float(full[FLEX]),
         angle_from_coarse_deg=None if q_b_to_mu_coarse is None
         else float(np.degrees(frames.angle_between(q_b_to_mu_coarse, q))),
-        nfev=nfev, notes=notes,
+        nfev=nfev, notes=notes, residual_model=model.whitener,
     )
 
 
@@ -486,9 +554,38 @@ def _disagreeing(model: RateMatchModel, full: np.ndarray, options: FineAlignOpti
     return np.convolve(bad.astype(float), np.ones(2 * width + 1), mode="same") > 0
 
 
-def _check(excitation: Excitation, cov: np.ndarray, max_sigma: float, options: FineAlignOptions) -> None:
+def _stopping_words(status: int, options: FineAlignOptions) -> str:
+    """Why :func:`scipy.optimize.least_squares` stopped (its ``status``), in a user's words."""
+    if status == 0:
+        return (f"the solver reached its limit of {options.max_nfev} evaluations per pass while the fit still "
+                f"improved")
+    if status in (2, 4):
+        return "the fit stopped improving (the cost changed by less than 1e-10 of itself)"
+    if status == 3:
+        return "the last step changed the solution by less than 1e-10 of itself"
+    if status == 1:
+        return "the fit is at a minimum (gradient below 1e-10)"
+    return f"the solver stopped on bad input (status {status})"
+
+
+def _duration(data: _Intervals) -> float:
+    """PHINS time (s) covered by the intervals in use."""
+    return float(np.sum(data.t_end - data.t_start))
+
+
+def _interval_noise(noise, data: _Intervals) -> float | None:
+    """The GX3 white noise of one interval mean (rad/s), ``N/√T``, from the configured density."""
+    density = getattr(noise, "gyro_white_radps_rthz", None)
+    if density is None or not np.isfinite(density) or density <= 0.0:
+        return None
+    return float(density / np.sqrt(np.median(data.t_end - data.t_start)))
+
+
+def _check(excitation: Excitation, cov: np.ndarray, max_sigma: float, options: FineAlignOptions,
+           duration_s: float, expected_noise_radps: float | None) -> None:
     """Refuse an unobservable or too uncertain rotation, or time offset."""
-    check_rotation_observable(excitation, max_sigma, covariance_b=cov[:3, :3])
+    check_rotation_observable(excitation, max_sigma, covariance_b=cov[:3, :3], duration_s=duration_s,
+                              expected_noise_radps=expected_noise_radps)
     if options.estimate_time:
         sigma_tau = np.sqrt(cov[TIME, TIME])
         if not np.isfinite(sigma_tau) or sigma_tau > options.max_time_offset_sigma_s:

@@ -36,7 +36,10 @@ Optionally the quasi-static pole flex (:func:`flex_term`) adds ``c u_k`` to ``ω
 Parameters ``x = [φ_x, φ_y, φ_z, b_x, b_y, b_z, τ, ε_ppm, c]`` (rad, rad/s, s, 1e-6, rad per
 m/s²), without τ, ε when the time is fixed and without c when flex is left out. Residuals
 ``r_k = W (R_bμ (ω_b,k + c u_k) + b_g − ω̄_μ,k)``, whitened by ``W = diag(1/σ_μ)``, flattened
-to (3K,) interval by interval.
+to (3K,) interval by interval — or, with a ``whitener`` (:mod:`calib.fine_align_spectrum`,
+DESIGN.md §5.9), by the spectral whitening of the residual's measured spectrum: the residual
+vector is then ``W(f) r`` on the regular PHINS grid, (3n,) slot by slot, and the Jacobian the
+same filter applied to each column (generalised least squares).
 """
 
 from __future__ import annotations
@@ -94,13 +97,15 @@ class RateMatchModel:
     estimate_time : estimate ``τ, ε`` or keep ``time0``.
     flex_u : (K, 3) rad/s per (rad per m/s²), b, the pole-flex term per unit compliance
         (:func:`flex_term`), or None to leave flex out.
+    whitener : :class:`calib.fine_align_spectrum.ResidualWhitener` of these intervals, or None
+        for the per-axis weights alone.
 
     The free parameters are those of :data:`PARAMETER_NAMES` in use, in that order.
     """
 
     def __init__(self, gyro: RateIntegral, t_start, t_end, omega_b, alpha_b, R_anchor,
                  t_ref: float, sigma_mu, time0: tuple[float, float], estimate_time: bool = True,
-                 flex_u=None):
+                 flex_u=None, whitener=None):
         self.gyro = gyro
         self.t_ref = float(t_ref)
         self.rel_start = np.asarray(t_start, dtype=float) - self.t_ref
@@ -119,6 +124,7 @@ class RateMatchModel:
         self.gyro_means = gyro.mean(*self.edges)
         self.alpha_b = np.asarray(alpha_b, dtype=float)
         self.alpha = self.alpha_b @ self.R_anchor.T
+        self.whitener = whitener
 
     def with_anchor(self, R_anchor, sigma_mu) -> RateMatchModel:
         """The same linearisation (GX3 means at ``time0``) with a new anchor rotation and noise."""
@@ -172,8 +178,22 @@ class RateMatchModel:
         return r
 
     def residuals(self, x) -> np.ndarray:
-        """Whitened residuals (3K,)."""
+        """Whitened residuals (3K,), or (3n,) with the spectral whitener."""
+        if self.whitener is not None:
+            return self.whitener.apply(self.raw_residuals(x)).ravel()
         return (self.raw_residuals(x) * self.weights).ravel()
+
+    def raw_influence(self, J: np.ndarray) -> np.ndarray:
+        """``(∂ whitened residual / ∂ raw residual)ᵀ J``: (K, 3, P) of a whitened Jacobian J (rows, P).
+
+        The change of the normal equations' right side per unit raw-residual change on interval
+        k and μ axis a — the influence of a disturbance there (the bias wander) on the estimate.
+        """
+        P = J.shape[1]
+        if self.whitener is None:
+            return J.reshape(-1, 3, P) * self.weights[None, :, None]
+        columns = J.T.reshape(P, self.whitener.n, 3)
+        return np.moveaxis(self.whitener.adjoint(columns), 0, -1)
 
     def _jacobian(self, x, time_columns) -> np.ndarray:
         """Whitened Jacobian (3K, n_params), built parameter-major (one contiguous row each)."""
@@ -194,6 +214,8 @@ class RateMatchModel:
         if self.flex_u is not None:
             J[FLEX] = self.flex_u @ R.T
         J = J[self.free]
+        if self.whitener is not None:
+            return self.whitener.apply(J).reshape(self.n_params, -1).T
         J *= self.weights
         return J.reshape(self.n_params, -1).T
 

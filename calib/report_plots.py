@@ -5,7 +5,9 @@ each axis against time, one panel per axis, with every detected rotation shaded 
 of the axis it was measured on and labelled with what was intended and how it read.
 :func:`plot_fine_align` draws the fine-alignment figure after the report's Fig. 1.1: PHINS body
 rates from attitude, the raw GX3 rates, the GX3 rates rotated into the body frame with the
-fitted mount, bias and time model, and the norm of their difference, with the batch shaded.
+fitted mount, bias and time model, and the norm of their difference, with the batch shaded;
+then the spectrum of that difference beside the fitted residual model (DESIGN.md §5.9,
+:mod:`calib.fine_align_spectrum`), with the pole's flex band shaded.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from matplotlib.figure import Figure
 from calib.axis_check import AXES, AxisCheckResult, parse_axis_label
 from calib.errors import CalibrationError
 
-__all__ = ["plot_axis_check", "plot_fine_align"]
+__all__ = ["plot_axis_check", "plot_fine_align", "residual_spectra"]
 
 COLOURS = {"ok": "tab:green", "wrong": "tab:red", "impure": "tab:orange", "not-found": "tab:gray",
            "no-response": "tab:red", "extra": "lightgray"}
@@ -90,6 +92,54 @@ def plot_axis_check(result: AxisCheckResult, t_s, omega, path) -> Path:
     return path
 
 
+def residual_spectra(result, t_s, residual_dps, segment: int = 4096):
+    """Spectra of the fine-alignment residual, measured and fitted (the figure's and the deck's panel).
+
+    t_s : (K,) s, PHINS interval mid times; residual_dps : (K, 3) °/s, aligned GX3 − PHINS rates.
+    Returns ``(f_hz (F,), measured (F,), f_model_hz (G,) or None, model (G,) or None, title)``:
+    one-sided PSDs in (°/s)²/Hz summed over the axes (rotation-invariant) — Welch's inside the
+    result's window, and the fitted residual model ``2T tr S(f)`` (:mod:`calib.fine_align_spectrum`)
+    — and a title naming the flex band (:attr:`calib.fine_align.FineAlignResult.flex`).
+    """
+    from scipy.signal import welch
+
+    t = np.asarray(t_s, dtype=float)
+    inside = (t >= result.window[0]) & (t <= result.window[1])
+    r = np.asarray(residual_dps, dtype=float)[inside]
+    if r.shape[0] < 16:
+        return np.empty(0), np.empty(0), None, None, "residual spectrum: too few intervals"
+    step = float(np.median(np.diff(t[inside])))
+    f, psd = welch(r, fs=1.0 / step, nperseg=min(r.shape[0], segment), axis=0)
+    model, fm, power = result.residual_model, None, None
+    if model is not None:
+        fm = model.frequencies_hz
+        power = 2.0 * model.step_s * np.degrees(np.degrees(np.trace(model.S, axis1=1, axis2=2).real))
+    band = result.flex
+    title = "residual spectrum: no flex band above the noise floor"
+    if band is not None:
+        title = (f"pole flex {band['low_hz']:.2f}–{band['high_hz']:.2f} Hz, peak {band['peak_hz']:.2f} Hz, "
+                 f"≈ {np.degrees(band['tilt_rms_rad']):.3f}° RMS (seen through {1.0 / model.step_s:g} Hz intervals)")
+    return f, psd.sum(axis=1), fm, power, title
+
+
+def _residual_spectrum(ax, result, t_s: np.ndarray, residual_b: np.ndarray) -> None:
+    """Panel: :func:`residual_spectra` with the flex band shaded."""
+    f, psd, fm, power, title = residual_spectra(result, t_s, np.degrees(residual_b))
+    if f.size == 0:
+        return
+    ax.semilogy(f[1:], psd[1:], lw=0.6, color="k", label="GX3 − PHINS, measured")
+    if fm is not None:
+        ax.semilogy(fm[1:], power[1:], lw=1.2, color="tab:red", label="fitted residual model (GLS weights)")
+    band = result.flex
+    if band is not None:
+        ax.axvspan(band["low_hz"], band["high_hz"], color="tab:orange", alpha=0.2, lw=0, label="flex band")
+    ax.set_title("residual spectrum: " + title, fontsize=9)
+    ax.set_xlabel("frequency (Hz)")
+    ax.set_ylabel("(°/s)²/Hz")
+    ax.legend(loc="upper right", fontsize=7)
+    ax.grid(alpha=0.3, which="both")
+
+
 def plot_fine_align(result, t_gx3, gyro_mu, t_phins, q_b_to_w, path) -> Path:
     """Write the fine-alignment figure (report Fig. 1.1) of ``result`` to ``path`` (PNG).
 
@@ -108,9 +158,11 @@ def plot_fine_align(result, t_gx3, gyro_mu, t_phins, q_b_to_w, path) -> Path:
     aligned_b = frames.rotate(frames.conjugate(result.q_b_to_mu), aligned_mu)
     t_in, omega_in = t_mid[inside], omega_b[inside]
     t0 = t_in[0]
-    fig = Figure(figsize=(11, 9))
+    fig = Figure(figsize=(11, 11))
     FigureCanvasAgg(fig)
-    axes = fig.subplots(4, 1, sharex=True)
+    grid = fig.add_gridspec(5, 1)
+    axes = [fig.add_subplot(grid[0])]
+    axes += [fig.add_subplot(grid[i], sharex=axes[0]) for i in range(1, 4)]
     labels = ("x", "y", "z")
     panels = ((axes[0], t_in, omega_in, "PHINS body rates from attitude (°/s)"),
               (axes[1], np.asarray(t_gx3), np.asarray(gyro_mu), "GX3 raw rates, μ (°/s)"),
@@ -125,9 +177,12 @@ def plot_fine_align(result, t_gx3, gyro_mu, t_phins, q_b_to_w, path) -> Path:
     axes[3].set_title(f"|aligned GX3 − PHINS| (°/s), RMS of the fit {np.degrees(result.residual_rms_radps):.4f} °/s",
                       fontsize=9)
     axes[3].set_xlabel("time (s)")
+    for ax in axes[:3]:
+        ax.tick_params(labelbottom=False)
     for ax in axes:
         ax.axvspan(result.window[0] - t0, result.window[1] - t0, color="tab:blue", alpha=0.08, lw=0)
         ax.grid(alpha=0.3)
+    _residual_spectrum(fig.add_subplot(grid[4]), result, t_in, aligned_b - omega_in)
     fig.suptitle(f"fine alignment: {result.angle_from_coarse_deg or 0:.3f}° from coarse, "
                  f"time offset {result.time_offset_s * 1e3:.2f} ms, skew {result.clock_skew_ppm:+.1f} ppm", fontsize=10)
     fig.tight_layout()

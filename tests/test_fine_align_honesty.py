@@ -14,7 +14,10 @@ Every estimate is then compared with the simulator's answer key:
   of each GX3 sample) − (GX3 log time) = τ − ε (t_gx3 − t_ref), i.e. the model of
   :meth:`calib.fine_align.FineAlignResult.gx3_to_phins_time` fitted to the truth.
 
-The bigger run (more seeds, 30-minute dives) is ``python bench/bench_align.py --honesty``.
+Flexing dives (issue 14) in worlds the residual model does not assume — broadband and narrowband
+flex, a second bending mode, 10 % torsion — go through `polecal simulate --flex-world NAME --out
+run.mcap` then `polecal align fine`. The bigger runs (more seeds, 30-minute dives) are
+``python bench/bench_align.py --honesty`` and ``--flex``.
 """
 
 from __future__ import annotations
@@ -26,13 +29,18 @@ import pytest
 
 from acq import log_arrays
 from calib import frames
-from fusion.sim import simulate
+from fusion.sim import FLEX_WORLDS, simulate
 from fusion.sim.gx3 import inertial_errors
 from fusion.sim.params import rng_streams
 from polecal.cli import main
 from polecal.sim_log import write_sim_log
 
-RUNS = [("deck", 300.0, seed) for seed in range(1, 9)] + [("dive", 600.0, seed) for seed in (1, 2)]
+RUNS = ([("deck", 300.0, seed, None) for seed in range(1, 6)] + [("dive", 600.0, 1, None)]
+        + [("dive", 360.0, seed, world) for seed, world in enumerate(("broadband", "narrowband", "two-mode",
+                                                                        "torsion"), start=1)])
+"""(scenario, duration s, seed, flex world or None): deck and stiff-pole dive as before, and flexing dives in
+the worlds the residual model does not assume (issue 14: fusion.sim.FLEX_WORLDS), written by
+`polecal simulate --flex-world NAME --out run.mcap` itself."""
 ESTIMATES = ("rot_x", "rot_y", "rot_z", "bias_x", "bias_y", "bias_z", "time_offset", "clock_skew")
 
 
@@ -64,16 +72,27 @@ def truth_errors(sim, arrays, result: dict) -> tuple[np.ndarray, np.ndarray]:
     return errors, sigma
 
 
-def through_log(scenario: str, duration_s: float, seed: int, folder, variants=("cli",)):
+def through_log(scenario: str, duration_s: float, seed: int, folder, variants=("cli",), flex_world=None,
+                **overrides):
     """One simulator run through the log path: the SimResult and {variant: (errors (8,), 1σ (8,), JSON)}.
 
     Variants: ``"cli"`` — `polecal align fine LOG --json`; ``"velocity"`` —
     :func:`calib.fine_align.fine_align` called directly on the same log arrays: rates from the
     PHINS attitude, its velocity (the flex term's linear acceleration), the configured GX3 noise
-    densities, no latitude and no window.
+    densities, no latitude and no window. ``overrides``: simulation parameters. ``flex_world``: the log
+    is written by `polecal simulate --flex-world NAME --out run.mcap` (the same simulation is rerun
+    here for its truth).
     """
-    sim = simulate(scenario, duration_s, seed)
-    path = write_sim_log(sim, folder / "run.mcap")
+    if flex_world is not None:
+        overrides = {**FLEX_WORLDS[flex_world], **overrides}
+    sim = simulate(scenario, duration_s, seed, **overrides)
+    if flex_world is not None and set(overrides) == set(FLEX_WORLDS[flex_world]):
+        path = folder / "run.mcap"
+        argv = ["simulate", "--scenario", scenario, "--duration", repr(duration_s), "--seed", str(seed),
+                "--flex-world", flex_world, "--out", str(path)]
+        assert main(argv) == 0
+    else:
+        path = write_sim_log(sim, folder / "run.mcap")
     arrays = log_arrays.load_log_arrays(path)
     out = {}
     if "cli" in variants:
@@ -105,8 +124,9 @@ def _with_velocity(arrays) -> dict:
 @pytest.fixture(scope="module")
 def normalised_errors(tmp_path_factory):
     rows = []
-    for scenario, duration, seed in RUNS:
-        _, runs = through_log(scenario, duration, seed, tmp_path_factory.mktemp(f"{scenario}{seed}"))
+    for scenario, duration, seed, world in RUNS:
+        _, runs = through_log(scenario, duration, seed, tmp_path_factory.mktemp(f"{scenario}{seed}"),
+                              flex_world=world)
         errors, sigma, _ = runs["cli"]
         rows.append(errors / sigma)
     return np.array(rows)
@@ -115,7 +135,7 @@ def normalised_errors(tmp_path_factory):
 def test_normalised_errors_within_3_sigma_in_95_percent(normalised_errors):
     z = np.abs(normalised_errors)
     inside = float((z <= 3.0).mean())
-    worst = [f"{RUNS[i][0]} seed {RUNS[i][2]} {ESTIMATES[j]}: z = {normalised_errors[i, j]:.2f}"
+    worst = [f"{RUNS[i][0]} {RUNS[i][3] or ''} seed {RUNS[i][2]} {ESTIMATES[j]}: z = {normalised_errors[i, j]:.2f}"
              for i, j in zip(*np.nonzero(z > 3.0), strict=True)]
     assert inside >= 0.95, f"only {inside:.1%} of {z.size} normalised errors within 3σ: {worst}"
 
@@ -124,3 +144,6 @@ def test_sigma_is_not_inflated(normalised_errors):
     """An honest σ is not a padded one: the RMS normalised error over all runs is near 1, not ≪ 1."""
     rms = np.sqrt(np.mean(normalised_errors**2))
     assert 0.5 < rms < 1.5, f"RMS normalised error {rms:.2f}"
+    flexing = np.array([world is not None for *_, world in RUNS])
+    rms_flex = np.sqrt(np.mean(normalised_errors[flexing] ** 2))
+    assert 0.5 < rms_flex < 1.5, f"RMS normalised error on the flexing dives {rms_flex:.2f}"

@@ -30,10 +30,11 @@ from textual_plotext import PlotextPlot
 from acq.errors import PolecalError
 from calib import frames
 from calib.errors import CalibrationError
-from calib.excitation import Excitation, check_rotation_observable, measure_excitation
+from calib.excitation import Excitation, axis_name, check_rotation_observable, measure_excitation
 from calib.fine_align import FineAlignOptions, FineAlignResult
 from calib.fine_align_data import gyro_run, phins_intervals, select_intervals
-from calib.fine_align_init import robust_closed_form, robust_sigma
+from calib.fine_align_init import robust_closed_form
+from calib.fine_align_spectrum import band_noise
 from polecal.fine_run import accepted_config, solve_fine_arrays
 
 __all__ = ["FineScreen", "coverage", "fine_residuals_b"]
@@ -55,7 +56,8 @@ def coverage(t_gx3, gyro_mu, t_phins, rph, options: FineAlignOptions | None = No
     omega_b = phins.omega_b[keep]
     omega_mu = gyro.integral.mean(phins.t_start[keep], phins.t_end[keep])
     R, _, res = robust_closed_form(omega_b, omega_mu, options.huber_scale)
-    return measure_excitation(omega_b, omega_mu, R, phins.alpha_b[keep], robust_sigma(res))
+    noise = band_noise(phins.t_start[keep], phins.t_end[keep], res, omega_b)  # the pole's modes do not count
+    return measure_excitation(omega_b, omega_mu, R, phins.alpha_b[keep], noise)
 
 
 def fine_residuals_b(result: FineAlignResult, imu, nav) -> tuple[np.ndarray, np.ndarray]:
@@ -90,11 +92,21 @@ def coverage_text(exc: Excitation, options: FineAlignOptions) -> str:
     sig = exc.rotation_sigma_rad
     worst = float(np.max(sig))
     progress = 0.0 if not np.isfinite(worst) else min(1.0, limit / worst)
-    sig_text = "/".join("∞" if not np.isfinite(s) else ">10" if math.degrees(s) > 10.0 else f"{math.degrees(s):.3f}"
-                        for s in sig)
-    bar = (f"progress {_bar(progress, 12)} {progress * 100:3.0f}%  rotation 1σ {sig_text}° "
-           f"≤ {options.max_rotation_sigma_deg:g}° ({exc.samples})")
+    sig_text = " ".join(f"{_principal_label(exc.principal_axes_b[:, i])} "
+                        + ("∞" if not np.isfinite(s) else ">10" if math.degrees(s) > 10.0 else f"{math.degrees(s):.3f}")
+                        for i, s in enumerate(sig))
+    bar = (f"progress {_bar(progress, 12)} {progress * 100:3.0f}%  1σ about motion axes {sig_text}° "
+           f"≤ {options.max_rotation_sigma_deg:g}°")
     return "\n".join([motion, bar, _verdict(exc, limit)])
+
+
+def _principal_label(axis_b) -> str:
+    """Short name of a principal motion axis (3,), b: roll/pitch/yaw when within 25° of a body axis."""
+    name = axis_name(axis_b)
+    for word in ("roll", "pitch", "yaw"):
+        if f"({word})" in name:
+            return word
+    return "[" + ",".join(f"{v:+.1f}" for v in np.asarray(axis_b) / np.linalg.norm(axis_b)) + "]"
 
 
 def _verdict(exc: Excitation, limit_rad: float) -> str:
@@ -123,7 +135,7 @@ def result_text(result: FineAlignResult) -> str:
     bias_sigma = "/".join(f"{v * 1e3:.2f}" for v in s["gyro_bias_radps"])
     return "\n".join([
         f"{head} q_b_to_mu [{' '.join(f'{v:+.5f}' for v in q)}]{coarse}",
-        f"rot 1σ {rot} mrad  bias {bias} ±{bias_sigma} mrad/s",
+        f"rot 1σ body x/y/z {rot} mrad  bias μ {bias} ±{bias_sigma} mrad/s",
         f"τ {result.time_offset_s * 1e3:+.2f}±{s['time_offset_s'] * 1e3:.2f} ms  skew {result.clock_skew_ppm:+.0f}"
         f"±{s['clock_skew_ppm']:.0f} ppm  RMS {math.degrees(result.residual_rms_radps):.3f}°/s  (enter accepts)"])
 
@@ -144,6 +156,7 @@ class FineScreen(Screen):
         self.span: tuple[float, float] | None = None  # the --window used, s from the log start
         self.log_used: Path | None = None
         self.solving = False
+        self.spectrum_title = ""  # the residual spectrum's title (flex band), once solved
         self.status = ""
 
     def compose(self) -> ComposeResult:
@@ -249,14 +262,34 @@ class FineScreen(Screen):
         self.show()
 
     def plot(self, t_s: np.ndarray, residual_dps: np.ndarray) -> None:
+        """Residuals against time (left) and their spectrum beside the fitted residual model with
+        the flex band (right; :func:`calib.report_plots.residual_spectra`, as ``--plot`` draws it)."""
+        from calib.report_plots import residual_spectra
+
         plt = self.query_one("#fine-plot", PlotextPlot).plt
         plt.clear_data()
         plt.clear_figure()
+        plt.subplots(1, 2)
+        plt.subplot(1, 1)
         step = max(1, len(t_s) // 400)
         for i, axis in enumerate("xyz"):
             plt.plot(t_s[::step].tolist(), residual_dps[::step, i].tolist(), label=axis, marker="braille")
         plt.title("aligned GX3 − PHINS rate (°/s, b)")
         plt.xlabel("s")
+        plt.subplot(1, 2)
+        f, measured, fm, model, title = residual_spectra(self.result, t_s + self.result.window[0], residual_dps, 256)
+        self.spectrum_title = title
+        if f.size:
+            plt.plot(f[1:].tolist(), np.log10(measured[1:]).tolist(), label="measured", marker="braille")
+            if fm is not None:
+                pick = np.linspace(1, fm.size - 1, min(fm.size - 1, 300)).astype(int)
+                plt.plot(fm[pick].tolist(), np.log10(model[pick]).tolist(), label="model", marker="braille")
+            band = self.result.flex
+            if band is not None:
+                plt.vline(band["low_hz"])
+                plt.vline(band["high_hz"])
+        plt.title(title if len(title) < 40 else title.split(",")[0])
+        plt.xlabel("Hz (log10 (°/s)²/Hz)")
         self.query_one("#fine-plot", PlotextPlot).refresh()
 
     def action_accept(self) -> None:

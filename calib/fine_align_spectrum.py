@@ -1,0 +1,220 @@
+"""The residual model that knows the pole: spectral whitening of the rate residuals (DESIGN.md §5.9).
+
+Why. Over PHINS interval ``k`` the GX3 turns with the pole, so its mean rate carries, besides the
+mount, bias and noise of :mod:`calib.fine_align_model`, the flex term
+
+    e_k = R_bμ (φ(t_k+1) − φ(t_k)) / T_k,
+
+``φ`` the pole's tilt (b): bounded and stationary, so ``e`` telescopes — its covariance
+``C_e(j) = (2γ(j) − γ(j−1) − γ(j+1))/T²`` (``γ`` the tilt's autocovariance) has the spectrum
+``S_e(f) = 4 sin²(πfT)/T² · S_φ(f)``, which *vanishes* at low frequency and peaks at the pole's
+modes. The PHINS attitude noise differenced into rates does the same; the GX3 white noise
+(``N²`` per Hz) is flat, the bias wander red. A white residual model spreads the variance of
+the 1–5 Hz flex over every frequency, so it overstates the σ of a mount that the slow vehicle
+motion pins at low frequency, where the flex adds nothing, and it weights the intervals wrongly.
+
+Model. The residual sequence ``r_k`` (K, 3), μ, of the intervals on their regular PHINS grid is a
+stationary Gaussian process with a 3 × 3 spectral matrix ``S(f)`` — whatever the pole's modes,
+spectrum, torsion or axis couplings; ``S`` is *measured*, not assumed: the smoothed
+cross-periodogram of the residuals of a first fit (:meth:`ResidualWhitener.fit`; a Daniell kernel of
+at least ``bandwidth_hz`` and :data:`RELATIVE_BANDWIDTH` of the frequency, so the spectrum of the
+GX3-minus-PHINS relative rate shows the pole's modes).
+
+Estimator and bound. For a regression ``r = J x + ε`` in such noise the Fisher information is,
+asymptotically (Whittle 1953; Brillinger, *Time Series*, 1981, §8.2),
+
+    I = Σ_f J̃(f)ᴴ S(f)⁻¹ J̃(f)        (J̃ the DFT of the Jacobian columns),
+
+the Cramér–Rao bound is ``I⁻¹``, and generalised least squares on residuals *whitened* by
+``W(f) = L(f)⁻¹`` (``S = L Lᴴ``, Cholesky) attains it: ``‖W r‖² = rᴴ S⁻¹ r`` (the circulant
+approximation of the Toeplitz covariance, exact up to end effects of the order of the
+whitening filter's length over the record's). The pole's vibration then costs almost nothing:
+the mount, the bias and the time model are told by the vehicle's slow motion, where ``S`` is the
+GX3 noise alone. Near-singular ``S`` at DC (the telescoping) is not a problem here, because the
+GX3 white noise floors it; a ridge of :data:`RIDGE` × the mean power keeps every inverse finite.
+
+Slow noise. Below :data:`LOW_CUTOFF_HZ` the residual holds the GX3 white noise, the bias
+wander and the fitted bias itself (DC); the flex and the differenced PHINS noise have vanished
+there (∝ f²). ``S`` is held there at its level just above the cutoff: the wander's share of the
+covariance comes from the configured densities through the estimator's influence
+(:mod:`calib.fine_align_wander`), and measured in ``S`` too it would be counted twice — the
+bias, reported as the window's mean, would get the wander's σ instead of its own ``√(S(0)/K)``.
+
+Gaps. Intervals dropped from the regular grid (a gap, a hand rotation on deck) are zeros in
+both residual and Jacobian: the estimator stays consistent; the covariance is the sandwich of
+the whitened scores (:func:`calib.fine_align._sandwich_covariance`), which does not rely on ``S``
+being exact.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import fft as sfft
+
+__all__ = ["BANDWIDTH_HZ", "FLEX_LEVEL", "LOW_CUTOFF_HZ", "MIN_BINS", "RELATIVE_BANDWIDTH", "RIDGE",
+           "ResidualWhitener", "band_noise", "clipped", "flex_band",
+           "regular_slots"]
+
+BANDWIDTH_HZ = 0.1
+"""Least width of the Daniell kernel smoothing the cross-periodogram (Hz): 2·60 degrees of freedom
+per bin on a 10-minute dive (an estimated spectrum with few degrees of freedom would weight down
+the frequencies where the noise happened to be large, and the σ would come out low)."""
+RELATIVE_BANDWIDTH = 0.2
+"""… and at least this fraction of the frequency (±10 %): the pole's modes are resolved to their own
+width (a mode of ζ = 0.05 spans ±5 %), where the regressors, the vehicle's motion, have no power."""
+MIN_BINS = 15
+"""Fewest periodogram bins the kernel averages (short records: a wider band, a steadier estimate)."""
+RIDGE = 1e-6
+"""Ridge added to S(f), relative to its mean power: keeps the inverse finite on a silent axis."""
+LOW_CUTOFF_HZ = 0.05
+"""Below this frequency S(f) is held at its mean over [f_c, 2 f_c] (module notes, "Slow noise")."""
+
+
+def regular_slots(t_start, t_end) -> tuple[np.ndarray, float]:
+    """Slot index (K,) of each interval on the regular grid of the median interval, and that step (s)."""
+    t_start = np.asarray(t_start, dtype=float)
+    step = float(np.median(np.asarray(t_end, dtype=float) - t_start))
+    slots = np.rint((t_start - t_start[0]) / step).astype(np.int64)
+    if np.any(np.diff(slots) < 1):  # irregular epochs: fall back to consecutive slots
+        slots = np.arange(t_start.size, dtype=np.int64)
+    return slots, step
+
+
+def _daniell(P: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """Moving average of (F, 3, 3) over 2·half[i] + 1 bins around bin i, extended by Hermitian
+    symmetry at both ends."""
+    n = P.shape[0]
+    half = np.clip(np.asarray(half, dtype=np.int64), 0, max(n - 2, 0))
+    h = int(half.max()) if half.size else 0
+    if h <= 0:
+        return P.copy()
+    ext = np.concatenate([np.conj(P[1:h + 1][::-1]), P, np.conj(P[-h - 1:-1][::-1])])
+    c = np.concatenate([np.zeros((1,) + P.shape[1:], dtype=complex), np.cumsum(ext, axis=0)])
+    centre = np.arange(n) + h
+    return (c[centre + half + 1] - c[centre - half]) / (2 * half + 1)[:, None, None]
+
+
+class ResidualWhitener:
+    """The whitening ``W(f)`` of the residuals on their regular grid (module notes).
+
+    slots : (K,) grid index of each interval in use; n : FFT length (≥ the grid's span);
+    W : (n//2 + 1, 3, 3) whitening matrices, ``Wᴴ W = S⁻¹``; S : the spectral matrices
+    ((rad/s)² per grid step, i.e. the variance a white sequence would have per interval);
+    step_s : grid step (s); bandwidth_hz : the smoothing kernel's width.
+    """
+
+    def __init__(self, slots: np.ndarray, n: int, S: np.ndarray, step_s: float, bandwidth_hz: float = BANDWIDTH_HZ):
+        self.slots, self.n, self.S, self.step_s = slots, int(n), S, float(step_s)
+        self.bandwidth_hz = float(bandwidth_hz)
+        L = np.linalg.cholesky(S)
+        self.W = np.linalg.inv(L)
+
+    @classmethod
+    def fit(cls, t_start, t_end, residuals, bandwidth_hz: float = BANDWIDTH_HZ) -> ResidualWhitener:
+        """Estimate ``S(f)`` from residuals (K, 3) rad/s, μ, of intervals [t_start, t_end] (K,) s."""
+        slots, step = regular_slots(t_start, t_end)
+        r = np.asarray(residuals, dtype=float)
+        n = sfft.next_fast_len(int(slots[-1]) + 1, real=True)
+        grid = np.zeros((n, 3))
+        grid[slots] = r - r.mean(axis=0)
+        spec = sfft.rfft(grid, axis=0)
+        P = spec[:, :, None] * np.conj(spec[:, None, :]) / max(r.shape[0], 1)
+        if P.shape[0] > 1:
+            P[0] = P[1].real  # the DC bin holds the fitted bias, not the noise: take its neighbour's power
+        bins = np.arange(P.shape[0])
+        half = np.maximum(max(int(round(0.5 * bandwidth_hz * n * step)), (MIN_BINS - 1) // 2),
+                          np.rint(0.5 * RELATIVE_BANDWIDTH * bins).astype(np.int64))
+        S = _daniell(P, half)
+        f = sfft.rfftfreq(n, step)
+        low = f < LOW_CUTOFF_HZ
+        level = (f >= LOW_CUTOFF_HZ) & (f <= 2.0 * LOW_CUTOFF_HZ)
+        if low.any() and level.any():
+            S[low] = S[level].mean(axis=0).real
+        S[0] = S[0].real
+        if n % 2 == 0:
+            S[-1] = S[-1].real
+        S = 0.5 * (S + np.conj(np.swapaxes(S, 1, 2)))
+        power = float(np.mean(np.trace(S, axis1=1, axis2=2).real)) / 3.0
+        S = S + (RIDGE * max(power, 1e-300)) * np.eye(3)
+        return cls(slots, n, S, step, bandwidth_hz)
+
+    @property
+    def frequencies_hz(self) -> np.ndarray:
+        """Frequency (F,) Hz of each spectral bin."""
+        return sfft.rfftfreq(self.n, self.step_s)
+
+    def _grid(self, x: np.ndarray) -> np.ndarray:
+        grid = np.zeros(x.shape[:-2] + (self.n, 3))
+        grid[..., self.slots, :] = x
+        return grid
+
+    def apply(self, x) -> np.ndarray:
+        """Whitened ``W x``: (..., n, 3) of interval series x (..., K, 3)."""
+        spec = sfft.rfft(self._grid(np.asarray(x, dtype=float)), axis=-2)
+        return sfft.irfft(np.einsum("fab,...fb->...fa", self.W, spec), n=self.n, axis=-2)
+
+    def adjoint(self, y) -> np.ndarray:
+        """``Wᵀ y`` at the intervals in use: (..., K, 3) of whitened series y (..., n, 3)."""
+        spec = sfft.rfft(np.asarray(y, dtype=float), axis=-2)
+        out = sfft.irfft(np.einsum("fba,...fb->...fa", np.conj(self.W), spec), n=self.n, axis=-2)
+        return out[..., self.slots, :]
+
+    def inverse_apply(self, x) -> np.ndarray:
+        """``S⁻¹ x`` = ``Wᵀ W x`` at the intervals in use (..., K, 3)."""
+        return self.adjoint(self.apply(x))
+
+
+def clipped(residuals, scale: float) -> np.ndarray:
+    """Residuals (K, 3) clipped per axis at ``scale`` × their robust σ (1.4826 × median |r|): a spike or a
+    stretch of hand rotation must not colour the spectrum the fit is weighted by."""
+    r = np.asarray(residuals, dtype=float)
+    bound = scale * np.maximum(1.4826 * np.median(np.abs(r - np.median(r, axis=0)), axis=0), 1e-300)
+    return np.clip(r, np.median(r, axis=0) - bound, np.median(r, axis=0) + bound)
+
+
+def band_noise(t_start, t_end, residuals, regressors) -> np.ndarray:
+    """Residual noise (3,) rad/s per μ axis in the band where ``regressors`` have their power.
+
+    ``σ_a² = Σ_f S_aa(f) w(f) / Σ_f w(f)``, ``w = Σ_i |DFT(regressor_i − mean)|²``: for a
+    regressor that varies slowly against the noise's correlation this is the white-noise level
+    that gives an unweighted fit the variance it really has (for the mount, the centred body
+    rates ``ω_b``; :func:`calib.excitation.measure_excitation` then predicts an honest σ).
+    residuals, regressors : (K, 3) on the intervals [t_start, t_end] (K,) s.
+    """
+    whitener = ResidualWhitener.fit(t_start, t_end, residuals)
+    reg = np.asarray(regressors, dtype=float)
+    grid = np.zeros((whitener.n, reg.shape[1]))
+    grid[whitener.slots] = reg - reg.mean(axis=0)
+    weight = np.sum(np.abs(sfft.rfft(grid, axis=0)) ** 2, axis=1)
+    weight[0] = 0.0
+    total = weight.sum()
+    if not total > 0.0:
+        return np.sqrt(np.mean(np.diagonal(whitener.S, axis1=1, axis2=2).real, axis=0))
+    return np.sqrt(np.einsum("f,fa->a", weight, np.diagonal(whitener.S, axis1=1, axis2=2).real) / total)
+
+
+FLEX_LEVEL = 2.0
+"""A frequency belongs to the flex band where the residual power exceeds this × its low-frequency level."""
+
+
+def flex_band(whitener: ResidualWhitener) -> dict | None:
+    """The pole's modes as the residual spectrum shows them, or None when nothing rises above the floor.
+
+    The floor is the total power ``tr S`` at :data:`LOW_CUTOFF_HZ` (the GX3 noise); the band spans
+    the frequencies where ``tr S`` exceeds :data:`FLEX_LEVEL` × the floor. The tilt RMS inverts the
+    telescoping (module notes): ``S_φ(f) = (tr S(f) − floor) T² / (4 sin²(πfT))`` summed over the band
+    (frequencies as seen through the intervals: a mode above the PHINS Nyquist shows aliased).
+    Returns ``{"low_hz", "high_hz", "peak_hz", "tilt_rms_rad", "floor_radps"}``.
+    """
+    f = whitener.frequencies_hz
+    power = np.trace(whitener.S, axis1=1, axis2=2).real
+    floor = float(power[np.searchsorted(f, LOW_CUTOFF_HZ)]) if f[-1] > LOW_CUTOFF_HZ else float(power[0])
+    above = (power > FLEX_LEVEL * floor) & (f > LOW_CUTOFF_HZ)
+    if not above.any():
+        return None
+    T = whitener.step_s
+    excess = np.where(above, power - floor, 0.0)
+    gain = 4.0 * np.sin(np.pi * f * T) ** 2 / T**2
+    tilt_var = 2.0 / whitener.n * float(np.sum(excess[above] / np.maximum(gain[above], 1e-300)))
+    return {"low_hz": float(f[above][0]), "high_hz": float(f[above][-1]), "peak_hz": float(f[np.argmax(excess)]),
+            "tilt_rms_rad": float(np.sqrt(tilt_var)), "floor_radps": float(np.sqrt(floor / 3.0))}
