@@ -45,6 +45,7 @@ from scipy.spatial.transform import Rotation
 from bench.common import Result
 from calib import frames
 from calib.config import load_config
+from calib.errors import CalibrationError
 from calib.fine_align import fine_align
 from calib.fine_align_data import gyro_run, phins_intervals, select_intervals
 from calib.fine_align_init import coarse_time_offset, robust_closed_form, robust_sigma
@@ -340,6 +341,11 @@ def closed_form_baseline(t_gx3, gyro_mu, t_phins, q_b_to_w, interval_s: float = 
 
 
 def flex_run(world: str, duration_s: float, seed: int, scenario: str = "dive", **options) -> dict:
+    """:func:`flex_runs` of polecal with ``options`` alone."""
+    return flex_runs(world, duration_s, seed, scenario, {"polecal": options})["polecal"]
+
+
+def flex_runs(world: str, duration_s: float, seed: int, scenario: str = "dive", variants=None) -> dict:
     """One simulated run, polecal and the closed-form baseline on the same arrays, and the floor.
 
     The GX3 rates at the true times of their timer readings (a perfect clock discipline; the GX3's
@@ -348,8 +354,9 @@ def flex_run(world: str, duration_s: float, seed: int, scenario: str = "dive", *
     discipline's own errors (that path is tests/test_fine_align_honesty.py's). Truth as there: the
     mount, the window mean of the bias process, and the straight line of (true time − GX3 time)
     over the window for τ and ε.
-    Returns errors (8,), 1σ (8,), the Whittle floor (8,), the baseline's rotation (deg) and bias
-    (rad/s, max axis) errors, and the result.
+    ``variants``: {name: FineAlignOptions keywords}, each fitted to the same simulation. Returns
+    {name: errors (8,), 1σ (8,), the Whittle floor (8,), the baseline's rotation (deg) and bias
+    (rad/s, max axis) errors, and the result} — or {name: {"refused": message}}.
     """
     from calib.fine_align import FineAlignOptions
     from fusion.sim import FLEX_WORLDS, simulate
@@ -360,13 +367,26 @@ def flex_run(world: str, duration_s: float, seed: int, scenario: str = "dive", *
     ms, nav = load_config().microstrain, sim.phins
     q_b_to_w = frames.quat_from_rph(nav.roll_rad, nav.pitch_rad, nav.heading_rad)
     t_dev = sim.gx3.t_s - sim.params.gx3_time_offset_s  # perfectly disciplined clock times, validity delay left
-    result = fine_align(t_dev, sim.gx3.gyro_radps, nav.t_s, q_b_to_w, pole_b=ms.lever_arm - ms.pivot,
-                        velocity_ned=nav.vel_ned_mps, q_b_to_mu_coarse=ms.q_b_to_mu, noise=ms.noise,
-                        options=FineAlignOptions(**options))
+    q_base, b_base = closed_form_baseline(t_dev, sim.gx3.gyro_radps, nav.t_s, q_b_to_w)
+    slow = bias_process(sim)
+    out = {}
+    for name, options in (variants or {"polecal": {}}).items():
+        try:
+            result = fine_align(t_dev, sim.gx3.gyro_radps, nav.t_s, q_b_to_w, pole_b=ms.lever_arm - ms.pivot,
+                                velocity_ned=nav.vel_ned_mps, q_b_to_mu_coarse=ms.q_b_to_mu, noise=ms.noise,
+                                options=FineAlignOptions(**options))
+        except CalibrationError as refusal:
+            out[name] = {"refused": str(refusal)}
+            continue
+        out[name] = _scored(sim, t_dev, slow, nav, q_b_to_w, result, q_base, b_base)
+    return out
+
+
+def _scored(sim, t_dev, slow, nav, q_b_to_w, result, q_base, b_base) -> dict:
     e = frames.log_map(frames.compose(frames.conjugate(result.q_b_to_mu), sim.params.q_b_to_mu_true))
     w0, w1 = result.window
     inside = (sim.gx3.t_s >= w0) & (sim.gx3.t_s <= w1)
-    bias_true = bias_process(sim)[inside].mean(axis=0)
+    bias_true = slow[inside].mean(axis=0)
     lag = sim.gx3.t_s[inside] - t_dev[inside]
     A = np.stack([np.ones(lag.size), t_dev[inside] - result.reference_epoch_s], axis=1)
     tau, slope = np.linalg.lstsq(A, lag, rcond=None)[0]
@@ -376,7 +396,6 @@ def flex_run(world: str, duration_s: float, seed: int, scenario: str = "dive", *
     sigma = np.concatenate([np.asarray(s["rotation_mrad"]) * 1e-3, s["gyro_bias_radps"],
                             [s["time_offset_s"], s["clock_skew_ppm"]]])
     floor = whittle_floor(t_dev, sim.gx3.gyro_radps, nav, q_b_to_w, result, err)
-    q_base, b_base = closed_form_baseline(t_dev, sim.gx3.gyro_radps, nav.t_s, q_b_to_w)
     base_rot = float(np.degrees(frames.angle_between(q_base, sim.params.q_b_to_mu_true)))
     base_bias = float(np.abs(b_base - bias_true).max())
     return {"err": err, "sigma": sigma, "floor": floor, "base_rot_deg": base_rot, "base_bias": base_bias,
@@ -424,54 +443,76 @@ def _z_table(rows: list[dict]) -> tuple[str, str]:
     return "/".join(f"{v:.2f}" for v in rms), f"{within:.1%} (worst estimate {per.min():.0%})"
 
 
-def flex_study(seeds: int = 20, long_seeds: int = 8, worlds=FLEX_RUN_WORLDS, write: bool = True) -> str:
+def flex_study(seeds: int = 20, long_seeds: int = 4, worlds=FLEX_RUN_WORLDS, write: bool = True) -> str:
     """The flexing-dive study (markdown; written into bench/RESULTS.md with ``write``).
 
-    Per world: ``seeds`` 10-minute dives and ``long_seeds`` 30-minute ones (seeds 1…), polecal with its
-    spectral residual model, polecal with the white per-axis model of before (the same runs), and the
-    closed-form baseline; errors against the truth, the RMS of the normalised errors, the share within
-    3σ and the Whittle floor. Run it niced: ``nice -n 10 python -m bench.bench_align --flex``.
+    Per world: ``seeds`` 10-minute dives and ``long_seeds`` 30-minute ones (seeds 1…): polecal with its
+    spectral residual model; on the stiff pole and the issue's pole also the white per-axis model of
+    before, fitted to the same runs; the closed-form baseline on every run. Errors against the truth,
+    the RMS of the normalised errors, the share within 3σ, the Whittle floor. Run it niced:
+    ``nice -n 10 python -m bench.bench_align --flex``.
     """
-    lines = []
-    head = ("| world | dive | runs | model | max rotation error ° (median) | baseline rotation ° max (median) | "
-            "max bias error rad/s | baseline bias max | max τ error ms | max skew error ppm | within 3σ | "
-            "RMS z (rot x/y/z, bias x/y/z, τ, skew) | 1σ / floor, rot (median) | 1σ / floor, τ (median) |\n"
-            + "|---" * 14 + "|")
-    lines.append(head)
-    detail = []
+    head = ("| world | dive | model | runs (refused) | max rotation error ° (median) | closed-form baseline ° max "
+            "(median) | max bias error rad/s | baseline bias max | max τ error ms | max skew error ppm | "
+            "within 3σ (worst estimate) | RMS z (rot x/y/z, bias x/y/z, τ, skew) | 1σ / Whittle floor, rotation "
+            "(median) | 1σ / floor, τ (median) |\n" + "|---" * 14 + "|")
+    lines, detail = [head], []
     for world in worlds:
+        variants = {"spectral": {}}
+        if world in ("rigid", "resonant"):
+            variants["white (before)"] = {"spectral_whitening": False}
         for duration, n in ((600.0, seeds), (1800.0, long_seeds)):
-            if n <= 0:
-                continue
-            for label, opts in (("spectral", {}), ("white (before)", {"spectral_whitening": False})):
-                rows = []
-                for seed in range(1, n + 1):
-                    try:
-                        rows.append(flex_run(world, duration, seed, **opts))
-                    except Exception as exc:  # a refusal is a result too: count it
-                        detail.append(f"- {world}, {duration / 60:.0f} min, seed {seed}, {label}: {exc}")
-                if not rows:
-                    lines.append(f"| {world} | {duration / 60:.0f} min | 0/{n} | {label} | refused | | | | | | | | | |")
-                    continue
-                rot = np.array([np.degrees(np.linalg.norm(r["err"][:3])) for r in rows])
-                base = np.array([r["base_rot_deg"] for r in rows])
-                bias = np.array([np.abs(r["err"][3:6]).max() for r in rows])
-                base_bias = np.array([r["base_bias"] for r in rows])
-                tau = np.array([abs(r["err"][6]) * 1e3 for r in rows])
-                skew = np.array([abs(r["err"][7]) for r in rows])
-                ratio_rot = np.median([np.linalg.norm(r["sigma"][:3]) / np.linalg.norm(r["floor"][:3]) for r in rows])
-                ratio_tau = np.median([r["sigma"][6] / r["floor"][6] for r in rows])
-                rms, within = _z_table(rows)
-                lines.append(
-                    f"| {world} | {duration / 60:.0f} min | {len(rows)}/{n} | {label} | "
-                    f"{rot.max():.4f} ({np.median(rot):.4f}) | "
-                    f"{base.max():.4f} ({np.median(base):.4f}) | {bias.max():.1e} | {base_bias.max():.1e} | "
-                    f"{tau.max():.3f} | {skew.max():.2f} | {within} | {rms} | {ratio_rot:.2f} | {ratio_tau:.2f} |")
+            rows = {name: [] for name in variants}
+            refused = {name: 0 for name in variants}
+            for seed in range(1, n + 1):
+                for name, run in flex_runs(world, duration, seed, variants=variants).items():
+                    if "refused" in run:
+                        refused[name] += 1
+                        detail.append(f"- {world}, {duration / 60:.0f} min, seed {seed}, {name}: {run['refused']}")
+                    else:
+                        rows[name].append(run)
+            for name, runs in rows.items():
+                lines.append(_study_row(world, duration, name, runs, refused[name], n))
                 print(lines[-1], flush=True)
-    text = "\n".join(lines + ([""] + detail if detail else []))
+    text = "\n".join([STUDY_NOTES.format(seeds=seeds, long_seeds=long_seeds), "", *lines]
+                     + (["", "Refusals:", *detail] if detail else []))
     if write:
         write_results_section("flexing dives", text)
     return text
+
+
+STUDY_NOTES = """### Flexing dives (issue 14): `nice -n 10 python -m bench.bench_align --flex`
+
+Truth-simulator dives (fusion/sim) at the reference noise levels, {seeds} seeds of 10 minutes and {long_seeds} of
+30 minutes per pole world: `rigid` (the dive preset, 0.02° at 3 Hz), `resonant` (the issue's 0.2° RMS at 3 Hz)
+and four worlds the residual model does not assume — `broadband` (0.3°, a pole damped to ζ = 0.5 at 2 Hz),
+`narrowband` (0.25°, a nearly sinusoidal 4 Hz), `two-mode` (0.2° at 1.5 Hz + 0.1° at 5 Hz), `torsion` (0.3° at
+2.5 Hz + 10 % torsion about the pole axis); the vehicle's own forcing of the pole on top. Arrays as
+`polecal align fine` sees them (GX3 at its timer readings' true times, its 0–50 ms validity delay left for τ;
+PHINS at validity; no byte round trip — that path is tests/test_fine_align_honesty.py's). `spectral`: polecal
+(generalised least squares on the measured residual spectrum, calib/fine_align_spectrum.py); `white (before)`:
+the same code with the per-axis white weights of before, on the same runs. Closed-form baseline: Kabsch on
+0.2 s delta angles, bias from the mean residual (`closed_form_baseline`), on the same arrays. Floor: the Whittle
+Cramér–Rao bound with the spectrum of the run's *true* residual (`whittle_floor`; the slow bias wander, whose
+share of the 1σ comes from the configured densities, left out of it). z = error / reported 1σ."""
+
+
+def _study_row(world: str, duration: float, name: str, runs: list[dict], refused: int, n: int) -> str:
+    if not runs:
+        return f"| {world} | {duration / 60:.0f} min | {name} | 0 ({refused}) |" + " |" * 10
+    rot = np.array([np.degrees(np.linalg.norm(r["err"][:3])) for r in runs])
+    base = np.array([r["base_rot_deg"] for r in runs])
+    bias = np.array([np.abs(r["err"][3:6]).max() for r in runs])
+    base_bias = np.array([r["base_bias"] for r in runs])
+    tau = np.array([abs(r["err"][6]) * 1e3 for r in runs])
+    skew = np.array([abs(r["err"][7]) for r in runs])
+    ratio_rot = np.median([np.linalg.norm(r["sigma"][:3]) / np.linalg.norm(r["floor"][:3]) for r in runs])
+    ratio_tau = np.median([r["sigma"][6] / r["floor"][6] for r in runs])
+    rms, within = _z_table(runs)
+    return (f"| {world} | {duration / 60:.0f} min | {name} | {len(runs)} ({refused}) | "
+            f"{rot.max():.4f} ({np.median(rot):.4f}) | {base.max():.4f} ({np.median(base):.4f}) | "
+            f"{bias.max():.1e} | {base_bias.max():.1e} | {tau.max():.3f} | {skew.max():.2f} | {within} | {rms} | "
+            f"{ratio_rot:.2f} | {ratio_tau:.2f} |")
 
 
 RESULTS_PATH = Path(__file__).with_name("RESULTS.md")

@@ -74,7 +74,14 @@ from calib.fine_align_data import (
 )
 from calib.fine_align_init import coarse_time_offset, gauss_newton_steps, robust_closed_form, robust_sigma
 from calib.fine_align_model import FLEX, PARAMETER_NAMES, PPM, TIME, RateMatchModel, flex_term
-from calib.fine_align_spectrum import BANDWIDTH_HZ, ResidualWhitener, band_noise, clipped, flex_band
+from calib.fine_align_spectrum import (
+    BANDWIDTH_HZ,
+    ResidualWhitener,
+    band_noise,
+    clipped,
+    flex_band,
+    motion_band_hz,
+)
 from calib.fine_align_wander import BiasWander, wander_covariance
 from calib.rates import earth_rate_body
 
@@ -457,7 +464,8 @@ def fine_align(t_gx3, gyro_mu, t_phins, q_b_to_w=None, *, rates_b=None, rates_in
                 x = model.pack(full[3:6], full[TIME:TIME + 2], full[FLEX])
                 whitener = ResidualWhitener.fit(data.t_start, data.t_end,
                                                 clipped(model.raw_residuals(x), 2.0 * options.huber_scale),
-                                                options.spectrum_bandwidth_hz)
+                                                options.spectrum_bandwidth_hz,
+                                                motion_band_hz(data.t_start, data.t_end, data.omega_b))
             model.whitener = whitener
         return model, whitener
 

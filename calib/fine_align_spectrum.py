@@ -40,6 +40,12 @@ covariance comes from the configured densities through the estimator's influence
 (:mod:`calib.fine_align_wander`), and measured in ``S`` too it would be counted twice — the
 bias, reported as the window's mean, would get the wander's σ instead of its own ``√(S(0)/K)``.
 
+The same hold covers the band of the vehicle's motion (:func:`motion_band_hz`): there the fit
+has absorbed the noise along the regressors, so the residual's periodogram is lowest exactly
+where the weights matter most, and weights taken from it would make the σ come out low. Held
+at its level just above that band, ``S`` is the GX3 noise there (the flex telescopes, ∝ f²) — or,
+should the pole's vibration reach into it, a little more: conservative.
+
 Gaps. Intervals dropped from the regular grid (a gap, a hand rotation on deck) are zeros in
 both residual and Jacobian: the estimator stays consistent; the covariance is the sandwich of
 the whitened scores (:func:`calib.fine_align._sandwich_covariance`), which does not rely on ``S``
@@ -52,8 +58,8 @@ import numpy as np
 from scipy import fft as sfft
 
 __all__ = ["BANDWIDTH_HZ", "FLEX_LEVEL", "LOW_CUTOFF_HZ", "MIN_BINS", "RELATIVE_BANDWIDTH", "RIDGE",
-           "ResidualWhitener", "band_noise", "clipped", "flex_band",
-           "regular_slots"]
+           "MOTION_SHARE", "ResidualWhitener", "band_noise", "clipped", "flex_band",
+           "motion_band_hz", "regular_slots"]
 
 BANDWIDTH_HZ = 0.1
 """Least width of the Daniell kernel smoothing the cross-periodogram (Hz): 2·60 degrees of freedom
@@ -110,8 +116,13 @@ class ResidualWhitener:
         self.W = np.linalg.inv(L)
 
     @classmethod
-    def fit(cls, t_start, t_end, residuals, bandwidth_hz: float = BANDWIDTH_HZ) -> ResidualWhitener:
-        """Estimate ``S(f)`` from residuals (K, 3) rad/s, μ, of intervals [t_start, t_end] (K,) s."""
+    def fit(cls, t_start, t_end, residuals, bandwidth_hz: float = BANDWIDTH_HZ,
+            hold_below_hz: float = LOW_CUTOFF_HZ) -> ResidualWhitener:
+        """Estimate ``S(f)`` from residuals (K, 3) rad/s, μ, of intervals [t_start, t_end] (K,) s.
+
+        Below ``hold_below_hz`` (at least :data:`LOW_CUTOFF_HZ`; :func:`motion_band_hz` of the
+        regressors) ``S`` is held at its mean over ``[f_h, 2 f_h]`` (module notes, "Slow noise").
+        """
         slots, step = regular_slots(t_start, t_end)
         r = np.asarray(residuals, dtype=float)
         n = sfft.next_fast_len(int(slots[-1]) + 1, real=True)
@@ -126,8 +137,9 @@ class ResidualWhitener:
                           np.rint(0.5 * RELATIVE_BANDWIDTH * bins).astype(np.int64))
         S = _daniell(P, half)
         f = sfft.rfftfreq(n, step)
-        low = f < LOW_CUTOFF_HZ
-        level = (f >= LOW_CUTOFF_HZ) & (f <= 2.0 * LOW_CUTOFF_HZ)
+        hold = min(max(hold_below_hz, LOW_CUTOFF_HZ), 0.25 / step)
+        low = f < hold
+        level = (f >= hold) & (f <= 2.0 * hold)
         if low.any() and level.any():
             S[low] = S[level].mean(axis=0).real
         S[0] = S[0].real
@@ -164,6 +176,26 @@ class ResidualWhitener:
         return self.adjoint(self.apply(x))
 
 
+MOTION_SHARE = 0.9
+""":func:`motion_band_hz`: the band holding this share of the regressors' power."""
+
+
+def motion_band_hz(t_start, t_end, regressors) -> float:
+    """Frequency (Hz) below which :data:`MOTION_SHARE` of the power of ``regressors`` (K, m) lies
+    (centred; on the intervals' regular grid) — the band of the vehicle's motion."""
+    slots, step = regular_slots(t_start, t_end)
+    reg = np.asarray(regressors, dtype=float)
+    n = sfft.next_fast_len(int(slots[-1]) + 1, real=True)
+    grid = np.zeros((n, reg.shape[1]))
+    grid[slots] = reg - reg.mean(axis=0)
+    power = np.sum(np.abs(sfft.rfft(grid, axis=0)) ** 2, axis=1)
+    power[0] = 0.0
+    total = np.cumsum(power)
+    if not total[-1] > 0.0:
+        return LOW_CUTOFF_HZ
+    return float(sfft.rfftfreq(n, step)[np.searchsorted(total, MOTION_SHARE * total[-1])])
+
+
 def clipped(residuals, scale: float) -> np.ndarray:
     """Residuals (K, 3) clipped per axis at ``scale`` × their robust σ (1.4826 × median |r|): a spike or a
     stretch of hand rotation must not colour the spectrum the fit is weighted by."""
@@ -194,14 +226,18 @@ def band_noise(t_start, t_end, residuals, regressors) -> np.ndarray:
 
 
 FLEX_LEVEL = 2.0
-"""A frequency belongs to the flex band where the residual power exceeds this × its low-frequency level."""
+"""A frequency belongs to the flex band where the residual power exceeds this × its low-frequency level …"""
+FLEX_PEAK_SHARE = 0.01
+"""… and this share of its peak (20 dB down): the differenced PHINS attitude noise, which also rises with
+frequency, stays out of the band."""
 
 
 def flex_band(whitener: ResidualWhitener) -> dict | None:
     """The pole's modes as the residual spectrum shows them, or None when nothing rises above the floor.
 
     The floor is the total power ``tr S`` at :data:`LOW_CUTOFF_HZ` (the GX3 noise); the band spans
-    the frequencies where ``tr S`` exceeds :data:`FLEX_LEVEL` × the floor. The tilt RMS inverts the
+    the frequencies where ``tr S`` exceeds :data:`FLEX_LEVEL` × the floor and :data:`FLEX_PEAK_SHARE`
+    × the peak. The tilt RMS inverts the
     telescoping (module notes): ``S_φ(f) = (tr S(f) − floor) T² / (4 sin²(πfT))`` summed over the band
     (frequencies as seen through the intervals: a mode above the PHINS Nyquist shows aliased).
     Returns ``{"low_hz", "high_hz", "peak_hz", "tilt_rms_rad", "floor_radps"}``.
@@ -212,6 +248,7 @@ def flex_band(whitener: ResidualWhitener) -> dict | None:
     above = (power > FLEX_LEVEL * floor) & (f > LOW_CUTOFF_HZ)
     if not above.any():
         return None
+    above &= power > FLEX_PEAK_SHARE * float(power[above].max())
     T = whitener.step_s
     excess = np.where(above, power - floor, 0.0)
     gain = 4.0 * np.sin(np.pi * f * T) ** 2 / T**2

@@ -73,21 +73,18 @@ def test_closed_form_recovers_rotation_and_bias():
 # ---- recovery ---------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("spectral", [False, True])
-def test_exact_recovery_without_noise(spectral):
-    """The rate model is exact (white weights). With the spectral weights (calib/fine_align_spectrum.py),
-    which without noise are the spectrum of the models' own ~1e-6 truncation, the solution stays
-    within 50× that: skew 0.05 ppm against a 1σ of ~0.2 ppm on noisy data."""
+def test_exact_recovery_without_noise():
+    """The rate model is exact. With white weights: the spectral weights (calib/fine_align_spectrum.py)
+    are measured from the noise, and without noise there is none to measure."""
     rng = np.random.default_rng(2)
     truth = random_truth(rng)
     data = simulate(deck_motion(rng), truth, 300.0, rng, gyro_noise=False, attitude_noise=False)
-    result = align(data, options=FineAlignOptions(spectral_whitening=spectral))
-    slack = 50.0 if spectral else 1.0
+    result = align(data, options=FineAlignOptions(spectral_whitening=False))
     assert result.success
-    assert rotation_error_deg(result, truth) < 2e-4 * slack
-    np.testing.assert_allclose(result.gyro_bias_radps, truth.bias, atol=2e-7 * slack)
-    assert result.time_offset_s == pytest.approx(truth.tau_at(result.reference_epoch_s), abs=1e-6 * slack)
-    assert result.clock_skew_ppm == pytest.approx(truth.skew_ppm, abs=1e-3 * slack)
+    assert rotation_error_deg(result, truth) < 2e-4
+    np.testing.assert_allclose(result.gyro_bias_radps, truth.bias, atol=2e-7)
+    assert result.time_offset_s == pytest.approx(truth.tau_at(result.reference_epoch_s), abs=1e-6)
+    assert result.clock_skew_ppm == pytest.approx(truth.skew_ppm, abs=1e-3)
 
 
 def test_signs_of_time_offset_and_skew():

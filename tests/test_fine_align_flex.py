@@ -190,3 +190,25 @@ def test_too_little_motion_is_called_so():
                          np.array([[0.0], [1.0], [2.0]]))
     message = _refusal(motion, 300.0, 31)
     assert "too little motion" in message and "the rotation about" in message and "ample" not in message
+
+
+def test_align_fine_on_a_flexing_log_says_how_it_weighted_and_plots_the_flex_band(tmp_path, capsys):
+    """`polecal simulate --flex-world resonant --out x.mcap`, then `polecal align fine --plot`: plain words
+    (no solver jargon), the pole's band in the JSON and the figure."""
+    from polecal.cli import main
+
+    log = tmp_path / "dive.mcap"
+    assert main(["simulate", "--scenario", "dive", "--duration", "360", "--seed", "5", "--flex-world", "resonant",
+                 "--out", str(log)]) == 0
+    capsys.readouterr()
+    out_json, png = tmp_path / "align.json", tmp_path / "fit.png"
+    assert main(["align", "fine", str(log), "--json", str(out_json), "--plot", str(png)]) == 0
+    text = capsys.readouterr().out
+    assert "converged" in text and "ftol" not in text and "termination" not in text
+    assert "weighted by their measured spectrum: pole flex" in text
+    import json
+
+    band = json.loads(out_json.read_text())["residual_model"]["flex_band"]
+    assert band["low_hz"] < 3.0 < band["high_hz"] and band["peak_hz"] == pytest.approx(3.0, rel=0.1)
+    assert band["tilt_rms_deg"] == pytest.approx(0.2, rel=0.3)
+    assert png.stat().st_size > 50_000

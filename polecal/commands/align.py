@@ -88,6 +88,18 @@ def run_coarse(args) -> int:
     return 0
 
 
+def _residual_model_words(result) -> str:
+    """One line on how the fit weighted the residuals and what the pole's vibration was (DESIGN.md §5.9)."""
+    if result.residual_model is None:
+        return "residuals weighted as white noise per axis"
+    band = result.flex
+    if band is None:
+        return "residuals weighted by their measured spectrum; no pole vibration above the noise"
+    return (f"residuals weighted by their measured spectrum: pole flex {band['low_hz']:.2f}–{band['high_hz']:.2f} Hz "
+            f"(peak {band['peak_hz']:.2f} Hz as seen through the PHINS intervals), ≈ "
+            f"{math.degrees(band['tilt_rms_rad']):.3f}° RMS tilt, weighted down where it lies")
+
+
 def run_fine(args) -> int:
     import numpy as np
 
@@ -117,6 +129,7 @@ def run_fine(args) -> int:
           f"clock skew = {result.clock_skew_ppm:+.2f} ppm (1σ {sigma['clock_skew_ppm']:.2f})")
     print(f"  residual RMS {math.degrees(result.residual_rms_radps):.4f} °/s over {result.samples_used} intervals"
           f" → {args.json}")
+    print(f"  {_residual_model_words(result)}")
     if args.plot:
         from calib.report_plots import plot_fine_align
 
