@@ -420,15 +420,22 @@ def whittle_floor(t_gx3, gyro_mu, nav, q_b_to_w, result, err) -> np.ndarray:
     gyro = gyro_run(t_gx3, gyro_mu)
     keep = select_intervals(phins, gyro, window=result.window, time_offset_s=result.time_offset_s, margin_s=0.0)
     t_mid = 0.5 * (phins.t_start + phins.t_end)
-    flex_u = flex_term(ms.lever_arm - ms.pivot, t_mid, phins.gravity_b, phins.omega_b, phins.run, 1.5)[keep]
+    flex_u_all = flex_term(ms.lever_arm - ms.pivot, t_mid, phins.gravity_b, phins.omega_b, phins.run, 1.5)
     R_true = frames.quat_to_matrix(result.q_b_to_mu) @ frames.quat_to_matrix(frames.exp_map(err[:3]))
     time_true = (result.time_offset_s - err[6], result.clock_skew_ppm - err[7])
-    model = RateMatchModel(gyro.integral, phins.t_start[keep], phins.t_end[keep], phins.omega_b[keep],
-                           phins.alpha_b[keep], R_true, result.reference_epoch_s, np.ones(3), time_true, True, flex_u)
     full = np.zeros(9)
     full[3:6], full[TIME:TIME + 2] = result.gyro_bias_radps - err[3:6], time_true
     full[FLEX] = result.flex_compliance_rad_per_mps2 or 0.0
-    x = model.pack(full[3:6], full[TIME:TIME + 2], full[FLEX])
+    for _ in range(3):  # later passes without the stretches no mount explains (hand rotations on deck)
+        model = RateMatchModel(gyro.integral, phins.t_start[keep], phins.t_end[keep], phins.omega_b[keep],
+                               phins.alpha_b[keep], R_true, result.reference_epoch_s, np.ones(3), time_true, True,
+                               flex_u_all[keep])
+        x = model.pack(full[3:6], full[TIME:TIME + 2], full[FLEX])
+        r = model.raw_residuals(x)
+        wild = np.any(np.abs(r) > 8.0 * 1.4826 * np.median(np.abs(r), axis=0), axis=1)
+        if not wild.any():
+            break
+        keep[np.flatnonzero(keep)[wild]] = False
     model.whitener = ResidualWhitener.fit(model.rel_start, model.rel_end, model.raw_residuals(x))
     J = model.jacobian(x)
     cov = np.linalg.inv(J.T @ J)
@@ -515,6 +522,34 @@ def _study_row(world: str, duration: float, name: str, runs: list[dict], refused
             f"{ratio_rot:.2f} | {ratio_tau:.2f} |")
 
 
+def deck_study(seeds: int = 10, duration_s: float = 600.0, write: bool = True) -> str:
+    """Deck runs (the `deck` preset: hand rotations found and dropped, crane swings) with the spectral and the
+    white residual model on the same arrays: no loss on rigid data (markdown; written into bench/RESULTS.md)."""
+    variants = {"spectral": {}, "white (before)": {"spectral_whitening": False}}
+    rows = {name: [] for name in variants}
+    refused = {name: 0 for name in variants}
+    for seed in range(1, seeds + 1):
+        for name, run in flex_runs("rigid", duration_s, seed, scenario="deck", variants=variants).items():
+            if "refused" in run:
+                refused[name] += 1
+            else:
+                rows[name].append(run)
+    head = ("| world | run | model | runs (refused) | max rotation error ° (median) | closed-form baseline ° max "
+            "(median) | max bias error rad/s | baseline bias max | max τ error ms | max skew error ppm | "
+            "within 3σ (worst estimate) | RMS z (rot x/y/z, bias x/y/z, τ, skew) | 1σ / Whittle floor, rotation "
+            "(median) | 1σ / floor, τ (median) |\n" + "|---" * 14 + "|")
+    lines = [f"### Deck, stiff pole: `nice -n 10 python -m bench.bench_align --deck` ({seeds} seeds of "
+             f"{duration_s / 60:.0f} minutes; the baseline does not drop the hand rotations)", "", head]
+    for name in variants:
+        lines.append(_study_row("rigid", duration_s, name, rows[name], refused[name], seeds).replace(
+            "| rigid |", "| deck |", 1))
+        print(lines[-1], flush=True)
+    text = "\n".join(lines)
+    if write:
+        write_results_section("deck", text)
+    return text
+
+
 RESULTS_PATH = Path(__file__).with_name("RESULTS.md")
 
 
@@ -541,6 +576,8 @@ if __name__ == "__main__":
         print(sweep())
     elif "--flex" in sys.argv:
         print(flex_study())
+    elif "--deck" in sys.argv:
+        print(deck_study())
     elif "--honesty" in sys.argv:
         print(honesty())
     else:

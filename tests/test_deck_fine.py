@@ -82,7 +82,13 @@ def test_fine_alignment_from_the_ui_equals_the_cli(tmp_path):
 
     screen, cover_early = asyncio.run(main())
     assert "progress" in cover_early and "motion" in cover_early
+    assert "1σ about motion axes" in cover_early  # per principal motion axis, named as such
     result, span, log = screen.result, screen.span, screen.log_used
+    from polecal.deck.fine import result_text
+
+    assert "rot 1σ body x/y/z" in result_text(result) and "ftol" not in result.message
+    # the residual spectrum beside the fitted model, titled by the flex band (or its absence)
+    assert screen.spectrum_title.startswith(("pole flex", "residual spectrum"))
     out = tmp_path / "cli.json"
     assert polecal_main(["align", "fine", str(log), "--json", str(out), "--window", f"{span[0]!r}:{span[1]!r}"]) == 0
     cli = json.loads(out.read_text())

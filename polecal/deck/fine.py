@@ -3,10 +3,13 @@
 * Coverage (live, twice a second, in a thread worker): the session's buffers since the
   collection began go through the calibration layer's own measures — PHINS intervals
   (:func:`calib.fine_align_data.phins_intervals`), the closed-form rotation
-  (:func:`calib.fine_align_init.robust_closed_form`) and :func:`calib.excitation.measure_excitation`:
+  (:func:`calib.fine_align_init.robust_closed_form`) and :func:`calib.excitation.measure_excitation`
+  against the residual noise in the motion's band (:func:`calib.fine_align_spectrum.band_noise`):
   motion per body axis, the rotation 1σ it predicts about each principal axis against the
   solver's limit (the progress bar), and :func:`calib.excitation.check_rotation_observable`'s
   verdict naming the missing motion.
+* After solving, the residuals against time and their spectrum beside the fitted residual model,
+  with the pole's flex band (:func:`calib.report_plots.residual_spectra`, as ``--plot`` draws them).
 * Solve (thread worker): a complete copy of the session's MCAP log
   (:meth:`DeckSession.snapshot_log`) goes through :func:`polecal.fine_run.solve_fine_arrays` —
   the code ``polecal align fine SNAPSHOT --window T0:T1`` runs, so both give the same answer.
@@ -34,7 +37,7 @@ from calib.excitation import Excitation, axis_name, check_rotation_observable, m
 from calib.fine_align import FineAlignOptions, FineAlignResult
 from calib.fine_align_data import gyro_run, phins_intervals, select_intervals
 from calib.fine_align_init import robust_closed_form
-from calib.fine_align_spectrum import band_noise
+from calib.fine_align_spectrum import band_noise, clipped
 from polecal.fine_run import accepted_config, solve_fine_arrays
 
 __all__ = ["FineScreen", "coverage", "fine_residuals_b"]
@@ -56,7 +59,8 @@ def coverage(t_gx3, gyro_mu, t_phins, rph, options: FineAlignOptions | None = No
     omega_b = phins.omega_b[keep]
     omega_mu = gyro.integral.mean(phins.t_start[keep], phins.t_end[keep])
     R, _, res = robust_closed_form(omega_b, omega_mu, options.huber_scale)
-    noise = band_noise(phins.t_start[keep], phins.t_end[keep], res, omega_b)  # the pole's modes do not count
+    # the pole's modes do not count against the motion, nor does a stretch turned by hand (as the solver's check)
+    noise = band_noise(phins.t_start[keep], phins.t_end[keep], clipped(res, options.huber_scale), omega_b)
     return measure_excitation(omega_b, omega_mu, R, phins.alpha_b[keep], noise)
 
 
