@@ -86,6 +86,15 @@ def regular_slots(t_start, t_end) -> tuple[np.ndarray, float]:
     return slots, step
 
 
+FFT_WORKERS = 2
+"""Threads of each FFT (scipy.fft ``workers``)."""
+
+
+def _times(M: np.ndarray, spec: np.ndarray) -> np.ndarray:
+    """``M(f) x(f)`` per bin: M (F, 3, 3), spec (..., F, 3) → (..., F, 3)."""
+    return spec[..., 0, None] * M[:, :, 0] + spec[..., 1, None] * M[:, :, 1] + spec[..., 2, None] * M[:, :, 2]
+
+
 def _daniell(P: np.ndarray, half: np.ndarray) -> np.ndarray:
     """Moving average of (F, 3, 3) over 2·half[i] + 1 bins around bin i, extended by Hermitian
     symmetry at both ends."""
@@ -162,13 +171,14 @@ class ResidualWhitener:
 
     def apply(self, x) -> np.ndarray:
         """Whitened ``W x``: (..., n, 3) of interval series x (..., K, 3)."""
-        spec = sfft.rfft(self._grid(np.asarray(x, dtype=float)), axis=-2)
-        return sfft.irfft(np.einsum("fab,...fb->...fa", self.W, spec), n=self.n, axis=-2)
+        spec = sfft.rfft(self._grid(np.asarray(x, dtype=float)), axis=-2, workers=FFT_WORKERS)
+        return sfft.irfft(_times(self.W, spec), n=self.n, axis=-2, workers=FFT_WORKERS)
 
     def adjoint(self, y) -> np.ndarray:
         """``Wᵀ y`` at the intervals in use: (..., K, 3) of whitened series y (..., n, 3)."""
-        spec = sfft.rfft(np.asarray(y, dtype=float), axis=-2)
-        out = sfft.irfft(np.einsum("fba,...fb->...fa", np.conj(self.W), spec), n=self.n, axis=-2)
+        spec = sfft.rfft(np.asarray(y, dtype=float), axis=-2, workers=FFT_WORKERS)
+        W_h = np.conj(np.swapaxes(self.W, 1, 2))
+        out = sfft.irfft(_times(W_h, spec), n=self.n, axis=-2, workers=FFT_WORKERS)
         return out[..., self.slots, :]
 
     def inverse_apply(self, x) -> np.ndarray:
