@@ -117,6 +117,9 @@ def test_bad_flex_world_parameters_are_one_line_errors():
 
 
 def test_simulate_command_takes_the_flex_options(tmp_path, capsys):
+    from polecal.commands.simulate import FLEX_WORLD_NAMES
+
+    assert set(FLEX_WORLD_NAMES) == set(FLEX_WORLDS)  # the --flex-world choices are the simulator's worlds
     out = tmp_path / "sim.npz"
     argv = ["simulate", "--duration", "10", "--out", str(out), "--flex-world", "two-mode", "--flex-rms", "0.4",
             "--flex-torsion", "0.1", "--flex-spectrum", "narrowband"]
