@@ -305,9 +305,16 @@ def _bartlett_long_run(scores: np.ndarray, lags: int) -> np.ndarray:
 
 
 def _solve(model: RateMatchModel, x0: np.ndarray, options: FineAlignOptions):
-    """One robust least-squares pass; also the approximate 1σ of (τ, ε) for the outer loop."""
-    scale = 1.0 / np.maximum(np.linalg.norm(model.jacobian(x0), axis=0), 1e-300)
-    fit = least_squares(model.residuals, x0, jac=model.jacobian, method="trf", loss="huber",
+    """One robust least-squares pass; also the approximate 1σ of (τ, ε) for the outer loop.
+
+    With the spectral whitener the Jacobian is held at the pass's start (the anchor, φ = 0): the bias and
+    time columns are constant, the rotation's moves by O(φ) ≈ σ within a pass, and the next pass
+    re-anchors — at convergence it is the exact one; each whitened Jacobian costs P × 3 FFTs.
+    """
+    J0 = model.jacobian(x0)
+    scale = 1.0 / np.maximum(np.linalg.norm(J0, axis=0), 1e-300)
+    jac = (lambda x: J0) if model.whitener is not None else model.jacobian
+    fit = least_squares(model.residuals, x0, jac=jac, method="trf", loss="huber",
                         f_scale=options.huber_scale, x_scale=scale, max_nfev=options.max_nfev,
                         ftol=1e-10, xtol=1e-10, gtol=1e-10, tr_solver=options.tr_solver)
     if not model.estimate_time:
