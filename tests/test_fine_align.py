@@ -74,10 +74,12 @@ def test_closed_form_recovers_rotation_and_bias():
 
 
 def test_exact_recovery_without_noise():
+    """The rate model is exact. With white weights: the spectral weights (calib/fine_align_spectrum.py)
+    are measured from the noise, and without noise there is none to measure."""
     rng = np.random.default_rng(2)
     truth = random_truth(rng)
     data = simulate(deck_motion(rng), truth, 300.0, rng, gyro_noise=False, attitude_noise=False)
-    result = align(data)
+    result = align(data, options=FineAlignOptions(spectral_whitening=False))
     assert result.success
     assert rotation_error_deg(result, truth) < 2e-4
     np.testing.assert_allclose(result.gyro_bias_radps, truth.bias, atol=2e-7)

@@ -29,7 +29,8 @@ def test_the_printed_log_line_records_a_stdbin_phins_as_printed(tmp_path, capsys
     capsys.readouterr()
     sent_phins = sum(1 for _ in Capture(log, device="phins").frames())
     replay = subprocess.Popen([sys.executable, "-m", "polecal", "replay", str(log), "--speed", "4",
-                               "--start-delay", str(START_DELAY_S)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                               "--start-delay", str(START_DELAY_S)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = ""
         while not line.startswith("log it:"):
