@@ -65,12 +65,13 @@ from mcap.records import DataEnd, Footer
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 
+from acq.atomic_file import fsync_dir
 from acq.attitude_frames import AttitudeFrames
 from acq.errors import LogFileError
 from acq.foxglove_messages import foxglove_log
 from acq.schemas import SCHEMAS, schema_bytes, schema_name_for_topic
 
-__all__ = ["LogStats", "LogWriter", "MAGIC", "PROFILE", "RAW_ENCODING", "fsync_directory", "new_mcap_writer",
+__all__ = ["LogStats", "LogWriter", "MAGIC", "PROFILE", "RAW_ENCODING", "new_mcap_writer",
            "part_path"]
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -96,21 +97,6 @@ def new_mcap_writer(stream) -> Writer:
     message, attachment, metadata) and a summary with statistics, schemas and channels."""
     return Writer(stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD, index_types=IndexType.ALL,
                   repeat_channels=True, repeat_schemas=True, use_statistics=True, use_summary_offsets=True)
-
-
-def fsync_directory(path: Path) -> None:
-    """fsync the directory holding ``path``, so that a file just created there is found after a
-    power loss (POSIX: the file's own fsync does not make its directory entry durable)."""
-    try:
-        fd = os.open(path.parent, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
-    except OSError:  # a platform or file system without directory handles: nothing more to do
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def part_path(path: str | os.PathLike, index: int) -> Path:
@@ -214,7 +200,7 @@ class _Part:
             self.writer.start(profile=PROFILE, library=_LIBRARY)
             self.sink.commit()
             if fsync:
-                fsync_directory(path)
+                fsync_dir(path.parent)  # the new part's entry survives a power loss
         except OSError as exc:
             self.sink.close()
             path.unlink(missing_ok=True)

@@ -17,7 +17,7 @@ command            option                           written
 ``fuse``           ``--out-dir DIR``                ``DIR/STEM.mcap`` (the fused log)
 ``fuse``           ``--csv``                        ``DIR/STEM.csv`` (motion per GX3 sample)
 ``fuse``           ``--current-csv``                ``DIR/STEM.current.csv``
-``fuse``           ``--netcdf``                     ``DIR/STEM.nc`` (+ ``STEM.samples.NNNN.nc``)
+``fuse``           ``--netcdf``                     ``DIR/STEM.nc`` (one NetCDF-4 file)
 ``fuse``           ``--calib-dir CAL``              reads ``CAL/STEM.json`` as that log's ``--calib``
 ``align fine``     ``--json-dir DIR``               ``DIR/STEM.json``
 ``align fine``     ``--plot``                       ``DIR/STEM.png``
@@ -50,6 +50,8 @@ from pathlib import Path
 import numpy as np
 
 from acq.errors import PolecalError
+from polecal.commands.options import positive_int
+from polecal.outputs import write_json
 
 __all__ = ["SUMMARY_COLUMNS", "TOPIC", "CampaignProgress", "Outcome", "extend_parser", "log_stem", "route",
            "run_align_campaign", "run_fuse_campaign", "write_summary"]
@@ -113,20 +115,8 @@ def extend_parser(parser, command: str) -> None:
     group.add_argument("--summary", metavar="CSV", help="campaign table (default: DIR/campaign.csv)")
     group.add_argument("--scheduler", metavar="ADDRESS",
                        help="run on this Dask scheduler (e.g. tcp://host:8786) instead of a local cluster")
-    group.add_argument("--workers", type=_positive_int, metavar="N",
+    group.add_argument("--workers", type=positive_int, metavar="N",
                        help="local cluster: N processes of one thread (default: the CPUs, at most one per log)")
-
-
-def _positive_int(text: str) -> int:
-    import argparse
-
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be ≥ 1, got {text!r}")
-    return value
 
 
 class UsageError(PolecalError):
@@ -233,7 +223,8 @@ class _Reporter:
 
 class _CurrentStatistics:
     """Stands in the place of fuse_log's current export: counts the current and its quality flags
-    per batch (fusion.quality, as the export does), and passes each batch on to ``export``."""
+    per batch (fusion.quality, as the export does), and passes each batch on to ``export``.
+    ``samples`` and ``flagged`` count as :class:`fusion.fused_log.CurrentExport`'s do."""
 
     def __init__(self, export):
         self.export = export
@@ -241,6 +232,7 @@ class _CurrentStatistics:
         self.sum = np.zeros(3)
         self.sum2 = np.zeros(3)
         self.flags: dict[str, int] = {}
+        self.samples = self.flagged = 0
 
     def __call__(self, batch, events, utc_offset_s: float) -> None:
         from fusion.quality import FLAG_MASKS, FLAG_MEANINGS, fill_missing, quality_flags
@@ -251,6 +243,8 @@ class _CurrentStatistics:
             return
         current = fill_missing(batch.current, batch.adv.t_s)
         flags = quality_flags(current, batch.adv, batch.fusion, events=events)
+        self.samples += len(current.t_s)
+        self.flagged += int(np.count_nonzero(flags))
         for mask, meaning in zip(FLAG_MASKS, FLAG_MEANINGS, strict=True):
             count = int(np.count_nonzero(flags & mask))
             if count:
@@ -318,7 +312,6 @@ def fuse_task(index: int, plan: dict) -> Outcome:
 
 def align_task(index: int, plan: dict) -> Outcome:
     """One log of an align-fine campaign, on a worker: what ``polecal align fine LOG --json …`` does."""
-    import json
 
     from acq.log_arrays import load_log_arrays
     from polecal.fine_run import solve_fine_arrays
@@ -334,8 +327,7 @@ def align_task(index: int, plan: dict) -> Outcome:
         result = solve_fine_arrays(arrays, plan["config"], args["window"], estimate_time=not args["no_time"])
         doc = result.to_json_dict()
         try:
-            with open(plan["out"], "w") as fh:
-                json.dump(doc, fh, indent=2)
+            write_json(plan["out"], doc)  # as polecal align fine --json writes it
         except OSError as exc:
             raise PolecalError(f"cannot write {plan['out']}: {exc.strerror or exc}") from None
         if plan["plot"]:

@@ -9,9 +9,7 @@ holds only the keys a user uncomments and changes. An existing file is not overw
 
 from __future__ import annotations
 
-import os
 import re
-import tempfile
 from pathlib import Path
 
 HELP = "make a starter config file (every key commented out, with its documentation)"
@@ -85,7 +83,9 @@ def _bracket_balance(value: str) -> int:
 
 
 def write_new_file(path: Path, text: str, *, force: bool) -> None:
-    """Write ``text`` to ``path`` whole or not at all (temporary file, fsync, rename)."""
+    """Write ``text`` to ``path`` whole or not at all (:func:`acq.atomic_file.atomic_write_text`:
+    temporary file, fsync, rename, fsync of the folder)."""
+    from acq.atomic_file import atomic_write_text
     from calib.errors import ConfigError
 
     folder = path.parent if str(path.parent) else Path(".")
@@ -95,38 +95,4 @@ def write_new_file(path: Path, text: str, *, force: bool) -> None:
         raise ConfigError(f"{path}: exists, not overwritten (give --force to replace it)")
     if not folder.is_dir():
         raise ConfigError(f"{path}: folder {folder} does not exist")
-    try:
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=".tmp")
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot write in {folder} ({exc.strerror})") from None
-    try:
-        os.fchmod(fd, path.stat().st_mode & 0o7777 if path.exists() else 0o666 & ~_umask())
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except OSError as exc:
-        Path(tmp).unlink(missing_ok=True)
-        raise ConfigError(f"{path}: cannot write ({exc.strerror})") from None
-    _fsync_folder(folder)
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-def _fsync_folder(folder: Path) -> None:
-    """Make the rename durable (a power loss after it keeps the new file)."""
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
+    atomic_write_text(path, text)
