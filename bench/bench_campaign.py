@@ -8,8 +8,8 @@ log, each the streaming fusion in one worker process). Baselines, in the same pr
 logs fused one after the other
 
 * with ``polecal fuse LOG --out OUT.mcap``, as a user does today: each run reads and writes in
-  two child processes (:mod:`fusion.fuse_log`), so it already keeps part of a second core busy;
-* with the same work as a campaign task (:func:`fusion.fuse_log.fuse_log` in one process,
+  two child processes (:mod:`fusion.offline.fuse_log`), so it already keeps part of a second core busy;
+* with the same work as a campaign task (:func:`fusion.offline.fuse_log.fuse_log` in one process,
   ``background=False``): the ratio a second worker buys.
 
 All get the same number of tries (1), interleaved. Target (issue 17): the campaign ≥ 1.7 ×
@@ -60,7 +60,7 @@ def run(quick: bool = False) -> list[Result]:
 
         def single_process() -> None:
             from calib.config import load_config
-            from fusion.fuse_log import fuse_log
+            from fusion.offline.fuse_log import fuse_log
 
             for log in logs:
                 fuse_log(log, Path(tmp) / "single.mcap", config=load_config(), background=False)

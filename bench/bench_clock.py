@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from acq.clock import ClockDiscipline, discipline_offline
+from acq.clock.discipline import ClockDiscipline, discipline_offline
 from bench.common import Result, best_times
 
 BASE_S = 3e-3

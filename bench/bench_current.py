@@ -2,15 +2,15 @@
 
 Simulated ``dive`` and ``flex`` runs (fusion.sim: steady + M2 tidal ellipse + Gauss–Markov
 turbulence, ADV noise 1 cm/s at 16 Hz), several seeds, the alignment taken as perfect
-(tests/test_fusion_cases.make_case). The current is resolved (fusion.current.current_ned) with
+(tests/test_fusion_cases.make_case). The current is resolved (fusion.product.current.current_ned) with
 the head motion of each method, in the same run:
 
 * ``raw`` — no motion correction (dolfyn's ``vel_raw`` rotated to earth with the vehicle attitude);
 * ``rigid`` — the rigid-body head motion from the PHINS and the lever arm (Δv = 0, no flex tilt);
-* ``dolfyn`` — rigid body plus dolfyn's ``correct_motion`` pole term (fusion.baselines.dolfyn_delta_v
+* ``dolfyn`` — rigid body plus dolfyn's ``correct_motion`` pole term (fusion.compare.baselines.dolfyn_delta_v
   at the ADV head), no flex tilt;
 * ``seed`` / ``full`` — the fusion models (smoothed), with their flex tilt (zero for ``seed``);
-* ``polecal`` — ``full`` with the complementary strapdown velocity (:mod:`fusion.strapdown`),
+* ``polecal`` — ``full`` with the complementary strapdown velocity (:mod:`fusion.compare.strapdown`),
   what ``polecal fuse`` gives (issue 15).
 
 Error of a 1-minute mean: the 3-D norm of (mean of the estimate − mean of the true current at
@@ -28,9 +28,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from bench.common import Report, Result
-from fusion.baselines import dolfyn_delta_v
-from fusion.current import current_ned
+from fusion.compare.baselines import dolfyn_delta_v
 from fusion.filters import StrapdownOptions, run_offline
+from fusion.product.current import current_ned
 from fusion.rowwise import cross, matvec, quat_matrix
 from fusion.sim.world import World
 from tests.test_fusion_cases import BURN_IN_S, make_case
@@ -133,12 +133,12 @@ def markdown(rows, wall: float, duration: float) -> str:
     out += [f"`polecal` / `rigid` 1-minute RMS: {', '.join(f'{n} {p:.2f}' for n, p, _ in versus)} "
             f"(`full` / `rigid`: {min(f for *_, f in versus):.2f}–{max(f for *_, f in versus):.2f}); "
             f"`polecal` ≤ `rigid` on {sum(p <= 1.0 for _, p, _ in versus)} of {len(versus)} runs.", "",
-            "Methods, all in the same run with the same ADV samples and fusion.current: `raw` — no motion "
+            "Methods, all in the same run with the same ADV samples and fusion.product.current: `raw` — no motion "
             "correction (dolfyn's `vel_raw` in earth axes: still holds the vehicle's ~1 m/s); `rigid` — PHINS "
             "velocity + ω × lever arm, no pole term, no flex tilt; `dolfyn` — rigid plus dolfyn's "
-            "`correct_motion` pole term (fusion.baselines.dolfyn_delta_v at the head, 0.03 Hz filters); `seed`, "
-            "`full` — the fusion models, RTS-smoothed (`full` with its flex prior identified from the data); "
-            "`polecal` — `full` with the strapdown blend (fusion.strapdown), what `polecal fuse` writes. The "
+            "`correct_motion` pole term (fusion.compare.baselines.dolfyn_delta_v at the head, 0.03 Hz filters); "
+            "`seed`, `full` — the fusion models, RTS-smoothed (`full` with its flex prior identified from the data); "
+            "`polecal` — `full` with the strapdown blend (fusion.compare.strapdown), what `polecal fuse` writes. The "
             "simulator's field: seeded steady 0.05–0.3 m/s, M2 tidal ellipse 5 cm/s, Gauss–Markov turbulence "
             "1 cm/s RMS, τ 5 s; ADV noise 1 cm/s per axis at 16 Hz, ≈ 0.45 mm/s in a 1-minute mean — the floor "
             "every method shares.", ""]

@@ -7,7 +7,7 @@ interpreter and imports included) is its own:
 
 * ``polecal fuse LOG --out FUSED.mcap`` — windowed reading with the batch decoders, full
   model, fixed-lag smoother, current, MCAP output; reading and writing in two child processes
-  (:mod:`fusion.fuse_log`);
+  (:mod:`fusion.offline.fuse_log`);
 * throughput baseline, timed in the same benchmark run: the previous pipeline of the same
   command — the live stream decoders fed read by read (``iter_log_windows(batch=False)``),
   ``json.dumps`` per message, read and written in the fusing process;
@@ -18,9 +18,9 @@ interpreter and imports included) is its own:
 * the same comparison in CPU seconds (``time.process_time``, the fuse's child processes
   included through ``RUSAGE_CHILDREN``), which the load of a shared machine distorts far less
   than wall time;
-* memory baseline: the in-memory path on the same log — :func:`acq.log_arrays.load_log_arrays`,
-  :func:`fusion.inputs.align_inputs`, :func:`fusion.filters.run_offline` (exact RTS) and
-  :func:`fusion.current.current_ned`, without writing anything.
+* memory baseline: the in-memory path on the same log — :func:`acq.log.arrays.load_log_arrays`,
+  :func:`fusion.model.inputs.align_inputs`, :func:`fusion.filters.run_offline` (exact RTS) and
+  :func:`fusion.product.current.current_ned`, without writing anything.
 
 Throughput is GX3 samples per wall-clock second of the whole command (start-up included).
 Each command runs once (one try each, polecal and the baselines alike).
@@ -43,14 +43,14 @@ _FUSE = """
 import json, resource, sys, time
 t, cpu = time.perf_counter(), time.process_time()
 if sys.argv[3] == "previous":  # the pipeline before the batch decoders (see the module docstring)
-    import acq.mcap_log, fusion.fuse_log, fusion.fused_log
-    from acq.log_windows import iter_log_windows
-    fusion.fuse_log.iter_log_windows = lambda *a, **k: iter_log_windows(*a, **{**k, "batch": False,
+    import acq.log.writer, fusion.offline.fuse_log, fusion.offline.fused_log
+    from acq.log.windows import iter_log_windows
+    fusion.offline.fuse_log.iter_log_windows = lambda *a, **k: iter_log_windows(*a, **{**k, "batch": False,
                                                                               "background": False})
-    fusion.fuse_log.FusedLogWriter = lambda out, background, **kw: fusion.fused_log.FusedLogWriter(
+    fusion.offline.fuse_log.FusedLogWriter = lambda out, background, **kw: fusion.offline.fused_log.FusedLogWriter(
         out, background=False, **kw)
-    fusion.fused_log.json_rows = lambda names, columns: [
-        acq.mcap_log._json_bytes(dict(zip(names, row, strict=True)))
+    fusion.offline.fused_log.json_rows = lambda names, columns: [
+        acq.log.writer._json_bytes(dict(zip(names, row, strict=True)))
         for row in zip(*[c.tolist() for c in columns], strict=True)]
 from polecal.cli import main
 code = main(["fuse", sys.argv[1], "--out", sys.argv[2]])
@@ -65,12 +65,12 @@ print(json.dumps({"code": code, "wall_s": wall, "cpu_s": cpu,
 _MEMORY = """
 import json, resource, sys, time
 t = time.perf_counter()
-from acq.log_arrays import load_log_arrays
+from acq.log.arrays import load_log_arrays
 from calib.config import load_config
-from fusion.current import current_ned
+from fusion.product.current import current_ned
 from fusion.filters import run_offline
-from fusion.inputs import Geometry, align_inputs
-from fusion.noise import ImuNoise
+from fusion.model.inputs import Geometry, align_inputs
+from fusion.model.noise import ImuNoise
 a = load_log_arrays(sys.argv[1])
 config = load_config()
 geometry = Geometry.from_config(config)

@@ -36,10 +36,10 @@ from scipy.linalg import expm
 from scipy.stats import chi2
 
 from bench.common import Report, Result, best_times, max_rss_bytes
-from fusion import baselines
+from fusion.compare import baselines
 from fusion.filters import EngineOptions, build_model, iter_offline, make_filter, run_offline
 from fusion.filters.engine import ForwardFilter, make_result
-from fusion.inputs import FIELDS, FusionInputs
+from fusion.model.inputs import FIELDS, FusionInputs
 from tests.test_fusion_cases import make_case
 
 TRIES = 3

@@ -17,8 +17,8 @@ import struct
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from acq.gx3_batch import decode_capture, encode_frames
-from acq.gx3_framer import Gx3Framer
+from acq.gx3.batch import decode_capture, encode_frames
+from acq.gx3.framer import Gx3Framer
 from acq.message import Frame, Message
 from bench.common import Result, best_times
 

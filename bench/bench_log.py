@@ -12,7 +12,7 @@ devices — included); the cost while logging: the CPU of the full run minus tha
 (same start-up), over the difference of their wall times; and the steady state of a long dive:
 the same difference between the full run and one twice as long. The first ≈ 12 s of a log read
 one frame at a time until the clock is locked and the link has shown it is tight
-(:mod:`acq.recorder`); the steady state is what the rest of a dive costs.
+(:mod:`acq.record.recorder`); the steady state is what the rest of a dive costs.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from acq.mcap_read import iter_raw, topics
+from acq.log.reader import iter_raw, topics
 from bench.common import Result
 from polecal.mock_devices import MockDevices
 
@@ -106,7 +106,7 @@ def run(quick: bool = False) -> list[Result]:
                note="baseline: the least a logger can do"),
         Result("polecal log bytes per hour", per_hour / 1e6, "MB/h", note="raw + decoded + clock + events"),
         Result("GX3 reads per second, second half of the long log", _rate_of_second_half(read_ns), "reads/s",
-               note="≈ 80/s frame by frame; ≈ 10/s once reads gather (acq/recorder.py)"),
+               note="≈ 80/s frame by frame; ≈ 10/s once reads gather (acq/record/recorder.py)"),
     ]
 
 

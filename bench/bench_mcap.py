@@ -127,7 +127,7 @@ def _items(reads, messages=()) -> list[tuple[float, int, int, str, object]]:
 
 def _write_log(path: Path, items) -> None:
     """Write ``items`` as a logger would, the simulated clock driving the flushes."""
-    from acq.mcap_log import LogWriter
+    from acq.log.writer import LogWriter
 
     clock = [0.0]
     with LogWriter(path, clock=lambda: clock[0], fsync=False, overwrite=True) as log:
@@ -168,9 +168,9 @@ def run(quick: bool = False) -> list[Result]:
     from mcap.reader import NonSeekingReader, make_reader
     from mcap.writer import CompressionType, IndexType, Writer
 
-    import acq.mcap_log
-    from acq.mcap_read import iter_raw, json_to_arrays
-    from acq.mcap_recover import recover
+    import acq.log.writer
+    from acq.log.reader import iter_raw, json_to_arrays
+    from acq.log.recover import recover
 
     seconds = 300 if quick else 1800
     reads = dive(seconds)
@@ -205,16 +205,16 @@ def run(quick: bool = False) -> list[Result]:
         # message indexes (what @mcap/core, Foxglove's and Lichtblick's reader, needs): their cost in
         # size and write time against the same log without them (polecal's layout before issue 16)
         unindexed = tmp / "unindexed.mcap"
-        indexed_writer = acq.mcap_log.new_mcap_writer
+        indexed_writer = acq.log.writer.new_mcap_writer
 
         def write_unindexed():
-            acq.mcap_log.new_mcap_writer = lambda stream: Writer(
-                stream, chunk_size=acq.mcap_log.CHUNK_SIZE, compression=CompressionType.ZSTD,
+            acq.log.writer.new_mcap_writer = lambda stream: Writer(
+                stream, chunk_size=acq.log.writer.CHUNK_SIZE, compression=CompressionType.ZSTD,
                 index_types=IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA)
             try:
                 _write_log(unindexed, all_items)
             finally:
-                acq.mcap_log.new_mcap_writer = indexed_writer
+                acq.log.writer.new_mcap_writer = indexed_writer
 
         def plain_json():
             with open(tmp / "plain.jsonl", "wb") as f:
@@ -244,7 +244,7 @@ def run(quick: bool = False) -> list[Result]:
                               tries=TRIES))
 
         def flushes_with_fsync(fsync: bool) -> None:
-            from acq.mcap_log import LogWriter
+            from acq.log.writer import LogWriter
 
             with LogWriter(tmp / "fsync.mcap", fsync=fsync, overwrite=True) as log:
                 for k, (device, data, t) in enumerate(reads[:60 * 50]):

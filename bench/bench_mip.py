@@ -6,8 +6,8 @@ timestamp at 1000 Hz: the emulator's output). The streaming framer is fed chunks
 64 KiB and 1 MiB and returns a Frame with a Message per packet; the batch decoder returns SI
 tables for the whole capture. The baseline is the straightforward parser: a byte-at-a-time
 state machine that waits for 75 65, reads the length, collects the packet, checks the
-Fletcher sums and decodes it with :func:`acq.mip_codec.decode` (the same Frames and
-Messages). The emulator line times :class:`acq.mip_emulator.MipEmulator` producing the
+Fletcher sums and decodes it with :func:`acq.mip.codec.decode` (the same Frames and
+Messages). The emulator line times :class:`acq.mip.emulator.MipEmulator` producing the
 synthetic stream. Target (issue 3): streaming ≥ 200 000 packets/s, one core. Every line is the best of 3
 wall-clock tries, polecal's and the baseline's interleaved.
 """
@@ -17,10 +17,10 @@ from __future__ import annotations
 from pathlib import Path
 
 from acq.message import Frame
-from acq.mip_batch import decode_capture
-from acq.mip_codec import decode
-from acq.mip_emulator import MipEmulator
-from acq.mip_framer import MipFramer
+from acq.mip.batch import decode_capture
+from acq.mip.codec import decode
+from acq.mip.emulator import MipEmulator
+from acq.mip.framer import MipFramer
 from bench.common import Result, best_times
 
 CAPTURE = Path(__file__).resolve().parent.parent / "tests" / "data" / "mip" / "mip_static.bin"

@@ -12,10 +12,10 @@ complementary strapdown velocity (:func:`fusion.filters.run_offline` with ``stra
 R·(ω × l), Δv = 0), ``mhkit`` (the real ``mhkit.dolfyn.adv.motion.CalcMotion``: the GX3's
 high-passed accelerometer integral plus its rotation term, no INS — skipped, with a line
 saying so, when mhkit is not installed: ``pip install '.[bench]'``), ``dolfyn+PHINS``
-(dolfyn's filters on the GX3 acceleration relative to the PHINS, :func:`fusion.baselines.dolfyn_delta_v`,
+(dolfyn's filters on the GX3 acceleration relative to the PHINS, :func:`fusion.compare.baselines.dolfyn_delta_v`,
 composed with the rigid-body formula), ``seed`` (the report's model, smoothed), ``gyro``
-(:func:`fusion.baselines.gyro_only`, composed). Error of ``v_mu_ned_mps`` and ``v_adv_ned_mps``
-against the truth by band (:mod:`fusion.bands`, after a 60 s start-up), mm/s. Target per band:
+(:func:`fusion.compare.baselines.gyro_only`, composed). Error of ``v_mu_ned_mps`` and ``v_adv_ned_mps``
+against the truth by band (:mod:`fusion.compare.bands`, after a 60 s start-up), mm/s. Target per band:
 polecal ≤ 1.25 × the best baseline + 0.25 mm/s; total ≤ 0.6 × the best baseline's total.
 Honesty: polecal's RMS z (error / reported 1σ, per axis) in total and per band.
 
@@ -31,13 +31,13 @@ import time
 import numpy as np
 
 from bench.common import Report, Result
-from fusion import baselines
-from fusion.bands import BAND_NAMES, band_errors, band_z
-from fusion.deltas import head_delta_v
+from fusion.compare import baselines
+from fusion.compare.bands import BAND_NAMES, band_errors, band_z
 from fusion.filters import StrapdownOptions, run_offline
-from fusion.inputs import FusionInputs, Geometry, align_inputs
-from fusion.nav_derived import derived_noise
-from fusion.noise import ImuNoise
+from fusion.model.deltas import head_delta_v
+from fusion.model.inputs import FusionInputs, Geometry, align_inputs
+from fusion.model.nav_derived import derived_noise
+from fusion.model.noise import ImuNoise
 from fusion.rowwise import cross, matvec, quat_matrix
 from fusion.sim import FLEX_WORLDS
 from tests.test_fusion_cases import make_case
@@ -173,10 +173,10 @@ def verdict(bands: dict[str, dict | None]) -> tuple[bool, list[str]]:
 def markdown(rows: dict[str, dict], duration_s: float, wall: float, mhkit_missing: bool) -> str:
     out = [f"Simulated `dive` runs of {duration_s:.0f} s (seed 1), 180° turns peaking at 4.8 °/s, reference noise "
            "levels, alignment = answer key. Error 3-D RMS after a 60 s start-up by band (FFT split, "
-           "`fusion.bands`), 1-minute means and total, mm/s. `polecal` = `full` + RTS smoother + complementary "
-           "strapdown velocity (`fusion.strapdown`); `full` = without that stage. Target: per band ≤ 1.25 × best "
-           "baseline + 0.25 mm/s, total ≤ 0.6 × best baseline total. z = polecal's error / reported 1σ, RMS "
-           "per band (total: 1 when honest).", ""]
+           "`fusion.compare.bands`), 1-minute means and total, mm/s. `polecal` = `full` + RTS smoother + "
+           "complementary strapdown velocity (`fusion.compare.strapdown`); `full` = without that stage. Target: per "
+           "band ≤ 1.25 × best baseline + 0.25 mm/s, total ≤ 0.6 × best baseline total. z = polecal's error / "
+           "reported 1σ, RMS per band (total: 1 when honest).", ""]
     if mhkit_missing:
         out += ["mhkit is not installed: the `mhkit` baseline is skipped (`pip install '.[bench]'`).", ""]
     for name, r in rows.items():

@@ -1,7 +1,7 @@
 """PHINS NMEA decoding speed: streaming framer (+ decode) and batch decoder vs pynmea2 and a naive parser.
 
 Input: the "PHINS standard" burst (13 sentences, ~470 bytes) of a moving vehicle at 20 Hz, made by
-:class:`acq.phins_emulator_nmea.PhinsNmeaEmulator`, CR LF line ends. In the *realistic* stream
+:class:`acq.phins.nmea_emulator.PhinsNmeaEmulator`, CR LF line ends. In the *realistic* stream
 attitude, position, velocity and time change every burst while status words, std devs and heave
 stay put, as they do on a navigating PHINS; in the *all-unique* stream those change every burst
 too, so no sentence ever repeats (the framer's decode cache never hits). The streaming framer is
@@ -14,7 +14,7 @@ epochs. Baselines, in the same process:
   (``float``; the status words ``int(…, 16)``; letters skipped): parse + every field as a number;
 * naive — the straightforward parser: a byte-at-a-time state machine that collects ``$ … *HH``,
   XORs the body as it goes and decodes the sentence with polecal's codec
-  (:func:`acq.nmea_codec.decode_body`), building the same Frame (timed on a twentieth).
+  (:func:`acq.phins.nmea_codec.decode_body`), building the same Frame (timed on a twentieth).
 
 Targets: streaming ≥ 200 000 sentences/s on one core (issue 3) and ≥ 2 × pynmea2 on both
 streams (issue 17). Times are CPU seconds of this process (``time.process_time``): the one-core
@@ -27,9 +27,9 @@ from __future__ import annotations
 import numpy as np
 
 from acq.message import Frame
-from acq.nmea_codec import decode_body
-from acq.nmea_framer import NmeaFramer, decode_capture
-from acq.phins_emulator_nmea import PhinsNmeaEmulator, nmea_burst
+from acq.phins.nmea_codec import decode_body
+from acq.phins.nmea_emulator import PhinsNmeaEmulator, nmea_burst
+from acq.phins.nmea_framer import NmeaFramer, decode_capture
 from acq.samples import NavSamples
 from bench.common import Result, best_cpu_times
 

@@ -6,15 +6,15 @@ runs twice on the same GX3 samples:
 
 * baseline — Std Bin inputs: the PHINS' own ω_b and f_b (``SimResult.phins``), the packaged noise;
 * derived — the same PHINS epochs with rates and specific force removed (NaN, what an NMEA PHINS
-  gives), so :func:`fusion.inputs.align_inputs` derives them (:mod:`fusion.nav_derived`), and the
-  noise widened by :func:`fusion.nav_derived.derived_noise`; also with the noise *not* widened, to
+  gives), so :func:`fusion.model.inputs.align_inputs` derives them (:mod:`fusion.model.nav_derived`), and the
+  noise widened by :func:`fusion.model.nav_derived.derived_noise`; also with the noise *not* widened, to
   show what the widening is for (the NEES).
 
 Errors: 3-D RMS of the Δv_b error after a 60 s start-up (forward filter and RTS-smoothed) and its
 NEES (3 when consistent); the 1-minute mean current error (method of bench/bench_current.py);
 the RMS errors of the derived ω_b, α_b, f_b against the truth. With the full run, also the whole
 raw-channel path: the same run written as a log (``polecal.sim_log.write_sim_log``, NMEA and Std
-Bin), read back by :func:`acq.log_arrays.load_log_arrays` (disciplined times, NMEA print
+Bin), read back by :func:`acq.log.arrays.load_log_arrays` (disciplined times, NMEA print
 precision), aligned and fused. ``--quick``: seed 1, 300 s. Baseline of each result line: the
 Std Bin inputs on the same run.
 """
@@ -28,15 +28,15 @@ from pathlib import Path
 
 import numpy as np
 
-from acq.log_arrays import load_log_arrays
+from acq.log.arrays import load_log_arrays
 from bench.bench_current import errors as current_errors
 from bench.bench_fusion import _nees
 from bench.common import Report, Result
-from fusion.current import current_ned
-from fusion.deltas import truth_delta_v
 from fusion.filters import run_offline
-from fusion.inputs import align_inputs
-from fusion.nav_derived import derived_noise
+from fusion.model.deltas import truth_delta_v
+from fusion.model.inputs import align_inputs
+from fusion.model.nav_derived import derived_noise
+from fusion.product.current import current_ned
 from fusion.sim.world import World, chunked
 from polecal.sim_log import write_sim_log
 from tests.test_fusion_cases import BURN_IN_S, make_case
@@ -120,7 +120,7 @@ def markdown(rows, wall: float, duration_s: float) -> str:
     out = ["### Δv_b and current errors", "",
            f"`full` model on simulated `dive` runs ({duration_s:.0f} s, reference noise levels, alignment = "
            "answer key). Std Bin: the PHINS' own rates and specific force; derived: the same epochs with "
-           "them removed (an NMEA PHINS), derived by `fusion.nav_derived` inside `align_inputs`, noise "
+           "them removed (an NMEA PHINS), derived by `fusion.model.nav_derived` inside `align_inputs`, noise "
            "widened by `derived_noise` (or not: last column group). Δv_b error 3-D RMS after a 60 s "
            "start-up (mm/s), NEES of the smoothed Δv (3 = consistent), 1-minute mean current error "
            "3-D RMS / max (mm/s, method of bench/bench_current.py).", "",

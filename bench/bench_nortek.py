@@ -1,6 +1,6 @@
 """Nortek Vector: streaming framer + decode, and batch decode, against a naive per-byte framer.
 
-Streams (from :class:`acq.nortek_emulator.VectorEmulator`, 64 Hz, random velocities; every
+Streams (from :class:`acq.nortek.emulator.VectorEmulator`, 64 Hz, random velocities; every
 record valid, back to back, fed in 64 KiB chunks):
 
 * ``velocity``: configuration records, then velocity data (24 B) with system data once a
@@ -13,13 +13,13 @@ best of 3 tries, polecal's and the baselines' interleaved. Baselines, in the sam
 
 * naive — a framer that takes one byte at a time into a buffer (state machine on sync, id and
   size), sums the 16-bit words in a Python loop, and decodes each record with
-  :func:`acq.nortek_codec.decode_unchecked` (the per-record decoder), on a tenth of the stream;
-  "framing only" compares the framer's :func:`~acq.nortek_framer.scan` with the same naive
+  :func:`acq.nortek.codec.decode_unchecked` (the per-record decoder), on a tenth of the stream;
+  "framing only" compares the framer's :func:`~acq.nortek.framer.scan` with the same naive
   framer without decoding;
 * dolfyn — what a user would pick for a ``.VEC`` file: ``mhkit.dolfyn.read(path, nens=N)``
   (the dolfyn of MHKiT; without ``nens`` its estimate of the record count from the file size
   fails on these files), against polecal reading the same file and running
-  :func:`acq.nortek_batch.decode_capture`; velocity stream only, its velocities checked equal.
+  :func:`acq.nortek.batch.decode_capture`; velocity stream only, its velocities checked equal.
 """
 
 from __future__ import annotations
@@ -33,11 +33,11 @@ from pathlib import Path
 import numpy as np
 
 from acq.message import FramerStats
-from acq.nortek_batch import decode_capture
-from acq.nortek_codec import VelocityContext, decode_unchecked
-from acq.nortek_emulator import VectorEmulator
-from acq.nortek_framer import NortekFramer, scan
-from acq.nortek_table import RECORDS
+from acq.nortek.batch import decode_capture
+from acq.nortek.codec import VelocityContext, decode_unchecked
+from acq.nortek.emulator import VectorEmulator
+from acq.nortek.framer import NortekFramer, scan
+from acq.nortek.table import RECORDS
 from acq.samples import AdvSamples
 from bench.common import Result, best_cpu_times
 

@@ -23,11 +23,11 @@ from pathlib import Path
 import numpy as np
 
 from acq.message import Message
-from acq.phins_emulator_stdbin import DEFAULT_BLOCKS
-from acq.stdbin_batch import decode_capture
-from acq.stdbin_codec import encode_raw, utc_seconds
-from acq.stdbin_framer import StdbinFramer
-from acq.stdbin_table import HEADERS, TICKS_PER_S, layout, layout_for_blocks
+from acq.phins.stdbin_batch import decode_capture
+from acq.phins.stdbin_codec import encode_raw, utc_seconds
+from acq.phins.stdbin_emulator import DEFAULT_BLOCKS
+from acq.phins.stdbin_framer import StdbinFramer
+from acq.phins.stdbin_table import HEADERS, TICKS_PER_S, layout, layout_for_blocks
 from bench.common import Result, best_cpu_times
 
 TRIES = 3

@@ -13,7 +13,7 @@ Noise model (IEEE 952 conventions, two-sided power spectral densities of the rat
 
 * rate random walk, ``db = K dW``: ``S(f) = K²/(2πf)²``, Allan variance ``K² τ/3``;
 * bias instability: a flicker noise ``S(f) = h/|f|`` whose Allan deviation is flat at ``B``
-  (the Allan floor, as :mod:`fusion.noise` reads the configured value), ``h = B²/(4 ln 2)``.
+  (the Allan floor, as :mod:`fusion.model.noise` reads the configured value), ``h = B²/(4 ln 2)``.
   No correlation time is configured, and none is needed: a first-order Gauss–Markov process
   of Allan peak ``B`` (σ = B/0.6174), whatever its correlation time ``τ_c``, has at every
   frequency at most 1.16 × this flicker's power (equality near ``1/(2πτ_c)``), and much less

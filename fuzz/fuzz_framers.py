@@ -14,12 +14,12 @@ from __future__ import annotations
 import sys
 
 FRAMERS = {
-    "gx3": ("acq.gx3_framer", "Gx3Framer"),
-    "mip": ("acq.mip_framer", "MipFramer"),
-    "nmea": ("acq.nmea_framer", "NmeaFramer"),
-    "stdbin": ("acq.stdbin_framer", "StdbinFramer"),
-    "phins": ("acq.phins_framer", "PhinsPortFramer"),
-    "nortek": ("acq.nortek_framer", "NortekFramer"),
+    "gx3": ("acq.gx3.framer", "Gx3Framer"),
+    "mip": ("acq.mip.framer", "MipFramer"),
+    "nmea": ("acq.phins.nmea_framer", "NmeaFramer"),
+    "stdbin": ("acq.phins.stdbin_framer", "StdbinFramer"),
+    "phins": ("acq.phins.port_framer", "PhinsPortFramer"),
+    "nortek": ("acq.nortek.framer", "NortekFramer"),
 }
 
 

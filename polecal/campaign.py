@@ -223,8 +223,8 @@ class _Reporter:
 
 class _CurrentStatistics:
     """Stands in the place of fuse_log's current export: counts the current and its quality flags
-    per batch (fusion.quality, as the export does), and passes each batch on to ``export``.
-    ``samples`` and ``flagged`` count as :class:`fusion.fused_log.CurrentExport`'s do."""
+    per batch (fusion.product.quality, as the export does), and passes each batch on to ``export``.
+    ``samples`` and ``flagged`` count as :class:`fusion.offline.fused_log.CurrentExport`'s do."""
 
     def __init__(self, export):
         self.export = export
@@ -235,7 +235,7 @@ class _CurrentStatistics:
         self.samples = self.flagged = 0
 
     def __call__(self, batch, events, utc_offset_s: float) -> None:
-        from fusion.quality import FLAG_MASKS, FLAG_MEANINGS, fill_missing, quality_flags
+        from fusion.product.quality import FLAG_MASKS, FLAG_MEANINGS, fill_missing, quality_flags
 
         if self.export is not None:
             self.export(batch, events, utc_offset_s)
@@ -278,8 +278,8 @@ def _alignment_values(alignment) -> dict:
 def fuse_task(index: int, plan: dict) -> Outcome:
     """One log of a fuse campaign, on a worker: what ``polecal fuse LOG --out …`` does (one
     process: the worker's), with the options of ``plan`` (:func:`run_fuse_campaign`)."""
-    from fusion.fuse_log import Alignment, fuse_log
-    from fusion.fused_log import CurrentExport
+    from fusion.offline.fuse_log import Alignment, fuse_log
+    from fusion.offline.fused_log import CurrentExport
 
     started = time.perf_counter()
     outcome = Outcome(plan["log"], output=plan["shown"])
@@ -313,7 +313,7 @@ def fuse_task(index: int, plan: dict) -> Outcome:
 def align_task(index: int, plan: dict) -> Outcome:
     """One log of an align-fine campaign, on a worker: what ``polecal align fine LOG --json …`` does."""
 
-    from acq.log_arrays import load_log_arrays
+    from acq.log.arrays import load_log_arrays
     from polecal.fine_run import solve_fine_arrays
 
     started = time.perf_counter()
@@ -396,7 +396,7 @@ def _refuse_file_names(args, options: tuple[str, ...], out_dir_option: str) -> N
 def run_fuse_campaign(args) -> int:
     """``polecal fuse LOG … --out-dir DIR`` (module docstring)."""
     from calib.config import load_config
-    from fusion.fuse_log import load_alignment
+    from fusion.offline.fuse_log import load_alignment
 
     _refuse_file_names(args, ("--csv", "--current-csv", "--netcdf"), "--out-dir")
     if args.out is not None:

@@ -22,7 +22,7 @@ __all__ = ["accepted_config", "solve_fine_arrays", "solve_fine_log"]
 
 def solve_fine_arrays(arrays, config: Config, span: tuple[float, float] | None,
                       estimate_time: bool = True) -> FineAlignResult:
-    """Fine alignment of a log's :func:`acq.log_arrays.load_log_arrays` with ``config``.
+    """Fine alignment of a log's :func:`acq.log.arrays.load_log_arrays` with ``config``.
 
     span : (t0, t1) s from the log start (``--window``) or None for automatic selection.
     estimate_time : False holds the time offset and skew at zero (``--no-time``).
@@ -45,7 +45,7 @@ def solve_fine_arrays(arrays, config: Config, span: tuple[float, float] | None,
 def solve_fine_log(path: str | Path, config: Config, span: tuple[float, float] | None,
                    estimate_time: bool = True) -> FineAlignResult:
     """:func:`solve_fine_arrays` of the log at ``path``."""
-    from acq.log_arrays import load_log_arrays
+    from acq.log.arrays import load_log_arrays
 
     return solve_fine_arrays(load_log_arrays(path), config, span, estimate_time)
 

@@ -17,13 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
-from acq.faults import FaultPlan
-from acq.gx3_emulator import Gx3Emulator
-from acq.mip_emulator import MipEmulator
-from acq.nortek_emulator import VectorEmulator
-from acq.phins_emulator_nmea import PhinsNmeaEmulator
-from acq.phins_emulator_stdbin import PhinsStdbinEmulator
-from acq.pty_device import PtyDevice
+from acq.gx3.emulator import Gx3Emulator
+from acq.link.faults import FaultPlan
+from acq.link.pty_device import PtyDevice
+from acq.mip.emulator import MipEmulator
+from acq.nortek.emulator import VectorEmulator
+from acq.phins.nmea_emulator import PhinsNmeaEmulator
+from acq.phins.stdbin_emulator import PhinsStdbinEmulator
 from acq.samples import ImuSamples
 
 __all__ = ["MockDevices"]
@@ -73,10 +73,10 @@ class MockDevices:
     ----------
     sim : a :class:`fusion.sim.SimResult` (or build one with :meth:`from_scenario`).
     gx3_protocol : ``gx3`` (single-byte) or ``mip``. phins_protocol : nmea, stdbin or both.
-    faults : device name (``gx3``, ``phins``, ``adv``) → :class:`acq.faults.FaultPlan`.
+    faults : device name (``gx3``, ``phins``, ``adv``) → :class:`acq.link.faults.FaultPlan`.
     speed : simulated seconds per wall second. link_dir : folder of the stable device links.
-    record : keep what each emulator sent (:attr:`acq.pty_device.PtyDevice.sent`), for tests.
-    with_adv : also serve a Nortek Vector (:class:`acq.nortek_emulator.VectorEmulator`) at
+    record : keep what each emulator sent (:attr:`acq.link.pty_device.PtyDevice.sent`), for tests.
+    with_adv : also serve a Nortek Vector (:class:`acq.nortek.emulator.VectorEmulator`) at
         ``paths["adv"]``, at ``adv_baud``, reporting velocity in ``adv_coord_system`` (xyz or beam).
     """
 

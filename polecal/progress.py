@@ -80,8 +80,8 @@ def working(label: str, detail: str = "") -> Iterator[Progress]:
 
 
 def read_log(path, **options):
-    """:func:`acq.log_arrays.load_log_arrays` of ``path`` with a progress line of the raw messages read."""
-    from acq.log_arrays import load_log_arrays
+    """:func:`acq.log.arrays.load_log_arrays` of ``path`` with a progress line of the raw messages read."""
+    from acq.log.arrays import load_log_arrays
 
     with Progress(f"reading {path}") as bar:
         return load_log_arrays(path, progress=bar.update, **options)

@@ -3,7 +3,7 @@ the simulated host arrival times — no pseudo-terminals, no waiting in real tim
 
 The log holds what ``polecal log`` would have recorded of the same world (``/gx3/raw`` with
 0xCC frames, ``/phins/raw`` with NMEA bursts and/or Std Bin telegrams, ``/adv/raw`` with the
-Nortek Vector's binary records from :class:`acq.nortek_emulator.VectorEmulator` — its
+Nortek Vector's binary records from :class:`acq.nortek.emulator.VectorEmulator` — its
 power-up configuration, then a velocity record per sample and a system record each second —
 read at the simulated ADV arrival times, ``/polecal/config``),
 so every offline command can be run on hours of simulated dive in seconds. A stall in the
@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from acq.gx3_batch import encode_frames
-from acq.mcap_log import LogWriter
-from acq.nortek_emulator import VectorEmulator
-from acq.phins_emulator_nmea import PhinsNmeaEmulator, nmea_burst
-from acq.phins_emulator_stdbin import PhinsStdbinEmulator
+from acq.gx3.batch import encode_frames
+from acq.log.writer import LogWriter
+from acq.nortek.emulator import VectorEmulator
+from acq.phins.nmea_emulator import PhinsNmeaEmulator, nmea_burst
+from acq.phins.stdbin_emulator import PhinsStdbinEmulator
 from calib import frames
 
 __all__ = ["write_sim_log"]

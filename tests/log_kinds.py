@@ -13,10 +13,10 @@ import threading
 from functools import cache
 from pathlib import Path
 
-from acq.device_setup import device_specs
-from acq.logger import run_logger
-from acq.mcap_read import log_parts
-from acq.mcap_recover import recover
+from acq.log.reader import log_parts
+from acq.log.recover import recover
+from acq.record.device_setup import device_specs
+from acq.record.logger import run_logger
 from calib.config import load_config, to_dict
 from fusion.sim import simulate
 from polecal.cli import main

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from acq.capture import Capture
-from acq.mcap_read import iter_raw, read_json
-from acq.nortek_framer import NortekFramer
+from acq.log.capture import Capture
+from acq.log.reader import iter_raw, read_json
+from acq.nortek.framer import NortekFramer
 from polecal.mock_devices import MockDevices
 from tests.test_log_e2e import mono_times
 

@@ -12,13 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from acq.adv_stream import AdvStream
-from acq.capture import Capture
-from acq.nortek_codec import encode
-from acq.nortek_emulator import VectorEmulator
+from acq.log.capture import Capture
+from acq.log.schemas import SCHEMAS, schema_name_for_topic
+from acq.nortek.codec import encode
+from acq.nortek.emulator import VectorEmulator
 from acq.samples import AdvSamples
-from acq.schemas import SCHEMAS, schema_name_for_topic
-from acq.streams import make_stream
+from acq.stream.adv import AdvStream
+from acq.stream.devices import make_stream
 
 DATA = Path(__file__).parent / "data" / "nortek"
 

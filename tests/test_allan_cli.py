@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from acq.gx3_batch import encode_frames
-from acq.mcap_log import LogWriter
+from acq.gx3.batch import encode_frames
+from acq.log.writer import LogWriter
 from calib.config import load_config
 from polecal.cli import main
 

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import pytest
 
-from acq.mcap_log import LogWriter
+from acq.log.writer import LogWriter
 
 T0_NS = 1_720_000_000_000_000_000
 

@@ -21,8 +21,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from acq.clock import ClockDiscipline, ClockModel, HostClock, arrival_bounds, discipline_offline, host_clock
-from acq.tick_unwrap import TickUnwrapper
+from acq.clock.discipline import ClockDiscipline, ClockModel, HostClock, arrival_bounds, discipline_offline, host_clock
+from acq.clock.tick_unwrap import TickUnwrapper
 
 TARGET_RMS_S = 0.2e-3
 BASE_S = 3e-3
@@ -496,7 +496,7 @@ def test_backlog_read_at_open_is_stamped_before_its_arrival(vectorised):
     # 1.5 s of samples held in a buffer come in one read when the port opens, then live reads
     # follow: with each sample's arrival bound, no output is after its read, and the held samples
     # run back from the read's (fresh) last sample by device time. (Longer backlogs never reach
-    # the discipline: acq.recorder stamps them from the device clock itself.)
+    # the discipline: acq.record.recorder stamps them from the device clock itself.)
     s = make_stream(90, 100, 30.0, 11, stall_p=0.0)
     backlog = s.t - s.t[0] < 1.5
     h = s.h.copy()

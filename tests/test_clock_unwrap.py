@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from acq.clock.tick_unwrap import TickUnwrapper
 from acq.errors import ProtocolError
-from acq.tick_unwrap import TickUnwrapper
 
 M = 1 << 32
 TPS = 62_500

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from acq.device_setup import device_specs
+from acq.record.device_setup import device_specs
 from calib.coarse_align import angle_between_deg
 from calib.config import load_config, to_dict
 from fusion.sim import simulate

@@ -126,13 +126,13 @@ def test_deck_command_takes_an_adv_port(tmp_path):
 
 
 def test_the_nis_plot_is_judged_against_the_monitored_innovations_degrees_of_freedom():
-    """The live NIS is that of the 2 gyro-innovation components across the pole (fusion.quality.NIS_DOF):
+    """The live NIS is that of the 2 gyro-innovation components across the pole (fusion.product.quality.NIS_DOF):
     its 95 % bound is χ²₂'s 5.99 (scipy-independent: −2 ln 0.05), not χ²₃'s 7.81."""
     import math
 
     import pytest
 
-    from fusion.quality import NIS_DOF
+    from fusion.product.quality import NIS_DOF
     from polecal.deck.fusion_screen import NIS_95, PLOTS
 
     assert NIS_DOF == 2

@@ -14,7 +14,7 @@ import time
 import pytest
 from rich.text import Text
 
-from acq.device_setup import device_specs
+from acq.record.device_setup import device_specs
 from calib.config import load_config, to_dict
 from fusion.sim import simulate
 from polecal.deck.app import DeckApp

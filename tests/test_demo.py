@@ -15,7 +15,7 @@ import re
 import numpy as np
 import pytest
 
-from acq.mcap_read import topics
+from acq.log.reader import topics
 from calib.frames import angle_between
 from fusion.sim import simulate
 from fusion.sim.world import World

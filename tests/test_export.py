@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from fusion.current import CurrentResult, bin_average
 from fusion.errors import FusionError
-from fusion.export import (
+from fusion.product.current import CurrentResult, bin_average
+from fusion.product.export import (
     CSV_COLUMNS,
     CurrentCsvWriter,
     NetcdfWindowWriter,
@@ -16,7 +16,7 @@ from fusion.export import (
     write_current_csv,
     write_netcdf,
 )
-from fusion.quality import FLAG_MASKS, FLAG_MEANINGS
+from fusion.product.quality import FLAG_MASKS, FLAG_MEANINGS
 
 UTC0 = 1_720_000_000.0  # 2024-07-03T09:46:40Z
 FS = 16.0
@@ -99,7 +99,7 @@ def test_netcdf_averages_closed_form(tmp_path, ramp):
     np.testing.assert_allclose(back.vel_std_1min.sel(dir="E").values, 1e-3 * np.std(t[:960], ddof=1))
     assert back.count_1min.values.tolist() == [960, 960]
     assert back.flagged_count_1min.values.tolist() == [1, 1]
-    # 1σ of a mean: ADV noise over n, head error over n_eff = T / 2 s (fusion.current), east component.
+    # 1σ of a mean: ADV noise over n, head error over n_eff = T / 2 s (fusion.product.current), east component.
     np.testing.assert_allclose(back.vel_sigma_1min.sel(dir="E").values, np.sqrt(0.005**2 / 960 + 0.02**2 / 30))
     bounds = back.time_1s_bnds.values[0]
     np.testing.assert_array_equal(bounds, np.array(["2024-07-03T09:46:40", "2024-07-03T09:46:41"],

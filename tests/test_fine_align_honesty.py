@@ -27,7 +27,7 @@ import json
 import numpy as np
 import pytest
 
-from acq import log_arrays
+from acq.log import arrays as log_arrays
 from calib import frames
 from fusion.sim import FLEX_WORLDS, simulate
 from fusion.sim.gx3 import inertial_errors

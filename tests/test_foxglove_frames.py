@@ -12,12 +12,12 @@ import math
 import numpy as np
 import pytest
 
-from acq.foxglove_messages import foxglove_log
-from acq.schemas import SCHEMAS
+from acq.log.foxglove_messages import foxglove_log
+from acq.log.schemas import SCHEMAS
 from calib.config import load_config
-from fusion.current import bin_average
-from fusion.fused_log import pole_transforms
-from fusion.inputs import Geometry
+from fusion.model.inputs import Geometry
+from fusion.offline.fused_log import pole_transforms
+from fusion.product.current import bin_average
 
 jsonschema = pytest.importorskip("jsonschema")
 
@@ -95,8 +95,8 @@ def test_bins_are_stamped_never_before_the_first_sample_they_hold():
 def test_device_attitudes_as_frames_for_the_3d_panel(tmp_path):
     """/phins/tf: world → body from roll, pitch, heading (Rz Ry Rx, written out here); /gx3/tf:
     world → gx3_ahrs from the orientation matrix M (v_μ = M v_NED, so the frame's rotation is Mᵀ)."""
-    from acq.mcap_log import LogWriter
-    from acq.mcap_read import read_json
+    from acq.log.reader import read_json
+    from acq.log.writer import LogWriter
 
     roll, pitch, heading = 0.1, -0.2, 2.5
     c, s = math.cos, math.sin
@@ -127,10 +127,10 @@ def test_device_attitudes_as_frames_for_the_3d_panel(tmp_path):
 
 
 def test_attitude_quaternions_agree_with_scipy_for_any_rotation():
-    """The closed forms of acq.attitude_frames against scipy's Rotation (an independent implementation)."""
+    """The closed forms of acq.log.attitude_frames against scipy's Rotation (an independent implementation)."""
     from scipy.spatial.transform import Rotation
 
-    from acq.attitude_frames import _gx3, _phins
+    from acq.log.attitude_frames import _gx3, _phins
 
     rng = np.random.default_rng(3)
     for r in Rotation.random(500, random_state=rng):

@@ -6,7 +6,7 @@ The client here is the ``websockets`` package speaking the Foxglove WebSocket pr
 the same protocol, renamed), reads ``serverInfo`` and ``advertise`` (text), subscribes to
 channels by id and takes the binary ``messageData`` frames (opcode 0x01, subscription id u32,
 log time u64 ns, payload; little-endian). The server is the real one of ``polecal log`` and
-the deck (:class:`acq.foxglove_live.LiveServer`) on the real recorders and emulated devices on
+the deck (:class:`acq.record.foxglove_live.LiveServer`) on the real recorders and emulated devices on
 pseudo-terminals; the truth is the log the same session wrote.
 """
 
@@ -20,8 +20,8 @@ import time
 
 import pytest
 
-from acq.foxglove_live import LiveServer, device_topics, parse_address
-from acq.mcap_read import iter_messages
+from acq.log.reader import iter_messages
+from acq.record.foxglove_live import LiveServer, device_topics, parse_address
 from polecal.cli import main
 from polecal.mock_devices import MockDevices
 from tests.test_deck_fine import stdbin_app, swinging_sim

@@ -14,17 +14,17 @@ import pytest
 from mcap.reader import make_reader
 
 from acq.errors import LogFileError
-from acq.log_arrays import load_log_arrays
-from acq.mcap_log import LogWriter
-from acq.mcap_read import iter_raw, open_log
+from acq.log.arrays import load_log_arrays
+from acq.log.reader import iter_raw, open_log
+from acq.log.writer import LogWriter
 from calib.config import load_config
-from fusion.current import current_ned
-from fusion.deltas import truth_delta_v
 from fusion.filters import RECORD_KEYS, StrapdownOptions, run_offline
-from fusion.fuse_log import Alignment, fuse_log
-from fusion.fused_log import CurrentStream, FusedLogWriter, json_rows
-from fusion.inputs import Geometry, align_inputs
-from fusion.noise import ImuNoise
+from fusion.model.deltas import truth_delta_v
+from fusion.model.inputs import Geometry, align_inputs
+from fusion.model.noise import ImuNoise
+from fusion.offline.fuse_log import Alignment, fuse_log
+from fusion.offline.fused_log import CurrentStream, FusedLogWriter, json_rows
+from fusion.product.current import current_ned
 from fusion.sim import simulate
 from fusion.sim.world import World, chunked
 from polecal.cli import main
@@ -85,8 +85,9 @@ def in_memory(dive):
     alignment = Alignment(np.array(p.q_b_to_mu_true), np.array(p.gyro_bias_radps), 0.0, 0.0, None, "truth")
     geometry = Geometry.from_config(config, q_b_to_mu=alignment.q_b_to_mu, gyro_bias_radps=alignment.gyro_bias_radps)
     inputs = align_inputs(arrays.gx3, arrays.phins, time_map=alignment.time_map(arrays.phins.t_s[0]))
+    # as fuse (fusion.compare.strapdown)
     result = run_offline(inputs, "full", geometry, ImuNoise.from_config(config),
-                         strapdown=StrapdownOptions(phins_rate_hz=p.phins_rate_hz))  # as fuse (fusion.strapdown)
+                         strapdown=StrapdownOptions(phins_rate_hz=p.phins_rate_hz))
     current = current_ned(result, inputs.q_b_to_w, arrays.adv, geometry.q_b_to_adv)
     return arrays, alignment, geometry, inputs, result, current
 

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from calib.config import load_config
-from fusion.allan import (
+from fusion.errors import FusionError
+from fusion.model.allan import (
     NotStaticError,
     allan_deviation,
     allan_from_static,
@@ -15,8 +16,7 @@ from fusion.allan import (
     plot_allan,
     static_motion,
 )
-from fusion.errors import FusionError
-from fusion.noise import GM_ALLAN_PEAK, ImuNoise, report_p0, white_variance
+from fusion.model.noise import GM_ALLAN_PEAK, ImuNoise, report_p0, white_variance
 from fusion.sim.gx3 import inertial_errors
 from fusion.sim.params import SimParams, resolve
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.signal import butter, filtfilt
 
-from fusion import baselines
+from fusion.compare import baselines
 from fusion.errors import FusionError
 from tests.test_fusion_cases import make_case
 

@@ -1,7 +1,7 @@
 """Simulated fusion cases with known truth, shared by the fusion tests and bench/bench_fusion.py.
 
 :func:`make_case` simulates a run (fusion.sim), aligns the GX3 and PHINS samples
-(:func:`fusion.inputs.align_inputs`, the GX3 validity times being true times already),
+(:func:`fusion.model.inputs.align_inputs`, the GX3 validity times being true times already),
 builds the geometry an alignment would give (the true mount, the true constant gyro bias as
 prior with a 1σ that covers its drift) and evaluates the truth *exactly at the GX3 times*
 (fusion.sim.world.World — the stored truth grid is offset from the GX3 clock).
@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 
 from calib import frames
-from fusion.deltas import truth_delta_v
-from fusion.inputs import FusionInputs, Geometry, align_inputs
-from fusion.noise import ImuNoise
+from fusion.model.deltas import truth_delta_v
+from fusion.model.inputs import FusionInputs, Geometry, align_inputs
+from fusion.model.noise import ImuNoise
 from fusion.sim import SimResult, simulate
 from fusion.sim.world import World, chunked
 

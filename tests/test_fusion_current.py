@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from fusion.current import bin_average, current_ned
 from fusion.errors import FusionError
 from fusion.filters import run_offline
+from fusion.product.current import bin_average, current_ned
 from fusion.sim.world import World
 from tests.test_fusion_cases import make_case
 

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from calib import frames
-from fusion import deltas
-from fusion.inputs import Geometry
+from fusion.model import deltas
+from fusion.model.inputs import Geometry
 from fusion.rowwise import cross_matrix_t, quat_matrix, rotate_by, rotvec_matrix, tilt_from_displacement
 from fusion.sim import simulate
 from fusion.sim.world import World
@@ -90,7 +90,7 @@ def test_accelerometer_delta_rate_equals_the_derivative_of_the_true_delta(run):
 
 
 def test_accelerometer_delta_integrates_to_the_truth_from_its_start(run):
-    from fusion.inputs import FusionInputs
+    from fusion.model.inputs import FusionInputs
 
     sim, _, t, truth, geo, gx3 = run
     inputs = FusionInputs(t_s=t, omega_mu_radps=gx3["gyro"], f_mu_mps2=gx3["accel"], q_b_to_w=truth["q_b_to_w"],

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from fusion.discretize import input_integral, van_loan
 from fusion.errors import FusionError
+from fusion.model.discretize import input_integral, van_loan
 
 
 def _direct(F, GQG, dt):
@@ -37,8 +37,8 @@ def test_van_loan_equals_direct_integration_on_a_coupled_system():
 def test_van_loan_on_the_fusion_model_matches_integration():
     """The full model's own frozen F and Q_c over one GX3 step."""
     from fusion.filters.full import FullModel
-    from fusion.inputs import Geometry
-    from fusion.noise import ImuNoise
+    from fusion.model.inputs import Geometry
+    from fusion.model.noise import ImuNoise
 
     lin = FullModel(Geometry.from_config(), ImuNoise.from_config(), 0.01).linear
     Phi, Qd = van_loan(lin.F, np.eye(lin.n), lin.Qc, 0.01)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from fusion import baselines
+from fusion.compare import baselines
 from fusion.errors import FusionError
 from fusion.filters import (
     RECORD_KEYS,
@@ -23,7 +23,7 @@ from fusion.filters import (
     run_offline,
 )
 from fusion.filters.seed import SeedModel
-from fusion.inputs import FIELDS, FusionInputs
+from fusion.model.inputs import FIELDS, FusionInputs
 from tests.test_fusion_cases import make_case
 
 LO, HI = chi2.ppf([0.025, 0.975], 3)

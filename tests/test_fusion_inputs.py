@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from fusion.errors import FusionError
-from fusion.inputs import FusionInputs, Geometry, align_inputs
+from fusion.model.inputs import FusionInputs, Geometry, align_inputs
 from fusion.sim import simulate
 from fusion.sim.world import World, chunked
 

@@ -23,7 +23,7 @@ from fusion.filters.model import InputQuadrature
 from fusion.filters.monitor import InnovationMonitor, MonitorOptions
 from fusion.filters.result import compute_outputs
 from fusion.filters.seed import SeedModel
-from fusion.inputs import FIELDS, FusionInputs
+from fusion.model.inputs import FIELDS, FusionInputs
 from tests.test_fusion_cases import make_case
 
 NEVER_STEADY = EngineOptions(converge_tol=0.0)

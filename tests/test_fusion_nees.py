@@ -21,7 +21,7 @@ from scipy.stats import chi2
 
 from fusion.filters import run_offline
 from fusion.filters.full import FullModel
-from fusion.inputs import FIELDS, FusionInputs
+from fusion.model.inputs import FIELDS, FusionInputs
 from tests.test_fusion_cases import make_case
 
 DURATION_S = 240.0
@@ -99,7 +99,7 @@ def test_linearisation_cov_is_the_variance_of_the_along_pole_delta_change():
 
 
 def _nees_nis(case, options=None):
-    from fusion.noise import ImuNoise
+    from fusion.model.noise import ImuNoise
 
     noise = ImuNoise.from_config(bias_instability_tau_s=case.sim.params.bias_instability_tau_s)  # told: ×1
     res = run_offline(case.inputs, "full", case.geometry, noise, options=options)
@@ -114,9 +114,9 @@ def test_adaptive_scales_stay_honest_where_fixed_ones_do_not():
     """The GX3 noise twice the configured density (a world the filter is not told of): the report's
     fixed factors (α = ALPHA_TRUSTED = 2, R × R_SAFETY) leave the smoothed Δv NEES well above 3
     and the NIS above its χ²₂ mean of 2; the adaptive α, β (DESIGN.md §5) bring both back, at
-    the same error (fusion.noise module docstring)."""
+    the same error (fusion.model.noise module docstring)."""
     from fusion.filters import EngineOptions, MonitorOptions
-    from fusion.noise import ALPHA_TRUSTED, R_SAFETY
+    from fusion.model.noise import ALPHA_TRUSTED, R_SAFETY
 
     case = make_case("dive", 240.0, 2, flex_rms_deg=0.3, flex_hz=2.0, gyro_white_radps_rthz=2 * 5.235988e-4,
                      accel_white_mps2_rthz=2 * 7.84532e-4)

@@ -8,9 +8,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from acq import gx3_codec as codec
 from acq.errors import ProtocolError
-from acq.gx3_table import COMMAND_BY_NAME, COMMANDS, REPLIES, REPLY_BY_NAME
+from acq.gx3 import codec
+from acq.gx3.table import COMMAND_BY_NAME, COMMANDS, REPLIES, REPLY_BY_NAME
 
 # A 0xCC frame read from a 3DM-GX3-25 on Linux: LORD-MicroStrain/MSCL issue #84, comment by
 # vibhoraggarwal, 2019-07-22 (decimal bytes; hex and decoded values in reference/gx3.md §5.1).

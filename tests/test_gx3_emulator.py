@@ -7,12 +7,12 @@ import pytest
 import serial
 from scipy.spatial.transform import Rotation
 
-from acq import gx3_codec as codec
 from acq.errors import ProtocolError
-from acq.faults import FaultPlan
-from acq.gx3_emulator import Gx3Emulator
-from acq.gx3_framer import Gx3Framer
-from acq.pty_device import PtyDevice
+from acq.gx3 import codec
+from acq.gx3.emulator import Gx3Emulator
+from acq.gx3.framer import Gx3Framer
+from acq.link.faults import FaultPlan
+from acq.link.pty_device import PtyDevice
 from acq.samples import ImuSamples
 
 G = 9.80665

@@ -5,11 +5,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from acq import gx3_codec as codec
 from acq.errors import ProtocolError
-from acq.faults import FaultInjector, FaultPlan
-from acq.gx3_framer import Gx3Framer
-from acq.gx3_table import REPLIES
+from acq.gx3 import codec
+from acq.gx3.framer import Gx3Framer
+from acq.gx3.table import REPLIES
+from acq.link.faults import FaultInjector, FaultPlan
 from tests.test_gx3_codec import REAL_CC
 from tests.test_gx3_streams import cc_stream, checksum_ok, control_replies, frames_of, point_one_frame
 

@@ -13,14 +13,14 @@ import time
 import pytest
 
 from acq.errors import DeviceError
-from acq.faults import uart_misread
-from acq.gx3_emulator import Gx3Emulator
-from acq.gx3_session import WrongDeviceError, configure_gx3
-from acq.gx3_table import REPLIES
-from acq.mip_emulator import MipEmulator
-from acq.pty_device import PtyDevice
-from acq.serial_link import SerialLink
-from acq.streams import Gx3Stream
+from acq.gx3.emulator import Gx3Emulator
+from acq.gx3.session import WrongDeviceError, configure_gx3
+from acq.gx3.table import REPLIES
+from acq.link.faults import uart_misread
+from acq.link.pty_device import PtyDevice
+from acq.link.serial_link import SerialLink
+from acq.mip.emulator import MipEmulator
+from acq.stream.devices import Gx3Stream
 
 RUNS = 20
 
@@ -118,7 +118,7 @@ def test_silent_device_still_fails_with_a_clear_error():
 
 class _UartLink:
     """A link to an emulator through a UART model: at another speed than the emulator's, both
-    directions are what a receiver at the wrong speed makes of them (acq.faults.uart_misread)."""
+    directions are what a receiver at the wrong speed makes of them (acq.link.faults.uart_misread)."""
 
     def __init__(self, emulator, baud: int):
         self.emulator, self.baud, self.writes = emulator, baud, []
@@ -140,7 +140,7 @@ class _UartLink:
 
 
 def test_another_device_on_the_port_is_named_and_sent_nothing():
-    from acq.phins_emulator_nmea import PhinsNmeaEmulator
+    from acq.phins.nmea_emulator import PhinsNmeaEmulator
     from fusion.sim import simulate
 
     emulator = PhinsNmeaEmulator(simulate("deck", 5, 1).phins, 20.0)

@@ -5,8 +5,8 @@ import struct
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from acq.gx3_batch import encode_frames
-from acq.gx3_codec import encode
+from acq.gx3.batch import encode_frames
+from acq.gx3.codec import encode
 
 G = 9.80665
 
@@ -56,7 +56,7 @@ def checksum_ok(frame: bytes) -> bool:
 
 def test_cc_stream_is_physical():
     """|accel| ≈ g, the matrix is a rotation, ticks advance by 625 at 100 Hz, checksums pass."""
-    from acq.gx3_codec import decode
+    from acq.gx3.codec import decode
 
     msgs = [decode(f) for f in frames_of(cc_stream(50, seed=1))]
     assert all(abs(np.linalg.norm(m.accel_mps2) - G) < 0.3 for m in msgs)

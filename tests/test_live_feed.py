@@ -2,7 +2,7 @@
 
 Samples of a simulated dive are pushed in their simulated host-arrival order (GX3 and PHINS
 interleaved, as the recorders deliver them); the feed must give the estimates of the same
-filter stepped on :func:`fusion.inputs.align_inputs` of the whole record, the ADV-head
+filter stepped on :func:`fusion.model.inputs.align_inputs` of the whole record, the ADV-head
 velocity of the truth, and a per-sample processing cost within the 5 ms budget.
 """
 
@@ -13,9 +13,9 @@ import pytest
 
 from fusion.filters import build_model, make_filter
 from fusion.filters.live import LiveFilter
-from fusion.inputs import FIELDS, FusionInputs, Geometry, align_inputs
-from fusion.live_feed import LiveFeed
-from fusion.noise import ImuNoise
+from fusion.live.feed import LiveFeed
+from fusion.model.inputs import FIELDS, FusionInputs, Geometry, align_inputs
+from fusion.model.noise import ImuNoise
 from fusion.sim import simulate
 from fusion.sim.world import World, chunked
 
@@ -140,7 +140,7 @@ def test_a_late_phins_clock_leaves_the_estimates_on_the_gx3_timeline():
     """A PHINS whose epochs are stamped τ = 0.1 s late (its output latency), the alignment's
     ``time_map`` t → t + τ: the feed moves the PHINS epochs back onto the GX3 timeline, so the
     estimates carry the GX3 sample times and equal the filter on the unshifted record (and the
-    ADV head velocity follows the truth at those times) — the offline path of fusion.fuse_log."""
+    ADV head velocity follows the truth at those times) — the offline path of fusion.offline.fuse_log."""
     tau = 0.1
     sim = simulate("dive", 20.0, 5)
     geometry = Geometry.from_config(None, q_b_to_mu=sim.params.q_b_to_mu_true)

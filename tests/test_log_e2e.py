@@ -18,12 +18,12 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from acq.faults import FaultPlan
-from acq.gx3_framer import Gx3Framer
-from acq.mcap_read import iter_raw, read_json, topics
-from acq.nmea_epoch import EpochAssembler
-from acq.nmea_framer import NmeaFramer
-from acq.recorder import LOG_GATHER_S
+from acq.gx3.framer import Gx3Framer
+from acq.link.faults import FaultPlan
+from acq.log.reader import iter_raw, read_json, topics
+from acq.phins.nmea_epoch import EpochAssembler
+from acq.phins.nmea_framer import NmeaFramer
+from acq.record.recorder import LOG_GATHER_S
 from polecal.mock_devices import MockDevices
 from tests.test_recorder import read_latencies
 
@@ -132,7 +132,7 @@ def test_disciplined_gx3_time_error_and_drift(dive_log):
 def test_reads_gather_on_the_clean_phins_link_and_not_on_the_jittery_gx3(dive_log):
     """Once a clock is locked, `polecal log` lets reads gather on a link whose reads keep ending near
     the clock envelope — this PHINS has no faults — and keeps them one frame long on a jittery one
-    (this GX3: 0–10 ms delivery jitter), where the envelope needs every frame (acq/recorder.py)."""
+    (this GX3: 0–10 ms delivery jitter), where the envelope needs every frame (acq/record/recorder.py)."""
     out, mock, _ = dive_log
     modes = {dev: [(t, d) for t, d in read_json(out, f"/{dev}/events") if d["kind"] == "read_mode"]
              for dev in ("gx3", "phins")}

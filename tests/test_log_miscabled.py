@@ -2,7 +2,7 @@
 
 Emulated devices on pseudo-terminals (polecal.mock_devices, fed by the truth simulator) are
 cabled wrongly and the real command runs in child processes, all at once, for 10 s. A pty
-ignores the baud, so acq.pty_device garbles both directions whenever the host's speed differs
+ignores the baud, so acq.link.pty_device garbles both directions whenever the host's speed differs
 from the emulator's, as a UART at the wrong speed does. The console must name what is on the
 port before the 10 s are over (so within 10 s of start), give the fix, keep every raw byte, and
 exit 3 when a device never gave a valid frame.
@@ -18,9 +18,9 @@ import sys
 
 import pytest
 
-from acq.mcap_read import iter_raw, read_json
-from acq.port_probe import identify
-from acq.pty_device import PtyDevice
+from acq.link.pty_device import PtyDevice
+from acq.log.reader import iter_raw, read_json
+from acq.record.port_probe import identify
 from polecal.commands.log import fixed_command
 from polecal.mock_devices import MockDevices
 

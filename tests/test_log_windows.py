@@ -1,5 +1,5 @@
-"""Raw channels → disciplined samples: the ADV path (acq.adv_decode, acq.log_arrays) and the
-windowed reader (acq.log_windows), on logs written byte for byte from the simulator.
+"""Raw channels → disciplined samples: the ADV path (acq.nortek.adv_decode, acq.log.arrays) and the
+windowed reader (acq.log.windows), on logs written byte for byte from the simulator.
 
 Truth: the simulator's sample times and values. Every sample's disciplined time estimates its
 earliest possible arrival, i.e. its true time + the host's base latency (DESIGN.md §4,
@@ -9,22 +9,22 @@ earliest possible arrival, i.e. its true time + the host's base latency (DESIGN.
 import numpy as np
 import pytest
 
-from acq.adv_decode import AdvDecoder, AdvRows
 from acq.errors import LogFileError
-from acq.faults import FaultInjector, FaultPlan
-from acq.gx3_batch import encode_frames
-from acq.log_arrays import load_log_arrays
-from acq.log_windows import (
+from acq.gx3.batch import encode_frames
+from acq.link.faults import FaultInjector, FaultPlan
+from acq.log.arrays import load_log_arrays
+from acq.log.reader import iter_messages, topics
+from acq.log.windows import (
     Gx3BatchDecoder,
     PhinsBatchDecoder,
     _Gx3StreamDecoder,
     _PhinsStreamDecoder,
     iter_log_windows,
 )
-from acq.mcap_log import LogWriter
-from acq.mcap_read import iter_messages, topics
-from acq.mip_batch import encode_imu
-from acq.nortek_emulator import DEFAULT_BEAM2INST, VectorEmulator
+from acq.log.writer import LogWriter
+from acq.mip.batch import encode_imu
+from acq.nortek.adv_decode import AdvDecoder, AdvRows
+from acq.nortek.emulator import DEFAULT_BEAM2INST, VectorEmulator
 from calib import frames
 from fusion.sim import simulate
 from polecal.cli import main
@@ -242,7 +242,7 @@ def assert_same_decoding(path, device: str, every: int = 700) -> int:
 
 def _rewrite(src, dst, gx3_reads=None, damage: FaultPlan | None = None, split: float = 0.0, seed: int = 0):
     """Copy the raw channels of ``src`` to ``dst``: GX3 reads replaced by ``gx3_reads`` (in order),
-    each device's bytes through a :class:`acq.faults.FaultInjector`, and a fraction ``split`` of
+    each device's bytes through a :class:`acq.link.faults.FaultInjector`, and a fraction ``split`` of
     the reads cut in two at a random byte (the second part read 0.3 ms later)."""
     rng = np.random.default_rng(seed)
     injectors: dict[str, FaultInjector] = {}

@@ -21,10 +21,9 @@ from hypothesis import strategies as st
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import CompressionType, IndexType, Writer
 
-import acq.mcap_log
+import acq.log.writer
 from acq.errors import LogFileError
-from acq.mcap_log import LogWriter, part_path
-from acq.mcap_read import (
+from acq.log.reader import (
     iter_messages,
     iter_raw,
     json_to_arrays,
@@ -33,7 +32,8 @@ from acq.mcap_read import (
     read_json,
     topics,
 )
-from acq.schemas import SCHEMAS, schema_name_for_topic
+from acq.log.schemas import SCHEMAS, schema_name_for_topic
+from acq.log.writer import LogWriter, part_path
 
 T0 = 1_760_000_000_000_000_000  # ns since the Unix epoch (2025-10-09)
 
@@ -283,8 +283,8 @@ def test_maybe_flush_puts_an_idle_stream_on_disk(tmp_path):
     assert log.stats.messages_flushed == 1
     with open(path, "rb") as f:  # the open log, as a reader would see it after a crash now
         cut = f.read()
-    assert cut.startswith(acq.mcap_log.MAGIC) and not cut.endswith(acq.mcap_log.MAGIC)
-    from acq.mcap_recover import recover
+    assert cut.startswith(acq.log.writer.MAGIC) and not cut.endswith(acq.log.writer.MAGIC)
+    from acq.log.recover import recover
 
     (tmp_path / "copy.mcap").write_bytes(cut)
     report = recover(tmp_path / "copy.mcap", tmp_path / "rec.mcap")
@@ -456,7 +456,7 @@ class _SmallDisk(io.FileIO):
 @pytest.mark.parametrize("stay_full", [False, True])
 def test_disk_full_keeps_everything_up_to_the_last_flush(tmp_path, monkeypatch, stay_full):
     disk = type("Disk", (_SmallDisk,), {"limit": 40_000, "stay_full": stay_full})
-    monkeypatch.setattr(acq.mcap_log, "_open_output", lambda path, overwrite: disk(path, "wb"))
+    monkeypatch.setattr(acq.log.writer, "_open_output", lambda path, overwrite: disk(path, "wb"))
     path = tmp_path / "dive.mcap"
     clock = FakeClock()
     reads = payloads(5000, seed=11)
@@ -477,7 +477,7 @@ def test_disk_full_keeps_everything_up_to_the_last_flush(tmp_path, monkeypatch, 
     if stay_full:  # no room for an ending: the file stops at the last flush, for `polecal recover`
         with pytest.raises(LogFileError, match="truncated"):
             open_log(path)
-        from acq.mcap_recover import recover
+        from acq.log.recover import recover
 
         recover(path, tmp_path / "rec.mcap")
         path = tmp_path / "rec.mcap"

@@ -26,9 +26,9 @@ from mcap.writer import CompressionType, IndexType, Writer
 
 import polecal.cli
 from acq.errors import LogFileError
-from acq.mcap_log import LogWriter
-from acq.mcap_read import iter_raw, open_log
-from acq.mcap_recover import default_output, recover
+from acq.log.reader import iter_raw, open_log
+from acq.log.recover import default_output, recover
+from acq.log.writer import LogWriter
 
 T0 = 1_760_000_000_000_000_000
 
@@ -247,7 +247,7 @@ CHILD = textwrap.dedent("""
     import sys, time
     sys.path.append({root!r})  # tests from the checkout; the packages as installed
     from tests.test_mcap_recover import payload
-    from acq.mcap_log import LogWriter
+    from acq.log.writer import LogWriter
     log = LogWriter(sys.argv[1], flush_interval_s=0.2)
     i, last = 0, -1
     while True:
@@ -296,7 +296,7 @@ REAL_DISK = textwrap.dedent("""
     import json, os, shutil, sys
     sys.path.append({root!r})  # tests from the checkout; the packages as installed
     from acq.errors import LogFileError
-    from acq.mcap_log import LogWriter
+    from acq.log.writer import LogWriter
     small, out = sys.argv[1], sys.argv[2]
     clock = [0.0]
     log = LogWriter(os.path.join(small, "dive.mcap"), clock=lambda: clock[0], flush_interval_s=1.0)
@@ -372,7 +372,7 @@ def test_recovered_logs_carry_message_indexes(tmp_path):
 
 
 def test_scanner_handles_a_stream_not_starting_with_magic():
-    from acq.mcap_read import McapScanner
+    from acq.log.reader import McapScanner
 
     scanner = McapScanner(io.BytesIO(b"garbage" * 5))
     assert list(scanner.items()) == [] and "magic" in scanner.problem

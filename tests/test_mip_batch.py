@@ -8,11 +8,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from acq import mip_batch
-from acq import mip_codec as codec
 from acq.errors import ProtocolError
-from acq.faults import FaultInjector, FaultPlan
-from acq.mip_framer import MipFramer
+from acq.link.faults import FaultInjector, FaultPlan
+from acq.mip import batch as mip_batch
+from acq.mip import codec
+from acq.mip.framer import MipFramer
 from tests.test_mip_framer import P, checksum_ok, good_packets
 
 DATA = Path(__file__).parent / "data" / "mip"

@@ -9,10 +9,10 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from acq import mip_codec as codec
 from acq.errors import ProtocolError
 from acq.message import Message
-from acq.mip_table import FIELDS, G_MPS2, IMU_SET, MESSAGES
+from acq.mip import codec
+from acq.mip.table import FIELDS, G_MPS2, IMU_SET, MESSAGES
 
 DATA = Path(__file__).parent / "data" / "mip"
 CAPTURE = (DATA / "mip_static.bin").read_bytes()

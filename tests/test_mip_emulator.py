@@ -8,11 +8,11 @@ import pytest
 import serial
 from scipy.spatial.transform import Rotation
 
-from acq import mip_codec as codec
 from acq.errors import DeviceError
-from acq.mip_emulator import MipEmulator
-from acq.mip_framer import MipFramer
-from acq.pty_device import PtyDevice
+from acq.link.pty_device import PtyDevice
+from acq.mip import codec
+from acq.mip.emulator import MipEmulator
+from acq.mip.framer import MipFramer
 from acq.samples import ImuSamples
 
 PING = bytes.fromhex("75 65 01 02 02 01 E0 C6")

@@ -9,10 +9,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from acq import mip_codec as codec
-from acq.faults import FaultInjector, FaultPlan
-from acq.mip_framer import VECTOR_SCAN_BYTES, MipFramer
-from acq.mip_table import IMU_SET
+from acq.link.faults import FaultInjector, FaultPlan
+from acq.mip import codec
+from acq.mip.framer import VECTOR_SCAN_BYTES, MipFramer
+from acq.mip.table import IMU_SET
 
 DATA = Path(__file__).parent / "data" / "mip"
 CAPTURE = (DATA / "mip_static.bin").read_bytes()

@@ -3,7 +3,7 @@ is a static record, with the configured GX3 noise (issue 13: a log for the tour'
 
 The mock and the logger run as a user runs them (child processes, pseudo-terminals). Truth: the
 configured angle random walk N (calib/default_config.toml), which for white rate noise sampled at
-f_s gives a per-sample standard deviation N·√f_s; and fusion.allan's static test, which the
+f_s gives a per-sample standard deviation N·√f_s; and fusion.model.allan's static test, which the
 moving scenarios fail.
 """
 
@@ -18,9 +18,9 @@ import sys
 import numpy as np
 import pytest
 
-from acq.mcap_read import read_json
+from acq.log.reader import read_json
 from calib.config import load_config
-from fusion.allan import static_motion
+from fusion.model.allan import static_motion
 
 pytestmark = pytest.mark.timeout(90)
 

@@ -1,4 +1,4 @@
-"""Body rates, angular acceleration and specific force derived from an NMEA-only PHINS (fusion.nav_derived).
+"""Body rates, angular acceleration and specific force derived from an NMEA-only PHINS (fusion.model.nav_derived).
 
 Closed forms: attitudes built with scipy (``R_bw(t) = R_0 Exp(ω t)``, DESIGN.md §3: ``R_bw = Rz(h) Ry(p)
 Rx(r)``, so ``d/dt R_bw = R_bw [ω×]`` with the constant body rate ω) and polynomial velocities, whose
@@ -16,18 +16,18 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from acq.log_arrays import load_log_arrays
+from acq.log.arrays import load_log_arrays
 from acq.samples import NavSamples
 from fusion.errors import FusionError
 from fusion.filters import run_offline
-from fusion.inputs import align_inputs
-from fusion.nav_derived import (
+from fusion.model.inputs import align_inputs
+from fusion.model.nav_derived import (
     DerivedNavSamples,
     derive_body_kinematics,
     derived_noise,
     needs_derivation,
 )
-from fusion.noise import ImuNoise
+from fusion.model.noise import ImuNoise
 from polecal.sim_log import write_sim_log
 from tests.test_fusion_cases import make_case
 

@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from acq.errors import ProtocolError
-from acq.nmea_codec import (
+from acq.phins.nmea_codec import (
     checksum,
     decode_body,
     decode_sentence,
@@ -23,7 +23,7 @@ from acq.nmea_codec import (
     encode_si,
     frame_body,
 )
-from acq.nmea_table import SENTENCES, Clock, Fixed, Hex, Int, Letter, Text
+from acq.phins.nmea_table import SENTENCES, Clock, Fixed, Hex, Int, Letter, Text
 from calib.frames import quat_from_rph, rotate
 
 DATA = Path(__file__).parent / "data" / "nmea"

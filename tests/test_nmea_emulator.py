@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from acq.nmea_codec import decode_sentence
-from acq.nmea_epoch import EpochAssembler
-from acq.nmea_framer import NmeaFramer
-from acq.nmea_table import STANDARD_BURST
-from acq.phins_emulator_nmea import PhinsNmeaEmulator, nmea_burst, utm_from_latlon
+from acq.phins.nmea_codec import decode_sentence
+from acq.phins.nmea_emulator import PhinsNmeaEmulator, nmea_burst, utm_from_latlon
+from acq.phins.nmea_epoch import EpochAssembler
+from acq.phins.nmea_framer import NmeaFramer
+from acq.phins.nmea_table import STANDARD_BURST
 from acq.samples import NavSamples
 
 DATA = Path(__file__).parent / "data" / "nmea"

@@ -9,9 +9,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from acq.message import Message
-from acq.nmea_codec import decode_sentence, frame_body
-from acq.nmea_epoch import EpochAssembler
-from acq.nmea_framer import decode_capture
+from acq.phins.nmea_codec import decode_sentence, frame_body
+from acq.phins.nmea_epoch import EpochAssembler
+from acq.phins.nmea_framer import decode_capture
 
 DATA = Path(__file__).parent / "data" / "nmea"
 LINES = (DATA / "phins_samples.txt").read_text().splitlines()

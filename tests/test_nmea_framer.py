@@ -8,10 +8,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from acq.message import FramerStats
-from acq.nmea_codec import decode_sentence, frame_body
-from acq.nmea_epoch import EpochAssembler
-from acq.nmea_framer import MAX_SENTENCE_BYTES, NmeaFramer, decode_capture
-from acq.nmea_table import SENTENCES
+from acq.phins.nmea_codec import decode_sentence, frame_body
+from acq.phins.nmea_epoch import EpochAssembler
+from acq.phins.nmea_framer import MAX_SENTENCE_BYTES, NmeaFramer, decode_capture
+from acq.phins.nmea_table import SENTENCES
 
 DATA = Path(__file__).parent / "data" / "nmea"
 LINES = (DATA / "phins_samples.txt").read_text().splitlines()

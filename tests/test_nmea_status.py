@@ -1,4 +1,4 @@
-"""PHINS status words → named flags (acq.phins_status), against phins.md §1.3/§1.7 and the vectors."""
+"""PHINS status words → named flags (acq.phins.status), against phins.md §1.3/§1.7 and the vectors."""
 
 import json
 from pathlib import Path
@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from acq import phins_status as ps
+from acq.phins import status as ps
 
 DATA = Path(__file__).parent / "data" / "nmea"
 EXPECTED = json.loads((DATA / "phins_samples.expected.json").read_text())

@@ -5,10 +5,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from acq.nortek_batch import decode_capture, record_dtype
-from acq.nortek_codec import VelocityContext, checksum, encode
-from acq.nortek_framer import NortekFramer
-from acq.nortek_table import RECORDS
+from acq.nortek.batch import decode_capture, record_dtype
+from acq.nortek.codec import VelocityContext, checksum, encode
+from acq.nortek.framer import NortekFramer
+from acq.nortek.table import RECORDS
 
 DATA = Path(__file__).parent / "data" / "nortek"
 IMU = (DATA / "vector_data_imu01_slice.bin").read_bytes()

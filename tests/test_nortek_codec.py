@@ -8,10 +8,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from acq import gx3_codec
 from acq.errors import ProtocolError
-from acq.nortek_codec import VelocityContext, bcd_clock, checksum, clock_bcd, decode, encode, gx3_to_wire
-from acq.nortek_table import IMU_VARIANTS, RECORDS
+from acq.gx3 import codec as gx3_codec
+from acq.nortek.codec import VelocityContext, bcd_clock, checksum, clock_bcd, decode, encode, gx3_to_wire
+from acq.nortek.table import IMU_VARIANTS, RECORDS
 
 G = 9.80665
 FIXED = {r.id: r.length for r in RECORDS.values() if r.length is not None}

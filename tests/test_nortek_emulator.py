@@ -8,10 +8,10 @@ import serial
 from scipy.spatial.transform import Rotation
 
 from acq.errors import ProtocolError
-from acq.nortek_batch import decode_capture
-from acq.nortek_emulator import VectorEmulator
-from acq.nortek_framer import NortekFramer
-from acq.pty_device import PtyDevice
+from acq.link.pty_device import PtyDevice
+from acq.nortek.batch import decode_capture
+from acq.nortek.emulator import VectorEmulator
+from acq.nortek.framer import NortekFramer
 from acq.samples import AdvSamples, ImuSamples
 
 G = 9.80665

@@ -7,9 +7,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from acq.nortek_batch import decode_capture
-from acq.nortek_codec import VelocityContext, checksum, decode, encode
-from acq.nortek_framer import NortekFramer
+from acq.nortek.batch import decode_capture
+from acq.nortek.codec import VelocityContext, checksum, decode, encode
+from acq.nortek.framer import NortekFramer
 
 DATA = Path(__file__).parent / "data" / "nortek"
 WHOI = (DATA / "whoi_vector_records.bin").read_bytes()

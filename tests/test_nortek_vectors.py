@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 from acq.errors import ProtocolError
-from acq.nortek_batch import decode_capture
-from acq.nortek_codec import checksum, decode, encode
-from acq.nortek_framer import NortekFramer
+from acq.nortek.batch import decode_capture
+from acq.nortek.codec import checksum, decode, encode
+from acq.nortek.framer import NortekFramer
 
 DATA = Path(__file__).parent / "data" / "nortek"
 FILES = ["vector_burst_mode01.VEC", "vector_data_imu01_slice.bin", "whoi_vector_records.bin",

@@ -97,7 +97,7 @@ def test_every_tracked_package_data_file_is_in_the_wheel(wheel_names):
 def test_the_wheel_ships_the_packages_and_no_bytecode_or_checkout_extras(wheel_names):
     tops = {name.split("/")[0] for name in wheel_names if not name.split("/")[0].endswith(".dist-info")}
     assert tops == set(PACKAGES)
-    assert "polecal/cli.py" in wheel_names and "acq/logger.py" in wheel_names
+    assert "polecal/cli.py" in wheel_names and "acq/record/logger.py" in wheel_names
     assert not [n for n in wheel_names if "__pycache__" in n or n.endswith((".pyc", ".pyo"))]
 
 

@@ -1,5 +1,5 @@
-"""acq.port_probe recognises each protocol in real device captures (tests/data, with their READMEs),
-and nothing in what a UART at the wrong speed makes of them (acq.faults.uart_misread)."""
+"""acq.record.port_probe recognises each protocol in real device captures (tests/data, with their READMEs),
+and nothing in what a UART at the wrong speed makes of them (acq.link.faults.uart_misread)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from acq.faults import uart_misread
-from acq.port_probe import DEVICE_BAUDS, identify
+from acq.link.faults import uart_misread
+from acq.record.port_probe import DEVICE_BAUDS, identify
 
 DATA = Path(__file__).parent / "data"
 
@@ -20,7 +20,7 @@ def _nmea() -> bytes:  # the vectors keep LF only; the wire has CR LF
 
 def _gx3() -> bytes:
     """Single-byte GX3 0xCC replies from polecal's emulator (no public capture of that protocol is kept)."""
-    from acq.gx3_emulator import Gx3Emulator
+    from acq.gx3.emulator import Gx3Emulator
     from fusion.sim import simulate
 
     emulator = Gx3Emulator(simulate("deck", 2, 1).gx3, streaming=True)

@@ -13,7 +13,7 @@ import subprocess
 import sys
 
 from calib.config import load_config
-from fusion.fuse_log import fuse_log
+from fusion.offline.fuse_log import fuse_log
 from fusion.sim import simulate
 from polecal.progress import CLEAR, Progress
 from polecal.sim_log import write_sim_log

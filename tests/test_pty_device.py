@@ -5,8 +5,8 @@ import time
 import pytest
 import serial
 
-from acq.faults import FaultInjector, FaultPlan
-from acq.pty_device import PtyDevice
+from acq.link.faults import FaultInjector, FaultPlan
+from acq.link.pty_device import PtyDevice
 
 
 class EchoEmulator:

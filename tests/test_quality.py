@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from acq.samples import AdvSamples
-from fusion.current import CurrentResult, bin_average
 from fusion.errors import FusionError
 from fusion.filters.result import FusionEvent, FusionResult
-from fusion.quality import (
+from fusion.product.current import CurrentResult, bin_average
+from fusion.product.quality import (
     FLAG_MASKS,
     FLAG_MEANINGS,
     FUSION_INTERPOLATED,

@@ -10,15 +10,15 @@ import time
 
 import numpy as np
 
-from acq.clock import HostClock
-from acq.gx3_framer import Gx3Framer
-from acq.mcap_log import LogWriter
-from acq.mcap_read import iter_raw, read_json
+from acq.clock.discipline import HostClock
+from acq.gx3.framer import Gx3Framer
+from acq.link.pty_device import PtyDevice
+from acq.link.serial_link import SerialLink
+from acq.log.reader import iter_raw, read_json
+from acq.log.writer import LogWriter
 from acq.message import FramerStats
-from acq.pty_device import PtyDevice
-from acq.recorder import BATCH_S, DeviceRecorder
-from acq.serial_link import SerialLink
-from acq.streams import Sample
+from acq.record.recorder import BATCH_S, DeviceRecorder
+from acq.stream.devices import Sample
 
 
 class CounterEmulator:
@@ -157,14 +157,14 @@ def _stamps_and_arrivals(path, device: str, topic: str, utc_minus_mono_ns: int):
 
 def test_ports_streaming_20s_before_the_logger_opens_them(tmp_path):
     """A GX3 and a PHINS stream 20 s before the logger opens them, behind a USB-bridge FIFO
-    (4 KiB, acq.pty_device) and — a serial device server's socket buffer — 256 KiB. No sample
+    (4 KiB, acq.link.pty_device) and — a serial device server's socket buffer — 256 KiB. No sample
     is stamped after the read that brought it; samples the buffers held are flagged backlog,
     stamped by their device clock: within 20 ms of when they were sent, although they arrived up to
     17 s later. (Through the 4 KiB FIFO nothing is held by the time the recorder reads: the
     logger's first opening and pyserial's flush at the second discard it, as a bridge's reset does.)"""
-    from acq.gx3_emulator import Gx3Emulator
-    from acq.logger import DeviceSpec, run_logger
-    from acq.phins_emulator_nmea import PhinsNmeaEmulator
+    from acq.gx3.emulator import Gx3Emulator
+    from acq.phins.nmea_emulator import PhinsNmeaEmulator
+    from acq.record.logger import DeviceSpec, run_logger
     from fusion.sim import simulate
 
     sim = simulate("deck", PRE_OPEN_S + 15, 2)

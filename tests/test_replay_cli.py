@@ -13,8 +13,8 @@ import shlex
 import subprocess
 import sys
 
-from acq.capture import Capture
-from acq.mcap_read import topics
+from acq.log.capture import Capture
+from acq.log.reader import topics
 from polecal.cli import main
 from polecal.commands.replay import log_command
 

@@ -10,7 +10,7 @@ Two independent checks:
   ``["number", "null"]`` or ``"null"`` is "Unsupported type" and the whole channel fails; an
   array's ``items`` an object schema whose ``type`` is boolean, string, number, integer or
   object (an array of arrays is refused); a ``oneOf`` only of numeric ``const``. To those,
-  polecal's own rules (acq/schemas.py): ``additionalProperties: false`` on every record (a
+  polecal's own rules (acq/log/schemas.py): ``additionalProperties: false`` on every record (a
   counter map's values typed), ``required`` only of listed keys, a description on every leaf.
 * the ``jsonschema`` package validates every message of every JSON channel of every kind of log
   polecal writes (logger, split parts, simulate, fuse, recover: tests/log_kinds.py) and the
@@ -27,10 +27,10 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 
-from acq.adv_stream import AdvStream
-from acq.mcap_log import _json_bytes
-from acq.schemas import SCHEMAS, schema_bytes
-from acq.streams import Gx3Stream, PhinsStream
+from acq.log.schemas import SCHEMAS, schema_bytes
+from acq.log.writer import _json_bytes
+from acq.stream.adv import AdvStream
+from acq.stream.devices import Gx3Stream, PhinsStream
 from tests.log_kinds import every_log, log_kinds_root
 
 DATA = Path(__file__).parent / "data"
@@ -189,7 +189,7 @@ def test_the_deck_results_match_their_schemas(tmp_path):
     it, from a simulated deck session's log (the rotations of the axis-check scenario)."""
     import numpy as np
 
-    from acq.log_arrays import load_log_arrays
+    from acq.log.arrays import load_log_arrays
     from calib import frames
     from calib.axis_check import axis_check
     from calib.coarse_align import coarse_from_ahrs, coarse_from_config, resample_attitude

@@ -8,8 +8,8 @@ import time
 import pytest
 
 from acq.errors import DeviceError
-from acq.pty_device import PtyDevice
-from acq.serial_link import SerialLink, autodetect_baud
+from acq.link.pty_device import PtyDevice
+from acq.link.serial_link import SerialLink, autodetect_baud
 from tests.test_pty_device import EchoEmulator
 
 

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from acq.stdbin_batch import decode_capture
-from acq.stdbin_framer import StdbinFramer
+from acq.phins.stdbin_batch import decode_capture
+from acq.phins.stdbin_framer import StdbinFramer
 from tests.test_stdbin_framer import damaged_streams, random_frame, stream_of
 
 DATA = Path(__file__).parent / "data" / "stdbin"

@@ -8,9 +8,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from acq.errors import DeviceError
-from acq.phins_emulator_stdbin import DEFAULT_BLOCKS, EARTH_RATE_RADPS, PhinsStdbinEmulator
+from acq.phins.stdbin_emulator import DEFAULT_BLOCKS, EARTH_RATE_RADPS, PhinsStdbinEmulator
+from acq.phins.stdbin_framer import StdbinFramer
 from acq.samples import NavSamples
-from acq.stdbin_framer import StdbinFramer
 
 ALL_NAV = ["attitude_heading", "heading_roll_pitch_rate", "rotation_rate_vessel_frame",
            "acceleration_vessel_frame", "position", "speed_geographic_frame", "system_date",

@@ -8,10 +8,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from acq.phins_emulator_stdbin import DEFAULT_BLOCKS
-from acq.stdbin_codec import checksum, decode, encode_raw
-from acq.stdbin_framer import StdbinFramer, byte_sum
-from acq.stdbin_table import layout_for_blocks
+from acq.phins.stdbin_codec import checksum, decode, encode_raw
+from acq.phins.stdbin_emulator import DEFAULT_BLOCKS
+from acq.phins.stdbin_framer import StdbinFramer, byte_sum
+from acq.phins.stdbin_table import layout_for_blocks
 
 DATA = Path(__file__).parent / "data" / "stdbin"
 V3 = (DATA / "log_STDBIN_V3.log").read_bytes()

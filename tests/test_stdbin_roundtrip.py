@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from acq.errors import ProtocolError
-from acq.stdbin_codec import checksum, decode, encode, encode_message, encode_raw
-from acq.stdbin_table import BLOCKS_BY_NAME, HEADERS, VERSIONS, field_docs, layout, layout_for_blocks
+from acq.phins.stdbin_codec import checksum, decode, encode, encode_message, encode_raw
+from acq.phins.stdbin_table import BLOCKS_BY_NAME, HEADERS, VERSIONS, field_docs, layout, layout_for_blocks
 
 ALL_BLOCKS = sorted(BLOCKS_BY_NAME)
 LON_FIELDS = {f"{b.name}.{s.sources[0]}" for b in BLOCKS_BY_NAME.values() for s in b.si if s.kind == "lon"}

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from acq.stdbin_batch import decode_capture
-from acq.stdbin_codec import decode, encode_message, encode_raw
-from acq.stdbin_framer import StdbinFramer
+from acq.phins.stdbin_batch import decode_capture
+from acq.phins.stdbin_codec import decode, encode_message, encode_raw
+from acq.phins.stdbin_framer import StdbinFramer
 
 DATA = Path(__file__).parent / "data" / "stdbin"
 LOGS = ["log_STDBIN_V3", "log_STDBIN_V5"]

@@ -14,8 +14,8 @@ import stat
 import pytest
 
 import polecal.cli
-from acq import udev_rules
-from acq.udev_rules import (
+from acq.link import udev_rules
+from acq.link.udev_rules import (
     UdevError,
     check_rules,
     check_serial,

@@ -45,13 +45,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fusion.discretize import van_loan
 from fusion.filters.kalman import LinearRecursion, predict, steady_state, update
 from fusion.filters.model import InputQuadrature
 from fusion.filters.monitor import InnovationMonitor, MonitorOptions
 from fusion.filters.result import FusionEvent, FusionResult, compute_outputs
 from fusion.filters.smoother import SteadySmoother, decay_grid, grid_parts, rts_step
-from fusion.inputs import FusionInputs
+from fusion.model.discretize import van_loan
+from fusion.model.inputs import FusionInputs
 
 __all__ = ["EMIT_MIN", "EngineOptions", "ForwardFilter", "Pipeline", "Smoother"]
 

@@ -7,13 +7,13 @@ DESIGN.md §5.6): the flex tilt is the smallest rotation taking ``r`` to ``r + s
 Carrying the tilt as the displacement keeps the gyro out of the propagation: it enters once,
 as the measurement, so process and measurement noise stay independent.
 
-Dynamics (DESIGN.md §5.5, exact kinematics of :mod:`fusion.deltas`):
+Dynamics (DESIGN.md §5.5, exact kinematics of :mod:`fusion.model.deltas`):
 
     d/dt Δv_b = Exp(δθ) R_μb (f̃_μ − b_a) − f_b − α_b × l − ω_b × (ω_b × l) − ω_b × Δv_b
     d/dt s    = Δv_b − ω_b × s
 
 Measurements per GX3 sample: the gyro motion delta, exact with the flex (module
-:mod:`fusion.deltas`),
+:mod:`fusion.model.deltas`),
 
     0 = Δv_b − (w × e − ω_b × r) + ν,   w = Exp(δθ) R_μb (ω̃_μ − b_g) − R_bwᵀ ω_ie,   e = Exp(δθ) r
 
@@ -32,7 +32,7 @@ by up to 11 % on 0.5° at 3 Hz). Frozen Jacobians (at zero flex, level trim
 and rest): ``∂Δv̇/∂s = −[f̄×][r×]/|r|²`` (gravity through the tilt, ``f̄ = [0, 0, −g]``),
 ``∂Δv̇/∂δb_a = −R_μb``, ``∂ṡ/∂Δv = I``, gyro row ``H = [I, 0, −[r×] R_μb, 0]``; the rest of each
 term is evaluated at the linearisation point (:mod:`fusion.filters.model`). Noise: accelerometer
-and PHINS specific-force white noise into Δv, bias intensities (:class:`fusion.noise.ImuNoise`)
+and PHINS specific-force white noise into Δv, bias intensities (:class:`fusion.model.noise.ImuNoise`)
 with reversion to the prior over ``2σ_prior²/q``, ``R_g = (N_g² + N_ph²)/Δt · [r×][r×]ᵀ + σ_floor² I`` (plus
 the unresolved-motion jitter the monitor estimates, :mod:`fusion.filters.model`).
 
@@ -60,8 +60,8 @@ from calib.frames import skew
 from fusion.errors import FusionError
 from fusion.filters.model import LinearModel, across
 from fusion.filters.seed import GRAVITY_MPS2, bias_time_constant
-from fusion.inputs import FusionInputs, Geometry
-from fusion.noise import ImuNoise
+from fusion.model.inputs import FusionInputs, Geometry
+from fusion.model.noise import ImuNoise
 from fusion.rowwise import cross, cross_matrix_t, matvec_t, quat_matrix, rotate_by, tilt_from_displacement
 
 __all__ = ["FLEX_PRIOR_FLOOR_RAD", "FLEX_PRIOR_MARGIN", "FullModel", "FullOptions", "identify_flex_tilt_rms"]

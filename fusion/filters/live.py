@@ -30,7 +30,6 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from scipy.linalg.lapack import dgesv
 
-from fusion.discretize import van_loan
 from fusion.errors import FusionError
 from fusion.filters.engine import EngineOptions, Level
 from fusion.filters.full import FullModel
@@ -38,7 +37,8 @@ from fusion.filters.kalman import joseph_update
 from fusion.filters.monitor import InnovationMonitor
 from fusion.filters.result import RECORD_KEYS, FusionEvent, compute_outputs
 from fusion.filters.seed import SeedModel
-from fusion.inputs import FIELDS, FusionInputs
+from fusion.model.discretize import van_loan
+from fusion.model.inputs import FIELDS, FusionInputs
 from fusion.rowwise import cross_matrix_t
 
 __all__ = ["LiveFilter", "StepQuadrature"]
@@ -94,7 +94,7 @@ class LiveFilter:
         return self._levels[key]
 
     def step(self, sample) -> dict[str, list[float]]:
-        """Filter one GX3 sample — a mapping (or object with attributes) of the :data:`fusion.inputs.FIELDS`
+        """Filter one GX3 sample — a mapping (or object with attributes) of the :data:`fusion.model.inputs.FIELDS`
         for one time (``t_s`` a number, the others vectors) — and return its record (exactly
         :data:`fusion.filters.result.RECORD_KEYS`, lists of 3 floats). Everything else of the
         sample's output (sigmas, tilt, NIS, α) is in :attr:`last`."""
@@ -102,7 +102,7 @@ class LiveFilter:
 
     def step_many(self, samples: Sequence | FusionInputs) -> list[dict[str, list[float]]]:
         """Filter a burst of GX3 samples in time order — a sequence of samples as :meth:`step` takes
-        them, or a :class:`~fusion.inputs.FusionInputs` — and return their records; the same as
+        them, or a :class:`~fusion.model.inputs.FusionInputs` — and return their records; the same as
         calling :meth:`step` on each in turn (outputs of all of them in :attr:`columns`).
 
         Raises :class:`~fusion.errors.FusionError` (and filters none of the burst) when a sample
@@ -317,7 +317,7 @@ _COLUMNS = {name: slice(start, start + w) for name, start, w in
 
 
 def _pack(samples: Sequence) -> FusionInputs:
-    """The samples (mappings or objects with the :data:`~fusion.inputs.FIELDS`) as validated inputs:
+    """The samples (mappings or objects with the :data:`~fusion.model.inputs.FIELDS`) as validated inputs:
     one (L, 23) array checked at once, the fields views of its columns."""
     L = len(samples)
     rows = np.empty((L, _WIDTH))
@@ -475,8 +475,8 @@ class _FullRows:
 class _FloatOutputs:
     """:func:`fusion.filters.result.compute_outputs` of one sample in floats, for the seed and full
     models: Δv and the biases from the state (``state_parts``), the Microstrain's world velocity
-    (:func:`fusion.deltas.mu_world_velocity`), the ADV head's motion delta with its Jacobian
-    (:func:`fusion.deltas.head_delta_v`, flexed for the full model) and world velocity, and the 1σ
+    (:func:`fusion.model.deltas.mu_world_velocity`), the ADV head's motion delta with its Jacobian
+    (:func:`fusion.model.deltas.head_delta_v`, flexed for the full model) and world velocity, and the 1σ
     of each (the Δv covariance carried through ``R_bw`` and ``R_bw M``)."""
 
     def __init__(self, model):

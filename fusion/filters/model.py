@@ -22,8 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fusion.discretize import input_integral, van_loan
 from fusion.errors import FusionError
+from fusion.model.discretize import input_integral, van_loan
 
 __all__ = ["DiscreteModel", "InputQuadrature", "LinearModel", "across"]
 

@@ -41,7 +41,7 @@ from scipy.stats import chi2
 
 from fusion.errors import FusionError
 from fusion.filters.kalman import nis as nis_of
-from fusion.noise import ALPHA_START, R_SAFETY
+from fusion.model.noise import ALPHA_START, R_SAFETY
 
 __all__ = ["InnovationMonitor", "MonitorOptions", "Observation"]
 

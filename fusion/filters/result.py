@@ -32,8 +32,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from fusion.deltas import head_delta_v, mu_world_velocity
-from fusion.inputs import FusionInputs
+from fusion.model.deltas import head_delta_v, mu_world_velocity
+from fusion.model.inputs import FusionInputs
 from fusion.rowwise import cross, matvec, quat_matrix
 
 __all__ = ["RECORD_KEYS", "FusionEvent", "FusionResult", "compute_outputs"]

@@ -1,7 +1,7 @@
 """The report's 9-state linear time-invariant filter (report 3.1, eq. 3.3–3.18) with the measurement fixed.
 
 States (eq. 3.3): ``x = [Δv_b (3, m/s, b), δb_g (3, rad/s, μ), δb_a (3, m/s², μ)]`` — the biases as
-deviations from the alignment prior ``b_g0``, ``b_a0`` (:class:`fusion.inputs.Geometry`).
+deviations from the alignment prior ``b_g0``, ``b_a0`` (:class:`fusion.model.inputs.Geometry`).
 
 Propagation (eq. 3.14–3.18, as the report has it: no lever-arm, transport or flex terms, the
 pole pivoting about the PHINS centre, no earth rate — DESIGN.md §5.5–5.7 list what it misses):
@@ -18,7 +18,7 @@ Measurement (DESIGN.md §5.4 — the report's ``H = [0, L R, 0]`` cannot correct
 
 Noise (eq. 3.21–3.29 made dimensionally consistent): ``Q_c,Δv = N_a² + 2σ_v²/Δt`` (accelerometer
 VRW plus the differenced PHINS velocity, per-step variance ``2σ_v²``), bias blocks the bias
-random-walk intensities (:class:`fusion.noise.ImuNoise`); ``R = (N_g²/Δt + B_g² + N_ph²/Δt)
+random-walk intensities (:class:`fusion.model.noise.ImuNoise`); ``R = (N_g²/Δt + B_g² + N_ph²/Δt)
 [l×][l×]ᵀ + σ_floor² I`` — eq. 3.27's ``diag[L σ²]`` taken literally is zero (``L`` is skew), the
 covariance of ``ν = −l × n`` is this congruence. The biases revert to their prior over
 ``τ = 2σ_prior²/q`` (an addition: without it the split between a constant Δv and a gyro bias
@@ -31,8 +31,8 @@ import numpy as np
 
 from calib.frames import skew
 from fusion.filters.model import LinearModel, across
-from fusion.inputs import FusionInputs, Geometry
-from fusion.noise import ImuNoise, report_p0
+from fusion.model.inputs import FusionInputs, Geometry
+from fusion.model.noise import ImuNoise, report_p0
 from fusion.rowwise import cross, matvec_t, quat_matrix
 
 __all__ = ["GRAVITY_MPS2", "SeedModel"]

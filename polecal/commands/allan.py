@@ -44,7 +44,7 @@ def run(args) -> int:
 
     import numpy as np
 
-    from fusion.allan import allan_from_static, plot_allan
+    from fusion.model.allan import allan_from_static, plot_allan
     from polecal.commands.logwindow import absolute, log_start
     from polecal.progress import read_log, working
 

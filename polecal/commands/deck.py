@@ -8,7 +8,7 @@ gives the live current). ``--mock`` runs against the GX3, PHINS (Std Bin unless
 ``--phins-protocol`` says otherwise: live fusion needs its body rates and specific force) and ADV
 emulators on pseudo-terminals (the ``deck`` scenario). ``--foxglove [HOST:]PORT`` serves what the
 session logs — decoded samples, clocks, events, live fusion and the pole's frames — live to
-Foxglove or Lichtblick (:mod:`acq.foxglove_live`). Exit status 3, as ``polecal log``, when a
+Foxglove or Lichtblick (:mod:`acq.record.foxglove_live`). Exit status 3, as ``polecal log``, when a
 device never gave a valid frame.
 """
 
@@ -35,7 +35,7 @@ def add_arguments(parser) -> None:
 
 def build_app(args, *, gx3: str | None, phins: list[str], adv: str | None = None):
     """The :class:`polecal.deck.app.DeckApp` for parsed ``args`` and device ports."""
-    from acq.device_setup import device_specs
+    from acq.record.device_setup import device_specs
     from calib.config import load_config, to_dict
     from polecal.deck.app import DeckApp
     from polecal.deck.session import DeckSession
@@ -79,7 +79,7 @@ def run(args) -> int:
 
 
 def _run_app(app, args) -> None:
-    """Run the deck, serving its log live with ``--foxglove`` (:mod:`acq.foxglove_live`)."""
+    """Run the deck, serving its log live with ``--foxglove`` (:mod:`acq.record.foxglove_live`)."""
     live = start_live_view(getattr(args, "foxglove", None), app.session.specs, fusion=True)
     app.session.live = live
     try:

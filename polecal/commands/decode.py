@@ -15,7 +15,7 @@ import csv
 import json
 import sys
 
-from acq.capture import PROTOCOLS
+from acq.log.capture import PROTOCOLS
 from polecal.progress import Progress
 
 HELP = "decode a raw capture or log to JSON lines or CSV"
@@ -63,7 +63,7 @@ def _shown(bar: Progress, capture, with_raw: bool = True):
 
 
 def run(args) -> int:
-    from acq.capture import Capture
+    from acq.log.capture import Capture
 
     capture = Capture(args.file, args.protocol, args.device)
     with Progress("decode") as bar:

@@ -114,9 +114,9 @@ def run(args) -> int:
 def _log_live(args, out: Path):
     """Steps 1–2: emulated devices on ptys → the logger → the summary; returns the simulation and
     the devices whose log does not hold what their emulator sent."""
-    from acq.logger import DeviceSpec, run_logger
-    from acq.mcap_read import topics
-    from acq.streams import make_stream
+    from acq.log.reader import topics
+    from acq.record.logger import DeviceSpec, run_logger
+    from acq.stream.devices import make_stream
     from calib.config import load_config, to_dict
     from polecal.commands.log import StatusPrinter, install_stop_signals
     from polecal.mock_devices import MockDevices
@@ -225,7 +225,7 @@ def _align(args, sim, log: Path, out: Path) -> None:
 def _fuse_and_compare(sim, log: Path, files: dict[str, Path]) -> bool:
     """Step 5: `polecal fuse`, then the 1-minute mean current against the simulator's current field;
     whether every full minute is within :data:`CURRENT_TARGET_MPS`."""
-    from acq.mcap_read import iter_json
+    from acq.log.reader import iter_json
     from fusion.sim.world import World
 
     print("5. fusion: pole motion and the ocean current at the ADV", flush=True)

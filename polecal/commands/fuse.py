@@ -13,7 +13,7 @@ FUSED.mcap holds /fusion/motion (one message per GX3 sample: dv_b_mps, v_mu_ned_
 v_adv_ned_mps, sigma_dv_b_mps, gyro_bias_radps, accel_bias_mps2, …), /fusion/current (one per
 ADV sample), /fusion/current_1s and /fusion/current_1min (averages with their uncertainty,
 bins aligned to whole seconds/minutes), /fusion/events and /polecal/config. --csv writes the
-motion per GX3 sample. --current-csv and --netcdf write the current product of fusion.export
+motion per GX3 sample. --current-csv and --netcdf write the current product of fusion.product.export
 (east/north/up with quality flags; NetCDF: one NetCDF-4 file holding the samples along an
 unlimited time dimension and the 1 s and 1 min averages). --window T0:T1 is in seconds from
 the log's first message. Every output is checked before the work starts and written under a
@@ -101,8 +101,8 @@ def run(args) -> int:
 
     config = load_config(args.config)  # before the fusion's imports: a bad file is named at once
 
-    from fusion.fuse_log import fuse_log, load_alignment
-    from fusion.fused_log import CurrentExport
+    from fusion.offline.fuse_log import fuse_log, load_alignment
+    from fusion.offline.fused_log import CurrentExport
 
     alignment = load_alignment(args.calib) if args.calib else None
     progress = Progress()

@@ -6,7 +6,7 @@ device events and the configuration in force are logged beside them. Unplugged d
 reconnected (and re-configured) as soon as they return; the file is flushed every second,
 so a power loss costs at most the last second (polecal recover mends the file). With
 --foxglove [HOST:]PORT the JSON channels are also served live to Foxglove or Lichtblick
-(:mod:`acq.foxglove_live`): the same messages as in the log.
+(:mod:`acq.record.foxglove_live`): the same messages as in the log.
 
 A port that gives no valid frame is checked within seconds and the console says what is on it
 and how to fix the command (ports swapped, another device, the wrong baud — a listen-only
@@ -55,7 +55,7 @@ def add_foxglove_argument(parser) -> None:
 
 
 def foxglove_address(text: str) -> tuple[str, int]:
-    from acq.foxglove_live import parse_address
+    from acq.record.foxglove_live import parse_address
 
     try:
         return parse_address(text)
@@ -64,11 +64,11 @@ def foxglove_address(text: str) -> tuple[str, int]:
 
 
 def start_live_view(address: tuple[str, int] | None, specs=(), *, fusion: bool = False):
-    """The :class:`acq.foxglove_live.LiveServer` at ``address`` (None: no live view) with the channels of
+    """The :class:`acq.record.foxglove_live.LiveServer` at ``address`` (None: no live view) with the channels of
     the devices ``specs`` (and of live fusion) advertised, announced on stderr."""
     if address is None:
         return None
-    from acq.foxglove_live import LiveServer, device_topics
+    from acq.record.foxglove_live import LiveServer, device_topics
 
     server = LiveServer(*address)
     server.advertise(device_topics([(s.kind, s.name) for s in specs], fusion=fusion))
@@ -146,8 +146,8 @@ def fixed_command(args, fix: dict[str, str | None]) -> str:
 
 
 def run(args) -> int:
-    from acq.device_setup import device_specs
-    from acq.logger import run_logger
+    from acq.record.device_setup import device_specs
+    from acq.record.logger import run_logger
     from calib.config import load_config, to_dict
 
     config = load_config(args.config)

@@ -2,7 +2,7 @@
 
 polecal log — or any serial program — can then open the paths as if they were the real GX3,
 PHINS and Nortek Vector ADV (leave the ADV out with --no-adv). Faults can be injected into a device's byte stream, e.g.
---faults gx3:flip=1e-4,jitter=0.01 --faults phins:stall=0.05 (see acq/faults.py for every key).
+--faults gx3:flip=1e-4,jitter=0.01 --faults phins:stall=0.05 (see acq/link/faults.py for every key).
 Runs until Ctrl-C or the end of the simulated duration.
 """
 
@@ -39,7 +39,7 @@ def add_arguments(parser) -> None:
 def parse_faults(items: list[str]) -> dict:
     """``DEVICE:PLAN`` items → device name → FaultPlan."""
     from acq.errors import PolecalError
-    from acq.faults import FaultPlan
+    from acq.link.faults import FaultPlan
 
     plans = {}
     for item in items:

@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from acq.mcap_recover import default_output, recover
+    from acq.log.recover import default_output, recover
     from polecal.outputs import check_output
 
     output = args.output or default_output(args.log)

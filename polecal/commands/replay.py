@@ -32,9 +32,9 @@ def run(args) -> int:
     import shutil
     import tempfile
 
-    from acq.mcap_read import open_log
-    from acq.pty_device import PtyDevice
-    from acq.replay import ReplayEmulator, load_raw_reads, raw_devices
+    from acq.link.pty_device import PtyDevice
+    from acq.log.reader import open_log
+    from acq.log.replay import ReplayEmulator, load_raw_reads, raw_devices
     from polecal.commands.log import install_stop_signals
     from polecal.outputs import check_folder
 
@@ -85,7 +85,7 @@ def log_command(log: str, paths: dict[str, str], reads: dict) -> str:
     detected from the recorded bytes of each device (its first 64 KiB)."""
     from pathlib import Path
 
-    from acq.capture import SNIFF_BYTES, detect_protocol
+    from acq.log.capture import SNIFF_BYTES, detect_protocol
 
     words, protocols = ["polecal", "log", "--no-configure"], {}
     kinds = {device: "phins" if re.fullmatch(r"phins\d*", device) else device for device in paths}

@@ -26,7 +26,7 @@ def _usb_id(text: str) -> tuple[str, str]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from acq.udev_rules import DEFAULT_DEST  # light: no heavy dependencies
+    from acq.link.udev_rules import DEFAULT_DEST  # light: no heavy dependencies
 
     sub = parser.add_subparsers(dest="udev_command", metavar="ACTION", required=True)
     install = sub.add_parser("install", help="fill in serial numbers, write the rules, reload udev",
@@ -53,7 +53,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from acq import udev_rules
+    from acq.link import udev_rules
 
     if args.udev_command == "check":
         return _check(args, udev_rules)

@@ -106,9 +106,9 @@ class DeckApp(App):
         if self.session.feed is not None and not restart:
             return
         from fusion.filters import make_filter
-        from fusion.inputs import Geometry
-        from fusion.live_feed import LiveFeed
-        from fusion.noise import ImuNoise
+        from fusion.live.feed import LiveFeed
+        from fusion.model.inputs import Geometry
+        from fusion.model.noise import ImuNoise
 
         cfg = self.config
         bias = cfg.calibration.gyro_bias_radps

@@ -240,7 +240,7 @@ class FineScreen(Screen):
     @work(thread=True, exclusive=True, group="fine-solve")
     def solve(self, t0_log: float, t1_log: float) -> None:
         """Snapshot the log and run the fine alignment on the collected span (thread worker)."""
-        from acq.log_arrays import load_log_arrays
+        from acq.log.arrays import load_log_arrays
         from polecal.commands.logwindow import log_start
 
         session = self.app.session

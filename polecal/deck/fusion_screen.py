@@ -1,10 +1,10 @@
 """The live-fusion screen: terminal plots of the filter's output as it runs.
 
-The session's :class:`fusion.live_feed.LiveFeed` (attached by :meth:`DeckApp.start_fusion`
+The session's :class:`fusion.live.feed.LiveFeed` (attached by :meth:`DeckApp.start_fusion`
 on first view) filters in the session's fusion thread; this screen only reads its recent
 estimates, about seven times a second, and redraws six plots: Δv (b), ADV-head velocity (NED),
 the current (NED, from the ADV's water velocity; "no ADV" without an ADV), the normalised innovation squared (filter
-health: the monitored gyro innovation has ``fusion.quality.NIS_DOF`` = 2 components, so a healthy NIS is χ²₂ —
+health: the monitored gyro innovation has ``fusion.product.quality.NIS_DOF`` = 2 components, so a healthy NIS is χ²₂ —
 mean 2, median 1.39 — and 5.99 is its 95 % bound), gyro and accelerometer biases (μ).
 """
 
@@ -20,7 +20,7 @@ from textual.screen import Screen
 from textual.widgets import Footer, Header, Static
 from textual_plotext import PlotextPlot
 
-from fusion.quality import NIS_DOF
+from fusion.product.quality import NIS_DOF
 
 REFRESH_S = 0.15  # s: ≥ 5 Hz with margin for timer jitter
 SPAN_S = 30.0     # seconds of history plotted

@@ -1,4 +1,4 @@
-"""The deck session: one :func:`acq.logger.run_logger` run and a live window of what it decoded.
+"""The deck session: one :func:`acq.record.logger.run_logger` run and a live window of what it decoded.
 
 The UI owns one :class:`DeckSession`. :meth:`DeckSession.run` blocks (the app calls it from a
 thread worker) while the logger writes every device into the session's MCAP log; the
@@ -6,14 +6,14 @@ recorders' live tap fills bounded buffers that the screens read with :meth:`gx3_
 :meth:`gx3_orientation` and :meth:`phins_attitude`. Times are the recorders' disciplined
 sample times (s, host monotonic clock).
 
-With a :class:`fusion.live_feed.LiveFeed` attached (:attr:`DeckSession.feed`), the tap also
+With a :class:`fusion.live.feed.LiveFeed` attached (:attr:`DeckSession.feed`), the tap also
 queues every GX3 and PHINS sample into it, and a fusion thread of the session (started and
 joined by :meth:`DeckSession.run`, never the UI thread) filters them as they become
 processable. :meth:`snapshot_log` gives a complete copy of the log being written, for the
 offline solvers.
 
 A mis-cabled port is named as ``polecal log`` names it: the logger's port check
-(:mod:`acq.port_probe`) gives one :class:`PortNotice` per finding (what is on the port, the
+(:mod:`acq.record.port_probe`) gives one :class:`PortNotice` per finding (what is on the port, the
 options that would cure it), kept in :attr:`DeckSession.notices`; :meth:`port_findings` gives
 what each port without valid frames carries.
 """
@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from acq.logger import OPTION, DeviceSpec, run_logger
-from acq.port_probe import Finding
-from acq.recorder import RecorderStatus
+from acq.record.logger import OPTION, DeviceSpec, run_logger
+from acq.record.port_probe import Finding
+from acq.record.recorder import RecorderStatus
 
 __all__ = ["DeckSession", "PortNotice", "next_log_path"]
 
@@ -38,8 +38,8 @@ BUFFER_S = 600.0  # seconds of decoded samples kept for the wizards
 
 def next_log_path(out: Path) -> Path:
     """``out`` if free, else the first free ``<stem>-0001<suffix>``, ``-0002`` …: each logging run gets
-    its own file, named as ``polecal log`` names the parts of a split log (:func:`acq.mcap_log.part_path`)."""
-    from acq.mcap_log import part_path
+    its own file, named as ``polecal log`` names the parts of a split log (:func:`acq.log.writer.part_path`)."""
+    from acq.log.writer import part_path
 
     n = 0
     while (candidate := part_path(out, n)).exists():
@@ -49,7 +49,7 @@ def next_log_path(out: Path) -> Path:
 
 @dataclass(frozen=True)
 class PortNotice:
-    """One port-check line of the logger (:func:`acq.logger.port_notice`).
+    """One port-check line of the logger (:func:`acq.record.logger.port_notice`).
 
     device : the device name (``gx3``, ``phins``, …) it is about, None if no device's port
     matches. text : the whole line: the option and port, what is on the port and the likely
@@ -87,7 +87,7 @@ class DeckSession:
 
     Parameters
     ----------
-    specs : devices to record (:func:`acq.device_setup.device_specs`).
+    specs : devices to record (:func:`acq.record.device_setup.device_specs`).
     out : the MCAP log of the first logging run; later runs get ``-2``, ``-3`` … suffixes.
     config : the configuration in force, as a dict (written into each log).
     max_rate_hz : the highest sample rate expected, to size the buffers (BUFFER_S of it).
@@ -101,15 +101,15 @@ class DeckSession:
         self.recorders: list = []
         self.paths: list[Path] = []
         self.error: str | None = None
-        self.summaries: list = []  # acq.logger.LogSummary of each finished logging run
+        self.summaries: list = []  # acq.record.logger.LogSummary of each finished logging run
         self._stop = threading.Event()
         self._running = threading.Event()
         self._lock = threading.Lock()
         n = int(BUFFER_S * max_rate_hz)
         self._gx3: deque = deque(maxlen=n)    # (t_s, gyro (3,), orientation matrix (3, 3) or None)
         self._phins: deque = deque(maxlen=n)  # (t_s, roll, pitch, heading)
-        self.feed = None  # a fusion.live_feed.LiveFeed, fed by the tap while attached
-        self.live = None  # an acq.foxglove_live.LiveServer: what the log gets is also served live
+        self.feed = None  # a fusion.live.feed.LiveFeed, fed by the tap while attached
+        self.live = None  # an acq.record.foxglove_live.LiveServer: what the log gets is also served live
         self.fusion_error: str | None = None
         self.adv_note: str | None = None  # why the ADV velocity cannot give a current, if it cannot
         self.notices: list[PortNotice] = []  # every port-check line of the session, in order
@@ -183,7 +183,7 @@ class DeckSession:
         return [r.status for r in self.recorders]
 
     def reconnect(self, name: str) -> bool:
-        """Close and reopen device ``name``'s link now (:meth:`acq.recorder.DeviceRecorder.reconnect`:
+        """Close and reopen device ``name``'s link now (:meth:`acq.record.recorder.DeviceRecorder.reconnect`:
         no back-off wait, the device is re-configured); False when it is not being recorded."""
         for r in self.recorders:
             if r.name == name and self.logging:
@@ -205,7 +205,7 @@ class DeckSession:
 
     def why_no_samples(self, kind: str = "gx3") -> str:
         """Why no sample of the ``kind`` device (gx3, phins, adv) has come, for a screen waiting for one."""
-        from acq.port_probe import DEVICE_NAMES
+        from acq.record.port_probe import DEVICE_NAMES
 
         names = [s.name for s in self.specs if s.kind == kind]
         if not names:
@@ -225,11 +225,11 @@ class DeckSession:
     def snapshot_log(self, dest: str | Path) -> Path:
         """A complete MCAP copy of the current log at ``dest`` (the last log as-is when not logging).
 
-        While logging, the writer is flushed and the file rewritten by :func:`acq.mcap_recover.recover`
+        While logging, the writer is flushed and the file rewritten by :func:`acq.log.recover.recover`
         (every record up to the flush), exactly what ``polecal recover`` would give.
         """
         from acq.errors import LogFileError
-        from acq.mcap_recover import recover
+        from acq.log.recover import recover
 
         if not self.paths:
             raise LogFileError("no log yet: start logging (l) first")
@@ -256,7 +256,7 @@ class DeckSession:
 
     def _log_fusion(self, feed, estimates) -> None:
         """Log the live estimates (/fusion/motion, the pole's frames on /tf), so the live view shows them."""
-        from fusion.fused_log import live_messages
+        from fusion.offline.fused_log import live_messages
 
         if not estimates or not self.recorders or not self.logging:
             return

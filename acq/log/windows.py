@@ -1,0 +1,717 @@
+"""A log's raw channels → disciplined samples, a few minutes at a time (bounded memory).
+
+The windowed counterpart of :func:`acq.log.arrays.load_log_arrays` for logs of many hours:
+one pass over ``/gx3/raw``, ``/phins/raw`` and ``/adv/raw`` in file order, and consecutive
+windows ``[start, start + window_s)`` of disciplined time handed out as :class:`LogWindow` —
+each sample in exactly one window, in order.
+
+Decoding: each device's reads are kept end to end with the offset where each read ends and its
+host time, and decoded a window at a time by the vectorised decoders — :class:`Gx3BatchDecoder`
+(:mod:`acq.gx3.batch`, :mod:`acq.mip.batch`), :class:`PhinsBatchDecoder` (:mod:`acq.phins.stdbin_batch`;
+NMEA through its streaming framer), :mod:`acq.nortek.adv_decode` for the ADV. They give exactly the
+samples of the live streams of :mod:`acq.stream.devices` fed read by read (``batch=False``, the
+reference; tests/test_log_windows.py compares them on clean and damaged logs): the same frames
+(the batch decoders apply the framers' own rules), the same device times (one tick unwrapper in
+arrival order) and the same host stamp — the read after which the streaming framer returns the
+frame. That is the read holding the frame's last byte, or a later one when a candidate header
+before the frame was still undecided (:func:`_release`: a false MIP header in garbage claims up
+to 261 bytes), or, for the first GX3 frames, the read that decided the protocol. Bytes not
+decided at the end of a window wait for the next one; at the end of the log they are dropped,
+as the live stream (never flushed) drops them.
+
+Clock discipline without seams: a window's samples are disciplined
+(:func:`acq.log.arrays.disciplined`, the two-sided offline discipline) together with
+``margin_s`` of samples before and after them, read ahead. The offline fit of a sample uses
+only the samples within about ±45 s of it (60 s LP windows, knots every 15 s), so with the
+default 60 s margins each window's stamps are those of a whole-record fit up to the fit's own
+noise (tens of µs); the window boundary is decided once, by sample index, so no sample is
+lost or repeated, and stamps stay increasing across it. Memory: one window plus two margins of
+decoded samples per device (180 + 120 s by default).
+
+A window is handed out once the reads have passed its end by ``margin_s + slack_s`` (reads
+of different devices interleave in the file by host time, within seconds). With ``span``
+(host times, s), reading starts ``margin_s`` before it — from the chunk index when the log
+has one, so a window late in a long log is reached without decoding what precedes it — and
+only samples within it are handed out.
+
+PHINS ports carrying both NMEA and Std Bin: once a Std Bin epoch has been seen, NMEA epochs
+are dropped (Std Bin has more), as :func:`~acq.log.arrays.load_log_arrays` does for a whole log.
+
+With ``background`` the reading and decoding run in a child process that sends each window
+through a pipe as soon as it is ready (at most one window waits), so a consumer such as
+``polecal fuse`` works on one window while the next is decoded on another core.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+import multiprocessing
+import signal
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader
+
+from acq.clock.tick_unwrap import TickUnwrapper
+from acq.errors import LogFileError
+from acq.gx3.batch import decode_capture as gx3_decode_capture
+from acq.gx3.framer import _accept_set, _Grammar, _ScanState
+from acq.gx3.framer import scan as gx3_scan
+from acq.gx3.table import FLAG_LITTLE_ENDIAN
+from acq.log.arrays import (
+    adv_samples,
+    disciplined,
+    gx3_from_table,
+    gx3_table,
+    is_gx3_sample,
+    is_phins_sample,
+    phins_from_table,
+    phins_table,
+)
+from acq.log.reader import LogInfo, iter_messages, open_log
+from acq.message import FramerStats
+from acq.mip.batch import _IMU_SPECS as _MIP_SPECS
+from acq.mip.batch import decode_capture as mip_decode_capture
+from acq.mip.batch import locate as mip_locate
+from acq.mip.table import CHECKSUM_LEN as MIP_CHECKSUM_LEN
+from acq.mip.table import HEADER_LEN as MIP_HEADER_LEN
+from acq.nortek.adv_decode import AdvDecoder, AdvRows
+from acq.phins.nmea_epoch import EpochAssembler
+from acq.phins.nmea_framer import NmeaFramer
+from acq.phins.stdbin_batch import _INCOMPLETE as _STDBIN_INCOMPLETE
+from acq.phins.stdbin_batch import _INVALID as _STDBIN_INVALID
+from acq.phins.stdbin_batch import _candidates as stdbin_candidates
+from acq.phins.stdbin_batch import decode_capture as stdbin_decode_capture
+from acq.phins.stdbin_table import HEADERS as STDBIN_HEADERS
+from acq.samples import AdvSamples, ImuSamples, NavSamples
+from acq.stream.devices import SECONDS_PER_DAY, make_stream
+
+__all__ = ["LogWindow", "iter_log_windows"]
+
+WINDOW_S = 180.0
+"""Default window length, s."""
+MARGIN_S = 60.0
+"""Default clock-discipline context on each side of a window, s."""
+SLACK_S = 5.0
+"""How far the reads must pass a window's margin before it is handed out (device interleave), s."""
+
+
+@dataclass(frozen=True)
+class LogWindow:
+    """The samples of one window: disciplined times in ``[start_s, end_s)`` (s since the Unix
+    epoch, host clock). A device absent from the log, or without samples here, is None.
+    ``phins_has_rates``: every PHINS epoch carries body rates (and, Std Bin, specific force).
+    ``read_s``: host time of the last read consumed (progress). The last window of a log holds
+    every sample left, up to its end."""
+
+    index: int
+    start_s: float
+    end_s: float
+    gx3: ImuSamples | None
+    phins: NavSamples | None
+    adv: AdvSamples | None
+    phins_has_rates: bool
+    read_s: float
+
+
+class _Clocked:
+    """One device's decoded samples awaiting their window: host and device times (s) and a
+    table of columns (name → (N, …) array), added a decoded block at a time."""
+
+    def __init__(self):
+        self.host = np.empty(0)
+        self.dev = np.empty(0)
+        self.table: dict[str, np.ndarray] | None = None
+        self._parts: list[tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]] = []
+        self.emitted = 0          # leading entries already handed out (kept as left context)
+        self.last_t = -math.inf
+
+    def add(self, host: np.ndarray, dev: np.ndarray, table: dict[str, np.ndarray]) -> None:
+        """Samples (N,) received at ``host`` with device times ``dev`` (NaN: none) and their columns."""
+        if len(host):
+            self._parts.append((np.asarray(host, dtype=float), np.asarray(dev, dtype=float), table))
+
+    def _gather(self) -> None:
+        if not self._parts:
+            return
+        parts = ([(self.host, self.dev, self.table)] if self.table is not None else []) + self._parts
+        self._parts = []
+        self.host = np.concatenate([p[0] for p in parts])
+        self.dev = np.concatenate([p[1] for p in parts])
+        self.table = {k: np.concatenate([p[2][k] for p in parts]) for k in parts[0][2]}
+
+    def take(self, end_s: float, margin_s: float, final: bool) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Disciplined times and columns of the samples before ``end_s`` not handed out yet."""
+        self._gather()
+        n = len(self.host)
+        if n <= self.emitted:
+            return np.empty(0), {}
+        host = np.maximum.accumulate(self.host)
+        m = n if final else int(np.searchsorted(host, end_s + margin_s, side="right"))
+        if m <= self.emitted:
+            return np.empty(0), {}
+        t = disciplined(self.host[:m], self.dev[:m])
+        a = self.emitted
+        j = m if final else a + int(np.searchsorted(t[a:m], end_s, side="left"))
+        first = a + int(np.searchsorted(t[a:j], self.last_t, side="right"))  # a seam never steps back
+        times, rows = t[first:j], {k: v[first:j] for k, v in self.table.items()}
+        if len(times):
+            self.last_t = float(times[-1])
+        keep_from = min(j, int(np.searchsorted(host[:j], end_s - margin_s, side="left")))
+        self.host, self.dev = self.host[keep_from:], self.dev[keep_from:]
+        self.table = {k: v[keep_from:] for k, v in self.table.items()}
+        self.emitted = j - keep_from
+        return times, rows
+
+
+class _Reader:
+    """The decoders and buffers of one pass over a log."""
+
+    def __init__(self, info: LogInfo, names: dict[str, str], batch: bool = True, adv_settings: dict | None = None):
+        present = set(info.topics)
+        self.topic = {kind: f"/{name}/raw" for kind, name in names.items() if f"/{name}/raw" in present}
+        self.decoders: dict[str, object] = {}
+        if "gx3" in self.topic:
+            self.decoders["gx3"] = Gx3BatchDecoder() if batch else _Gx3StreamDecoder(names["gx3"])
+        if "phins" in self.topic:
+            self.decoders["phins"] = PhinsBatchDecoder() if batch else _PhinsStreamDecoder(names["phins"])
+        if "adv" in self.topic:
+            self.decoders["adv"] = _AdvBlocks(adv_settings)
+        self.buffers = {kind: _Clocked() for kind in self.topic}
+
+    def feed(self, kind: str, host_s: float, data: bytes) -> None:
+        self.decoders[kind].feed(host_s, data)
+
+    def window(self, index: int, start: float, end: float, margin: float, final: bool, read_s: float,
+               span: tuple[float, float] | None) -> LogWindow | None:
+        for kind, decoder in self.decoders.items():
+            self.buffers[kind].add(*decoder.decode(final))
+        out: dict[str, object] = {"gx3": None, "phins": None, "adv": None}
+        has_rates = True
+        for kind, buf in self.buffers.items():
+            t, table = buf.take(end, margin, final)
+            if span is not None and len(t):
+                inside = np.flatnonzero((t >= span[0]) & (t <= span[1]))
+                t, table = t[inside], {k: v[inside] for k, v in table.items()}
+            if not len(t):
+                continue
+            if kind == "gx3":
+                out["gx3"] = gx3_from_table(t, table)
+            elif kind == "phins":
+                out["phins"], has_rates = phins_from_table(t, table)
+            else:
+                out["adv"] = adv_samples(t, AdvRows(**table))
+        if all(v is None for v in out.values()):
+            return None
+        return LogWindow(index, start, end, out["gx3"], out["phins"], out["adv"], has_rates, read_s)
+
+
+class _AdvBlocks:
+    """The ADV's reads → usable velocity rows, a window at a time (:class:`acq.nortek.adv_decode.AdvDecoder`)."""
+
+    def __init__(self, adv_settings: dict | None = None):
+        self.decoder = AdvDecoder(**(adv_settings or {}))
+
+    def feed(self, host_s: float, data: bytes) -> None:
+        self.decoder.feed(host_s, data)
+
+    def decode(self, final: bool = False) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        rows = self.decoder.decode(final)
+        rows = rows.select(rows.usable)
+        return rows.host_s, rows.t_dev_s, {n: getattr(rows, n) for n in _ADV_FIELDS}
+
+
+_ADV_FIELDS = ("host_s", "t_dev_s", "vel_xyz_mps", "corr_pct", "pressure_dbar")
+
+
+class _Gx3StreamDecoder:
+    """The GX3 through the live stream (:class:`acq.stream.devices.Gx3Stream`), one read at a time: the
+    reference the batch path (:class:`Gx3BatchDecoder`) must equal."""
+
+    def __init__(self, name: str):
+        self.stream = make_stream("gx3", name, configure=False)
+        self._host: list[float] = []
+        self._dev: list[float] = []
+        self._payloads: list[dict] = []
+
+    def feed(self, host_s: float, data: bytes) -> None:
+        for sample in self.stream.feed(data):
+            if is_gx3_sample(sample.payload):
+                self._host.append(host_s)
+                self._dev.append(math.nan if sample.t_dev_s is None else sample.t_dev_s)
+                self._payloads.append(sample.payload)
+
+    def decode(self, final: bool = False) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        out = np.asarray(self._host, dtype=float), np.asarray(self._dev, dtype=float), gx3_table(self._payloads)
+        self._host, self._dev, self._payloads = [], [], []
+        return out
+
+
+class _PhinsStreamDecoder:
+    """The PHINS through the live stream (:class:`acq.stream.devices.PhinsStream`, NMEA and Std Bin), one
+    read at a time; once a Std Bin epoch has been seen, NMEA epochs are dropped."""
+
+    def __init__(self, name: str):
+        self.stream = make_stream("phins", name, configure=False, protocol="both")
+        self.stdbin_seen = False
+        self._host: list[float] = []
+        self._dev: list[float] = []
+        self._payloads: list[dict] = []
+
+    def feed(self, host_s: float, data: bytes) -> None:
+        for sample in self.stream.feed(data):
+            payload = sample.payload
+            if not is_phins_sample(payload):
+                continue
+            if payload.get("source") == "stdbin":
+                self.stdbin_seen = True
+            elif self.stdbin_seen:
+                continue
+            self._host.append(host_s)
+            self._dev.append(math.nan if sample.t_dev_s is None else sample.t_dev_s)
+            self._payloads.append(payload)
+
+    def decode(self, final: bool = False) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        out = np.asarray(self._host, dtype=float), np.asarray(self._dev, dtype=float), phins_table(self._payloads)
+        self._host, self._dev, self._payloads = [], [], []
+        return out
+
+
+class _Reads:
+    """One device's reads not decoded yet: their bytes end to end, the end offset (exclusive) and
+    host time (s) of each read."""
+
+    def __init__(self):
+        self.buf = bytearray()
+        self.ends: list[int] = []
+        self.hosts: list[float] = []
+
+    def feed(self, host_s: float, data: bytes) -> None:
+        if data:
+            self.buf += data
+            self.ends.append(len(self.buf))
+            self.hosts.append(float(host_s))
+
+    def read_index(self, release: np.ndarray) -> np.ndarray:
+        """Index of the read after which ``release`` (N,) bytes had arrived (the read completing them)."""
+        return np.searchsorted(np.asarray(self.ends, dtype=np.int64), release, side="left")
+
+    def host(self, release: np.ndarray) -> np.ndarray:
+        """(N,) s: host time of the read completing each ``release`` byte count."""
+        return np.asarray(self.hosts, dtype=float)[self.read_index(release)] if len(release) else np.empty(0)
+
+    def consume(self, cut: int) -> int:
+        """Drop the first ``cut`` bytes (decided) and the reads wholly inside them; how many reads."""
+        k = bisect.bisect_right(self.ends, cut)
+        del self.buf[:cut]
+        self.ends = [e - cut for e in self.ends[k:]]
+        self.hosts = self.hosts[k:]
+        return k
+
+
+def _outside(points: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """Whether each point lies outside every one of the sorted, disjoint spans [start, end)."""
+    if not len(starts):
+        return np.ones(len(points), dtype=bool)
+    i = np.searchsorted(starts, points, side="right") - 1
+    return ~((i >= 0) & (points < ends[np.maximum(i, 0)]))
+
+
+def _release(starts: np.ndarray, ends: np.ndarray, waits: np.ndarray, needs: np.ndarray) -> np.ndarray:
+    """(N,) byte count after which a streaming framer returns each frame [start, end).
+
+    A streaming framer decides positions in order and stops at the first one it cannot decide
+    yet: a candidate header at ``waits`` (K,) outside every frame holds every later frame until
+    ``needs`` (K,) bytes have arrived (its implied end), whether it then proves a frame or not.
+    """
+    if not len(waits):
+        return ends
+    held = np.maximum.accumulate(needs)
+    k = np.searchsorted(waits, starts, side="left")
+    return np.maximum(ends, np.where(k > 0, held[np.maximum(k - 1, 0)], 0))
+
+
+def _sample_table(n: int, columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """A :data:`acq.log.arrays.GX3_KEYS` table of ``n`` rows from decoded columns (NaN / False where absent)."""
+    nan3 = np.full((n, 3), np.nan)
+    table = {"ticks": columns.get("ticks", np.zeros(n, dtype=np.int64)).astype(np.int64),
+             "gyro_radps": columns.get("gyro_radps", nan3), "accel_mps2": columns.get("accel_mps2", nan3),
+             "mag_gauss": columns.get("mag_gauss", nan3), "has_mag": columns.get("has_mag", np.zeros(n, bool)),
+             "orientation_matrix": columns.get("orientation_matrix", np.full((n, 3, 3), np.nan)),
+             "has_matrix": columns.get("has_matrix", np.zeros(n, bool))}
+    return {k: np.asarray(v, dtype=float) if k in ("gyro_radps", "accel_mps2", "mag_gauss", "orientation_matrix")
+            else v for k, v in table.items()}
+
+
+_INERTIAL = ("gyro_radps", "accel_mps2", "delta_theta_rad")  # a frame with one of these is a sample (Gx3Stream)
+_GX3_GRAMMAR = _Grammar(_accept_set(None))
+_GX3_LENGTHS = np.asarray(_GX3_GRAMMAR.lengths, dtype=np.int64)
+_MIP_HAS = {name: f"has_{spec.name}" for spec in _MIP_SPECS for name in spec.si_names}
+
+
+class Gx3BatchDecoder:
+    """A GX3 port's reads (single-byte or MIP, detected as :class:`acq.gx3.port_framer.ImuPortFramer`
+    does) decoded a window at a time by :mod:`acq.gx3.batch` / :mod:`acq.mip.batch`.
+
+    The reads of a window are decoded end to end; bytes not decided yet (a frame cut by the
+    window edge, a candidate header awaiting its length) wait for the next window. Each sample
+    gets the host time of the read after which the streaming framer would have returned it
+    (:func:`_release`) and its device time from the timer, unwrapped in arrival order by one
+    :class:`acq.clock.tick_unwrap.TickUnwrapper` (62 500 ticks/s) as :class:`acq.stream.devices.Gx3Stream`
+    does — the same samples, stamps and device times as the stream fed read by read.
+    """
+
+    CONFIRM = 3  # frames a protocol must find first to be chosen (ImuPortFramer's default)
+
+    def __init__(self):
+        self.reads = _Reads()
+        self.protocol = "auto"
+        self.little_endian = False
+        self.unwrapper = TickUnwrapper(62_500)
+
+    def feed(self, host_s: float, data: bytes) -> None:
+        self.reads.feed(host_s, data)
+
+    def decode(self, final: bool = False) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """(host (N,) s, device time (N,) s or NaN, :data:`~acq.log.arrays.GX3_KEYS` table) of the
+        inertial samples returned by the reads fed so far (``final`` changes nothing: the live
+        stream is never flushed)."""
+        buf = bytes(self.reads.buf)
+        detecting = self.protocol == "auto"
+        if detecting:
+            found = {"gx3": self._gx3_frames(buf), "mip": self._mip_frames(buf)}
+            first = {}
+            for name, (_, starts, ends, waits, needs) in found.items():
+                release = _release(starts, ends, waits, needs)
+                if len(release) >= self.CONFIRM:
+                    first[name] = int(self.reads.read_index(release[self.CONFIRM - 1:self.CONFIRM])[0])
+            if not first:
+                return np.empty(0), np.empty(0), _sample_table(0, {})
+            self.protocol = min(first, key=lambda k: (first[k], k != "gx3"))
+            frames = found[self.protocol]
+        else:
+            frames = self._gx3_frames(buf) if self.protocol == "gx3" else self._mip_frames(buf)
+        cut, starts, ends, waits, needs = frames
+        release = _release(starts, ends, waits, needs)
+        if detecting:  # frames found while detecting are held until the read that decided
+            release = np.maximum(release, release[self.CONFIRM - 1])
+        offsets, has_ticks, table = self._gx3_samples(buf[:cut]) if self.protocol == "gx3" \
+            else self._mip_samples(buf[:cut])
+        host = self.reads.host(release[np.searchsorted(starts, offsets)])
+        dev = np.full(len(offsets), np.nan)
+        if has_ticks.any():
+            dev[has_ticks] = self.unwrapper.update_many(table["ticks"][has_ticks])
+        self.reads.consume(cut)
+        keep = table.pop("_output")
+        return host[keep], dev[keep], {k: v[keep] for k, v in table.items()}
+
+    @staticmethod
+    def _gx3_frames(buf: bytes):
+        """Single-byte framing of ``buf``: (decided bytes, frame starts and ends, waiting headers and their needs)."""
+        runs, cut = gx3_scan(buf, 0, _GX3_GRAMMAR, _ScanState(), FramerStats(), final=False, max_run=len(buf) + 1)
+        lengths = [_GX3_LENGTHS[h] for _, h, _ in runs]
+        starts = np.concatenate([s + n * np.arange(k, dtype=np.int64) for (s, _, k), n in zip(runs, lengths,
+                                                                                            strict=True)]) \
+            if runs else np.empty(0, dtype=np.int64)
+        ends = starts + np.repeat(np.asarray(lengths, dtype=np.int64), [k for _, _, k in runs])
+        arr = np.frombuffer(buf, dtype=np.uint8, count=cut)
+        heads = np.flatnonzero(_GX3_LENGTHS[arr] > 0)
+        heads = heads[_outside(heads, starts, ends)]
+        return cut, starts, ends, heads, heads + _GX3_LENGTHS[arr[heads]]
+
+    @staticmethod
+    def _mip_frames(buf: bytes):
+        """MIP framing of ``buf`` (:func:`acq.mip.batch.locate`, not final), as :meth:`_gx3_frames`."""
+        found = mip_locate(buf, final=False)
+        cut = found.consumed
+        starts, ends = found.starts, found.starts + found.lengths
+        arr = np.frombuffer(buf, dtype=np.uint8)
+        cand = np.flatnonzero((arr[:-1] == 0x75) & (arr[1:] == 0x65)) if len(arr) >= 2 else np.empty(0, np.int64)
+        cand = cand[(cand < cut) & (cand + MIP_HEADER_LEN <= len(arr))]
+        cand = cand[_outside(cand, starts, ends)]
+        needs = cand + arr[cand + 3].astype(np.int64) + MIP_HEADER_LEN + MIP_CHECKSUM_LEN
+        return cut, starts, ends, cand, needs
+
+    def _gx3_samples(self, buf: bytes):
+        """(offsets, has-ticks, table + ``_output`` mask) of the single-byte samples in ``buf``."""
+        cap = gx3_decode_capture(buf, little_endian=self.little_endian)
+        for frame in cap.replies:
+            if frame.raw[0] == 0xDB:  # the framer follows the announced byte order
+                self.little_endian = bool(frame.message.raw["flags"] & FLAG_LITTLE_ENDIAN)
+        tables = [t for t in cap.tables.values() if any(k in t.fields for k in _INERTIAL)]
+        parts = []
+        for t in tables:
+            n = len(t)
+            cols = dict(t.fields)
+            cols["has_mag"] = np.full(n, "mag_gauss" in t.fields)
+            cols["has_matrix"] = np.full(n, "orientation_matrix" in t.fields)
+            table = _sample_table(n, cols)
+            table["_output"] = np.full(n, "gyro_radps" in t.fields)
+            parts.append((t.offset, np.full(n, "ticks" in t.fields), table))
+        return _merge_by_offset(parts)
+
+    @staticmethod
+    def _mip_samples(buf: bytes):
+        """As :meth:`_gx3_samples`, for MIP IMU packets."""
+        imu = mip_decode_capture(buf).imu
+        names = imu.dtype.names
+        has = {k: imu[_MIP_HAS[k]] if _MIP_HAS[k] in names else np.zeros(len(imu), bool) for k in
+               ("gyro_radps", "accel_mps2", "delta_theta_rad", "mag_gauss", "orientation_matrix", "ticks")}
+        sample = has["gyro_radps"] | has["accel_mps2"] | has["delta_theta_rad"]
+        cols = {k: imu[k] for k in ("ticks", "gyro_radps", "accel_mps2", "mag_gauss", "orientation_matrix")
+                if k in names}
+        for k in ("gyro_radps", "accel_mps2", "mag_gauss", "orientation_matrix"):
+            if k in cols:  # a packet without the field has NaN there already, as the stream's payload has no key
+                cols[k] = np.where(has[k].reshape((-1,) + (1,) * (cols[k].ndim - 1)), cols[k], np.nan)
+        if "ticks" in cols:
+            cols["ticks"] = np.where(has["ticks"], cols["ticks"], 0)
+        cols["has_mag"], cols["has_matrix"] = has["mag_gauss"], has["orientation_matrix"]
+        table = {k: v[sample] for k, v in _sample_table(len(imu), cols).items()}
+        table["_output"] = has["gyro_radps"][sample]
+        return imu["offset"][sample], has["ticks"][sample], table
+
+
+def _merge_by_offset(parts: list[tuple[np.ndarray, np.ndarray, dict]]):
+    """(offsets, flags, table) of several (offsets, flags, table) parts, rows in stream order."""
+    if not parts:
+        return np.empty(0, dtype=np.int64), np.zeros(0, bool), {**_sample_table(0, {}), "_output": np.zeros(0, bool)}
+    if len(parts) == 1:
+        return parts[0]
+    offsets = np.concatenate([p[0] for p in parts])
+    order = np.argsort(offsets, kind="stable")
+    flags = np.concatenate([p[1] for p in parts])[order]
+    table = {k: np.concatenate([p[2][k] for p in parts])[order] for k in parts[0][2]}
+    return offsets[order], flags, table
+
+
+_STDBIN_HEAD = np.zeros(256, dtype=np.int64)  # version byte → header size (0: not a version)
+for _v, _h in STDBIN_HEADERS.items():
+    _STDBIN_HEAD[_v] = _h.size
+_PHINS_FLOATS = ("utc_s", "roll_rad", "pitch_rad", "heading_rad", "rates_b_radps", "vel_ned_mps", "accel_b_mps2",
+                 "lat_deg", "lon_deg", "depth_m")
+
+
+class PhinsBatchDecoder:
+    """A PHINS port's reads (Std Bin, NMEA or both) decoded as :class:`acq.stream.devices.PhinsStream`
+    decodes them, with Std Bin a window at a time by :mod:`acq.phins.stdbin_batch`.
+
+    Std Bin telegrams are stamped as :class:`Gx3BatchDecoder` stamps frames and their 100 µs
+    validity time unwrapped across midnight (:class:`acq.clock.tick_unwrap.TickUnwrapper`). NMEA goes
+    through the streaming framer and epoch assembler read by read — only reads holding a ``$``
+    (or following one the framer still holds), so a Std Bin port costs a framer call for about
+    one read in two. Epochs are kept in stream order (read, then offset); once a Std Bin epoch has
+    been seen, NMEA epochs are dropped.
+    """
+
+    def __init__(self):
+        self.reads = _Reads()
+        self.nmea = NmeaFramer()
+        self.epochs = EpochAssembler()
+        self.nmea_time = TickUnwrapper(1_000_000, modulus=SECONDS_PER_DAY * 1_000_000)
+        self.stdbin_time = TickUnwrapper(10_000, modulus=SECONDS_PER_DAY * 10_000)
+        self.stdbin_seen = False
+        self._first_read = 0    # stream index of the first read in self.reads
+        self._count = 0         # reads fed
+        self._unfed = 0         # bytes not given to the NMEA framer (its offsets lag by this much)
+        self._nmea_rows: list[tuple[int, int, float, float, dict]] = []  # read, offset, host, dev, payload
+
+    def feed(self, host_s: float, data: bytes) -> None:
+        if not data:
+            return
+        self.reads.feed(host_s, data)
+        if self.nmea.buffered or b"$" in data:
+            for frame in self.nmea.feed(data):
+                if frame.message.type.startswith(("unknown", "malformed")):
+                    continue  # on a mixed port (PhinsPortFramer)
+                for epoch in self.epochs.push(frame.message):
+                    self._nmea_epoch(epoch, frame.offset + self._unfed, host_s)
+        else:
+            self._unfed += len(data)
+        self._count += 1
+
+    def _nmea_epoch(self, epoch, offset: int, host_s: float) -> None:
+        payload = {"type": epoch.type, **epoch.fields}
+        if not is_phins_sample(payload):
+            return
+        t_day = epoch.fields.get("time_utc_s")
+        dev = math.nan
+        if t_day is not None and t_day == t_day:
+            dev = self.nmea_time.update(int(round(t_day * 1e6)) % (SECONDS_PER_DAY * 1_000_000))
+        self._nmea_rows.append((self._count, offset, host_s, dev, payload))
+
+    def decode(self, final: bool = False) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """(host (N,) s, device time (N,) s or NaN, :data:`~acq.log.arrays.PHINS_KEYS` table) of the
+        navigation epochs returned by the reads fed so far."""
+        buf = bytes(self.reads.buf)
+        cap = stdbin_decode_capture(buf)
+        cut = len(buf) - cap.buffered
+        starts, ends = cap.offset, cap.offset + cap.length
+        cand, status, _, size = stdbin_candidates(np.frombuffer(buf, dtype=np.uint8))
+        free = (cand < cut) & (status != _STDBIN_INCOMPLETE)
+        cand, status, size = cand[free], status[free], size[free]
+        free = _outside(cand, starts, ends)
+        cand, status, size = cand[free], status[free], size[free]
+        # the framer waits for the version byte, then the header, then (consistent header) the telegram
+        head = _STDBIN_HEAD[np.frombuffer(buf, dtype=np.uint8)[cand + 2]]
+        needs = np.where(status != _STDBIN_INVALID, cand + size, np.where(head > 0, cand + head, cand + 3))
+        release = _release(starts, ends, cand, needs)
+        read = self._first_read + self.reads.read_index(release)
+        host = self.reads.host(release)
+        dev = self.stdbin_time.update_many(cap.raw["header.validity_time_100us"]) if len(cap) \
+            else np.empty(0)
+        keep = cap.has("attitude_heading")
+        names = cap.fields.dtype.names or ()
+        n = len(cap)
+        table = {k: cap.fields[k].astype(float) if k in names else np.full((n, 3) if k in _VECTORS else n, np.nan)
+                 for k in _PHINS_FLOATS}
+        table["has_utc"] = cap.has("system_date")
+        table = {k: v[keep] for k, v in table.items()}
+        read, offsets, host, dev = read[keep], starts[keep], host[keep], dev[keep]
+        self._first_read += self.reads.consume(cut)
+        return self._merged(read, offsets, host, dev, table)
+
+    def _merged(self, read, offsets, host, dev, table):
+        """Std Bin and NMEA epochs in stream order; NMEA ones after the first Std Bin one dropped."""
+        rows, self._nmea_rows = self._nmea_rows, []
+        if rows:
+            nmea = phins_table([r[4] for r in rows])
+            read = np.concatenate([read, [r[0] for r in rows]])
+            offsets = np.concatenate([offsets, [r[1] for r in rows]])
+            host = np.concatenate([host, [r[2] for r in rows]])
+            dev = np.concatenate([dev, [r[3] for r in rows]])
+            stdbin = np.concatenate([np.ones(len(table["has_utc"]), bool), np.zeros(len(rows), bool)])
+            table = {k: np.concatenate([table[k], nmea[k]]) for k in table}
+            order = np.lexsort((offsets, read))
+            host, dev, stdbin = host[order], dev[order], stdbin[order]
+            table = {k: v[order] for k, v in table.items()}
+            seen = np.maximum.accumulate(stdbin) | self.stdbin_seen
+            keep = stdbin | ~seen
+            host, dev, table = host[keep], dev[keep], {k: v[keep] for k, v in table.items()}
+            self.stdbin_seen = bool(seen[-1]) if len(seen) else self.stdbin_seen
+        elif len(host):
+            self.stdbin_seen = True
+        return host, dev, table
+
+
+_VECTORS = ("rates_b_radps", "vel_ned_mps", "accel_b_mps2")
+
+
+def _messages(info: LogInfo, topics: dict[str, str], lo_ns: int | None, hi_ns: int | None):
+    """(kind, log_time_ns, data) of the raw reads in file order, within [lo_ns, hi_ns) if given."""
+    kind_of = {topic: kind for kind, topic in topics.items()}
+    if lo_ns is None or not info.indexed:
+        for message in iter_messages(info.path, topics=list(kind_of)):
+            if (lo_ns is None or message.log_time >= lo_ns) and (hi_ns is None or message.log_time < hi_ns):
+                yield kind_of[message.channel.topic], message.log_time, message.data
+        return
+    with open(info.path, "rb") as f:
+        try:
+            for _, channel, message in SeekingReader(f).iter_messages(list(kind_of), log_time_order=False,
+                                                                      starting_at=lo_ns, ending_before=hi_ns):
+                yield kind_of[channel.topic], message.log_time, message.data
+        except (McapError, ValueError, EOFError) as exc:
+            raise LogFileError(f"log file {info.path} is damaged: {exc}; `polecal recover {info.path}` "
+                               "rewrites it into a valid file") from None
+
+
+def iter_log_windows(path, *, window_s: float = WINDOW_S, margin_s: float = MARGIN_S, slack_s: float = SLACK_S,
+                     span: tuple[float, float] | None = None, gx3: str = "gx3", phins: str = "phins",
+                     adv: str = "adv", info: LogInfo | None = None, batch: bool = True,
+                     background: bool = False, adv_settings: dict | None = None) -> Iterator[LogWindow]:
+    """Windows of the log at ``path`` (module docstring).
+
+    window_s, margin_s, slack_s : s. span : (t0, t1) host times (s since the Unix epoch) to
+    keep, or None. gx3, phins, adv : device names (topics ``/<name>/raw``). info : the log's
+    :func:`acq.log.reader.open_log` description, if already read. batch : decode the GX3 and
+    PHINS reads a window at a time with the vectorised decoders (:class:`Gx3BatchDecoder`,
+    :class:`PhinsBatchDecoder`: the same samples and stamps) instead of one read at a time
+    through the live streams. background : read and decode in a child process, a window ahead
+    of the consumer (the same windows; an error there is raised here). adv_settings : the
+    Vector's ``fs_hz`` and ``coord_system`` until its own configuration is seen
+    (:class:`acq.nortek.adv_decode.AdvDecoder`).
+    """
+    if not (window_s > 0 and margin_s > 0 and slack_s >= 0):
+        raise ValueError(f"need window_s > 0, margin_s > 0, slack_s ≥ 0, got {window_s}, {margin_s}, {slack_s}")
+    info = info or open_log(path)
+    names = {"gx3": gx3, "phins": phins, "adv": adv}
+    if not any(f"/{name}/raw" in info.topics for name in names.values()):
+        raise LogFileError(f"{path}: none of /{gx3}/raw, /{phins}/raw, /{adv}/raw is in this log")
+    options = {"window_s": window_s, "margin_s": margin_s, "slack_s": slack_s, "span": span, "names": names,
+               "batch": batch, "adv_settings": adv_settings}
+    return _windows_from_child(path, info, options) if background else _windows(path, info, **options)
+
+
+def _windows(path, info: LogInfo, *, window_s: float, margin_s: float, slack_s: float,
+             span: tuple[float, float] | None, names: dict[str, str], batch: bool,
+             adv_settings: dict | None) -> Iterator[LogWindow]:
+    reader = _Reader(info, names, batch, adv_settings)
+    lo_ns = hi_ns = None
+    if span is not None:
+        lo_ns = max(0, int((span[0] - margin_s) * 1e9))
+        hi_ns = int(min(span[1] + margin_s, 1e10) * 1e9)
+    index, end, read_s = 0, None, math.nan
+    for kind, log_time, data in _messages(info, reader.topic, lo_ns, hi_ns):
+        read_s = log_time * 1e-9
+        if end is None:
+            end = read_s + window_s
+        while read_s > end + margin_s + slack_s:
+            window = reader.window(index, end - window_s, end, margin_s, False, read_s, span)
+            if window is not None:
+                yield window
+                index += 1
+            end += window_s
+        reader.feed(kind, read_s, data)
+    if end is not None:
+        window = reader.window(index, end - window_s, end, margin_s, True, read_s, span)
+        if window is not None:
+            yield window
+
+
+def _serve_windows(conn, path, info: LogInfo, options: dict) -> None:
+    """The child of :func:`_windows_from_child`: send ("window", w) for each window, then ("end", None)
+    or ("error", exception). Ctrl-C is the parent's to handle; a gone parent ends it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # the parent's terminate() must end it, whatever it installed
+    try:
+        for window in _windows(path, info, **options):
+            conn.send(("window", window))
+        conn.send(("end", None))
+    except OSError:
+        pass
+    except Exception as exc:
+        try:
+            conn.send(("error", exc))
+        except OSError:
+            pass
+    finally:
+        conn.close()
+
+
+def _windows_from_child(path, info: LogInfo, options: dict) -> Iterator[LogWindow]:
+    """The windows of :func:`_windows`, computed by a child process (one window in flight)."""
+    ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
+    receive, send = ctx.Pipe(duplex=False)
+    process = ctx.Process(target=_serve_windows, args=(send, path, info, options), name="polecal-log-reader",
+                          daemon=True)
+    process.start()
+    send.close()
+    try:
+        while True:
+            try:
+                kind, value = receive.recv()
+            except EOFError:
+                raise LogFileError(f"{path}: the log reader process ended unexpectedly") from None
+            if kind == "window":
+                yield value
+            elif kind == "error":
+                raise value
+            else:
+                return
+    finally:
+        receive.close()
+        if process.is_alive():
+            process.terminate()
+        process.join()

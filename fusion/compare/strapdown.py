@@ -1,0 +1,355 @@
+"""Complementary strapdown velocity: the PHINS at low frequency, the GX3 accelerometers above (DESIGN.md §5.10).
+
+The fused Microstrain velocity of report eq. 2.4, ``v_c = v_b,w + R_bw (ω_b × l + Δv_b)``,
+carries the PHINS velocity's own error whole: white per epoch (3 mm/s RMS, reference levels),
+cubic-spline interpolated to the GX3 samples, it is most of the error of ``v_c`` above 0.1 Hz
+(4.8 mm/s total on a simulated NMEA dive against 1.4 mm/s of Δv error), and the Δv filter
+cannot see it (it estimates a *difference* from the PHINS). The GX3's own accelerometers
+measure the same velocity's derivative with a noise that falls as 1/f once integrated:
+
+    v_s(t) = ∫ a_μ,w dt,   a_μ,w = R_bw Exp(δθ) R_μb (f̃_μ − b_a) + g_ned        (strapdown, NED)
+
+with the PHINS attitude, the filter's flex tilt δθ and accelerometer bias b_a (no PHINS
+specific force, no α_b — nothing derived from an NMEA PHINS). The difference ``d = v_c − v_s``
+holds no motion at all, only the PHINS and Δv errors (wide-band) minus the strapdown's drift
+(integrated accelerometer noise, and a slowly varying acceleration error: bias left over,
+gravity through tilt and mount errors). Modelling the drift per NED axis as
+
+    d/dt e = a + w_a (intensity q_v),   d/dt a = w_b (intensity q_b)
+
+and ``d`` as ``e`` plus white noise of variance ``σ² + σ_Δv²`` per PHINS epoch, a Kalman filter and
+RTS smoother over ``d`` (sampled once per PHINS epoch, DESIGN.md §5.8; streaming with a fixed
+lag, :class:`VelocityBlend`) estimate ``e``; the output ``v_s + ê`` is the complementary filter
+of the two: PHINS below the crossover ``f_c ≈ (q_v f_p / σ²)^{1/2} / 2π`` (≈ 0.1 Hz at 5 Hz NMEA,
+0.2 Hz at 20 Hz Std Bin), the GX3 above, with the weights the noise levels set. ``σ²`` and
+``q_v`` are measured per axis from ``d`` itself (:func:`structure_fit`, at fixed row counts so
+the result does not depend on how a run is cut): the configured 3 mm/s is a bound — a
+DVL-aided PHINS is often far better — and the crossover should follow what the data hold;
+``q_v`` is floored at ``β N_a² + g² σ_θ²/f_p`` (accelerometer white noise, PHINS attitude noise
+through gravity), then the flex-tilt term below is added. The ADV head's velocity gets the same
+translational correction ``v_s + ê − v_c`` (the PHINS error is common to every point of the rigid
+vehicle; the pole's rotation part is Δv's). 1σ: the smoother's ``e`` variance (and, for the head,
+what its rotation part adds, from the Δv covariance, and the torsion term below).
+
+What ``d`` cannot show, and the model therefore takes from the noise model (1σ honesty, issue 15):
+
+* Flex-tilt error through gravity (DESIGN.md §5.5: ``R_μb(t) = Exp(δθ) R_μb``). The filter's
+  tilt is fixed by the GX3 specific force against the PHINS one, ``f_b``, so below the tilt
+  states' bandwidth ``g δθ̂`` carries the error of ``f_b`` and ``a_μ,w`` carries it on the
+  horizontal axes: the strapdown drifts with intensity ``N_f²`` (``phins_accel_white_mps2_rthz``,
+  for an NMEA PHINS the widened density of the velocity differentiated,
+  :func:`fusion.model.nav_derived.derived_noise`). With an NMEA PHINS that error *is* the PHINS
+  velocity noise differentiated: it appears in ``v_s`` as the PHINS noise low-passed and cancels
+  from ``d`` (which is then blind to it) while it stays in ``v_s + ê``. Added to ``q_v`` on N and
+  E (the vertical is untouched by a small tilt), it moves the crossover to where the strapdown
+  really is better; on the 600 s NMEA dives of bench/RESULTS.md ``motion`` it lowers the RMS z
+  of ``v_mu`` from 1.53–1.63 to 1.11–1.18 and the error from 2.17 to 2.01 mm/s (flex 0.2° at 3 Hz).
+* The GX3's accelerometer white noise ``N_a``: the Δv filter integrates the same accelerometers,
+  so it is common to ``v_c`` and ``v_s`` and cancels from ``d`` as well. The configured density
+  is scaled by the Δv filter's measured measurement-noise scale ``β`` (:mod:`fusion.filters.monitor`,
+  the NIS of the same IMU's gyros; DESIGN.md §5, the report's safety factors adapted from
+  innovation statistics) — the one data-driven measure of how far this IMU is from its datasheet;
+  taking it for the accelerometers too is an assumption (the same unit, the same electronics),
+  which on a GX3 twice as noisy as configured (β = 4) lowers the RMS z from 2.0 to 1.5.
+* Torsion of the pole (DESIGN.md §5.10, the pole's modes between the two sensors). The head's
+  rotation part (:func:`fusion.model.deltas.head_delta_v`) bends the pole without torsion; a twist
+  rate ``ω_t`` about the pole axis ``ê`` moves a head off that axis (``r_a⊥``) at
+  ``R_bw (ê × r_a⊥) ω_t``, which no state holds. The GX3 sees the twist: its rate about ``ê``
+  relative to the PHINS, ``ê·(R_μb(ω̃_μ − b_g) − ω_b)``, is ``ω_t`` plus gyro noise. Its running
+  mean square (:data:`TORSION_WINDOW_S`, causal, so it does not depend on the chunking) less the
+  noise's variance (``β N_g²/Δt`` of the GX3, ``N_ω² f_p`` of the PHINS or derived rates, DESIGN.md
+  §5: σ² = Ω/Δt) is the twist's variance; ``|R_bw (ê × r_a⊥)|²`` times it is added to the head's
+  variance. Only the σ: the raw rate × ``r_a⊥`` as a correction would add ~1 mm/s of gyro noise
+  to every head velocity to remove 2 mm/s of twist in the one world that has it.
+
+Known limits (tests/test_fusion_motion_bands.py, strict xfails): a mode at 5 Hz (two-mode world,
+Std Bin) leaves 0.8 mm/s of strapdown error at 10–50 Hz that no σ term holds (z 1.5); a GX3 whose
+gyros too are twice as noisy as configured leaves the tilt error they cause uncounted (z 1.4–1.5).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import lfilter
+
+from calib.rates import GRAVITY_MPS2
+from fusion.errors import FusionError
+from fusion.model.inputs import FusionInputs, Geometry
+from fusion.model.noise import ImuNoise
+from fusion.rowwise import matvec, quat_matrix, rotate_by
+
+FIT_LAG_S = 5.0
+"""Longest lag of :func:`structure_fit`, s: the acceleration error of the strapdown (the flex tilt's
+error through gravity) sits at the vehicle's 0.05–0.3 Hz motions, so it looks white over a few s."""
+
+__all__ = ["StrapdownOptions", "VelocityBlend", "structure_fit", "strapdown_velocity"]
+
+
+@dataclass(frozen=True)
+class StrapdownOptions:
+    """Tuning of the complementary stage (module docstring).
+
+    phins_rate_hz : the PHINS epoch rate, Hz (sets how many independent velocity errors ``d``
+        holds per second). accel_error_walk_mps3_rthz : ``√q_b``, how fast the strapdown's
+        acceleration error may wander (left-over bias, gravity through tilt error), m/s³/√Hz.
+    lag_s : fixed lag of the streaming smoother, s (its time constants are seconds: 60 s of later
+        data make it exact to well under a µm/s).
+    """
+
+    phins_rate_hz: float = 20.0
+    accel_error_walk_mps3_rthz: float = 2e-4
+    lag_s: float = 60.0
+
+    def __post_init__(self):
+        for name in ("phins_rate_hz", "accel_error_walk_mps3_rthz", "lag_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
+                raise FusionError(f"strapdown option {name} must be positive, got {value!r}")
+
+
+def world_acceleration(inputs: FusionInputs, geometry: Geometry, tilt: np.ndarray, accel_bias: np.ndarray
+                       ) -> np.ndarray:
+    """``a_μ,w`` (N, 3) m/s², NED: the GX3 specific force (bias ``accel_bias`` (N, 3) m/s², μ, removed)
+    turned into NED through the flex tilt ``tilt`` (N, 3) rad, b, the mount and the PHINS attitude,
+    gravity added (module docstring)."""
+    f_b = (inputs.f_mu_mps2 - accel_bias) @ geometry.R_mu_b.T
+    (f_tip,) = rotate_by(tilt, f_b)
+    a = matvec(quat_matrix(inputs.q_b_to_w), f_tip)
+    a[:, 2] += GRAVITY_MPS2
+    return a
+
+
+def strapdown_velocity(t_s: np.ndarray, accel: np.ndarray, history: tuple | None = None
+                       ) -> tuple[np.ndarray, tuple]:
+    """``v_s`` (N, 3) m/s: ``accel`` (N, 3) m/s² at times ``t_s`` (N,) integrated step by step with the
+    third-order Adams–Moulton rule ``h (5a_k + 8a_{k−1} − a_{k−2})/12`` (as the Δv filter's inputs,
+    :mod:`fusion.filters.model`; the trapezoid's ``(ωΔt)²/12`` would cost 0.4 mm/s on 0.2° of
+    flex at 3 Hz, this rule ~0.04), the trapezoid after a start or an irregular step.
+    ``history``: the previous call's (last two times, accelerations, last velocity), so that
+    consecutive chunks integrate as one; the first call starts from 0. Returns ``v_s`` and the
+    history for the next call."""
+    t_s = np.asarray(t_s, dtype=float)
+    if history is None:
+        t_h, a_h, v0 = t_s[:1], accel[:1], np.zeros(3)
+        t_all, a_all, first = t_s, accel, 1
+    else:
+        t_h, a_h, v0 = history
+        t_all, a_all, first = np.concatenate([t_h, t_s]), np.concatenate([a_h, accel]), len(t_h)
+    h = np.diff(t_all)
+    step = float(np.median(h)) if len(h) else 0.0
+    regular = np.abs(h - step) <= 0.25 * step
+    inc = 0.5 * h[:, None] * (a_all[1:] + a_all[:-1])
+    am3 = np.zeros(len(h), dtype=bool)
+    am3[1:] = regular[1:] & regular[:-1]
+    k = np.flatnonzero(am3)
+    inc[k] = h[k, None] * (5.0 * a_all[k + 1] + 8.0 * a_all[k] - a_all[k - 1]) / 12.0
+    if history is None:
+        out = np.concatenate([v0[None], v0 + np.cumsum(inc, axis=0)])
+    else:  # the increments after the history's last sample
+        out = v0 + np.cumsum(inc[first - 1:], axis=0)
+    keep = min(2, len(t_all))
+    return out, (t_all[-keep:], a_all[-keep:], out[-1])
+
+
+class _Drift:
+    """Per-axis Kalman filter over ``d`` at the measurement rows, kept for the fixed-lag RTS pass:
+    per row ``t``, filtered ``x`` (3, 2) and ``P`` (3, 2, 2), predicted ``xp``, ``Pp``, and the step
+    ``h`` into it. Process intensities per axis: ``q_v`` (3,) (white acceleration error) and
+    ``q_a`` (scalar, acceleration-error walk), set before each :meth:`update`."""
+
+    def __init__(self, q_a: float):
+        self.q_a = q_a
+        self.t: list[float] = []
+        self.x: list[np.ndarray] = []
+        self.P: list[np.ndarray] = []
+        self.xp: list[np.ndarray] = []
+        self.Pp: list[np.ndarray] = []
+        self.h: list[float] = []
+
+    def update(self, t: float, d: np.ndarray, r: np.ndarray, q_v: np.ndarray) -> None:
+        """Row at ``t``: ``d`` (3,) m/s, measurement variances ``r`` (3,), white intensities ``q_v`` (3,)."""
+        if not self.t:
+            xk = np.zeros((3, 2))
+            xk[:, 0] = d
+            Pk = np.zeros((3, 2, 2))
+            Pk[:, 0, 0], Pk[:, 1, 1] = r, 1e-4
+            h = 0.0
+        else:
+            h = t - self.t[-1]
+            Phi = np.array([[1.0, h], [0.0, 1.0]])
+            q_a = self.q_a
+            Q = np.zeros((3, 2, 2))
+            Q[:, 0, 0] = q_v * h + q_a * h**3 / 3.0
+            Q[:, 0, 1] = Q[:, 1, 0] = q_a * h * h / 2.0
+            Q[:, 1, 1] = q_a * h
+            xk = self.x[-1] @ Phi.T
+            Pk = Phi @ self.P[-1] @ Phi.T + Q
+        self.xp.append(xk)
+        self.Pp.append(Pk)
+        self.h.append(h)
+        gain = Pk[:, :, 0] / (Pk[:, 0, 0] + r)[:, None]            # (3, 2)
+        self.x.append(xk + (d - xk[:, 0])[:, None] * gain)
+        self.P.append(Pk - gain[:, :, None] * Pk[:, 0, None, :])
+        self.t.append(t)
+
+    def smoothed(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Times (M,), smoothed drift ``e`` (M, 3) and its variance (M, 3) at the rows held."""
+        m = len(self.t)
+        xs, Ps = [None] * m, [None] * m
+        xs[-1], Ps[-1] = self.x[-1], self.P[-1]
+        for k in range(m - 2, -1, -1):
+            Phi = np.array([[1.0, self.h[k + 1]], [0.0, 1.0]])
+            C = self.P[k] @ Phi.T @ np.linalg.inv(self.Pp[k + 1])    # (3, 2, 2)
+            xs[k] = self.x[k] + np.einsum("aij,aj->ai", C, xs[k + 1] - self.xp[k + 1])
+            Ps[k] = self.P[k] + C @ (Ps[k + 1] - self.Pp[k + 1]) @ np.transpose(C, (0, 2, 1))
+        return np.array(self.t), np.array([x[:, 0] for x in xs]), np.array([P[:, 0, 0] for P in Ps])
+
+    def drop_before(self, t: float) -> None:
+        """Forget the rows before the last one at or before ``t`` (that one stays, for interpolation)."""
+        k = max(0, int(np.searchsorted(self.t, t, side="right")) - 1)
+        for rows in (self.t, self.x, self.P, self.xp, self.Pp, self.h):
+            del rows[:k]
+
+
+def structure_fit(d: np.ndarray, period_s: float, max_lag_s: float = FIT_LAG_S) -> tuple[np.ndarray, np.ndarray]:
+    """``σ²`` (3,) m²/s² and ``q_v`` (3,) m²/s³ per axis from ``d`` (M, 3) m/s, one row per ``period_s``:
+    the robust variance of ``d_{k+m} − d_k`` (1.4826 × median absolute difference, squared) is
+    ``2σ² + q_v m Δt`` for a white error of variance σ² on a random walk of intensity q_v; a least-
+    squares line over the lags m Δt ≤ ``max_lag_s`` gives both (clipped at ≥ 0)."""
+    lags = np.arange(1, max(2, int(round(max_lag_s / period_s))) + 1)
+    lags = lags[lags < len(d)]
+    if len(lags) < 2:
+        raise FusionError(f"the velocity blend needs more than {len(d)} rows to fit its noise")
+    D = np.array([(1.4826 * np.median(np.abs(d[m:] - d[:-m]), axis=0)) ** 2 for m in lags])  # (L, 3)
+    A = np.stack([np.full(len(lags), 2.0), lags * period_s], axis=1)
+    coef, *_ = np.linalg.lstsq(A, D, rcond=None)
+    return np.maximum(coef[0], 0.0), np.maximum(coef[1], 0.0)
+
+
+TORSION_WINDOW_S = 10.0
+"""Time constant of the running mean of the GX3's rate about the pole axis, s (:meth:`VelocityBlend._torsion`):
+many periods of the pole's modes (1–5 Hz), short against how a sea state changes."""
+
+BLENDED = ("v_mu_ned_mps", "v_adv_ned_mps", "sigma_v_mu_ned_mps", "sigma_v_adv_ned_mps")
+"""Result columns the blend replaces."""
+FIT_AT = frozenset((40, 80, 160, 320))
+"""Row counts at which the noise is first fitted (then every :data:`FIT_EVERY` rows)."""
+FIT_EVERY = 600
+FIT_ROWS_MAX = 6000
+"""Rows the fit looks back over (20 min at 5 Hz, 5 min at 20 Hz)."""
+
+
+class VelocityBlend:
+    """The complementary stage (module docstring) over result chunks as the Δv filter emits them:
+    :meth:`push` each result chunk with its inputs, get back the blended chunks that are final
+    (``lag_s`` of later data seen; None: everything held to :meth:`flush`, exact RTS)."""
+
+    def __init__(self, geometry: Geometry, noise: ImuNoise, options: StrapdownOptions | None = None, *,
+                 exact: bool = False):
+        self.geometry, self.noise = geometry, noise
+        self.options = options = options or StrapdownOptions()
+        self.exact = exact
+        self.q_accel = noise.accel_white_mps2_rthz**2
+        self.q_attitude = (GRAVITY_MPS2 * noise.phins_attitude_rad) ** 2 / options.phins_rate_hz
+        self.sigma2 = np.full(3, noise.phins_velocity_mps**2)   # until the first fit
+        self.q_tilt = np.array([1.0, 1.0, 0.0]) * noise.phins_accel_white_mps2_rthz**2
+        self.q_fit = np.zeros(3)  # until the first fit
+        self.drift = _Drift(options.accel_error_walk_mps3_rthz**2)
+        self.held: list[tuple[object, np.ndarray, np.ndarray]] = []  # (result chunk, v_s, torsion variance)
+        self.tail: tuple | None = None  # strapdown_velocity's history
+        self.next_row_t = -np.inf
+        self.rows_d: list[np.ndarray] = []  # d at the rows, the last FIT_ROWS_MAX of them
+        self.count = 0
+        pole = geometry.pole_m / np.linalg.norm(geometry.pole_m)
+        head = geometry.adv_pole_m - (geometry.adv_pole_m @ pole) * pole  # head off the pole axis, m, b
+        self.pole_axis, self.torsion_arm = pole, np.cross(pole, head)
+        self.noise_step = 0.01  # GX3 step, s, until a chunk shows it
+        self.torsion_power: float | None = None  # running mean of the axial rate², rad²/s²
+
+    def _velocity(self, t: np.ndarray, a: np.ndarray) -> np.ndarray:
+        v, self.tail = strapdown_velocity(t, a, self.tail)
+        return v
+
+    def push(self, inputs: FusionInputs, result) -> list:
+        """Blended chunks that are final after ``result`` (rows = ``inputs``' rows)."""
+        if len(result) == 0:
+            return []
+        if not np.array_equal(inputs.t_s, result.t_s):
+            raise FusionError("velocity blend: the result rows are not the inputs' rows")
+        a = world_acceleration(inputs, self.geometry, result.flex_tilt_rad, result.accel_bias_mps2)
+        v_s = self._velocity(inputs.t_s, a)
+        d_all = result.v_mu_ned_mps - v_s
+        period = 1.0 / self.options.phins_rate_hz
+        var_dv = result.sigma_dv_b_mps**2
+        for k in np.flatnonzero(inputs.t_s >= self.next_row_t - 1e-9):
+            t = float(inputs.t_s[k])
+            if t < self.next_row_t - 1e-9:
+                continue
+            self.next_row_t = t + period * (1.0 - 1e-6)
+            self.rows_d.append(d_all[k])
+            self.count += 1
+            if self.count in FIT_AT or self.count % FIT_EVERY == 0:
+                self._fit(period)
+            self.drift.update(t, d_all[k], self.sigma2 + var_dv[k], self._intensity(float(result.beta[k])))
+        self.held.append((result, v_s, self._torsion(inputs, result)))
+        return [] if self.exact else self._emit(float(inputs.t_s[-1]) - self.options.lag_s)
+
+    def _fit(self, period: float) -> None:
+        """σ_v² and q_v from the rows so far (:func:`structure_fit`), at fixed row counts (so the
+        result does not depend on how the run is cut into chunks)."""
+        del self.rows_d[:-FIT_ROWS_MAX]
+        sigma2, q_v = structure_fit(np.array(self.rows_d), period)
+        self.sigma2 = np.maximum(sigma2, 1e-10)
+        self.q_fit = q_v
+
+    def _intensity(self, beta: float) -> np.ndarray:
+        """q_v (3,) m²/s³ of a row: the fit, floored by the GX3's accelerometer white noise (scaled by
+        the Δv filter's measured white-noise scale ``beta`` ≥ 1) and the PHINS attitude noise through
+        gravity, plus the flex-tilt term the fit cannot see (module docstring)."""
+        floor = max(beta, 1.0) * self.q_accel + self.q_attitude
+        return np.maximum(self.q_fit, floor) + self.q_tilt
+
+    def _torsion(self, inputs: FusionInputs, result) -> np.ndarray:
+        """Variance (N, 3) m²/s², NED, the pole's torsion adds to the head velocity (module docstring):
+        ``|R_bw (ê × r_a⊥)|²`` per axis times the axial rate's variance above its noise."""
+        w = (inputs.omega_mu_radps - result.gyro_bias_radps) @ self.geometry.R_mu_b.T - inputs.omega_b_radps
+        x = (w @ self.pole_axis) ** 2
+        t = inputs.t_s
+        dt = float(np.median(np.diff(t))) if len(t) > 1 else self.noise_step
+        self.noise_step = dt
+        noise = np.maximum(result.beta, 1.0) * self.noise.gyro_white_radps_rthz**2 / dt \
+            + self.noise.phins_gyro_white_radps_rthz**2 * self.options.phins_rate_hz
+        a = math.exp(-dt / TORSION_WINDOW_S)
+        prev = float(noise[0]) if self.torsion_power is None else self.torsion_power
+        power, _ = lfilter([1.0 - a], [1.0, -a], x, zi=[a * prev])
+        self.torsion_power = float(power[-1])
+        arm = matvec(quat_matrix(inputs.q_b_to_w), np.broadcast_to(self.torsion_arm, (len(t), 3)))
+        return arm**2 * np.maximum(power - noise, 0.0)[:, None]
+
+    def flush(self) -> list:
+        """Everything still held, blended."""
+        return self._emit(np.inf)
+
+    def _emit(self, t_cut: float) -> list:
+        ready = [i for i, (res, _, _) in enumerate(self.held) if res.t_s[-1] <= t_cut]
+        if not ready or not self.drift.t:
+            return []
+        t_rows, e, var_e = self.drift.smoothed()
+        out = []
+        for res, v_s, var_torsion in self.held[:ready[-1] + 1]:
+            t = res.t_s
+            e_all = np.stack([np.interp(t, t_rows, e[:, i]) for i in range(3)], axis=1)
+            var = np.stack([np.interp(t, t_rows, var_e[:, i]) for i in range(3)], axis=1)
+            v = v_s + e_all
+            rot2 = np.maximum(res.sigma_v_adv_ned_mps**2 - res.sigma_v_mu_ned_mps**2, 0.0)
+            out.append(dataclasses.replace(res, v_mu_ned_mps=v, v_adv_ned_mps=res.v_adv_ned_mps + v - res.v_mu_ned_mps,
+                                           sigma_v_mu_ned_mps=np.sqrt(var),
+                                           sigma_v_adv_ned_mps=np.sqrt(var + rot2 + var_torsion)))
+        del self.held[:ready[-1] + 1]
+        if self.held:
+            self.drift.drop_before(float(self.held[0][0].t_s[0]))
+        return out

@@ -1,0 +1,133 @@
+"""Noise parameters of the fusion: spectral densities → Q and R, safety factors, P0 (report 3.2).
+
+Conventions (report eq. 3.29, IEEE 952): a white noise of spectral density ``N`` (unit/√Hz)
+sampled every ``Δt`` has variance ``σ² = N²/Δt``; as a continuous-time process noise its
+intensity is ``N²``. A bias is a random walk of density ``K`` (rate random walk, from the
+Allan +½ slope) plus a bias instability ``B`` (the Allan floor) modelled, like the simulator
+does, as a first-order Gauss–Markov process of correlation time ``τ`` whose Allan peak equals
+``B`` (σ_GM = B/0.6174); over times short against the bias estimation horizon both act as a
+random walk of intensity ``K² + 2 σ_GM²/τ`` (:meth:`ImuNoise.gyro_bias_intensity`).
+
+Safety factors (report eq. 3.30–3.31) ``R ← 1.5 R`` and ``Q_c ← α Q_c`` with ``α = 10`` to
+start: :data:`R_SAFETY`, :data:`ALPHA_START`; the innovation monitor
+(:mod:`fusion.filters.monitor`) moves both from there, down to the specified noise (α = β = 1)
+when the innovations say so (DESIGN.md §5: "adapt α from innovation statistics"). Why not the
+report's fixed "2 once trusted" (:data:`ALPHA_TRUSTED`, with R × 1.5): on simulated dives
+(400 s, tests/test_fusion_nees.py ``test_adaptive_scales_stay_honest_where_fixed_ones_do_not``)
+the Δv error is the same within 1–3 %, but the fixed factors are honest only where the noise
+is as configured — there they overstate σ (smoothed NEES 1.2–1.7 against 3; adaptive
+1.6–2.5, NIS mean 2.0 = χ²₂) — and with the GX3 noise twice the configured density they
+understate it (NEES 4.9, NIS 5.6), where the adaptive scales rise (α 9.5, β 4) and stay
+honest (NEES 1.6, NIS 2.0). ``P0`` of eq. 3.32: :func:`report_p0`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from calib.config import Config, load_config
+from fusion.errors import FusionError
+
+__all__ = ["ALPHA_START", "ALPHA_TRUSTED", "GM_ALLAN_PEAK", "R_SAFETY", "ImuNoise", "report_p0",
+           "white_variance"]
+
+R_SAFETY = 1.5
+"""Measurement-noise safety factor, report eq. 3.30."""
+
+ALPHA_START = 10.0
+"""Initial process-noise safety factor α, report eq. 3.31 ("start with α much larger, e.g. 10")."""
+
+ALPHA_TRUSTED = 2.0
+"""The report's α "once confidence has been established" (eq. 3.31): kept to compare the fixed
+scheme with the adaptive one (module docstring)."""
+
+GM_ALLAN_PEAK = 0.6174
+"""Peak Allan deviation of a first-order Gauss–Markov process, in units of its σ."""
+
+
+def white_variance(density, dt: float):
+    """Per-sample variance ``σ² = N²/Δt`` of a white noise of density ``N`` (report eq. 3.29)."""
+    if not dt > 0.0:
+        raise FusionError(f"sample interval must be positive, got {dt!r}")
+    return np.square(density) / dt
+
+
+@dataclass(frozen=True)
+class ImuNoise:
+    """GX3 and PHINS noise levels (spectral densities unless stated).
+
+    gyro_white_radps_rthz : N_g, angle random walk. gyro_bias_instability_radps : B_g (Allan floor).
+    gyro_bias_walk_radps2_rthz : K_g, rate random walk. accel_white_mps2_rthz : N_a, velocity random
+    walk. accel_bias_instability_mps2 : B_a. accel_bias_walk_mps3_rthz : K_a.
+    bias_instability_tau_s : correlation time of the bias instability.
+    phins_gyro_white_radps_rthz, phins_accel_white_mps2_rthz : PHINS rate and specific-force densities.
+    phins_velocity_mps : PHINS velocity noise, RMS per sample.
+    phins_attitude_rad : PHINS attitude noise, RMS per angle and sample (sets the noise of body rates and
+        specific force derived from an NMEA PHINS, :func:`fusion.model.nav_derived.derived_noise`).
+    """
+
+    gyro_white_radps_rthz: float
+    gyro_bias_instability_radps: float
+    gyro_bias_walk_radps2_rthz: float
+    accel_white_mps2_rthz: float
+    accel_bias_instability_mps2: float
+    accel_bias_walk_mps3_rthz: float
+    bias_instability_tau_s: float = 100.0
+    phins_gyro_white_radps_rthz: float = 0.0
+    phins_accel_white_mps2_rthz: float = 0.0
+    phins_velocity_mps: float = 0.0
+    phins_attitude_rad: float = 0.0
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                    or value < 0.0:
+                raise FusionError(f"noise parameter {f.name} must be a number ≥ 0, got {value!r}")
+        for name in ("gyro_white_radps_rthz", "accel_white_mps2_rthz", "bias_instability_tau_s"):
+            if getattr(self, name) <= 0.0:
+                raise FusionError(f"noise parameter {name} must be positive, got {getattr(self, name)!r}")
+
+    @classmethod
+    def from_config(cls, config: Config | None = None, **overrides) -> ImuNoise:
+        """Levels of ``[microstrain.noise]`` and ``[phins.noise]`` (default: the packaged config)."""
+        config = config or load_config()
+        ms, ph = config.microstrain.noise, config.phins.noise
+        base = {name: getattr(ms, name) for name in (
+            "gyro_white_radps_rthz", "gyro_bias_instability_radps", "gyro_bias_walk_radps2_rthz",
+            "accel_white_mps2_rthz", "accel_bias_instability_mps2", "accel_bias_walk_mps3_rthz")}
+        base.update(phins_gyro_white_radps_rthz=ph.gyro_white_radps_rthz,
+                    phins_accel_white_mps2_rthz=ph.accel_white_mps2_rthz, phins_velocity_mps=ph.velocity_mps,
+                    phins_attitude_rad=ph.attitude_rad)
+        unknown = sorted(set(overrides) - {f.name for f in dataclasses.fields(cls)})
+        if unknown:
+            raise FusionError(f"unknown noise parameter {unknown[0]!r}")
+        return cls(**{**base, **overrides})
+
+    def replace(self, **changes) -> ImuNoise:
+        """A copy with fields changed."""
+        return dataclasses.replace(self, **changes)
+
+    def _bias_intensity(self, instability: float, walk: float) -> float:
+        sigma_gm = instability / GM_ALLAN_PEAK
+        return walk**2 + 2.0 * sigma_gm**2 / self.bias_instability_tau_s
+
+    @property
+    def gyro_bias_intensity(self) -> float:
+        """Random-walk intensity of the gyro bias, (rad/s)²/s (module docstring)."""
+        return self._bias_intensity(self.gyro_bias_instability_radps, self.gyro_bias_walk_radps2_rthz)
+
+    @property
+    def accel_bias_intensity(self) -> float:
+        """Random-walk intensity of the accelerometer bias, (m/s²)²/s."""
+        return self._bias_intensity(self.accel_bias_instability_mps2, self.accel_bias_walk_mps3_rthz)
+
+
+def report_p0() -> np.ndarray:
+    """Initial covariance of report eq. 3.32 (9, 9): 100·I (Δv, m²/s²), 5·I (gyro bias, rad²/s²),
+    10·I (accelerometer bias, m²/s⁴)."""
+    return np.diag(np.repeat([100.0, 5.0, 10.0], 3))
