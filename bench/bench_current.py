@@ -10,7 +10,7 @@ the head motion of each method, in the same run:
 * ``dolfyn`` — rigid body plus dolfyn's ``correct_motion`` pole term (fusion.compare.baselines.dolfyn_delta_v
   at the ADV head), no flex tilt;
 * ``seed`` / ``full`` — the fusion models (smoothed), with their flex tilt (zero for ``seed``);
-* ``polecal`` — ``full`` with the complementary strapdown velocity (:mod:`fusion.compare.strapdown`),
+* ``polecal`` — ``full`` with the complementary strapdown velocity (:mod:`fusion.filters.strapdown`),
   what ``polecal fuse`` gives (issue 15).
 
 Error of a 1-minute mean: the 3-D norm of (mean of the estimate − mean of the true current at
@@ -138,7 +138,7 @@ def markdown(rows, wall: float, duration: float) -> str:
             "velocity + ω × lever arm, no pole term, no flex tilt; `dolfyn` — rigid plus dolfyn's "
             "`correct_motion` pole term (fusion.compare.baselines.dolfyn_delta_v at the head, 0.03 Hz filters); "
             "`seed`, `full` — the fusion models, RTS-smoothed (`full` with its flex prior identified from the data); "
-            "`polecal` — `full` with the strapdown blend (fusion.compare.strapdown), what `polecal fuse` writes. The "
+            "`polecal` — `full` with the strapdown blend (fusion.filters.strapdown), what `polecal fuse` writes. The "
             "simulator's field: seeded steady 0.05–0.3 m/s, M2 tidal ellipse 5 cm/s, Gauss–Markov turbulence "
             "1 cm/s RMS, τ 5 s; ADV noise 1 cm/s per axis at 16 Hz, ≈ 0.45 mm/s in a 1-minute mean — the floor "
             "every method shares.", ""]

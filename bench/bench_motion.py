@@ -174,7 +174,7 @@ def markdown(rows: dict[str, dict], duration_s: float, wall: float, mhkit_missin
     out = [f"Simulated `dive` runs of {duration_s:.0f} s (seed 1), 180° turns peaking at 4.8 °/s, reference noise "
            "levels, alignment = answer key. Error 3-D RMS after a 60 s start-up by band (FFT split, "
            "`fusion.compare.bands`), 1-minute means and total, mm/s. `polecal` = `full` + RTS smoother + "
-           "complementary strapdown velocity (`fusion.compare.strapdown`); `full` = without that stage. Target: per "
+           "complementary strapdown velocity (`fusion.filters.strapdown`); `full` = without that stage. Target: per "
            "band ≤ 1.25 × best baseline + 0.25 mm/s, total ≤ 0.6 × best baseline total. z = polecal's error / "
            "reported 1σ, RMS per band (total: 1 when honest).", ""]
     if mhkit_missing:

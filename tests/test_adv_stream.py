@@ -12,13 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from acq.device.adv_stream import AdvStream
+from acq.device.streams import make_stream
 from acq.log.capture import Capture
 from acq.log.schemas import SCHEMAS, schema_name_for_topic
 from acq.nortek.codec import encode
 from acq.nortek.emulator import VectorEmulator
 from acq.samples import AdvSamples
-from acq.stream.adv import AdvStream
-from acq.stream.devices import make_stream
 
 DATA = Path(__file__).parent / "data" / "nortek"
 

@@ -85,7 +85,7 @@ def in_memory(dive):
     alignment = Alignment(np.array(p.q_b_to_mu_true), np.array(p.gyro_bias_radps), 0.0, 0.0, None, "truth")
     geometry = Geometry.from_config(config, q_b_to_mu=alignment.q_b_to_mu, gyro_bias_radps=alignment.gyro_bias_radps)
     inputs = align_inputs(arrays.gx3, arrays.phins, time_map=alignment.time_map(arrays.phins.t_s[0]))
-    # as fuse (fusion.compare.strapdown)
+    # as fuse (fusion.filters.strapdown)
     result = run_offline(inputs, "full", geometry, ImuNoise.from_config(config),
                          strapdown=StrapdownOptions(phins_rate_hz=p.phins_rate_hz))
     current = current_ned(result, inputs.q_b_to_w, arrays.adv, geometry.q_b_to_adv)

@@ -100,7 +100,7 @@ def test_the_reported_sigma_covers_the_blended_velocity_error(nmea_turn):
     """Issue 15 "1σ honest" on the NMEA turn: RMS z of polecal's v_mu and v_adv (error over the
     reported 1σ) over the axes within 0.7–1.3, and each NED axis within 0.7–1.4 (measured: 1.27 /
     1.34 / 1.09 for v_mu; the horizontal axes were 1.4–1.7 before the blend's model took the
-    flex-tilt drift, fusion.compare.strapdown)."""
+    flex-tilt drift, fusion.filters.strapdown)."""
     case, inputs, polecal, _ = nmea_turn
     k = case.keep
     for key in KEYS:
@@ -113,7 +113,7 @@ def test_the_reported_sigma_covers_the_blended_velocity_error(nmea_turn):
 def test_structure_fit_recovers_white_noise_on_a_random_walk():
     """d = white (σ = 3 mm/s) + random walk (√q = 2e-3 m/s/√s), one row per 0.2 s: the fit's σ²
     and q within 10 % (robust variance of lagged differences is 2σ² + q m Δt)."""
-    from fusion.compare.strapdown import structure_fit
+    from fusion.filters.strapdown import structure_fit
 
     rng = np.random.default_rng(7)
     n, dt, sigma, q = 20000, 0.2, 3e-3, (2e-3) ** 2
@@ -153,13 +153,13 @@ FLEX_CASES = {
 
 
 class _FitOnlyBlend:
-    """The blend as it was before the noise-model terms (fusion.compare.strapdown docstring, "What d cannot
+    """The blend as it was before the noise-model terms (fusion.filters.strapdown docstring, "What d cannot
     show"): q_v from the fit and the configured floor only, no torsion variance — the accuracy
     reference the honest model must not fall behind."""
 
     @staticmethod
     def make(geo, noise, options):
-        from fusion.compare.strapdown import VelocityBlend
+        from fusion.filters.strapdown import VelocityBlend
 
         class FitOnly(VelocityBlend):
             def _intensity(self, beta):
@@ -182,7 +182,7 @@ def flex_worlds():
     """240 s dives (the first turn inside) in the flex worlds of fusion.sim.FLEX_WORLDS and a GX3 twice
     as noisy as configured, Std Bin (20 Hz) or NMEA-only (5 Hz) PHINS: the Δv filter run once, then
     blended with the honest model and with the fit-only one."""
-    from fusion.compare.strapdown import VelocityBlend
+    from fusion.filters.strapdown import VelocityBlend
     from fusion.sim import FLEX_WORLDS
 
     out = {}

@@ -12,15 +12,15 @@ import time
 
 import pytest
 
+from acq.device.gx3_session import WrongDeviceError, configure_gx3
+from acq.device.streams import Gx3Stream
 from acq.errors import DeviceError
 from acq.gx3.emulator import Gx3Emulator
-from acq.gx3.session import WrongDeviceError, configure_gx3
 from acq.gx3.table import REPLIES
 from acq.link.faults import uart_misread
 from acq.link.pty_device import PtyDevice
 from acq.link.serial_link import SerialLink
 from acq.mip.emulator import MipEmulator
-from acq.stream.devices import Gx3Stream
 
 RUNS = 20
 

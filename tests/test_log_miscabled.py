@@ -18,9 +18,9 @@ import sys
 
 import pytest
 
+from acq.device.port_probe import identify
 from acq.link.pty_device import PtyDevice
 from acq.log.reader import iter_raw, read_json
-from acq.record.port_probe import identify
 from polecal.commands.log import fixed_command
 from polecal.mock_devices import MockDevices
 

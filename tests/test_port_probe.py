@@ -1,4 +1,4 @@
-"""acq.record.port_probe recognises each protocol in real device captures (tests/data, with their READMEs),
+"""acq.device.port_probe recognises each protocol in real device captures (tests/data, with their READMEs),
 and nothing in what a UART at the wrong speed makes of them (acq.link.faults.uart_misread)."""
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from acq.device.port_probe import DEVICE_BAUDS, identify
 from acq.link.faults import uart_misread
-from acq.record.port_probe import DEVICE_BAUDS, identify
 
 DATA = Path(__file__).parent / "data"
 

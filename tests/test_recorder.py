@@ -11,6 +11,7 @@ import time
 import numpy as np
 
 from acq.clock.discipline import HostClock
+from acq.device.streams import Sample
 from acq.gx3.framer import Gx3Framer
 from acq.link.pty_device import PtyDevice
 from acq.link.serial_link import SerialLink
@@ -18,7 +19,6 @@ from acq.log.reader import iter_raw, read_json
 from acq.log.writer import LogWriter
 from acq.message import FramerStats
 from acq.record.recorder import BATCH_S, DeviceRecorder
-from acq.stream.devices import Sample
 
 
 class CounterEmulator:

@@ -27,10 +27,10 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 
+from acq.device.adv_stream import AdvStream
+from acq.device.streams import Gx3Stream, PhinsStream
 from acq.log.schemas import SCHEMAS, schema_bytes
 from acq.log.writer import _json_bytes
-from acq.stream.adv import AdvStream
-from acq.stream.devices import Gx3Stream, PhinsStream
 from tests.log_kinds import every_log, log_kinds_root
 
 DATA = Path(__file__).parent / "data"

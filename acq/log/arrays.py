@@ -1,7 +1,7 @@
 """A log's raw channels → sample arrays on one disciplined time base, for offline commands.
 
 This is the raw-channel contract of DESIGN.md §7 at work: only ``/<device>/raw`` is read; the
-device streams of :mod:`acq.stream.devices` decode the GX3 and PHINS exactly as the live logger did,
+device streams of :mod:`acq.device.streams` decode the GX3 and PHINS exactly as the live logger did,
 the ADV's reads are batch-decoded (:mod:`acq.nortek.adv_decode`, device time = unwrapped ensemble
 count / sampling rate), and the whole record's clock is disciplined offline
 (:func:`acq.clock.discipline.discipline_offline`, two-sided lower envelope) so every sample gets the best
@@ -21,11 +21,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from acq.clock.discipline import discipline_offline
+from acq.device.streams import make_stream
 from acq.errors import LogFileError
 from acq.log.reader import iter_messages, open_log, topics
 from acq.nortek.adv_decode import AdvDecoder, AdvRows
 from acq.samples import AdvSamples, ImuSamples, NavSamples
-from acq.stream.devices import make_stream
 
 __all__ = ["GX3_KEYS", "PHINS_KEYS", "LogArrays", "adv_samples", "disciplined", "gx3_from_table", "gx3_samples",
            "gx3_table", "is_gx3_sample", "is_phins_sample", "load_log_arrays", "phins_from_table", "phins_samples",

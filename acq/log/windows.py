@@ -9,7 +9,7 @@ Decoding: each device's reads are kept end to end with the offset where each rea
 host time, and decoded a window at a time by the vectorised decoders — :class:`Gx3BatchDecoder`
 (:mod:`acq.gx3.batch`, :mod:`acq.mip.batch`), :class:`PhinsBatchDecoder` (:mod:`acq.phins.stdbin_batch`;
 NMEA through its streaming framer), :mod:`acq.nortek.adv_decode` for the ADV. They give exactly the
-samples of the live streams of :mod:`acq.stream.devices` fed read by read (``batch=False``, the
+samples of the live streams of :mod:`acq.device.streams` fed read by read (``batch=False``, the
 reference; tests/test_log_windows.py compares them on clean and damaged logs): the same frames
 (the batch decoders apply the framers' own rules), the same device times (one tick unwrapper in
 arrival order) and the same host stamp — the read after which the streaming framer returns the
@@ -56,6 +56,7 @@ from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 
 from acq.clock.tick_unwrap import TickUnwrapper
+from acq.device.streams import SECONDS_PER_DAY, make_stream
 from acq.errors import LogFileError
 from acq.gx3.batch import decode_capture as gx3_decode_capture
 from acq.gx3.framer import _accept_set, _Grammar, _ScanState
@@ -87,7 +88,6 @@ from acq.phins.stdbin_batch import _candidates as stdbin_candidates
 from acq.phins.stdbin_batch import decode_capture as stdbin_decode_capture
 from acq.phins.stdbin_table import HEADERS as STDBIN_HEADERS
 from acq.samples import AdvSamples, ImuSamples, NavSamples
-from acq.stream.devices import SECONDS_PER_DAY, make_stream
 
 __all__ = ["LogWindow", "iter_log_windows"]
 
@@ -228,7 +228,7 @@ _ADV_FIELDS = ("host_s", "t_dev_s", "vel_xyz_mps", "corr_pct", "pressure_dbar")
 
 
 class _Gx3StreamDecoder:
-    """The GX3 through the live stream (:class:`acq.stream.devices.Gx3Stream`), one read at a time: the
+    """The GX3 through the live stream (:class:`acq.device.streams.Gx3Stream`), one read at a time: the
     reference the batch path (:class:`Gx3BatchDecoder`) must equal."""
 
     def __init__(self, name: str):
@@ -251,7 +251,7 @@ class _Gx3StreamDecoder:
 
 
 class _PhinsStreamDecoder:
-    """The PHINS through the live stream (:class:`acq.stream.devices.PhinsStream`, NMEA and Std Bin), one
+    """The PHINS through the live stream (:class:`acq.device.streams.PhinsStream`, NMEA and Std Bin), one
     read at a time; once a Std Bin epoch has been seen, NMEA epochs are dropped."""
 
     def __init__(self, name: str):
@@ -360,7 +360,7 @@ class Gx3BatchDecoder:
     window edge, a candidate header awaiting its length) wait for the next window. Each sample
     gets the host time of the read after which the streaming framer would have returned it
     (:func:`_release`) and its device time from the timer, unwrapped in arrival order by one
-    :class:`acq.clock.tick_unwrap.TickUnwrapper` (62 500 ticks/s) as :class:`acq.stream.devices.Gx3Stream`
+    :class:`acq.clock.tick_unwrap.TickUnwrapper` (62 500 ticks/s) as :class:`acq.device.streams.Gx3Stream`
     does — the same samples, stamps and device times as the stream fed read by read.
     """
 
@@ -495,7 +495,7 @@ _PHINS_FLOATS = ("utc_s", "roll_rad", "pitch_rad", "heading_rad", "rates_b_radps
 
 
 class PhinsBatchDecoder:
-    """A PHINS port's reads (Std Bin, NMEA or both) decoded as :class:`acq.stream.devices.PhinsStream`
+    """A PHINS port's reads (Std Bin, NMEA or both) decoded as :class:`acq.device.streams.PhinsStream`
     decodes them, with Std Bin a window at a time by :mod:`acq.phins.stdbin_batch`.
 
     Std Bin telegrams are stamped as :class:`Gx3BatchDecoder` stamps frames and their 100 µs

@@ -2,5 +2,5 @@
 decoder), the port framer that tells them apart, the status words, and both emulators.
 
 May import: acq top-level modules (errors, message, samples), acq.clock. Never another
-protocol package, acq.stream, acq.log, acq.record, calib, fusion, polecal.
+protocol package, acq.device, acq.log, acq.record, calib, fusion, polecal.
 """

@@ -8,10 +8,10 @@ coordinate system until its configuration is seen — it is listen-only).
 
 from __future__ import annotations
 
+from acq.device.streams import make_stream
 from acq.errors import DeviceError
 from acq.link.serial_link import autodetect_baud
 from acq.record.logger import DeviceSpec
-from acq.stream.devices import make_stream
 
 __all__ = ["ADV_BAUD", "detect_baud", "device_specs"]
 
@@ -41,7 +41,7 @@ def device_specs(*, gx3: str | None, phins: list[str], gx3_baud, phins_baud, gx3
 
     adv : the Nortek Vector port, or None. adv_rate_hz, adv_coord : its sampling rate (Hz) and
     coordinate system (xyz, beam, enu) until a user configuration record says (default
-    :data:`acq.stream.adv.DEFAULT_FS_HZ`, unknown).
+    :data:`acq.device.adv_stream.DEFAULT_FS_HZ`, unknown).
     """
     specs = []
     if gx3:

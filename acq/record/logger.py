@@ -8,7 +8,7 @@ twice a second, and on ``stop`` (SIGINT/SIGTERM in the command) finalises the fi
 summary.
 
 A mis-cabled device is named within seconds: a port that gives no valid frame is checked
-(:mod:`acq.record.port_probe`), and ``on_notice(text, fix)`` gets one line saying what is on it and
+(:mod:`acq.device.port_probe`), and ``on_notice(text, fix)`` gets one line saying what is on it and
 what to do — ``fix`` maps device options (``--gx3``, ``--phins``, ``--adv``, ``--phins-baud``, …)
 to the values that would cure it (None: leave the option out), for the caller to show as a
 command. The summary names every device that never gave a valid frame.
@@ -24,12 +24,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from acq.clock.discipline import HostClock, host_clock
+from acq.device.port_probe import DEVICE_BAUDS, DEVICE_NAMES
+from acq.device.streams import make_stream
 from acq.errors import DeviceError, LogFileError
 from acq.link.serial_link import SerialLink
 from acq.log.writer import LogWriter
-from acq.record.port_probe import DEVICE_BAUDS, DEVICE_NAMES
 from acq.record.recorder import DeviceRecorder, PortCheck, RecorderStatus
-from acq.stream.devices import make_stream
 
 __all__ = ["OPTION", "DeviceSpec", "LogSummary", "port_notice", "run_logger", "status_line"]
 

@@ -1,7 +1,7 @@
 """One device, one thread: read its link, stamp each read, then log, decode and discipline in batches.
 
 A :class:`DeviceRecorder` owns a :class:`acq.link.serial_link.SerialLink` and a device stream
-(:mod:`acq.stream.devices`) and writes into a shared :class:`acq.log.writer.LogWriter`:
+(:mod:`acq.device.streams`) and writes into a shared :class:`acq.log.writer.LogWriter`:
 
 * every read, exactly as received, on ``/<name>/raw`` at its host receive time (the contract
   of DESIGN.md §7: everything else can be re-derived from these);
@@ -52,9 +52,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 from acq.clock.discipline import ClockDiscipline, HostClock, arrival_bounds
+from acq.device.port_probe import DEVICE_BAUDS, PROTOCOLS, Finding, identify
 from acq.errors import DeviceError, PolecalError
 from acq.link.serial_link import LinkEvent, SerialLink
-from acq.record.port_probe import DEVICE_BAUDS, PROTOCOLS, Finding, identify
 
 __all__ = ["DeviceRecorder", "PortCheck", "RecorderStatus"]
 
@@ -139,10 +139,10 @@ class DeviceRecorder:
         when a port has given no valid frame ``PROBE_S`` after connecting (what is on it, what
         was done), and with ``None`` when valid frames come after a failed check.
     hunt_baud : a listen-only device whose bytes decode as nothing is looked for at its other
-        usual speeds (:data:`acq.record.port_probe.DEVICE_BAUDS`) on the open port.
+        usual speeds (:data:`acq.device.port_probe.DEVICE_BAUDS`) on the open port.
 
     The port check: a device configured over its port (the GX3) is not sent a byte when another
-    device is found on it (:mod:`acq.gx3.session`); every byte keeps being recorded on
+    device is found on it (:mod:`acq.device.gx3_session`); every byte keeps being recorded on
     ``/<name>/raw`` and the finding goes to ``/<name>/events`` (``port_check``).
     """
 

@@ -8,7 +8,7 @@ and earth-rate terms with a zero-mean prior on the pole's displacement (:mod:`~f
   smoother) and :func:`iter_offline` (chunks in, result chunks out, bounded memory with a
   fixed-lag smoother) — :mod:`~fusion.filters.engine`; the full model's flex prior identified
   from the first :data:`IDENTIFY_S` of data; with ``strapdown``, the Microstrain and head
-  velocities blended with the GX3's strapdown velocity (:mod:`fusion.compare.strapdown`).
+  velocities blended with the GX3's strapdown velocity (:mod:`fusion.filters.strapdown`).
 
 Each sensor where it is best (DESIGN.md §5.10, issue 15): the PHINS below ~0.1–0.2 Hz (its
 velocity, through the lever arm: report eq. 2.4), the GX3's gyros for the pole's rotation
@@ -29,7 +29,6 @@ from collections.abc import Iterable, Iterator
 
 import numpy as np
 
-from fusion.compare.strapdown import StrapdownOptions, VelocityBlend
 from fusion.errors import FusionError
 from fusion.filters.engine import EngineOptions, Pipeline
 from fusion.filters.full import FullModel, FullOptions, identify_flex_tilt_rms
@@ -37,6 +36,7 @@ from fusion.filters.live import LiveFilter
 from fusion.filters.monitor import MonitorOptions
 from fusion.filters.result import RECORD_KEYS, FusionEvent, FusionResult
 from fusion.filters.seed import SeedModel
+from fusion.filters.strapdown import StrapdownOptions, VelocityBlend
 from fusion.model.inputs import FusionInputs, Geometry
 from fusion.model.noise import ImuNoise
 
@@ -106,7 +106,7 @@ def iter_offline(chunks: Iterable[FusionInputs], model: str = "full", geometry: 
         the filter starts, so the result does not depend on how the run is cut; the live filter,
         with no data ahead, keeps the configured 0.5°).
     strapdown : with the PHINS epoch rate, blend the Microstrain and head velocities with the
-        GX3's strapdown velocity (:class:`fusion.compare.strapdown.VelocityBlend`: the PHINS below
+        GX3's strapdown velocity (:class:`fusion.filters.strapdown.VelocityBlend`: the PHINS below
         ~0.1–0.2 Hz, the GX3's accelerometers above; DESIGN.md §5.10) — a smoother of its own
         (fixed lag ``strapdown.lag_s`` more, exact when ``lag_s`` is None), so with ``smooth`` only.
     """
@@ -175,7 +175,7 @@ def run_offline(inputs: FusionInputs, model: str = "full", geometry: Geometry | 
     exact unless ``lag_s`` is given); returns one :class:`FusionResult`.
 
     strapdown : with the PHINS epoch rate, also blend the Microstrain and head velocities with the
-        GX3's strapdown velocity (:mod:`fusion.compare.strapdown`: the PHINS below ~0.1–0.2 Hz, the GX3's
+        GX3's strapdown velocity (:mod:`fusion.filters.strapdown`: the PHINS below ~0.1–0.2 Hz, the GX3's
         accelerometers above; DESIGN.md §5.10) — a smoother, so offline and with ``smooth`` only.
     """
     if len(inputs) < 3:

@@ -5,7 +5,7 @@ ADV samples, a few minutes at a time) → :func:`fusion.model.inputs.align_input
 PHINS times mapped onto the GX3 timeline by the alignment (time base below), with the PHINS epochs of ``pad_s``
 either side of the window so that the interpolating splines never end inside it →
 :func:`fusion.filters.iter_offline` (forward filter and fixed-lag RTS smoother, lag 300 s; smoothed,
-the Microstrain and head velocities blended with the GX3's strapdown velocity, :mod:`fusion.compare.strapdown`) →
+the Microstrain and head velocities blended with the GX3's strapdown velocity, :mod:`fusion.filters.strapdown`) →
 :class:`fusion.offline.fused_log.CurrentStream` and the writers of :mod:`fusion.offline.fused_log`, as results
 come. By default the reading and the writing run in child processes, overlapping the fusion
 on a second core. Memory: a window of samples and the smoother's lag, whatever the log's

@@ -114,9 +114,9 @@ def run(args) -> int:
 def _log_live(args, out: Path):
     """Steps 1–2: emulated devices on ptys → the logger → the summary; returns the simulation and
     the devices whose log does not hold what their emulator sent."""
+    from acq.device.streams import make_stream
     from acq.log.reader import topics
     from acq.record.logger import DeviceSpec, run_logger
-    from acq.stream.devices import make_stream
     from calib.config import load_config, to_dict
     from polecal.commands.log import StatusPrinter, install_stop_signals
     from polecal.mock_devices import MockDevices

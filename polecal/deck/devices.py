@@ -1,7 +1,7 @@
 """The Devices screen: per device connection, protocol, ID/firmware (link table), rates, errors, clock state
 (stream table), and the logger's port-check lines.
 
-A port that gives no valid frame is checked by the logger (:mod:`acq.record.port_probe`): its state then
+A port that gives no valid frame is checked by the logger (:mod:`acq.device.port_probe`): its state then
 says why (``WRONG DEVICE``, ``WRONG BAUD?``, ``NO BYTE``, ``NO FRAME``), its ID column what is on
 the port (e.g. ``PHINS NMEA``), and the line below the tables the likely cause and the fix, as
 ``polecal log`` prints them (e.g. "… is on this port, not the GX3 — are --gx3 and --phins
@@ -15,7 +15,7 @@ from textual.app import ComposeResult
 from textual.screen import Screen
 from textual.widgets import DataTable, Footer, Header, Static
 
-from acq.record.port_probe import Finding
+from acq.device.port_probe import Finding
 from acq.record.recorder import RecorderStatus
 
 LINK_COLUMNS = ("device", "state", "protocol", "reconnects", "ID / firmware")

@@ -13,7 +13,7 @@ processable. :meth:`snapshot_log` gives a complete copy of the log being written
 offline solvers.
 
 A mis-cabled port is named as ``polecal log`` names it: the logger's port check
-(:mod:`acq.record.port_probe`) gives one :class:`PortNotice` per finding (what is on the port, the
+(:mod:`acq.device.port_probe`) gives one :class:`PortNotice` per finding (what is on the port, the
 options that would cure it), kept in :attr:`DeckSession.notices`; :meth:`port_findings` gives
 what each port without valid frames carries.
 """
@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from acq.device.port_probe import Finding
 from acq.record.logger import OPTION, DeviceSpec, run_logger
-from acq.record.port_probe import Finding
 from acq.record.recorder import RecorderStatus
 
 __all__ = ["DeckSession", "PortNotice", "next_log_path"]
@@ -205,7 +205,7 @@ class DeckSession:
 
     def why_no_samples(self, kind: str = "gx3") -> str:
         """Why no sample of the ``kind`` device (gx3, phins, adv) has come, for a screen waiting for one."""
-        from acq.record.port_probe import DEVICE_NAMES
+        from acq.device.port_probe import DEVICE_NAMES
 
         names = [s.name for s in self.specs if s.kind == kind]
         if not names:

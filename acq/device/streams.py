@@ -21,8 +21,8 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from acq.clock.tick_unwrap import TickUnwrapper
+from acq.device.gx3_session import WrongDeviceError, configure_gx3
 from acq.gx3.port_framer import ImuPortFramer
-from acq.gx3.session import WrongDeviceError, configure_gx3
 from acq.message import Message
 from acq.phins.nmea_epoch import EpochAssembler
 from acq.phins.port_framer import PhinsPortFramer
@@ -30,9 +30,9 @@ from acq.phins.port_framer import PhinsPortFramer
 __all__ = ["STREAMS", "Gx3Stream", "PhinsStream", "Sample", "make_stream"]
 
 STREAMS: dict[str, tuple[str, str]] = {
-    "gx3": ("acq.stream.devices", "Gx3Stream"),
-    "phins": ("acq.stream.devices", "PhinsStream"),
-    "adv": ("acq.stream.adv", "AdvStream"),
+    "gx3": ("acq.device.streams", "Gx3Stream"),
+    "phins": ("acq.device.streams", "PhinsStream"),
+    "adv": ("acq.device.adv_stream", "AdvStream"),
 }
 
 SECONDS_PER_DAY = 86_400

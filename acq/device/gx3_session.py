@@ -20,12 +20,12 @@ stopped and drained (until the line was quiet) before the first query; MIP's idl
 while the device streams, but MIP packets start with a sync word and carry their length.
 
 Another device on the port (a mis-cabled PHINS or ADV) is not sent a byte: the session first
-listens ``LISTEN_S``, and if what it hears is another protocol (:func:`acq.record.port_probe.identify`)
+listens ``LISTEN_S``, and if what it hears is another protocol (:func:`acq.device.port_probe.identify`)
 it raises :class:`WrongDeviceError` at once, naming it. Should the queries go unanswered while
 bytes arrive that decode as nothing (the wrong baud) or as another device, it raises the same,
 so the caller records what comes without configuring again and again. When nothing answers
 and nothing recognisable came, the GX3 may be at another speed: the session asks at its other
-usual speeds (:data:`acq.record.port_probe.DEVICE_BAUDS`) and configures it at the first that answers
+usual speeds (:data:`acq.device.port_probe.DEVICE_BAUDS`) and configures it at the first that answers
 (``baud_found`` in what it returns).
 """
 
@@ -34,13 +34,13 @@ from __future__ import annotations
 import time
 from collections import deque
 
+from acq.device.port_probe import DEVICE_BAUDS, DEVICE_NAMES, Finding, identify
 from acq.errors import DeviceError
 from acq.gx3 import codec as gx3_codec
 from acq.gx3.framer import Gx3Framer
 from acq.message import Message
 from acq.mip import codec as mip_codec
 from acq.mip.framer import MipFramer
-from acq.record.port_probe import DEVICE_BAUDS, DEVICE_NAMES, Finding, identify
 
 __all__ = ["WrongDeviceError", "configure_gx3"]
 

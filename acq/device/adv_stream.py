@@ -1,6 +1,6 @@
 """Nortek Vector ADV stream: bytes of the Vector's serial port → ``/<name>/…`` samples. Listen only.
 
-The stream protocol of :mod:`acq.stream.devices` (``name``, ``feed(data) -> list[Sample]``, ``stats``,
+The stream protocol of :mod:`acq.device.streams` (``name``, ``feed(data) -> list[Sample]``, ``stats``,
 ``on_connect(link, log_read) -> dict``) over :class:`acq.nortek.framer.NortekFramer`
 (reference/phins.md §4):
 
@@ -46,11 +46,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from acq.clock.tick_unwrap import TickUnwrapper
+from acq.device.streams import Sample, _payload, _UnwrapOnce
 from acq.message import Message
 from acq.nortek.codec import VelocityContext
 from acq.nortek.framer import NortekFramer
 from acq.nortek.table import COORD_SYSTEMS
-from acq.stream.devices import Sample, _payload, _UnwrapOnce
 
 __all__ = ["COUNT_MODULUS", "DEFAULT_FS_HZ", "AdvStream"]
 

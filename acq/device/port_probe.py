@@ -33,7 +33,7 @@ class Protocol:
     """One protocol polecal speaks: its framer, the device that speaks it, the speeds it runs at."""
 
     name: str
-    device: str  # device kind (acq.stream.devices.STREAMS): gx3, phins, adv
+    device: str  # device kind (acq.device.streams.STREAMS): gx3, phins, adv
     label: str
     framer: Callable[[], object]
 
