@@ -1,0 +1,59 @@
+"""The layering of DESIGN.md §2 and issue 18, checked by import-linter against pyproject's contracts.
+
+acq <- calib <- fusion <- polecal; inside acq the protocol packages and the serial link sit below
+the device streams, the logs and the recorder; inside fusion the offline and live pipelines sit
+above the product, the filters and the model. Each package's ``__init__`` docstring says what it
+may import; ``lint-imports`` checks every import statement of the tree (lazy ones included)
+against the contracts, and the contracts are checked to name every part of acq and fusion, so a
+new package cannot slip past the layering.
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+CONTRACTS = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]["contracts"]
+
+
+def _children(package: str) -> set[str]:
+    """The direct sub-packages and modules of a top-level package of the checkout."""
+    folder = ROOT / package
+    names = {p.stem for p in folder.glob("*.py") if p.name != "__init__.py"}
+    names |= {p.name for p in folder.iterdir() if (p / "__init__.py").is_file()}
+    return names
+
+
+def _layered(container: str) -> set[str]:
+    """Every name in the layers of the contract whose container is ``container``."""
+    (contract,) = [c for c in CONTRACTS if c["type"] == "layers" and c.get("containers") == [container]]
+    return {name.strip() for layer in contract["layers"] for name in re.split(r"[|:]", layer)}
+
+
+def test_the_imports_keep_every_contract():
+    lint = Path(sys.executable).with_name("lint-imports")
+    run = subprocess.run([str(lint), "--no-cache", "--config", str(ROOT / "pyproject.toml")], cwd=ROOT,
+                         capture_output=True, text=True, timeout=240)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert f"Contracts: {len(CONTRACTS)} kept, 0 broken." in run.stdout, run.stdout
+
+
+def test_the_acq_layers_name_every_part_of_acq():
+    assert _children("acq") == _layered("acq")
+
+
+def test_the_fusion_layers_name_every_part_of_fusion_but_the_simulator():
+    (sim,) = [c for c in CONTRACTS if c.get("source_modules") == ["fusion.sim"]]
+    others = {f"fusion.{name}" for name in _children("fusion") - {"sim", "errors", "rowwise"}}
+    assert _children("fusion") - {"sim"} == _layered("fusion")
+    assert set(sim["forbidden_modules"]) == others
+
+
+def test_every_package_says_its_job():
+    for init in sorted(p for top in ("acq", "calib", "fusion", "polecal") for p in (ROOT / top).rglob("__init__.py")):
+        text = init.read_text()
+        assert text.startswith('"""') and len(text.split('"""')[1].strip()) > 20, f"{init}: no docstring"
