@@ -57,3 +57,12 @@ def test_every_package_says_its_job():
     for init in sorted(p for top in ("acq", "calib", "fusion", "polecal") for p in (ROOT / top).rglob("__init__.py")):
         text = init.read_text()
         assert text.startswith('"""') and len(text.split('"""')[1].strip()) > 20, f"{init}: no docstring"
+
+
+def test_the_readme_architecture_names_every_package():
+    text = (ROOT / "README.md").read_text().split("## Architecture", 1)[1]
+    tree = text.split("```text", 1)[1].split("```", 1)[0]
+    for top in ("acq", "fusion"):
+        for name in sorted(_children(top)):
+            entry = f"{name}/" if (ROOT / top / name).is_dir() else f"{name}.py"
+            assert entry in tree, f"README architecture: {top}/{entry} missing"
