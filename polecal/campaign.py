@@ -457,6 +457,7 @@ def _client(scheduler: str | None, workers: int):
     ``workers`` single-threaded processes (closed at the end)."""
     import logging
 
+    import dask
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
@@ -468,8 +469,12 @@ def _client(scheduler: str | None, workers: int):
             yield client
         return
     try:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                               silence_logs=logging.ERROR)
+        # no statistical profiler in the workers: its thread holds the task's frames (and so their locals,
+        # numpy views of a framer's buffer among them) for a moment, and a buffer resized then raises
+        # BufferError; the campaign has no dashboard to show profiles anyway
+        with dask.config.set({"distributed.worker.profile.enabled": False}):
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                                   silence_logs=logging.ERROR)
     except (OSError, RuntimeError, TimeoutError) as exc:
         raise PolecalError(f"cannot start a local Dask cluster of {workers} workers: {exc}") from None
     with cluster, Client(cluster) as client:
