@@ -128,22 +128,24 @@ def test_devices_unplug_help_and_coarse(tmp_path):
     assert paths and paths[0].exists() and paths[0].stat().st_size > 10_000
 
 
+def held_turned(app, look_back_s: float) -> bool:
+    """A fast GX3 turn (> 1 rad/s) within the last ``look_back_s`` seconds, the rate quiet (< 0.2 rad/s) now."""
+    now = app.session.now_s()
+    t, omega = app.session.gx3_rates(None if now is None else now - look_back_s)
+    rate = np.linalg.norm(omega, axis=1)
+    return len(t) > 50 and rate.max() > 1.0 and rate[-10:].max() < 0.2
+
+
 def test_coarse_refuses_an_estimate_while_the_gx3_is_held_turned(tmp_path):
     """Pressed while the technician holds the GX3 turned 60° out of its mount (after 4 s in it): the
     window mixes two mounts, so the screen refuses, names the cause and writes nothing."""
     sim = deck_sim(20.0)
 
-    def held_turned(app) -> bool:
-        now = app.session.now_s()
-        t, omega = app.session.gx3_rates(None if now is None else now - 1.0)
-        rate = np.linalg.norm(omega, axis=1)
-        return len(t) > 50 and rate.max() > 1.0 and rate[-10:].max() < 0.2
-
     async def main():
         with MockDevices(sim) as mock:
             app = make_app(mock, tmp_path)
             async with app.run_test(size=(80, 24), notifications=True) as pilot:
-                await wait_for(pilot, lambda: held_turned(app), 15.0, "the GX3 held turned")
+                await wait_for(pilot, lambda: held_turned(app, 1.0), 15.0, "the GX3 held turned")
                 await pilot.press("c", "e")
                 await pilot.pause(0.3)
                 screen = app.screen
@@ -250,18 +252,12 @@ def run_wizard(tmp_path: Path, *, negate_y: bool, screenshot: str | None, late: 
     ``late``: opened while the GX3 is held turned after an unprompted +X turn (:func:`late_wizard_sim`)."""
     sim = late_wizard_sim() if late else deck_sim(56.0, negate_y=negate_y)
 
-    def held_turned(app) -> bool:  # a fast turn in the last 1.5 s, the rate quiet now
-        now = app.session.now_s()
-        t, omega = app.session.gx3_rates(None if now is None else now - 1.5)
-        rate = np.linalg.norm(omega, axis=1)
-        return len(t) > 50 and rate.max() > 1.0 and rate[-10:].max() < 0.2
-
     async def main():
         with MockDevices(sim) as mock:
             app = make_app(mock, tmp_path)
             async with app.run_test(size=(80, 24)) as pilot:
                 if late:
-                    await wait_for(pilot, lambda: held_turned(app), 15.0, "the unprompted +X turn")
+                    await wait_for(pilot, lambda: held_turned(app, 1.5), 15.0, "the unprompted +X turn")
                 await pilot.press("a")
                 await wait_for(pilot, lambda: app.session.now_s() is not None, 10.0, "GX3 samples")
                 screen = app.screen
