@@ -1,7 +1,7 @@
 """Fine alignment of the report's 5-hour batch size: polecal against the report's formulation.
 
 Data: 90 409 PHINS attitude intervals (5 h at 5 Hz, as the report's BATCH_SIZE = 90409) and
-GX3 rates at 100 Hz from the independent test generator (tests/test_fine_align_sim.py): AUV
+GX3 rates at 100 Hz from the independent test generator (tests/calib/test_fine_align_sim.py): AUV
 survey motion, mount 3° off the coarse quaternion of eq. 1.1, the report's gyro bias, GX3
 time offset 30 ms (at mid-window) and clock skew +50 ppm, reference noise levels.
 
@@ -51,7 +51,7 @@ from calib.fine_align_data import gyro_run, phins_intervals, select_intervals
 from calib.fine_align_init import coarse_time_offset, robust_closed_form, robust_sigma
 from calib.fine_align_model import RateMatchModel
 from calib.rates import rates_from_attitude_first_order
-from tests.test_fine_align_sim import Q_COARSE, REPORT_BIAS, Truth, dive_motion, simulate
+from tests.calib.test_fine_align_sim import Q_COARSE, REPORT_BIAS, Truth, dive_motion, simulate
 
 INTERVALS = 90_409
 PHINS_HZ = 5.0
@@ -181,7 +181,7 @@ def flexing_dives(seeds=(1, 2), world: str = "resonant", duration_s: float = 180
 
 def sweep(seeds: int = 10) -> str:
     """Accuracy against the issue's limits over seeded deck (5 min) and dive (30 min) runs (markdown)."""
-    from tests.test_fine_align_sim import deck_motion, random_truth
+    from tests.calib.test_fine_align_sim import deck_motion, random_truth
 
     rows = []
     for kind in ("deck", "dive"):
@@ -246,7 +246,7 @@ def honesty(deck_seeds=range(1, 21), dive_seeds=range(1, 13), deck_s: float = 60
 
     Each run: fusion/sim → raw-only log (polecal.sim_log) → decode and clock discipline →
     `polecal align fine` (variant "cli") and the same arrays with the PHINS velocity
-    ("velocity"); the truth of tests/test_fine_align_honesty.py. Also the white-noise
+    ("velocity"); the truth of tests/calib/test_fine_align_honesty.py. Also the white-noise
     Cramér–Rao floors (:func:`white_noise_floor`; bias: N/√T), and the
     probability that an ideal estimator at that floor meets the rotation limit.
     """
@@ -254,7 +254,7 @@ def honesty(deck_seeds=range(1, 21), dive_seeds=range(1, 13), deck_s: float = 60
     from pathlib import Path
 
     from calib.config import load_config
-    from tests.test_fine_align_honesty import through_log
+    from tests.calib.test_fine_align_honesty import through_log
 
     white = load_config().microstrain.noise.gyro_white_radps_rthz
     limits = {"deck": {"rot": 0.02}, "dive": {"rot": 0.1, "bias": 2e-5, "tau": 0.5e-3, "skew": 2.0}}
@@ -351,7 +351,7 @@ def flex_runs(world: str, duration_s: float, seed: int, scenario: str = "dive", 
     The GX3 rates at the true times of their timer readings (a perfect clock discipline; the GX3's
     validity delay of 0–50 ms left for τ), the PHINS attitude and velocity at its validity times —
     the arrays `polecal align fine` sees after decoding, without the byte round trip and the
-    discipline's own errors (that path is tests/test_fine_align_honesty.py's). Truth as there: the
+    discipline's own errors (that path is tests/calib/test_fine_align_honesty.py's). Truth as there: the
     mount, the window mean of the bias process, and the straight line of (true time − GX3 time)
     over the window for τ and ε.
     ``variants``: {name: FineAlignOptions keywords}, each fitted to the same simulation. Returns
@@ -360,7 +360,7 @@ def flex_runs(world: str, duration_s: float, seed: int, scenario: str = "dive", 
     """
     from calib.fine_align import FineAlignOptions
     from fusion.sim import FLEX_WORLDS, simulate
-    from tests.test_fine_align_honesty import bias_process
+    from tests.calib.test_fine_align_honesty import bias_process
 
     overrides = {} if world == "rigid" else dict(FLEX_WORLDS[world])
     sim = simulate(scenario, duration_s, seed, **overrides)
@@ -496,7 +496,7 @@ and four worlds the residual model does not assume — `broadband` (0.3°, a pol
 `narrowband` (0.25°, a nearly sinusoidal 4 Hz), `two-mode` (0.2° at 1.5 Hz + 0.1° at 5 Hz), `torsion` (0.3° at
 2.5 Hz + 10 % torsion about the pole axis); the vehicle's own forcing of the pole on top. Arrays as
 `polecal align fine` sees them (GX3 at its timer readings' true times, its 0–50 ms validity delay left for τ;
-PHINS at validity; no byte round trip — that path is tests/test_fine_align_honesty.py's). `spectral`: polecal
+PHINS at validity; no byte round trip — that path is tests/calib/test_fine_align_honesty.py's). `spectral`: polecal
 (generalised least squares on the measured residual spectrum, calib/fine_align_spectrum.py); `white (before)`:
 the same code with the per-axis white weights of before, on the same runs. Closed-form baseline: Kabsch on
 0.2 s delta angles, bias from the mean residual (`closed_form_baseline`), on the same arrays. Floor: the Whittle

@@ -33,7 +33,7 @@ from fusion.filters import StrapdownOptions, run_offline
 from fusion.product.current import current_ned
 from fusion.rowwise import cross, matvec, quat_matrix
 from fusion.sim.world import World
-from tests.test_fusion_cases import BURN_IN_S, make_case
+from tests.fusion.filters.test_fusion_cases import BURN_IN_S, make_case
 
 METHODS = ("raw", "rigid", "dolfyn", "seed", "full", "polecal")
 SCENARIOS = ("dive", "flex")

@@ -25,8 +25,8 @@ from bench.common import Report, Result
 from polecal.deck import fusion_screen
 from polecal.deck.fusion_screen import FusionScreen
 from polecal.mock_devices import MockDevices
-from tests.test_deck_app import wait_for
-from tests.test_deck_fine import stdbin_app, swinging_sim
+from tests.polecal.deck.test_deck_app import wait_for
+from tests.polecal.deck.test_deck_fine import stdbin_app, swinging_sim
 
 MEASURE_S = 10.0
 TARGET_HZ = 5.0

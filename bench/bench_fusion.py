@@ -40,7 +40,7 @@ from fusion.compare import baselines
 from fusion.filters import EngineOptions, build_model, iter_offline, make_filter, run_offline
 from fusion.filters.engine import ForwardFilter, make_result
 from fusion.model.inputs import FIELDS, FusionInputs
-from tests.test_fusion_cases import make_case
+from tests.fusion.filters.test_fusion_cases import make_case
 
 TRIES = 3
 """Tries of the throughput measurement, polecal's and filterpy's alike."""

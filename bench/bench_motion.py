@@ -40,7 +40,7 @@ from fusion.model.nav_derived import derived_noise
 from fusion.model.noise import ImuNoise
 from fusion.rowwise import cross, matvec, quat_matrix
 from fusion.sim import FLEX_WORLDS
-from tests.test_fusion_cases import make_case
+from tests.fusion.filters.test_fusion_cases import make_case
 
 TURN = {"turn_s": 82.0, "leg_s": 60.0}
 """180° turns of 82 s: peak yaw rate 180°·35/16/82 = 4.8 °/s (fusion.sim.profiles)."""

@@ -39,7 +39,7 @@ from fusion.model.nav_derived import derived_noise
 from fusion.product.current import current_ned
 from fusion.sim.world import World, chunked
 from polecal.sim_log import write_sim_log
-from tests.test_fusion_cases import BURN_IN_S, make_case
+from tests.fusion.filters.test_fusion_cases import BURN_IN_S, make_case
 
 SEEDS = (1, 2, 3)
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 ENV = "POLECAL_SCREENS_DIR"
 DOCS_SCREENS = Path(__file__).resolve().parents[1] / "docs" / "screens"
-DECK_TESTS = ("tests/test_deck_app.py", "tests/test_deck_fine.py", "tests/test_deck_fusion.py")
+DECK_TESTS = tuple(f"tests/polecal/deck/test_deck_{name}.py" for name in ("app", "fine", "fusion"))
 
 
 def screens_dir(tmp_path: Path) -> Path:

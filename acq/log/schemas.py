@@ -3,7 +3,7 @@
 Every JSON channel of a polecal log (message encoding ``json``, schema encoding
 ``jsonschema``) names one schema of :data:`SCHEMAS`. The schemas follow the rules of the JSON
 Schema parser of Foxglove and Lichtblick (``parseJsonSchema``, which turns a schema into the
-message definitions their panels offer; ``tests/test_schemas.py`` applies them):
+message definitions their panels offer; ``tests/acq/log/test_schemas.py`` applies them):
 
 * the top level and every nested object has ``"type": "object"`` and ``properties``;
 * every field has one plain type — ``number``, ``integer``, ``string``, ``boolean``, ``object``

@@ -10,7 +10,7 @@ host time, and decoded a window at a time by the vectorised decoders — :class:
 (:mod:`acq.gx3.batch`, :mod:`acq.mip.batch`), :class:`PhinsBatchDecoder` (:mod:`acq.phins.stdbin_batch`;
 NMEA through its streaming framer), :mod:`acq.nortek.adv_decode` for the ADV. They give exactly the
 samples of the live streams of :mod:`acq.device.streams` fed read by read (``batch=False``, the
-reference; tests/test_log_windows.py compares them on clean and damaged logs): the same frames
+reference; tests/acq/log/test_log_windows.py compares them on clean and damaged logs): the same frames
 (the batch decoders apply the framers' own rules), the same device times (one tick unwrapper in
 arrival order) and the same host stamp — the read after which the streaming framer returns the
 frame. That is the read holding the frame's last byte, or a later one when a candidate header

@@ -62,7 +62,7 @@ What ``d`` cannot show, and the model therefore takes from the noise model (1σ 
   variance. Only the σ: the raw rate × ``r_a⊥`` as a correction would add ~1 mm/s of gyro noise
   to every head velocity to remove 2 mm/s of twist in the one world that has it.
 
-Known limits (tests/test_fusion_motion_bands.py, strict xfails): a mode at 5 Hz (two-mode world,
+Known limits (tests/fusion/compare/test_fusion_motion_bands.py, strict xfails): a mode at 5 Hz (two-mode world,
 Std Bin) leaves 0.8 mm/s of strapdown error at 10–50 Hz that no σ term holds (z 1.5); a GX3 whose
 gyros too are twice as noisy as configured leaves the tilt error they cause uncounted (z 1.4–1.5).
 """

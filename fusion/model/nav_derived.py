@@ -215,7 +215,7 @@ def derived_noise(noise: ImuNoise, rate_hz: float, *, lever_arm_m, rates: bool =
     the fit's slope; f_b error = velocity error through the derivative fit, plus ``g σ_θ`` from
     rotating gravity with a noisy attitude. Densities ``N = σ √Δt``. The half-step interpolation
     from the midpoints to the epochs is left out: it lowers the ω and α noise by 10–20 %, so
-    these two are slight overestimates (tests/test_nav_derived.py, Monte Carlo).
+    these two are slight overestimates (tests/fusion/model/test_nav_derived.py, Monte Carlo).
 
     Returns
     -------

@@ -13,7 +13,7 @@ start: :data:`R_SAFETY`, :data:`ALPHA_START`; the innovation monitor
 (:mod:`fusion.filters.monitor`) moves both from there, down to the specified noise (α = β = 1)
 when the innovations say so (DESIGN.md §5: "adapt α from innovation statistics"). Why not the
 report's fixed "2 once trusted" (:data:`ALPHA_TRUSTED`, with R × 1.5): on simulated dives
-(400 s, tests/test_fusion_nees.py ``test_adaptive_scales_stay_honest_where_fixed_ones_do_not``)
+(400 s, tests/fusion/filters/test_fusion_nees.py ``test_adaptive_scales_stay_honest_where_fixed_ones_do_not``)
 the Δv error is the same within 1–3 %, but the fixed factors are honest only where the noise
 is as configured — there they overstate σ (smoothed NEES 1.2–1.7 against 3; adaptive
 1.6–2.5, NIS mean 2.0 = χ²₂) — and with the GX3 noise twice the configured density they

@@ -1,0 +1,1 @@
+"""Tests of acq/: protocols, links, clock, device streams, logs and recording."""

@@ -1,0 +1,1 @@
+"""Tests of acq/record/ (and `polecal log` end to end)."""

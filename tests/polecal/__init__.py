@@ -1,0 +1,1 @@
+"""Tests of polecal/: the commands, config, README, packaging."""
