@@ -469,9 +469,9 @@ def _client(scheduler: str | None, workers: int):
             yield client
         return
     try:
-        # no statistical profiler in the workers: its thread holds the task's frames (and so their locals,
-        # numpy views of a framer's buffer among them) for a moment, and a buffer resized then raises
-        # BufferError; the campaign has no dashboard to show profiles anyway
+        # no statistical profiler in the workers: the campaign has no dashboard to show its profiles, and
+        # it samples every task's stack (the framers no longer mind the frames it holds:
+        # tests/acq/test_framer_buffers.py)
         with dask.config.set({"distributed.worker.profile.enabled": False}):
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                                    silence_logs=logging.ERROR)

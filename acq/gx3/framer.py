@@ -300,7 +300,7 @@ class Gx3Framer:
     def feed(self, data: bytes | bytearray | memoryview) -> list[Frame]:
         """Add bytes; return the frames completed by them, in stream order."""
         self.stats.bytes_in += len(data)
-        self._buf += data
+        self._buf = self._buf + data  # never resized in place (see _process)
         return self._process(final=False)
 
     def flush(self) -> list[Frame]:
@@ -315,7 +315,7 @@ class Gx3Framer:
         frames: list[Frame] = []
         for start, h, k in runs:
             frames.extend(self._frames(buf, start, h, k))
-        del buf[:pos]
+        self._buf = buf[pos:]  # a new buffer: a view of the old one may still be alive
         self._base += pos
         return frames
 

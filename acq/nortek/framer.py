@@ -248,7 +248,7 @@ class NortekFramer:
     def feed(self, data: bytes | bytearray | memoryview) -> list[Frame]:
         """Add bytes; return the records completed by them, in stream order."""
         self.stats.bytes_in += len(data)
-        self._buf += data
+        self._buf = self._buf + data  # never resized in place (see _process)
         return self._process(final=False)
 
     def flush(self) -> list[Frame]:
@@ -258,7 +258,7 @@ class NortekFramer:
     def _process(self, final: bool) -> list[Frame]:
         found, pos = scan(self._buf, 0, self.stats, final=final)
         block = bytes(self._buf[:pos])
-        del self._buf[:pos]
+        self._buf = self._buf[pos:]  # a new buffer: a view of the old one may still be alive
         messages, self.context = _decode_found(block, found, self.context)
         counts = self.stats.frames
         frames = []

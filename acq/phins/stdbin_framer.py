@@ -80,8 +80,7 @@ class StdbinFramer:
 
     def feed(self, data) -> list[Frame]:
         """Add a chunk (bytes-like, any size); return the frames it completed, in stream order."""
-        buf = self._buf
-        buf += data
+        buf = self._buf = self._buf + data  # never resized in place: a view of it may still be alive
         self.stats.bytes_in += len(data)
         frames: list[Frame] = []
         n = len(buf)
@@ -128,7 +127,7 @@ class StdbinFramer:
                 message = self._decoder(key)
             frames.append(Frame(bytes(buf[c:c + size]), message(buf, c), self._base + c))
             pos = c + size
-        del buf[:pos]
+        self._buf = buf[pos:]  # a new buffer: a view of the old one may still be alive
         self._base += pos
         stats = self.stats
         stats.skipped_bytes += skipped
