@@ -24,6 +24,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
+from rich.markup import escape
 from textual import work
 from textual.app import ComposeResult
 from textual.screen import Screen
@@ -209,7 +210,7 @@ class FineScreen(Screen):
         head = (f"[b]fine alignment[/]{since} (time {'estimated' if self.estimate_time else 'fixed'}) — "
                 "move the vehicle about all axes")
         if now is None:
-            head = "[yellow]waiting for GX3 samples — is logging on (l)?[/]"
+            head = f"[yellow]waiting for GX3 samples — {escape(session.why_no_samples('gx3'))}[/]"
         cover = coverage_text(self.excitation, self.options) if self.excitation is not None else ""
         self.query_one("#fine-cover", Static).update(head + ("\n" + cover if cover else ""))
         body = result_text(self.result) if self.result is not None else ""

@@ -89,10 +89,13 @@ def test_swapped_ports_are_named_on_screen_within_10_s(tmp_path):
                 await pilot.press("a")  # the axis check waits for GX3 samples, and says why none come
                 await pilot.pause(0.5)
                 axis = flat(rendered_text(app))
+                await pilot.press("f")  # the fine alignment likewise, though logging is on
+                await pilot.pause(0.5)
+                fine = flat(rendered_text(app))
                 await pilot.press("q")
-            return mock.paths, toast, small, large, axis, app.session.written()
+            return mock.paths, toast, small, large, (axis, fine), app.session.written()
 
-    paths, toast, (text, gone, table), (text_large, gone_large), axis, written = asyncio.run(main())
+    paths, toast, (text, gone, table), (text_large, gone_large), (axis, fine), written = asyncio.run(main())
     gx3_port, phins_port = paths["gx3"], paths["phins"]  # where the devices really are
     assert "gx3: port check" in toast and "PHINS NMEA ($HEHDT" in toast and "— d: Devices" in toast
     # Devices screen, 80×24: the link table says what is on each port, the notice lines why and the fix.
@@ -107,7 +110,8 @@ def test_swapped_ports_are_named_on_screen_within_10_s(tmp_path):
     assert f"--phins {gx3_port}: no byte has come — the PHINS is on --gx3 {phins_port}" in notes
     assert gone_large == [], gone_large
     assert f"not the GX3 — {SWAPPED}" in flat(text_large)
-    assert "waiting for GX3 samples — its port carries PHINS NMEA" in axis and "see Devices (d)" in axis
+    for screen in (axis, fine):
+        assert "waiting for GX3 samples — its port carries PHINS NMEA" in screen and "see Devices (d)" in screen
     # On quit: the log was written, and names both devices as never having given a valid frame.
     assert any("gx3: NO VALID FRAME" in line and "PHINS NMEA" in line for line in written)
     assert any("phins: NO VALID FRAME" in line for line in written)
