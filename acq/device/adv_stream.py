@@ -98,6 +98,7 @@ class AdvStream:
         self._new_epoch = False   # the next velocity record begins a new epoch
         self._last: tuple[int, float] | None = None  # (count, t_dev_s) of the epoch's last velocity record
         self.topics = {kind: f"/{self.name}/{kind}" for kind in ("velocity", "system", "imu", "config")}
+        self.rate_topic = self.topics["velocity"]  # the sampling rate is the velocity records' (1 Hz system ones aside)
 
     @property
     def stats(self):

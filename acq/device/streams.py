@@ -99,6 +99,7 @@ class Gx3Stream:
         self._held: list = []  # frames found while the protocol was being detected
         self._unwrap = _UnwrapOnce(TickUnwrapper(62_500))
         self.topic = f"/{self.name}/imu"
+        self.rate_topic = self.topic  # the samples whose rate is the device's output rate
 
     @property
     def stats(self):
@@ -154,6 +155,7 @@ class PhinsStream:
         self._nmea_time = _UnwrapOnce(TickUnwrapper(1_000_000, modulus=SECONDS_PER_DAY * 1_000_000))
         self._stdbin_time = _UnwrapOnce(TickUnwrapper(10_000, modulus=SECONDS_PER_DAY * 10_000))
         self.topic = f"/{self.name}/nav"
+        self.rate_topic = self.topic  # the samples whose rate is the device's output rate
 
     @property
     def stats(self):

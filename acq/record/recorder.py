@@ -107,7 +107,7 @@ class RecorderStatus:
     connected: bool = False
     samples: int = 0
     raw_bytes: int = 0
-    rate_hz: float = 0.0
+    rate_hz: float = 0.0  # Hz, of the device's main samples (GX3 imu, PHINS nav, ADV velocity)
     bad_checksums: int = 0
     skipped_bytes: int = 0
     clock_state: str = "none"
@@ -167,6 +167,7 @@ class DeviceRecorder:
         self._last_clock_publish = 0.0
         self._last_counts = (0, 0)
         self._rate_window: list[tuple[float, int]] = []
+        self._rate_samples = 0  # samples of the stream's rate_topic: the rate shown is the device's output rate
         self._clock_events_logged = 0
         self._last_open_failure = ""
         self._floor_hits: deque[bool] = deque(maxlen=FLOOR_READS)  # recent reads: last sample near the floor?
@@ -294,6 +295,7 @@ class DeviceRecorder:
                 payload["backlog"] = True
             write_json(sample.topic, payload, round(min(t, t_host) * 1e9) + utc_minus_mono_ns, sample.schema)
         self.status.samples += len(samples)
+        self._rate_samples += sum(1 for s in samples if s.topic == self.stream.rate_topic)
         if self.on_samples is not None:
             self.on_samples(self.name, samples, times)
 
@@ -361,7 +363,7 @@ class DeviceRecorder:
             return
         self._last_clock_publish = now
         self._choose_read_mode(now)
-        self._rate_window.append((now, self.status.samples))
+        self._rate_window.append((now, self._rate_samples))
         self._rate_window = self._rate_window[-6:]
         (t0, n0), (t1, n1) = self._rate_window[0], self._rate_window[-1]
         self.status.rate_hz = (n1 - n0) / (t1 - t0) if t1 > t0 else 0.0

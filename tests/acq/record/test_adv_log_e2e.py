@@ -8,6 +8,7 @@ time each record was released at.
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 
@@ -36,7 +37,7 @@ def adv_log(tmp_path_factory):
                                "--out", str(out), "--duration", str(LOG_S)],
                               capture_output=True, text=True, timeout=LOG_S + 60)
     assert proc.returncode == 0, proc.stderr
-    return out, mock, proc.stdout
+    return out, mock, proc.stdout, proc.stderr
 
 
 def _sent_velocity(mock):
@@ -55,7 +56,7 @@ def _logged_slice(out, mock) -> tuple[int, bytes]:
 
 
 def test_the_log_has_the_adv_channels(adv_log):
-    out, mock, stdout = adv_log
+    out, mock, stdout, _ = adv_log
     with open(out, "rb") as fh:
         summary = make_reader(fh).get_summary()
     topics = {c.topic: c for c in summary.channels.values()}
@@ -66,14 +67,21 @@ def test_the_log_has_the_adv_channels(adv_log):
     assert mock.paths["adv"].endswith("/adv")
 
 
+def test_the_status_line_gives_the_vector_sampling_rate(adv_log):
+    """The rate shown is the velocity records' (16 Hz here), not all records' (the 1 Hz system ones too)."""
+    *_, stderr = adv_log
+    rates = [float(m) for m in re.findall(r"adv +([0-9.]+) Hz", stderr)]
+    assert rates and rates[-1] == pytest.approx(16.0, abs=0.5), stderr
+
+
 def test_raw_channel_is_exactly_what_the_vector_sent(adv_log):
-    out, mock, _ = adv_log
+    out, mock, _, _ = adv_log
     start, logged = _logged_slice(out, mock)
     assert len(logged) > 0.9 * LOG_S * 16 * 24  # ≥ 90 % of 16 Hz × 24-byte records
 
 
 def test_every_velocity_record_is_decoded_within_the_quantisation(adv_log):
-    out, mock, _ = adv_log
+    out, mock, _, _ = adv_log
     start, logged = _logged_slice(out, mock)
     expected = [i for off, n, i in _sent_velocity(mock) if off >= start and off + n <= start + len(logged)]
     _, rows = mono_times(out, "/adv/velocity")
@@ -88,7 +96,7 @@ def test_every_velocity_record_is_decoded_within_the_quantisation(adv_log):
 
 
 def test_disciplined_adv_times_are_within_a_few_ms_of_truth(adv_log):
-    out, mock, _ = adv_log
+    out, mock, _, _ = adv_log
     start, logged = _logged_slice(out, mock)
     expected = [i for off, n, i in _sent_velocity(mock) if off >= start and off + n <= start + len(logged)]
     t_log, rows = mono_times(out, "/adv/velocity")
@@ -108,7 +116,7 @@ def test_disciplined_adv_times_are_within_a_few_ms_of_truth(adv_log):
 
 
 def test_decode_recognises_the_adv_raw_channel(adv_log):
-    out, _, _ = adv_log
+    out, _, _, _ = adv_log
     _, rows = mono_times(out, "/adv/velocity")
     capture = Capture(out, device="adv")
     frames = [f for source, f in capture.frames() if source == "adv" and f.message.type == "velocity"]

@@ -44,6 +44,7 @@ class TickStream:
     """Each byte is one sample; its device time is its count × 10 ms (the emulator's tick)."""
 
     name = "echo"
+    rate_topic = "/echo/imu"
 
     def __init__(self):
         self.stats = FramerStats()
