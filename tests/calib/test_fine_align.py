@@ -23,6 +23,7 @@ from tests.calib.test_fine_align_sim import (
     simulate,
     yaw_only_motion,
 )
+from tests.parallel import map_in_processes
 
 Q_FINE_REPORT = np.array([0.005587299201945, -0.701485175726093, -0.002606518723649, 0.712657376573276])
 
@@ -132,15 +133,17 @@ def test_dive_preset_accuracy(seed):
     assert np.all(sigma_bias > 0.9 * bound) and np.all(sigma_bias < 1.5 * bound)
 
 
+def seeded_z_scores(seed: int) -> np.ndarray:
+    """Normalised errors of one seeded run of :func:`test_reported_sigma_is_honest`."""
+    rng = np.random.default_rng(100 + seed)
+    truth = random_truth(rng)
+    motion, duration = (deck_motion(rng), 300.0) if seed % 2 else (dive_motion(rng, 600.0), 600.0)
+    return z_scores(align(simulate(motion, truth, duration, rng)), truth)
+
+
 def test_reported_sigma_is_honest():
     """24 seeded runs (deck 5 min, dive 10 min): |error| < 3σ in ≥ 95 % per estimate; RMS z ≈ 1."""
-    z = []
-    for seed in range(24):
-        rng = np.random.default_rng(100 + seed)
-        truth = random_truth(rng)
-        motion, duration = (deck_motion(rng), 300.0) if seed % 2 else (dive_motion(rng, 600.0), 600.0)
-        z.append(z_scores(align(simulate(motion, truth, duration, rng)), truth))
-    z = np.array(z)
+    z = np.array(map_in_processes(seeded_z_scores, range(24)))
     assert np.all(np.mean(np.abs(z) < 3.0, axis=0) >= 0.95)
     rms = np.sqrt(np.mean(z**2, axis=0))
     assert np.all((rms > 0.6) & (rms < 1.4)), rms
