@@ -1,35 +1,36 @@
 """A log's raw channels → sample arrays on one disciplined time base, for offline commands.
 
-This is the raw-channel contract of DESIGN.md §7 at work: only ``/<device>/raw`` is read; the
-device streams of :mod:`acq.device.streams` decode the GX3 and PHINS exactly as the live logger did,
-the ADV's reads are batch-decoded (:mod:`acq.nortek.adv_decode`, device time = unwrapped ensemble
-count / sampling rate), and the whole record's clock is disciplined offline
-(:func:`acq.clock.discipline.discipline_offline`, two-sided lower envelope) so every sample gets the best
-estimate of its host time. Times are seconds since the Unix epoch on the host's clock (the
-log's time base), so GX3, PHINS and ADV samples are comparable.
+This is the raw-channel contract of DESIGN.md §7 at work: only ``/<device>/raw`` is read, in one
+pass over the file; the GX3 and PHINS reads are decoded by the vectorised batch decoders of
+:mod:`acq.log.windows`, which give exactly the samples, values and device times of the device
+streams of :mod:`acq.device.streams` fed read by read as the live logger did
+(``load_log_arrays(..., batch=False)`` runs those streams), the ADV's reads are batch-decoded
+(:mod:`acq.nortek.adv_decode`, device time = unwrapped ensemble count / sampling rate), and the
+whole record's clock is disciplined offline (:func:`acq.clock.discipline.discipline_offline`,
+two-sided lower envelope) so every sample gets the best estimate of its host time. Times are
+seconds since the Unix epoch on the host's clock (the log's time base), so GX3, PHINS and ADV
+samples are comparable.
 
-The payload → sample conversions (:func:`gx3_samples`, :func:`phins_samples`,
+The table → sample conversions (:func:`gx3_from_table`, :func:`phins_from_table`,
 :func:`adv_samples`, :func:`disciplined`) are shared with the windowed reader
 :mod:`acq.log.windows`, which gives the same samples a few minutes at a time.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from acq.clock.discipline import discipline_offline
-from acq.device.streams import make_stream
 from acq.errors import LogFileError
-from acq.log.reader import iter_messages, open_log, topics
-from acq.nortek.adv_decode import AdvDecoder, AdvRows
+from acq.log.reader import open_log
+from acq.nortek.adv_decode import AdvRows
 from acq.samples import AdvSamples, ImuSamples, NavSamples
 
-__all__ = ["GX3_KEYS", "PHINS_KEYS", "LogArrays", "adv_samples", "disciplined", "gx3_from_table", "gx3_samples",
-           "gx3_table", "is_gx3_sample", "is_phins_sample", "load_log_arrays", "phins_from_table", "phins_samples",
-           "phins_table"]
+__all__ = ["GX3_KEYS", "PHINS_KEYS", "LogArrays", "adv_samples", "disciplined", "gx3_from_table", "gx3_table",
+           "is_gx3_sample", "is_phins_sample", "load_log_arrays", "phins_from_table", "phins_table"]
 
 
 @dataclass(frozen=True)
@@ -47,35 +48,6 @@ class LogArrays:
     phins: NavSamples | None
     phins_has_rates: bool
     adv: AdvSamples | None = None
-
-
-class _Reads:
-    """Counts the raw messages read, reporting the fraction of ``total`` to ``progress`` (or nothing)."""
-
-    def __init__(self, total: int, progress: Callable[[float], None] | None):
-        self.total, self.progress, self.done = max(total, 1), progress, 0
-
-    def __call__(self, messages: Iterator) -> Iterator:
-        for message in messages:
-            yield message
-            self.done += 1
-            if self.progress is not None and self.done % 256 == 0:
-                self.progress(self.done / self.total)
-
-
-def _device_samples(path, device: str, kind: str, reads: _Reads | None = None,
-                    **options) -> tuple[np.ndarray, list[dict], np.ndarray]:
-    """(host times (N,) s, payloads, device times (N,) s or NaN) of one device's raw channel."""
-    stream = make_stream(kind, device, configure=False, **options)
-    host, payloads, dev = [], [], []
-    messages = iter_messages(path, topics=[f"/{device}/raw"])
-    for message in messages if reads is None else reads(messages):
-        t_host = message.log_time * 1e-9
-        for sample in stream.feed(message.data):
-            host.append(t_host)
-            payloads.append(sample.payload)
-            dev.append(np.nan if sample.t_dev_s is None else sample.t_dev_s)
-    return np.asarray(host), payloads, np.asarray(dev, dtype=float)
 
 
 def disciplined(host: np.ndarray, dev: np.ndarray) -> np.ndarray:
@@ -104,7 +76,7 @@ def is_phins_sample(payload: dict) -> bool:
 GX3_KEYS = ("ticks", "gyro_radps", "accel_mps2", "mag_gauss", "has_mag", "orientation_matrix", "has_matrix")
 """Columns of a GX3 sample table (:func:`gx3_table`, :func:`gx3_from_table`)."""
 PHINS_KEYS = ("utc_s", "has_utc", "roll_rad", "pitch_rad", "heading_rad", "rates_b_radps", "vel_ned_mps",
-              "accel_b_mps2", "lat_deg", "lon_deg", "depth_m")
+              "accel_b_mps2", "lat_deg", "lon_deg", "depth_m", "stdbin")
 """Columns of a PHINS epoch table (:func:`phins_table`, :func:`phins_from_table`)."""
 
 
@@ -127,12 +99,13 @@ def gx3_table(payloads: list[dict]) -> dict[str, np.ndarray]:
             "has_matrix": _present(payloads, "orientation_matrix")}
 
 
-def gx3_from_table(t: np.ndarray, table: dict[str, np.ndarray]) -> ImuSamples:
+def gx3_from_table(t: np.ndarray, table: dict[str, np.ndarray], orientation: bool = True) -> ImuSamples:
     """GX3 samples at times ``t`` (N,) s from a :func:`gx3_table` (or the batch decoders' equal one):
-    ``mag_gauss`` if the first sample has one, ``q_mu_to_w`` if every sample has a matrix."""
+    ``mag_gauss`` if the first sample has one, ``q_mu_to_w`` if every sample has a matrix (and
+    ``orientation``)."""
     n = len(t)
     q = None
-    if n and table["has_matrix"].all():
+    if orientation and n and table["has_matrix"].all():
         from scipy.spatial.transform import Rotation
 
         M = table["orientation_matrix"]  # v_μ = M·v_NED: M = R_w→μ
@@ -142,19 +115,15 @@ def gx3_from_table(t: np.ndarray, table: dict[str, np.ndarray]) -> ImuSamples:
                       mag_gauss=mag, q_mu_to_w=q)
 
 
-def gx3_samples(t: np.ndarray, payloads: list[dict]) -> ImuSamples:
-    """GX3 samples at times ``t`` (N,) s from their stream payloads (inertial samples only)."""
-    return gx3_from_table(t, gx3_table(payloads))
-
-
 def phins_table(payloads: list[dict]) -> dict[str, np.ndarray]:
     """The columns :data:`PHINS_KEYS` of PHINS epoch payloads: vectors (N, 3), scalars (N,), NaN
-    where a payload lacks the key; ``has_utc`` (N,) bool."""
+    where a payload lacks the key; ``has_utc`` and ``stdbin`` (a Std Bin epoch, not NMEA) (N,) bool."""
     n = len(payloads)
     out = {k: _column(payloads, k) for k in ("utc_s", "roll_rad", "pitch_rad", "heading_rad", "lat_deg",
                                                "lon_deg", "depth_m")}
     out.update((k, _column(payloads, k, 3).reshape(n, 3)) for k in ("rates_b_radps", "vel_ned_mps", "accel_b_mps2"))
     out["has_utc"] = _present(payloads, "utc_s")
+    out["stdbin"] = np.array([p.get("source") == "stdbin" for p in payloads], dtype=bool)
     return out
 
 
@@ -170,11 +139,6 @@ def phins_from_table(t: np.ndarray, table: dict[str, np.ndarray]) -> tuple[NavSa
     return nav, bool(np.isfinite(rates).all()) and len(t) > 0
 
 
-def phins_samples(t: np.ndarray, payloads: list[dict]) -> tuple[NavSamples, bool]:
-    """PHINS epochs at times ``t`` (N,) s from their payloads, and whether all carry body rates."""
-    return phins_from_table(t, phins_table(payloads))
-
-
 def adv_samples(t: np.ndarray, rows: AdvRows) -> AdvSamples:
     """ADV samples at times ``t`` (M,) s from decoded rows (rows without a probe-XYZ velocity
     must have been dropped by the caller)."""
@@ -182,52 +146,28 @@ def adv_samples(t: np.ndarray, rows: AdvRows) -> AdvSamples:
                       pressure_dbar=rows.pressure_dbar)
 
 
-def _gx3(path, device: str, reads: _Reads | None = None) -> ImuSamples | None:
-    host, payloads, dev = _device_samples(path, device, "gx3", reads)
-    keep = [i for i, p in enumerate(payloads) if is_gx3_sample(p)]
-    if not keep:
-        return None
-    return gx3_samples(disciplined(host[keep], dev[keep]), [payloads[i] for i in keep])
+def load_log_arrays(path, *, gx3: str | None = "gx3", phins: str | None = "phins", adv: str | None = "adv",
+                    adv_settings: dict | None = None, progress: Callable[[float], None] | None = None,
+                    orientation: bool = True, batch: bool = True) -> LogArrays:
+    """Decode and discipline the GX3, PHINS and ADV raw channels of the log at ``path``, in one pass.
 
+    gx3, phins, adv : device names (topics ``/<name>/raw``); None leaves that channel unread (its
+    field None). adv_settings : the Vector's ``fs_hz`` and ``coord_system`` until its own
+    configuration is seen (:class:`acq.nortek.adv_decode.AdvDecoder`). progress : called now and then
+    with the fraction (0–1) of the raw messages read. orientation : convert the GX3 orientation
+    matrices to ``q_mu_to_w`` (the costliest column; alignment by rates does not need it). batch :
+    the vectorised decoders (default) or the live streams read by read — the same samples
+    (:func:`acq.log.windows.read_channels`).
+    """
+    from acq.log.windows import read_channels  # windows builds on this module's conversions
 
-def _phins(path, device: str, reads: _Reads | None = None) -> tuple[NavSamples | None, bool]:
-    host, payloads, dev = _device_samples(path, device, "phins", reads, protocol="both")
-    keep = [i for i, p in enumerate(payloads) if is_phins_sample(p)]
-    if len({payloads[i]["source"] for i in keep}) > 1:  # a port with both: Std Bin has more, keep it
-        keep = [i for i in keep if payloads[i]["source"] == "stdbin"]
-    if not keep:
-        return None, False
-    return phins_samples(disciplined(host[keep], dev[keep]), [payloads[i] for i in keep])
-
-
-def _adv(path, device: str, adv_settings: dict | None, reads: _Reads | None = None) -> AdvSamples | None:
-    decoder = AdvDecoder(**(adv_settings or {}))
-    parts = []
-    messages = iter_messages(path, topics=[f"/{device}/raw"])
-    for message in messages if reads is None else reads(messages):
-        decoder.feed(message.log_time * 1e-9, message.data)
-        if decoder.buffered >= 1 << 16:
-            parts.append(decoder.decode())
-    parts.append(decoder.decode(final=True))
-    rows = AdvRows.concatenate(parts)
-    rows = rows.select(rows.usable)
-    if not len(rows):
-        return None
-    return adv_samples(disciplined(rows.host_s, rows.t_dev_s), rows)
-
-
-def load_log_arrays(path, *, gx3: str = "gx3", phins: str = "phins", adv: str = "adv",
-                    adv_settings: dict | None = None, progress: Callable[[float], None] | None = None) -> LogArrays:
-    """Decode and discipline the GX3, PHINS and ADV raw channels of the log at ``path``
-    (``adv_settings``: the Vector's ``fs_hz`` and ``coord_system`` until its own configuration
-    is seen, :class:`acq.nortek.adv_decode.AdvDecoder`). ``progress`` is called now and then with the
-    fraction (0–1) of the raw messages read."""
-    open_log(path)  # a clear error for a missing, foreign or truncated file
-    present = topics(path)
-    if f"/{gx3}/raw" not in present and f"/{phins}/raw" not in present:
+    info = open_log(path)  # a clear error for a missing, foreign or truncated file
+    if not any(f"/{d}/raw" in info.topics for d in (gx3, phins) if d):
         raise LogFileError(f"{path}: neither /{gx3}/raw nor /{phins}/raw is in this log")
-    reads = _Reads(sum(present.get(f"/{d}/raw", 0) for d in (gx3, phins, adv)), progress)
-    imu = _gx3(path, gx3, reads) if f"/{gx3}/raw" in present else None
-    nav, has_rates = _phins(path, phins, reads) if f"/{phins}/raw" in present else (None, False)
-    vel = _adv(path, adv, adv_settings, reads) if f"/{adv}/raw" in present else None
+    channels = read_channels(path, info, {"gx3": gx3, "phins": phins, "adv": adv}, batch=batch,
+                             adv_settings=adv_settings, progress=progress)
+    samples = {kind: (disciplined(host, dev), table) for kind, (host, dev, table) in channels.items() if len(host)}
+    imu = gx3_from_table(*samples["gx3"], orientation) if "gx3" in samples else None
+    nav, has_rates = phins_from_table(*samples["phins"]) if "phins" in samples else (None, False)
+    vel = adv_samples(samples["adv"][0], AdvRows(**samples["adv"][1])) if "adv" in samples else None
     return LogArrays(str(path), imu, nav, has_rates, vel)

@@ -89,7 +89,7 @@ from acq.phins.stdbin_batch import decode_capture as stdbin_decode_capture
 from acq.phins.stdbin_table import HEADERS as STDBIN_HEADERS
 from acq.samples import AdvSamples, ImuSamples, NavSamples
 
-__all__ = ["LogWindow", "iter_log_windows"]
+__all__ = ["LogWindow", "iter_log_windows", "read_channels"]
 
 WINDOW_S = 180.0
 """Default window length, s."""
@@ -97,6 +97,8 @@ MARGIN_S = 60.0
 """Default clock-discipline context on each side of a window, s."""
 SLACK_S = 5.0
 """How far the reads must pass a window's margin before it is handed out (device interleave), s."""
+DECODE_EVERY = 16_384
+"""Reads between two decodes of the whole-log reader :func:`read_channels` (bounds its byte buffers)."""
 
 
 @dataclass(frozen=True)
@@ -170,14 +172,16 @@ class _Clocked:
 class _Reader:
     """The decoders and buffers of one pass over a log."""
 
-    def __init__(self, info: LogInfo, names: dict[str, str], batch: bool = True, adv_settings: dict | None = None):
+    def __init__(self, info: LogInfo, names: dict[str, str | None], batch: bool = True,
+                 adv_settings: dict | None = None, keep_nmea: bool = False):
         present = set(info.topics)
-        self.topic = {kind: f"/{name}/raw" for kind, name in names.items() if f"/{name}/raw" in present}
+        self.topic = {kind: f"/{name}/raw" for kind, name in names.items() if name and f"/{name}/raw" in present}
         self.decoders: dict[str, object] = {}
         if "gx3" in self.topic:
             self.decoders["gx3"] = Gx3BatchDecoder() if batch else _Gx3StreamDecoder(names["gx3"])
         if "phins" in self.topic:
-            self.decoders["phins"] = PhinsBatchDecoder() if batch else _PhinsStreamDecoder(names["phins"])
+            self.decoders["phins"] = PhinsBatchDecoder(keep_nmea) if batch \
+                else _PhinsStreamDecoder(names["phins"], keep_nmea)
         if "adv" in self.topic:
             self.decoders["adv"] = _AdvBlocks(adv_settings)
         self.buffers = {kind: _Clocked() for kind in self.topic}
@@ -252,10 +256,11 @@ class _Gx3StreamDecoder:
 
 class _PhinsStreamDecoder:
     """The PHINS through the live stream (:class:`acq.device.streams.PhinsStream`, NMEA and Std Bin), one
-    read at a time; once a Std Bin epoch has been seen, NMEA epochs are dropped."""
+    read at a time; once a Std Bin epoch has been seen, NMEA epochs are dropped (unless ``keep_nmea``)."""
 
-    def __init__(self, name: str):
+    def __init__(self, name: str, keep_nmea: bool = False):
         self.stream = make_stream("phins", name, configure=False, protocol="both")
+        self.keep_nmea = keep_nmea
         self.stdbin_seen = False
         self._host: list[float] = []
         self._dev: list[float] = []
@@ -268,7 +273,7 @@ class _PhinsStreamDecoder:
                 continue
             if payload.get("source") == "stdbin":
                 self.stdbin_seen = True
-            elif self.stdbin_seen:
+            elif self.stdbin_seen and not self.keep_nmea:
                 continue
             self._host.append(host_s)
             self._dev.append(math.nan if sample.t_dev_s is None else sample.t_dev_s)
@@ -503,11 +508,14 @@ class PhinsBatchDecoder:
     through the streaming framer and epoch assembler read by read — only reads holding a ``$``
     (or following one the framer still holds), so a Std Bin port costs a framer call for about
     one read in two. Epochs are kept in stream order (read, then offset); once a Std Bin epoch has
-    been seen, NMEA epochs are dropped.
+    been seen, NMEA epochs are dropped — unless ``keep_nmea`` (the whole-log reader
+    :func:`read_channels` decides once it has seen the whole port). The table's ``stdbin`` column
+    says which epochs are Std Bin.
     """
 
-    def __init__(self):
+    def __init__(self, keep_nmea: bool = False):
         self.reads = _Reads()
+        self.keep_nmea = keep_nmea
         self.nmea = NmeaFramer()
         self.epochs = EpochAssembler()
         self.nmea_time = TickUnwrapper(1_000_000, modulus=SECONDS_PER_DAY * 1_000_000)
@@ -568,13 +576,15 @@ class PhinsBatchDecoder:
         table = {k: cap.fields[k].astype(float) if k in names else np.full((n, 3) if k in _VECTORS else n, np.nan)
                  for k in _PHINS_FLOATS}
         table["has_utc"] = cap.has("system_date")
+        table["stdbin"] = np.ones(n, dtype=bool)
         table = {k: v[keep] for k, v in table.items()}
         read, offsets, host, dev = read[keep], starts[keep], host[keep], dev[keep]
         self._first_read += self.reads.consume(cut)
         return self._merged(read, offsets, host, dev, table)
 
     def _merged(self, read, offsets, host, dev, table):
-        """Std Bin and NMEA epochs in stream order; NMEA ones after the first Std Bin one dropped."""
+        """Std Bin and NMEA epochs in stream order; NMEA ones after the first Std Bin one dropped
+        (unless ``keep_nmea``)."""
         rows, self._nmea_rows = self._nmea_rows, []
         if rows:
             nmea = phins_table([r[4] for r in rows])
@@ -582,13 +592,13 @@ class PhinsBatchDecoder:
             offsets = np.concatenate([offsets, [r[1] for r in rows]])
             host = np.concatenate([host, [r[2] for r in rows]])
             dev = np.concatenate([dev, [r[3] for r in rows]])
-            stdbin = np.concatenate([np.ones(len(table["has_utc"]), bool), np.zeros(len(rows), bool)])
             table = {k: np.concatenate([table[k], nmea[k]]) for k in table}
             order = np.lexsort((offsets, read))
-            host, dev, stdbin = host[order], dev[order], stdbin[order]
+            host, dev = host[order], dev[order]
             table = {k: v[order] for k, v in table.items()}
+            stdbin = table["stdbin"]
             seen = np.maximum.accumulate(stdbin) | self.stdbin_seen
-            keep = stdbin | ~seen
+            keep = stdbin | ~seen | self.keep_nmea
             host, dev, table = host[keep], dev[keep], {k: v[keep] for k, v in table.items()}
             self.stdbin_seen = bool(seen[-1]) if len(seen) else self.stdbin_seen
         elif len(host):
@@ -668,6 +678,44 @@ def _windows(path, info: LogInfo, *, window_s: float, margin_s: float, slack_s: 
         window = reader.window(index, end - window_s, end, margin_s, True, read_s, span)
         if window is not None:
             yield window
+
+
+def read_channels(path, info: LogInfo, names: dict[str, str | None], *, batch: bool = True,
+                  adv_settings: dict | None = None, progress=None,
+                  decode_every: int = DECODE_EVERY) -> dict[str, tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]]:
+    """Every sample of the raw channels of the log at ``path``, in one pass, not yet disciplined.
+
+    names : device kind (``gx3``, ``phins``, ``adv``) → device name (topic ``/<name>/raw``); None
+    leaves a channel unread. Returns {kind: (host (N,) s, device time (N,) s or NaN, table)} for each
+    channel present: the :data:`~acq.log.arrays.GX3_KEYS` / :data:`~acq.log.arrays.PHINS_KEYS` tables,
+    the ADV's usable :class:`~acq.nortek.adv_decode.AdvRows` fields. The reads are decoded every
+    ``decode_every`` reads by the decoders of :func:`iter_log_windows` (``batch``: the vectorised ones,
+    else the live streams read by read — the same samples). A PHINS port that carried Std Bin gives its
+    Std Bin epochs alone (more fields than NMEA), judged on the whole port. ``progress`` is called now
+    and then with the fraction (0–1) of the reads done.
+    """
+    reader = _Reader(info, names, batch, adv_settings, keep_nmea=True)
+    parts: dict[str, list] = {kind: [] for kind in reader.decoders}
+    total = max(1, sum(info.topics[topic].message_count for topic in reader.topic.values()))
+    done = 0
+    for kind, log_time, data in _messages(info, reader.topic, None, None):
+        reader.feed(kind, log_time * 1e-9, data)
+        done += 1
+        if done % decode_every == 0:
+            for name, decoder in reader.decoders.items():
+                parts[name].append(decoder.decode())
+        if progress is not None and done % 256 == 0:
+            progress(done / total)
+    out = {}
+    for kind, decoder in reader.decoders.items():
+        parts[kind].append(decoder.decode(final=True))
+        host, dev = (np.concatenate([p[i] for p in parts[kind]]) for i in (0, 1))
+        table = {k: np.concatenate([p[2][k] for p in parts[kind]]) for k in parts[kind][0][2]}
+        if kind == "phins" and table["stdbin"].any() and not table["stdbin"].all():
+            keep = table["stdbin"]
+            host, dev, table = host[keep], dev[keep], {k: v[keep] for k, v in table.items()}
+        out[kind] = (host, dev, table)
+    return out
 
 
 def _serve_windows(conn, path, info: LogInfo, options: dict) -> None:

@@ -70,7 +70,7 @@ def run_coarse(args) -> int:
     from calib.coarse_align import angle_between_deg, coarse_from_ahrs, coarse_from_config, resample_attitude
     from polecal.commands.logwindow import absolute
 
-    arrays = read_log(args.log)
+    arrays = read_log(args.log, adv=None)
     imu, nav = _gx3_phins(arrays)
     if imu.q_mu_to_w is None:
         raise PolecalError(f"{args.log}: the GX3 frames carry no orientation (stream 0xCC or 0xC8 for eq. 1.2)")
@@ -133,7 +133,7 @@ def run_fine(args) -> int:
     from polecal.commands.logwindow import log_start
     from polecal.fine_run import accepted_config, solve_fine_arrays
 
-    arrays = read_log(args.log)
+    arrays = read_log(args.log, adv=None, orientation=False)  # the rates and attitudes are all it uses
     imu, nav = _gx3_phins(arrays)
     with working("align fine: solving for mount, gyro bias, time offset and skew"):
         result = solve_fine_arrays(arrays, config, args.window, estimate_time=not args.no_time)
