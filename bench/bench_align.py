@@ -1,40 +1,52 @@
-"""Fine alignment of the report's 5-hour batch size: polecal against the report's formulation.
+"""Fine alignment: `polecal align fine` of a 30-minute dive against reading the log, and the solver itself.
 
-Data: 90 409 PHINS attitude intervals (5 h at 5 Hz, as the report's BATCH_SIZE = 90409) and
-GX3 rates at 100 Hz from the independent test generator (tests/calib/test_fine_align_sim.py): AUV
-survey motion, mount 3° off the coarse quaternion of eq. 1.1, the report's gyro bias, GX3
-time offset 30 ms (at mid-window) and clock skew +50 ppm, reference noise levels.
+All timings in one process, polecal and its baselines with the same number of tries, interleaved
+(:func:`bench.common.best_times`, best of 3; the first try of each warms it up like the others).
 
-* polecal: :func:`calib.fine_align.fine_align` end to end (rates from attitude, data
-  selection, coarse time offset, closed form, robust least squares with analytic Jacobian,
-  covariance with the configured bias wander, observability checks).
-* baseline, in the same process: the report's own formulation (1.4.1), as its lsqnonlin
-  would solve it — rates from attitude by eq. 1.5 (first order, end-stamped), GX3 sampled at
-  the PHINS stamps (sample pairs), parameters Θ = [ΔΨ (Euler ZYX on top of the coarse
-  quaternion), Δω (bias)], residual eq. 1.4, no time offset or skew,
-  :func:`scipy.optimize.least_squares` (trust-region reflective, like lsqnonlin's default)
-  with a finite-difference Jacobian, ``max_nfev`` = 600 (lsqnonlin's MaxFunEvals default).
+1. End to end (issue 17): ``polecal align fine LOG --json OUT`` run in-process
+   (:func:`polecal.cli.main`) on a simulated 30-minute ``dive`` (:func:`fusion.sim.simulate`, seed 1,
+   written by :func:`polecal.sim_log.write_sim_log`, as ``polecal simulate --scenario dive --duration
+   1800 --out X.mcap`` does; ``--quick``: 5 minutes), once with a Std Bin PHINS and once with an NMEA one.
+   Baseline: the plain ``mcap`` reader reading every message of the same file
+   (``make_reader(f).iter_messages()``). Target: ≤ 1.5 × the reader. The ratio is polecal's time
+   over the reader's (unit s: lower is better). Beside it, in the same tries, the two halves of
+   the command: the log's arrays as it reads them (:func:`acq.log.arrays.load_log_arrays` of the
+   GX3 and PHINS channels: one pass, batch decoders, clock discipline) and the solve
+   (:func:`polecal.fine_run.solve_fine_arrays`); and the Std Bin command against the reader in CPU
+   seconds of this process (:func:`bench.common.best_cpu_times`), which the machine's load distorts less.
+2. The report's 5-hour batch: 90 409 PHINS attitude intervals (5 h at 5 Hz, as the report's
+   BATCH_SIZE = 90409) and GX3 rates at 100 Hz from the independent test generator
+   (tests/calib/test_fine_align_sim.py): AUV survey motion, mount 3° off the coarse quaternion of
+   eq. 1.1, the report's gyro bias, GX3 time offset 30 ms (at mid-window) and clock skew +50 ppm,
+   reference noise levels. polecal: :func:`calib.fine_align.fine_align` end to end (rates from
+   attitude, data selection, coarse time offset, closed form, robust least squares with analytic
+   Jacobian, covariance with the configured bias wander, observability checks). Baseline: the
+   report's own formulation (1.4.1), as its lsqnonlin would solve it — rates from attitude by
+   eq. 1.5 (first order, end-stamped), GX3 sampled at the PHINS stamps (sample pairs), parameters
+   Θ = [ΔΨ (Euler ZYX on top of the coarse quaternion), Δω (bias)], residual eq. 1.4, no time
+   offset or skew, :func:`scipy.optimize.least_squares` (trust-region reflective, like lsqnonlin's
+   default) with a finite-difference Jacobian, ``max_nfev`` = 600 (lsqnonlin's MaxFunEvals
+   default). Both are scored against the truth: rotation error (mdeg) and gyro bias error (rad/s).
+3. The analytic Jacobian alone: polecal's own 8-parameter rate model
+   (:class:`calib.fine_align_model.RateMatchModel`, Huber loss) solved by least_squares from the
+   closed-form start, once with the analytic Jacobian and once with a 2-point finite-difference one,
+   same tolerances.
+4. Two 30-minute flexing dives (0.2° RMS at 3 Hz, issue 14): polecal's rotation error against the
+   closed-form delta-angle aligner's (:func:`closed_form_baseline`) on the same run, with the
+   Whittle Cramér–Rao floor of each run.
 
-Both are scored against the truth: rotation error (deg) and gyro bias error (rad/s).
-
-A third line isolates the analytic Jacobian: polecal's own 8-parameter rate model
-(:class:`calib.fine_align_model.RateMatchModel`, Huber loss) solved by least_squares from the
-closed-form start, once with the analytic Jacobian and once with a 2-point finite-difference
-one, same tolerances.
-
-Accuracy runs (``PYTHONPATH=. python bench/bench_align.py --sweep | --honesty | --flex``): :func:`sweep`
-on the test generator; :func:`honesty` on the truth simulator through the log path, with the
-white-noise Cramér–Rao floors (:func:`white_noise_floor`) beside the reported 1σ; :func:`flex_study`
-on flexing dives (issue 14: the pole worlds of fusion.sim.FLEX_WORLDS), polecal against the
-closed-form delta-angle aligner (:func:`closed_form_baseline`) on the same runs, with the Whittle
-Cramér–Rao floor of each run (:func:`whittle_floor`); it writes its section of bench/RESULTS.md.
-
-``python -m bench align`` also runs two 30-minute flexing dives (0.2° at 3 Hz) with the baseline
-and the floor.
+The accuracy studies run separately and each writes its own section of bench/RESULTS.md:
+``python -m bench.bench_align --sweep`` (the test generator), ``--honesty`` (the truth simulator
+through the log path), ``--deck`` and ``--flex`` (issue 14's pole worlds); run them niced
+(``nice -n 10``).
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
+import io
+import tempfile
 import time
 from pathlib import Path
 
@@ -42,7 +54,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from bench.common import Result
+from bench.common import RESULTS, Result, best_cpu_times, best_times, command_line, write_section
 from calib import frames
 from calib.config import load_config
 from calib.errors import CalibrationError
@@ -57,6 +69,76 @@ INTERVALS = 90_409
 PHINS_HZ = 5.0
 GX3_HZ = 100.0
 BASELINE_MAX_NFEV = 600
+TRIES = 3
+DIVE_S = 1800.0
+"""The end-to-end dive's duration, s (issue 17: a 30-minute dive)."""
+
+
+def read_every_message(path) -> int:
+    """The baseline of the end-to-end line: every message of the log through the plain ``mcap`` reader."""
+    from mcap.reader import make_reader
+
+    count = 0
+    with open(path, "rb") as f:
+        for _ in make_reader(f).iter_messages():
+            count += 1
+    return count
+
+
+def align_fine_command(log, out_json) -> None:
+    """``polecal align fine LOG --json OUT`` in this process, its printout discarded."""
+    from polecal.cli import main
+
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        status = main(["align", "fine", str(log), "--json", str(out_json)])
+    if status != 0:
+        raise RuntimeError(f"polecal align fine {log} exited with {status}")
+
+
+def end_to_end(quick: bool = False, protocols=("stdbin", "nmea")) -> list[Result]:
+    """`polecal align fine` of a simulated dive against the plain mcap reader (item 1 of the module notes)."""
+    from fusion.sim import simulate as simulate_world
+    from polecal.sim_log import write_sim_log
+
+    duration = 300.0 if quick else DIVE_S
+    sim = simulate_world("dive", duration, 1)
+    out = []
+    with tempfile.TemporaryDirectory() as folder:
+        for protocol in protocols:
+            log = write_sim_log(sim, Path(folder) / f"dive_{protocol}.mcap", phins_protocol=protocol)
+            what = f"{duration / 60:.0f} min {'Std Bin' if protocol == 'stdbin' else 'NMEA'} dive"
+            out += _end_to_end_log(log, Path(folder) / "fine.json", what, cpu=protocol == "stdbin")
+    return out
+
+
+def _end_to_end_log(log: Path, answer: Path, what: str, cpu: bool) -> list[Result]:
+    from acq.log.arrays import load_log_arrays
+    from polecal.fine_run import solve_fine_arrays
+
+    config = load_config()
+    arrays = load_log_arrays(log, adv=None, orientation=False)
+    fns = {"command": lambda: align_fine_command(log, answer),
+           "reader": lambda: read_every_message(log),
+           "arrays": lambda: load_log_arrays(log, adv=None, orientation=False),
+           "solve": lambda: solve_fine_arrays(arrays, config, None)}
+    t = best_times(fns, TRIES)
+    messages = read_every_message(log)
+    out = [
+        Result(f"align fine, {what}, end to end", t["command"], "s", baseline=t["reader"],
+               target="≤ 1.5 × the mcap reader", tries=TRIES,
+               note=f"baseline: mcap make_reader().iter_messages(), {messages:,} messages, "
+                    f"{log.stat().st_size / 1e6:.1f} MB; arrays {t['arrays']:.2f} s + solve {t['solve']:.2f} s"),
+        Result("  its log arrays (GX3 + PHINS: read, decode, discipline)", t["arrays"], "s", baseline=t["reader"],
+               tries=TRIES, note="baseline: the mcap reader, same tries"),
+        Result("  its solve", t["solve"], "s", baseline=t["reader"], tries=TRIES,
+               note=f"{len(arrays.phins):,} PHINS epochs, {len(arrays.gx3):,} GX3 samples; "
+                    "baseline: the mcap reader, same tries")]
+    if cpu:
+        c = best_cpu_times({"command": fns["command"], "reader": fns["reader"]}, TRIES)
+        out.append(Result(f"align fine, {what}, end to end, CPU", c["command"], "CPU s", baseline=c["reader"],
+                          target="≤ 1.5 × the mcap reader", tries=TRIES,
+                          note="CPU seconds of this process (time.process_time), baseline: the mcap reader"))
+    return out
 
 
 def make_data(intervals: int, seed: int = 275):
@@ -90,8 +172,9 @@ def baseline_report(data):
     return frames.matrix_to_quat(R), fit.x[3:], fit
 
 
-def model_solves(data) -> tuple[float, float, int, int]:
-    """Time one robust least-squares solve of polecal's rate model: analytic vs finite-difference J."""
+def model_solves(data) -> tuple[dict[str, float], dict[str, int]]:
+    """Time robust least-squares solves of polecal's rate model, analytic against finite-difference J
+    (same tries): ({"analytic", "2-point"}: best time s, {…}: nfev)."""
     phins, gyro = phins_intervals(data.t_phins, data.q_b_to_w), gyro_run(data.t_gx3, data.gyro)
     keep = select_intervals(phins, gyro, window=None, time_offset_s=0.0, margin_s=0.6)
     t_s, t_e, w_b, a_b = phins.t_start[keep], phins.t_end[keep], phins.omega_b[keep], phins.alpha_b[keep]
@@ -101,13 +184,16 @@ def model_solves(data) -> tuple[float, float, int, int]:
     R, bias, res = robust_closed_form(w_b, probe.gyro_means, 2.5)
     model = probe.with_anchor(R, robust_sigma(res))
     x0 = np.concatenate([np.zeros(3), bias, [tau, 0.0]])
-    out = []
-    for jac in (model.jacobian, "2-point"):
-        t0 = time.perf_counter()
+    nfev = {}
+
+    def solve(name, jac):
         fit = least_squares(model.residuals, x0, jac=jac, method="trf", loss="huber", f_scale=2.5,
                             x_scale="jac", ftol=1e-10, xtol=1e-10, gtol=1e-10, tr_solver="lsmr", max_nfev=50)
-        out.append((time.perf_counter() - t0, fit.nfev))
-    return out[0][0], out[1][0], out[0][1], out[1][1]
+        nfev[name] = fit.nfev
+
+    times = best_times({"analytic": lambda: solve("analytic", model.jacobian),
+                        "2-point": lambda: solve("2-point", "2-point")}, TRIES)
+    return times, nfev
 
 
 def _errors(q, bias, truth):
@@ -116,28 +202,27 @@ def _errors(q, bias, truth):
 
 
 def run(quick: bool = False) -> list[Result]:
+    return [*end_to_end(quick), *report_batch(quick), *flexing_dives(seeds=(1,) if quick else (1, 2))]
+
+
+def report_batch(quick: bool = False) -> list[Result]:
+    """The report's 5-hour batch, polecal against the report's formulation (items 2 and 3 of the module notes)."""
     intervals = 9_000 if quick else INTERVALS
     data, truth = make_data(intervals)
     samples = data.t_phins.size - 1
-
     noise = load_config().microstrain.noise  # as `polecal align fine` passes it
+    answers = {}
 
     def polecal():
-        return fine_align(data.t_gx3, data.gyro, data.t_phins, data.q_b_to_w, q_b_to_mu_coarse=Q_COARSE,
-                          noise=noise)
+        answers["polecal"] = fine_align(data.t_gx3, data.gyro, data.t_phins, data.q_b_to_w,
+                                        q_b_to_mu_coarse=Q_COARSE, noise=noise)
 
-    result = polecal()
-    times = []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        polecal()
-        times.append(time.perf_counter() - t0)
-    t_polecal = min(times)
-    t0 = time.perf_counter()
-    q_base, b_base, fit = baseline_report(data)
-    t_base = time.perf_counter() - t0
+    def baseline():
+        answers["baseline"] = baseline_report(data)
 
-    t_analytic, t_fd, nfev_analytic, nfev_fd = model_solves(data)
+    t = best_times({"polecal": polecal, "baseline": baseline}, TRIES)
+    result, (q_base, b_base, fit) = answers["polecal"], answers["baseline"]
+    solves, nfev = model_solves(data)
 
     rot_p, bias_p = _errors(result.q_b_to_mu, result.gyro_bias_radps, truth)
     rot_b, bias_b = _errors(q_base, b_base, truth)
@@ -145,17 +230,19 @@ def run(quick: bool = False) -> list[Result]:
     skew_err = abs(result.clock_skew_ppm - truth.skew_ppm)
     converged = "converged" if fit.status > 0 else "NOT converged (max_nfev)"
     return [
-        Result(f"fine align {samples} intervals, end to end", samples / t_polecal, "intervals/s",
-               baseline=samples / t_base, target="< 1 s",
-               note=f"polecal {t_polecal:.3f} s, baseline {t_base:.3f} s, baseline nfev {fit.nfev}, {converged}"),
+        Result(f"fine align {samples} intervals, end to end", samples / t["polecal"], "intervals/s",
+               baseline=samples / t["baseline"], target="< 1 s", tries=TRIES,
+               note=f"polecal {t['polecal']:.3f} s, baseline (report eq. 1.3-1.5) {t['baseline']:.3f} s, "
+                    f"baseline nfev {fit.nfev}, {converged}"),
         Result("  polecal rotation error", rot_p * 1e3, "mdeg",
                note=f"1σ {np.linalg.norm(result.sigma['rotation_mrad']) * 0.0573:.4f}°, "
                     f"bias err {bias_p:.2e} rad/s, τ err {tau_err * 1e3:.3f} ms, skew err {skew_err:.2f} ppm"),
         Result("  baseline (report eq. 1.3-1.5) rotation error", rot_b * 1e3, "mdeg",
                note=f"bias err {bias_b:.2e} rad/s; no time offset/skew"),
-        Result("rate-model solve, analytic vs finite-diff. J", 1.0 / t_analytic, "solves/s", baseline=1.0 / t_fd,
-               note=f"analytic {t_analytic:.3f} s ({nfev_analytic} nfev), 2-point {t_fd:.3f} s ({nfev_fd} nfev)"),
-        *flexing_dives(seeds=(1,) if quick else (1, 2)),
+        Result("rate-model solve, analytic vs finite-diff. J", 1.0 / solves["analytic"], "solves/s",
+               baseline=1.0 / solves["2-point"], tries=TRIES,
+               note=f"analytic {solves['analytic']:.3f} s ({nfev['analytic']} nfev), "
+                    f"2-point {solves['2-point']:.3f} s ({nfev['2-point']} nfev)"),
     ]
 
 
@@ -179,11 +266,16 @@ def flexing_dives(seeds=(1, 2), world: str = "resonant", duration_s: float = 180
     return out
 
 
-def sweep(seeds: int = 10) -> str:
-    """Accuracy against the issue's limits over seeded deck (5 min) and dive (30 min) runs (markdown)."""
+def sweep(seeds: int = 10, write: bool = True) -> str:
+    """Accuracy against the issue's limits on the independent test generator (tests/calib/test_fine_align_sim.py):
+    seeded deck runs (5 min of 5–15° rocking at 0.1–0.5 Hz about every axis) and dive runs (30 min, roll/pitch
+    1–3° at 5–30 s periods, 180° turns every 5 min); mount ≤ 3° off coarse, bias 3e-3 rad/s, τ 0–50 ms, skew
+    ±100 ppm. Markdown; written into bench/RESULTS.md with ``write``.
+    """
     from tests.calib.test_fine_align_sim import deck_motion, random_truth
 
-    rows = []
+    started = time.time()
+    rows, results = [], []
     for kind in ("deck", "dive"):
         err = []
         for seed in range(seeds):
@@ -204,9 +296,15 @@ def sweep(seeds: int = 10) -> str:
         med = np.median(e[:, 4:], axis=0)
         rows.append(f"| {kind} | {seeds} | {e[:, 0].max():.4f} ({med[0]:.4f}) | {e[:, 1].max():.2e} ({med[1]:.1e}) | "
                     f"{e[:, 2].max():.3f} ({med[2]:.3f}) | {e[:, 3].max():.2f} ({med[3]:.2f}) |")
+        results.append(Result(f"{kind}, {seeds} runs: max rotation error", e[:, 0].max() * 1e3, "mdeg",
+                              target="< 20 mdeg" if kind == "deck" else "< 100 mdeg",
+                              note=f"median 1σ {med[0] * 1e3:.1f} mdeg"))
     head = ("| preset | runs | max rotation error ° (median 1σ) | max bias error rad/s (median 1σ) | "
             "max τ error ms (median 1σ) | max skew error ppm (median 1σ) |\n|---|---|---|---|---|---|")
-    return "\n".join([head, *rows])
+    text = "\n".join([head, *rows])
+    if write:
+        write_study("sweep", sweep, text, results, started)
+    return text
 
 
 def white_noise_floor(sim, window_true: tuple[float, float], t_ref: float, white_radps_rthz: float):
@@ -241,14 +339,17 @@ def _pass_probability(sigma_axes: np.ndarray, limit_rad: float, draws: int = 20_
 
 
 def honesty(deck_seeds=range(1, 21), dive_seeds=range(1, 13), deck_s: float = 600.0,
-            dive_s: float = 1800.0) -> str:
+            dive_s: float = 1800.0, write: bool = True) -> str:
     """The issue's limits and the 1σ's honesty on the truth simulator, through the log path (markdown).
 
     Each run: fusion/sim → raw-only log (polecal.sim_log) → decode and clock discipline →
     `polecal align fine` (variant "cli") and the same arrays with the PHINS velocity
     ("velocity"); the truth of tests/calib/test_fine_align_honesty.py. Also the white-noise
     Cramér–Rao floors (:func:`white_noise_floor`; bias: N/√T), and the
-    probability that an ideal estimator at that floor meets the rotation limit.
+    probability that an ideal estimator at that floor meets the rotation limit. Truth: rotation
+    ``Log(q_est* ⊗ q_true)`` in b; bias = mean over the window of the simulator's bias process (its
+    white noise excluded); τ, ε = the straight line of (PHINS log time at each GX3 sample's true time −
+    GX3 log time) over the window. Written into bench/RESULTS.md with ``write``.
     """
     import tempfile
     from pathlib import Path
@@ -256,9 +357,10 @@ def honesty(deck_seeds=range(1, 21), dive_seeds=range(1, 13), deck_s: float = 60
     from calib.config import load_config
     from tests.calib.test_fine_align_honesty import through_log
 
+    started = time.time()
     white = load_config().microstrain.noise.gyro_white_radps_rthz
     limits = {"deck": {"rot": 0.02}, "dive": {"rot": 0.1, "bias": 2e-5, "tau": 0.5e-3, "skew": 2.0}}
-    rows, summary = [], []
+    rows, summary, results = [], [], []
     head = ("| preset | seed | variant | rotation error mdeg | 1σ per axis mdeg | floor per axis mdeg | "
             "bias error (max axis) rad/s | 1σ | τ error ms | 1σ (floor) | skew error ppm | 1σ (floor) | max abs z |\n"
             + "|---" * 13 + "|")
@@ -299,13 +401,19 @@ def honesty(deck_seeds=range(1, 21), dive_seeds=range(1, 13), deck_s: float = 60
                 rms = "/".join(f"{v:.2f}" for v in np.sqrt(np.mean(zz**2, axis=0)))
                 summary.append(f"| {scenario} | {variant} | {len(ok)} | {counts} | {np.mean(np.abs(zz) <= 3):.1%} | "
                                f"{rms} | {sum(ideal):.1f} |")
+                results.append(Result(f"{scenario} {variant}, {len(ok)} runs: normalised errors within 3σ",
+                                      100.0 * np.mean(np.abs(zz) <= 3), "%", target="≥ 95 %",
+                                      note=f"meet the limit: {counts}; RMS z {rms}"))
     bias_floor = {name: white / np.sqrt(t) for name, t in (("deck", deck_s), ("dive", dive_s))}
     summary_head = ("| preset | variant | runs | meet the issue's limit | normalised errors within 3σ | RMS z "
                     "(rot x/y/z, bias x/y/z, τ, skew) | expected rotation passes of an ideal estimator at the "
                     "floor |\n|---|---|---|---|---|---|---|")
     floor_text = (f"White-noise floor of the bias per axis, N/√T: deck {bias_floor['deck']:.2e} rad/s, "
                   f"dive {bias_floor['dive']:.2e} rad/s (N = {white:.3e} rad/s/√Hz).")
-    return "\n".join([summary_head, *summary, "", floor_text, "", head, *rows])
+    text = "\n".join([summary_head, *summary, "", floor_text, "", head, *rows])
+    if write:
+        write_study("honesty", honesty, text, results, started)
+    return text
 
 
 # --- flexing dives (issue 14) -------------------------------------------------------------------------------
@@ -463,7 +571,8 @@ def flex_study(seeds: int = 20, long_seeds: int = 4, worlds=FLEX_RUN_WORLDS, wri
             "(median) | max bias error rad/s | baseline bias max | max τ error ms | max skew error ppm | "
             "within 3σ (worst estimate) | RMS z (rot x/y/z, bias x/y/z, τ, skew) | 1σ / Whittle floor, rotation "
             "(median) | 1σ / floor, τ (median) |\n" + "|---" * 14 + "|")
-    lines, detail = [head], []
+    started = time.time()
+    lines, detail, results = [head], [], []
     for world in worlds:
         variants = {"spectral": {}}
         if world in ("rigid", "resonant"):
@@ -480,28 +589,40 @@ def flex_study(seeds: int = 20, long_seeds: int = 4, worlds=FLEX_RUN_WORLDS, wri
                         rows[name].append(run)
             for name, runs in rows.items():
                 lines.append(_study_row(world, duration, name, runs, refused[name], n))
+                results += _study_result(world, duration, name, runs, refused[name])
                 print(lines[-1], flush=True)
     text = "\n".join([STUDY_NOTES.format(seeds=seeds, long_seeds=long_seeds), "", *lines]
                      + (["", "Refusals:", *detail] if detail else []))
     if write:
-        write_results_section("flexing dives", text)
+        write_study("flexing dives", flex_study, text, results, started)
     return text
 
 
-STUDY_NOTES = """### Flexing dives (issue 14): `nice -n 10 python -m bench.bench_align --flex`
+STUDY_NOTES = """Truth-simulator dives (fusion/sim) at the reference noise levels, {seeds} seeds of 10 minutes
+and {long_seeds} of 30 minutes per pole world: `rigid` (the dive preset, 0.02° at 3 Hz), `resonant` (the issue's
+0.2° RMS at 3 Hz) and four worlds the residual model does not assume — `broadband` (0.3°, a pole damped to ζ =
+0.5 at 2 Hz), `narrowband` (0.25°, a nearly sinusoidal 4 Hz), `two-mode` (0.2° at 1.5 Hz + 0.1° at 5 Hz),
+`torsion` (0.3° at 2.5 Hz + 10 % torsion about the pole axis); the vehicle's own forcing of the pole on top.
+Arrays as `polecal align fine` sees them (GX3 at its timer readings' true times, its 0–50 ms validity delay left
+for τ; PHINS at validity; no byte round trip — that path is tests/calib/test_fine_align_honesty.py's).
+`spectral`: polecal (generalised least squares on the measured residual spectrum, calib/fine_align_spectrum.py);
+`white (before)`: the same code with the per-axis white weights of before, on the same runs. Closed-form
+baseline: Kabsch on 0.2 s delta angles, bias from the mean residual (`closed_form_baseline`), on the same
+arrays. Floor: the Whittle Cramér–Rao bound with the spectrum of the run's *true* residual (`whittle_floor`; the
+slow bias wander, whose share of the 1σ comes from the configured densities, left out of it). z = error /
+reported 1σ."""
 
-Truth-simulator dives (fusion/sim) at the reference noise levels, {seeds} seeds of 10 minutes and {long_seeds} of
-30 minutes per pole world: `rigid` (the dive preset, 0.02° at 3 Hz), `resonant` (the issue's 0.2° RMS at 3 Hz)
-and four worlds the residual model does not assume — `broadband` (0.3°, a pole damped to ζ = 0.5 at 2 Hz),
-`narrowband` (0.25°, a nearly sinusoidal 4 Hz), `two-mode` (0.2° at 1.5 Hz + 0.1° at 5 Hz), `torsion` (0.3° at
-2.5 Hz + 10 % torsion about the pole axis); the vehicle's own forcing of the pole on top. Arrays as
-`polecal align fine` sees them (GX3 at its timer readings' true times, its 0–50 ms validity delay left for τ;
-PHINS at validity; no byte round trip — that path is tests/calib/test_fine_align_honesty.py's). `spectral`: polecal
-(generalised least squares on the measured residual spectrum, calib/fine_align_spectrum.py); `white (before)`:
-the same code with the per-axis white weights of before, on the same runs. Closed-form baseline: Kabsch on
-0.2 s delta angles, bias from the mean residual (`closed_form_baseline`), on the same arrays. Floor: the Whittle
-Cramér–Rao bound with the spectrum of the run's *true* residual (`whittle_floor`; the slow bias wander, whose
-share of the 1σ comes from the configured densities, left out of it). z = error / reported 1σ."""
+
+def _study_result(world: str, duration: float, name: str, runs: list[dict], refused: int) -> list[Result]:
+    """The study's result line of one world, dive length and residual model: the max rotation error of
+    polecal against the closed-form baseline's on the same runs (issue 14's targets)."""
+    if not runs:
+        return []
+    rot = max(np.degrees(np.linalg.norm(r["err"][:3])) for r in runs)
+    base = max(r["base_rot_deg"] for r in runs)
+    return [Result(f"{world}, {duration / 60:.0f} min, {name}: max rotation error", rot * 1e3, "mdeg",
+                   baseline=base * 1e3, target="< 50 mdeg" if duration >= 1800.0 else "< 100 mdeg",
+                   note=f"{len(runs)} runs ({refused} refused); baseline: the closed-form aligner's max")]
 
 
 def _study_row(world: str, duration: float, name: str, runs: list[dict], refused: int, n: int) -> str:
@@ -525,6 +646,7 @@ def _study_row(world: str, duration: float, name: str, runs: list[dict], refused
 def deck_study(seeds: int = 10, duration_s: float = 600.0, write: bool = True) -> str:
     """Deck runs (the `deck` preset: hand rotations found and dropped, crane swings) with the spectral and the
     white residual model on the same arrays: no loss on rigid data (markdown; written into bench/RESULTS.md)."""
+    started = time.time()
     variants = {"spectral": {}, "white (before)": {"spectral_whitening": False}}
     rows = {name: [] for name in variants}
     refused = {name: 0 for name in variants}
@@ -538,33 +660,31 @@ def deck_study(seeds: int = 10, duration_s: float = 600.0, write: bool = True) -
             "(median) | max bias error rad/s | baseline bias max | max τ error ms | max skew error ppm | "
             "within 3σ (worst estimate) | RMS z (rot x/y/z, bias x/y/z, τ, skew) | 1σ / Whittle floor, rotation "
             "(median) | 1σ / floor, τ (median) |\n" + "|---" * 14 + "|")
-    lines = [f"### Deck, stiff pole: `nice -n 10 python -m bench.bench_align --deck` ({seeds} seeds of "
-             f"{duration_s / 60:.0f} minutes; the baseline does not drop the hand rotations)", "", head]
+    lines = [f"{seeds} seeds of {duration_s / 60:.0f} minutes; the baseline does not drop the hand rotations.",
+             "", head]
+    results = []
     for name in variants:
         lines.append(_study_row("rigid", duration_s, name, rows[name], refused[name], seeds).replace(
             "| rigid |", "| deck |", 1))
+        results += [dataclasses.replace(r, name=r.name.replace("rigid", "deck", 1), target="< 20 mdeg")
+                    for r in _study_result("rigid", duration_s, name, rows[name], refused[name])]
         print(lines[-1], flush=True)
     text = "\n".join(lines)
     if write:
-        write_results_section("deck", text)
+        write_study("deck", deck_study, text, results, started)
     return text
 
 
-RESULTS_PATH = Path(__file__).with_name("RESULTS.md")
-
-
-def write_results_section(name: str, text: str) -> None:
-    """Replace the block between ``<!-- bench align: NAME -->`` and ``<!-- end bench align: NAME -->`` in
-    bench/RESULTS.md by ``text`` (appended to the ``align`` section the first time)."""
+def write_study(name: str, study, text: str, results: list[Result], started: float, path: Path = RESULTS) -> None:
+    """Write an accuracy study's section ``align NAME`` of bench/RESULTS.md (:func:`bench.common.write_section`:
+    date, machine, the command, the ``study`` function's docstring, ``results``, the markdown ``text``), in
+    the place of its block of before (``<!-- bench align: NAME -->`` … ``<!-- end bench align: NAME -->``)."""
     begin, end = f"<!-- bench align: {name} -->", f"<!-- end bench align: {name} -->"
-    doc = RESULTS_PATH.read_text()
-    block = f"{begin}\n{text}\n{end}"
+    doc = path.read_text() if path.exists() else ""
     if begin in doc and end in doc:
-        doc = doc[:doc.index(begin)] + block + doc[doc.index(end) + len(end):]
-    else:
-        anchor = doc.index("## `fusion`")
-        doc = doc[:anchor] + block + "\n\n" + doc[anchor:]
-    RESULTS_PATH.write_text(doc)
+        marked = f"<!-- bench:align {name} -->\n<!-- /bench:align {name} -->"
+        path.write_text(doc[:doc.index(begin)] + marked + doc[doc.index(end) + len(end):])
+    write_section(f"align {name}", study, results, command_line(), started, path=path, tables=text)
 
 
 if __name__ == "__main__":

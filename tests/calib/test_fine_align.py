@@ -119,7 +119,7 @@ def test_dive_preset_accuracy(seed):
     The issue's 2e-5 rad/s bias, 0.5 ms τ and 2 ppm skew limits sit at 1–2σ of what this
     motion can give at the reference noise (bias 1σ ≥ 0.03°/s/√Hz / √1800 s = 1.2e-5 rad/s
     per axis whatever the estimator), so they are checked against the reported σ, and the
-    bias σ against that bound (bench/results_align.md has the sweep).
+    bias σ against that bound (bench/RESULTS.md, section `align sweep`, has the sweep).
     """
     rng = np.random.default_rng(seed)
     truth = random_truth(rng)
