@@ -251,18 +251,25 @@ class _LowerHull:
         self.x_last = math.nan
 
     def add_point(self, x: float, y: float) -> None:
+        self.add_points((x,), (y,))
+
+    def add_points(self, new_x, new_y) -> None:
+        """Add points with increasing ``x`` (sequences of floats), one after the other (monotone chain)."""
         xs, ys = self.xs, self.ys
-        while len(xs) >= 2:
-            x0, y0, x1, y1 = xs[-2], ys[-2], xs[-1], ys[-1]
-            if (x1 - x0) * (y - y0) - (y1 - y0) * (x - x0) > 0.0:
-                break
-            xs.pop()
-            ys.pop()
-        xs.append(x)
-        ys.append(y)
-        if math.isnan(self.x_first):
-            self.x_first = x
-        self.x_last = x
+        pop_x, pop_y, push_x, push_y = xs.pop, ys.pop, xs.append, ys.append
+        for x, y in zip(new_x, new_y, strict=True):
+            while len(xs) >= 2:
+                x0, y0, x1, y1 = xs[-2], ys[-2], xs[-1], ys[-1]
+                if (x1 - x0) * (y - y0) - (y1 - y0) * (x - x0) > 0.0:
+                    break
+                pop_x()
+                pop_y()
+            push_x(x)
+            push_y(y)
+        if xs and math.isnan(self.x_first):
+            self.x_first = new_x[0]
+        if len(new_x):
+            self.x_last = new_x[-1]
 
     def add_stats(self, n: int, sum_x: float) -> None:
         """Count ``n`` samples with ``Σx = sum_x`` (their hull candidates added separately)."""
@@ -301,8 +308,7 @@ def _lp_line(x: np.ndarray, y: np.ndarray, x_bal: float, lo: float, hi: float,
              prior: float) -> tuple[float, float, float]:
     """LP line of points sorted by ``x`` with balance point ``x_bal``; see :meth:`_LowerHull.fit_at`."""
     hull = _LowerHull()
-    for xi, yi in zip(x.tolist(), y.tolist(), strict=True):
-        hull.add_point(xi, yi)
+    hull.add_points(x.tolist(), y.tolist())
     return hull.fit_at(x_bal, lo, hi, prior)
 
 
@@ -560,32 +566,37 @@ class ClockDiscipline:
         out = np.empty(n)
         i = 0
         while i < n:
-            k = self._fast_len(d, h, i) if self._seg_started and self._state == "locked" \
-                and not self._pending.kind else 0
+            k, block = self._fast_len(d, h, i) if self._seg_started and self._state == "locked" \
+                and not self._pending.kind else (0, None)
             if k == 0:
                 out[i] = self.update(d[i], h[i])
                 i += 1
             else:
-                out[i:i + k] = self._fast_block(d[i:i + k], h[i:i + k])
+                out[i:i + k] = self._fast_block(*(v[:k] for v in block))
                 i += k
         return out
 
     # -- block path -----------------------------------------------------------------------
 
-    def _fast_len(self, d: np.ndarray, h: np.ndarray, i: int) -> int:
+    def _fast_len(self, d: np.ndarray, h: np.ndarray, i: int) -> tuple[int, tuple[np.ndarray, ...]]:
         """Length of the run of ordinary samples from ``i`` that stays within one hull period
-        and whose outputs stay at or before their host times."""
+        and whose outputs stay at or before their host times, and the block quantities of the
+        samples looked at (:meth:`_fast_block` takes them for the run)."""
         j = min(len(d), i + self.block_n)
         x = d[i:j] - self._d_a
-        r = ((h[i:j] - self._h_a) - x) - self._offset(x)
-        dx = np.diff(x, prepend=self._x_last)
+        y = (h[i:j] - self._h_a) - x
+        off = self._offset(x)
+        r = y - off
+        dx = np.empty_like(x)
+        dx[0] = x[0] - self._x_last
+        np.subtract(x[1:], x[:-1], out=dx[1:])
         p = self._primary
         limit = min(p.x_first + (self.window_s if self._secondary is not None else 0.5 * self.window_s),
                     self._x_last + 0.01 * (p.x_last - p.x_first))
-        _, out = self._block_outputs(x, self._offset(x))
+        c, out = self._block_outputs(x, off)
         ok = (dx > 0) & (r >= -self.early_s) & (r <= self.late_s) & (x < limit) & (out <= h[i:j])
         k = int(np.argmin(ok)) if not ok.all() else len(ok)
-        return k
+        return k, (x, y, off, r, c, out)
 
     def _block_outputs(self, x: np.ndarray, off: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Corrections and outputs of a block with the model frozen: continuity, then the slew
@@ -594,22 +605,20 @@ class ClockDiscipline:
         c = np.sign(c0) * np.maximum(abs(c0) - self.slew * (x - self._x_last), 0.0)
         return c, self._h_a + x + off + c
 
-    def _fast_block(self, d: np.ndarray, h: np.ndarray) -> np.ndarray:
-        x = d - self._d_a
-        y = (h - self._h_a) - x
-        off = self._offset(x)
-        c, out = self._block_outputs(x, off)
-        # Hull candidates: the lowest de-skewed sample of every 8.
-        r = y - off
+    def _fast_block(self, x: np.ndarray, y: np.ndarray, off: np.ndarray, r: np.ndarray, c: np.ndarray,
+                    out: np.ndarray) -> np.ndarray:
+        """Take a run of ordinary samples (segment coordinates ``x``, ``y``; model offset ``off``,
+        residual ``r = y − off``, correction ``c``, output ``out``, from :meth:`_fast_len`)."""
+        # Hull candidates: the lowest de-skewed sample of every 8 (the first one if tied).
         n = len(x)
-        starts = np.arange(0, n, 8)
-        rmin = np.minimum.reduceat(r, starts)
-        first = np.flatnonzero(np.repeat(rmin, np.diff(np.append(starts, n))) == r)
-        pick = first[np.searchsorted(first, starts)]
-        for xi, yi in zip(x[pick].tolist(), y[pick].tolist(), strict=True):
-            self._primary.add_point(xi, yi)
-            if self._secondary is not None:
-                self._secondary.add_point(xi, yi)
+        groups = -(-n // 8)
+        padded = np.full(groups * 8, np.inf)
+        padded[:n] = r
+        pick = np.argmin(padded.reshape(groups, 8), axis=1) + 8 * np.arange(groups)
+        px, py = x[pick].tolist(), y[pick].tolist()
+        for hull in (self._primary, self._secondary):
+            if hull is not None:
+                hull.add_points(px, py)
         sx, xl = float(x.sum()), float(x[-1])
         for hull in (self._primary, self._secondary):
             if hull is not None:
