@@ -189,6 +189,15 @@ class _Reader:
     def feed(self, kind: str, host_s: float, data: bytes) -> None:
         self.decoders[kind].feed(host_s, data)
 
+    def feed_many(self, kind: str, hosts: list[float], datas: list[bytes]) -> None:
+        """:meth:`feed` of each read in turn (in one call where the decoder takes them so)."""
+        decoder = self.decoders[kind]
+        if hasattr(decoder, "feed_many"):
+            decoder.feed_many(hosts, datas)
+        else:
+            for host_s, data in zip(hosts, datas, strict=True):
+                decoder.feed(host_s, data)
+
     def window(self, index: int, start: float, end: float, margin: float, final: bool, read_s: float,
                span: tuple[float, float] | None) -> LogWindow | None:
         for kind, decoder in self.decoders.items():
@@ -300,6 +309,15 @@ class _Reads:
             self.ends.append(len(self.buf))
             self.hosts.append(float(host_s))
 
+    def feed_many(self, hosts: list[float], datas: list[bytes]) -> None:
+        """:meth:`feed` of each read in turn (host times ``hosts`` s, bytes ``datas``)."""
+        lengths = np.fromiter(map(len, datas), dtype=np.int64, count=len(datas))
+        ends = np.cumsum(lengths) + len(self.buf)
+        filled = lengths > 0
+        self.buf += b"".join(datas)
+        self.ends.extend(ends[filled].tolist())
+        self.hosts.extend(np.asarray(hosts, dtype=float)[filled].tolist())
+
     def read_index(self, release: np.ndarray) -> np.ndarray:
         """Index of the read after which ``release`` (N,) bytes had arrived (the read completing them)."""
         return np.searchsorted(np.asarray(self.ends, dtype=np.int64), release, side="left")
@@ -379,6 +397,10 @@ class Gx3BatchDecoder:
 
     def feed(self, host_s: float, data: bytes) -> None:
         self.reads.feed(host_s, data)
+
+    def feed_many(self, hosts: list[float], datas: list[bytes]) -> None:
+        """:meth:`feed` of each read in turn (host times ``hosts`` s, bytes ``datas``)."""
+        self.reads.feed_many(hosts, datas)
 
     def decode(self, final: bool = False) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         """(host (N,) s, device time (N,) s or NaN, :data:`~acq.log.arrays.GX3_KEYS` table) of the
@@ -696,19 +718,29 @@ def read_channels(path, info: LogInfo, names: dict[str, str | None], *, batch: b
     """
     reader = _Reader(info, names, batch, adv_settings, keep_nmea=True)
     parts: dict[str, list] = {kind: [] for kind in reader.decoders}
+    unfed: dict[str, tuple[list, list]] = {kind: ([], []) for kind in reader.decoders}  # hosts, bytes
+
+    def decode(final: bool = False) -> None:
+        for kind, (hosts, datas) in unfed.items():
+            reader.feed_many(kind, hosts, datas)
+            hosts.clear()
+            datas.clear()
+            parts[kind].append(reader.decoders[kind].decode(final))
+
     total = max(1, sum(info.topics[topic].message_count for topic in reader.topic.values()))
     done = 0
     for kind, log_time, data in _messages(info, reader.topic, None, None):
-        reader.feed(kind, log_time * 1e-9, data)
+        hosts, datas = unfed[kind]
+        hosts.append(log_time * 1e-9)
+        datas.append(data)
         done += 1
         if done % decode_every == 0:
-            for name, decoder in reader.decoders.items():
-                parts[name].append(decoder.decode())
+            decode()
         if progress is not None and done % 256 == 0:
             progress(done / total)
+    decode(final=True)
     out = {}
-    for kind, decoder in reader.decoders.items():
-        parts[kind].append(decoder.decode(final=True))
+    for kind in reader.decoders:
         host, dev = (np.concatenate([p[i] for p in parts[kind]]) for i in (0, 1))
         table = {k: np.concatenate([p[2][k] for p in parts[kind]]) for k in parts[kind][0][2]}
         if kind == "phins" and table["stdbin"].any() and not table["stdbin"].all():
