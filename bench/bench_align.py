@@ -54,7 +54,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from bench.common import RESULTS, Result, best_cpu_times, best_times, command_line, write_section
+from bench.common import RESULTS, Result, best_cpu_times, best_times, write_section
 from calib import frames
 from calib.config import load_config
 from calib.errors import CalibrationError
@@ -684,7 +684,9 @@ def write_study(name: str, study, text: str, results: list[Result], started: flo
     if begin in doc and end in doc:
         marked = f"<!-- bench:align {name} -->\n<!-- /bench:align {name} -->"
         path.write_text(doc[:doc.index(begin)] + marked + doc[doc.index(end) + len(end):])
-    write_section(f"align {name}", study, results, command_line(), started, path=path, tables=text)
+    flag = {"sweep": "--sweep", "honesty": "--honesty", "deck": "--deck", "flexing dives": "--flex"}[name]
+    write_section(f"align {name}", study, results, f"nice -n 10 python -m bench.bench_align {flag}", started,
+                  path=path, tables=text)
 
 
 if __name__ == "__main__":
