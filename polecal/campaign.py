@@ -322,7 +322,7 @@ def align_task(index: int, plan: dict) -> Outcome:
     try:
         args = plan["args"]
         report(0.0)
-        arrays = load_log_arrays(plan["path"])
+        arrays = load_log_arrays(plan["path"], adv=None, orientation=False)  # as polecal align fine reads it
         report(0.5)
         result = solve_fine_arrays(arrays, plan["config"], args["window"], estimate_time=not args["no_time"])
         doc = result.to_json_dict()
