@@ -678,12 +678,16 @@ def deck_study(seeds: int = 10, duration_s: float = 600.0, write: bool = True) -
 def write_study(name: str, study, text: str, results: list[Result], started: float, path: Path = RESULTS) -> None:
     """Write an accuracy study's section ``align NAME`` of bench/RESULTS.md (:func:`bench.common.write_section`:
     date, machine, the command, the ``study`` function's docstring, ``results``, the markdown ``text``), in
-    the place of its block of before (``<!-- bench align: NAME -->`` … ``<!-- end bench align: NAME -->``)."""
+    the place of its block of before (``<!-- bench align: NAME -->`` … ``<!-- end bench align: NAME -->``), or
+    the first time after the ``align`` section."""
     begin, end = f"<!-- bench align: {name} -->", f"<!-- end bench align: {name} -->"
+    marked = f"<!-- bench:align {name} -->\n<!-- /bench:align {name} -->"
     doc = path.read_text() if path.exists() else ""
     if begin in doc and end in doc:
-        marked = f"<!-- bench:align {name} -->\n<!-- /bench:align {name} -->"
         path.write_text(doc[:doc.index(begin)] + marked + doc[doc.index(end) + len(end):])
+    elif marked.splitlines()[0] not in doc and "<!-- /bench:align -->\n" in doc:  # first time: after `align`
+        at = doc.index("<!-- /bench:align -->\n") + len("<!-- /bench:align -->\n")
+        path.write_text(doc[:at] + "\n" + marked + "\n" + doc[at:])
     flag = {"sweep": "--sweep", "honesty": "--honesty", "deck": "--deck", "flexing dives": "--flex"}[name]
     write_section(f"align {name}", study, results, f"nice -n 10 python -m bench.bench_align {flag}", started,
                   path=path, tables=text)
