@@ -35,7 +35,8 @@ has one, so a window late in a long log is reached without decoding what precede
 only samples within it are handed out.
 
 PHINS ports carrying both NMEA and Std Bin: once a Std Bin epoch has been seen, NMEA epochs
-are dropped (Std Bin has more), as :func:`~acq.log.arrays.load_log_arrays` does for a whole log.
+are dropped (Std Bin has more); the whole-log reader :func:`read_channels` (behind
+:func:`~acq.log.arrays.load_log_arrays`), which sees the whole port first, keeps Std Bin alone.
 
 With ``background`` the reading and decoding run in a child process that sends each window
 through a pipe as soon as it is ready (at most one window waits), so a consumer such as
