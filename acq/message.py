@@ -8,14 +8,16 @@ values as the device sent them (vendor units and signs).
 
 from __future__ import annotations
 
+import builtins
 from collections import Counter
 from dataclasses import dataclass, field
+from functools import cache
 from types import MappingProxyType
 from typing import Any, NamedTuple
 
 import numpy as np
 
-__all__ = ["Frame", "FramerStats", "Message", "jsonable"]
+__all__ = ["Frame", "FramerStats", "Message", "jsonable", "message_class"]
 
 
 class Message:
@@ -61,6 +63,20 @@ class Message:
         if self.raw:
             out["raw"] = jsonable(dict(self.raw))
         return out
+
+
+@cache
+def message_class(protocol: str, type: str) -> type[Message]:
+    """The :class:`Message` subclass of one ``protocol`` and ``type``, for a framer's hot path.
+
+    Its ``protocol`` and ``type`` are class attributes, so a decoder that fills the slots
+    directly (``object.__new__`` then ``Message.fields.__set__`` and ``Message.raw.__set__``
+    with fresh read-only mappings) fills two slots instead of four. Its instances are Messages
+    in every other way: same attributes, equality, repr and ``to_dict``.
+    """
+    return builtins.type("Message", (Message,), {
+        "__slots__": (), "__module__": __name__, "__qualname__": f"message_class({protocol!r}, {type!r})",
+        "__doc__": f"A {protocol} {type} :class:`Message`.", "protocol": protocol, "type": type})
 
 
 class Frame(NamedTuple):

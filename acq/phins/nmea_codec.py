@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from acq.errors import ProtocolError
-from acq.message import Message
+from acq.message import Message, message_class
 from acq.phins.nmea_table import NAMESPACE, SENTENCES, Sentence
 
 __all__ = [
@@ -54,23 +54,22 @@ def split_body(body: str) -> tuple[str, list[str]]:
     return tokens[0], tokens[1:]
 
 
-_SET_SLOT = {name: Message.__dict__[name].__set__ for name in Message.__slots__}
+_SET_FIELDS, _SET_RAW = Message.fields.__set__, Message.raw.__set__
 _NEW = object.__new__
 
 
-def _message_source(indent: str, type_name: str, fields: str, raw: str, target: str) -> list[str]:
-    """Source lines that make ``target`` a :class:`~acq.message.Message` of two fresh dicts: the
-    slots are set directly (what ``Message.__init__`` does, without copying the dicts again)."""
-    return [f"{indent}{target} = _new(_Message)", f"{indent}_sp({target}, 'nmea')",
-            f"{indent}_st({target}, {type_name!r})", f"{indent}_sf({target}, _proxy({fields}))",
+def _message_source(indent: str, fields: str, raw: str, target: str) -> list[str]:
+    """Source lines that make ``target`` a Message of the sentence's
+    :func:`~acq.message.message_class` (protocol and type are class attributes) from two fresh
+    dicts: the slots are set directly, without the copies ``Message.__init__`` makes."""
+    return [f"{indent}{target} = _new(_Message)", f"{indent}_sf({target}, _proxy({fields}))",
             f"{indent}_sr({target}, _proxy({raw}))"]
 
 
 def _namespace(sentence: Sentence) -> dict:
-    ns = {**NAMESPACE, "_Message": Message, "_array": np.array, "_f64": np.float64, "_new": _NEW,
-          "_proxy": MappingProxyType, "_sp": _SET_SLOT["protocol"], "_st": _SET_SLOT["type"],
-          "_sf": _SET_SLOT["fields"], "_sr": _SET_SLOT["raw"], "_map": map, "_list": list, "_zip": zip,
-          "_stack": np.stack, "_asarray": np.asarray}
+    ns = {**NAMESPACE, "_Message": message_class("nmea", sentence.type), "_array": np.array, "_f64": np.float64,
+          "_new": _NEW, "_proxy": MappingProxyType, "_sf": _SET_FIELDS, "_sr": _SET_RAW, "_map": map, "_list": list,
+          "_zip": zip, "_stack": np.stack, "_asarray": np.asarray}
     ns.update({f"_p{i}": f.kind.parse for i, f in enumerate(sentence.fields)})
     ns.update({f"_c{i}": f.kind.parse_column for i, f in enumerate(sentence.fields)})
     return ns
@@ -104,7 +103,7 @@ def _compile(sentence: Sentence) -> Callable[[Sequence[str]], Message]:
             src += [f"    _v = _array(({s.expr}), _f64)", "    _v.flags.writeable = False",
                     f"    fields[{s.name!r}] = _v"]
     raw = ", ".join(f"{n!r}: {n}" for n in names)
-    src += _message_source("    ", sentence.type, "fields", f"{{{raw}}}", "m")
+    src += _message_source("    ", "fields", f"{{{raw}}}", "m")
     src.append("    return m")
     exec("\n".join(src), ns)  # noqa: S102 - source built from the table above
     return ns["decode"]
@@ -123,7 +122,7 @@ def _compile_rows(sentence: Sentence) -> Callable[[Sequence[Sequence[str]]], lis
     _check_names(sentence)
     names = sentence.names
     ns = _namespace(sentence)
-    fast = "_new=_new, _sp=_sp, _st=_st, _sf=_sf, _sr=_sr, _proxy=_proxy"  # locals: the per-row names
+    fast = "_new=_new, _Message=_Message, _sf=_sf, _sr=_sr, _proxy=_proxy"  # locals: the per-row names
     src = [f"def decode_rows(columns, {fast}):", f"    {', '.join(names)}{',' if len(names) == 1 else ''} = columns"]
     src += [f"    {n} = _c{i}({n})" for i, n in enumerate(names)]
     vectors = [s for s in sentence.si if s.vector]
@@ -144,7 +143,7 @@ def _compile_rows(sentence: Sentence) -> Callable[[Sequence[Sequence[str]]], lis
     raw = ", ".join(f"{n!r}: {n}" for n in names)
     src += ["    out = []", "    append = out.append",
             f"    for {', '.join(loop)}{',' if len(loop) == 1 else ''} in _zip({', '.join(lists)}):"]
-    src += _message_source("        ", sentence.type, f"{{{', '.join(scalars)}}}", f"{{{raw}}}", "m")
+    src += _message_source("        ", f"{{{', '.join(scalars)}}}", f"{{{raw}}}", "m")
     src += ["        append(m)", "    return out"]
     exec("\n".join(src), ns)  # noqa: S102 - source built from the table above
     return ns["decode_rows"]

@@ -170,8 +170,7 @@ class NmeaFramer:
         left = len(rows)  # good sentences not decoded by type
         if len(rows):
             g_start, g_star = start[rows], star[rows]
-            key_end, keys, inverse = _table_keys(arr, g_start, g_star)
-            names = [k.rstrip(b"\0").decode("latin-1") for k in keys]
+            key_end, names, inverse = _table_keys(arr, g_start, g_star)
             n_fields = np.array([len(SENTENCES[n].fields) if n in ROW_DECODERS else -1 for n in names])
             commas = np.flatnonzero(arr == 0x2C)
             fit = np.flatnonzero(n_fields[inverse] == np.where(key_end < g_star, _count(commas, key_end, g_star), 0))
@@ -181,9 +180,9 @@ class NmeaFramer:
             unique = order[first]
             tokens = _token_columns(arr, key_end[unique] + 1, g_star[unique], 1)[0]  # all fields, row by row
             messages: list = []
-            done = np.zeros(len(keys), dtype=bool)
+            done = np.zeros(len(names), dtype=bool)
             pos = 0
-            for g, count in enumerate(np.bincount(group[first], minlength=len(keys)).tolist()):
+            for g, count in enumerate(np.bincount(group[first], minlength=len(names)).tolist()):
                 if not count:
                     continue
                 n = int(n_fields[g])
@@ -198,7 +197,7 @@ class NmeaFramer:
             which[rows[order]] = np.cumsum(first) - 1
             messages.append(None)
             decoded = list(itemgetter(*which.tolist())(messages)) if len(start) > 1 else [messages[which[0]]]
-            for g, count in enumerate(np.bincount(group, minlength=len(keys)).tolist()):
+            for g, count in enumerate(np.bincount(group, minlength=len(names)).tolist()):
                 if count and done[g]:
                     stats.frames[names[g]] += count
                     left -= count
@@ -392,22 +391,37 @@ def _first_of_runs(arr: np.ndarray, start: np.ndarray, star: np.ndarray, group: 
 
 
 _PIXSE = np.frombuffer(b"PIXSE,", dtype=np.uint8)
-_DELIMITERS = np.array([0x2C, 0x2A], dtype=np.uint8)  # ',' '*'
+_LOW40, _LOW32, _PIXSE_BIT = np.uint64(2**40 - 1), np.uint64(2**32 - 1), np.uint64(2**63)
 
 
-def _table_keys(arr: np.ndarray, start: np.ndarray, star: np.ndarray) -> tuple[np.ndarray, list[bytes], np.ndarray]:
+def _is_delimiter(column: np.ndarray) -> np.ndarray:
+    return (column == 0x2C) | (column == 0x2A)  # ',' '*'
+
+
+def _table_keys(arr: np.ndarray, start: np.ndarray, star: np.ndarray) -> tuple[np.ndarray, list[str], np.ndarray]:
     """Type names of the sentences ``[start, star)`` as :data:`~acq.phins.nmea_table.SENTENCES` spells
     them — five letters, or ``PIXSE,`` and six — where they end (``key_end``), the distinct names
-    and each sentence's index among them. A sentence named otherwise gets a name no table entry
-    has (it is decoded one by one)."""
-    head = arr[(start + 1)[:, None] + np.arange(13)]  # arr is padded past the last sentence
-    pixse = np.all(head[:, :6] == _PIXSE, axis=1) & np.isin(head[:, 12], _DELIMITERS) & (start + 13 <= star)
-    five = ~pixse & np.isin(head[:, 5], _DELIMITERS) & (start + 6 <= star)
-    block = np.ascontiguousarray(head[:, :12])
-    block[~pixse, 5:] = 0
-    block[~(pixse | five), 0] = 0x24  # '$': in no name
-    keys, inverse = np.unique(block.view("S12").ravel(), return_inverse=True)
-    return start + 1 + np.where(pixse, 12, 5), [bytes(k) for k in keys], inverse.ravel()
+    and each sentence's index among them. A sentence named otherwise gets the name ``""``, which
+    no table entry has (it is decoded one by one).
+
+    Each name is packed into one integer (the five letters; or a flag bit and the six letters
+    after ``PIXSE,``), so that finding the distinct names sorts integers, not strings.
+    """
+    head = np.ascontiguousarray(arr[(start + 1)[:, None] + np.arange(_PAD)])  # arr is padded past the end
+    pixse = np.all(head[:, :6] == _PIXSE, axis=1) & _is_delimiter(head[:, 12]) & (start + 13 <= star)
+    five = ~pixse & _is_delimiter(head[:, 5]) & (start + 6 <= star)
+    words = head.view("<u8")  # bytes 0-7 and 8-15 of each name, little end first
+    after_pixse = words[:, 0] >> np.uint64(48) | (words[:, 1] & _LOW32) << np.uint64(16) | _PIXSE_BIT
+    packed = np.where(pixse, after_pixse, np.where(five, words[:, 0] & _LOW40, np.uint64(0)))
+    keys, inverse = np.unique(packed, return_inverse=True)
+    return start + 1 + np.where(pixse, 12, 5), [_unpack_name(int(k)) for k in keys], inverse.ravel()
+
+
+def _unpack_name(key: int) -> str:
+    """The type name packed by :func:`_table_keys` (``""``: not a table spelling)."""
+    if key >> 63:
+        return "PIXSE," + (key & (2**48 - 1)).to_bytes(6, "little").decode("latin-1")
+    return key.to_bytes(5, "little").decode("latin-1") if key else ""
 
 
 def _count(positions: np.ndarray, begin, stop) -> np.ndarray:
