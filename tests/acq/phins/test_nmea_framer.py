@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from acq.message import FramerStats
+from acq.message import FramerStats, Message
 from acq.phins.nmea_codec import decode_sentence, frame_body
 from acq.phins.nmea_epoch import EpochAssembler
 from acq.phins.nmea_framer import MAX_SENTENCE_BYTES, NmeaFramer, decode_capture
@@ -62,6 +62,28 @@ def test_all_vector_sentences_come_out_with_their_bytes_and_offsets():
     assert [f.message for f in frames] == [decode_sentence(g) for g in GOOD]
     assert stats.skipped_bytes == stats.bad_checksums == 0 and stats.frame_count == 61
     assert stats.frames["HEHDT"] == 5 and stats.frames["PIXSE,ATITUD"] == 4
+
+
+def test_long_buffers_of_every_vector_decode_as_the_codec_does():
+    """The batch path (a long buffer, each sentence type decoded by its row decoder) gives, for
+    every vector line, the Message the codec gives: same class of object, values, key order,
+    Python/numpy types, repr and JSON; and it stays immutable."""
+    rng = np.random.default_rng(7)
+    lines = [GOOD[i] for i in rng.permutation(np.repeat(np.arange(len(GOOD)), 30))]
+    framer = NmeaFramer()
+    frames = framer.feed(b"".join(lines)) + framer.flush()
+    assert [f.raw for f in frames] == lines and framer.stats.frame_count == len(lines)
+    for frame in frames:
+        message, want = frame.message, decode_sentence(frame.raw)
+        assert isinstance(message, Message) and _same_message(message, want)
+        assert repr(message) == repr(want) and message.to_dict() == want.to_dict()
+    message = frames[0].message
+    with pytest.raises(AttributeError, match="immutable"):
+        message.type = "HEHDT"
+    with pytest.raises(TypeError):
+        message.fields["x"] = 1.0  # type: ignore[index]
+    with pytest.raises(TypeError):
+        message.raw["x"] = 1.0  # type: ignore[index]
 
 
 def test_bad_checksum_samples_are_counted_and_skipped_between_good_ones():
