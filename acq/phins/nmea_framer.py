@@ -366,11 +366,20 @@ def _find_sentences(arr: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np
     h1, h2 = _HEX_VALUE[arr[star + 1]], _HEX_VALUE[arr[star + 2]]
     hex_ok = (h1 < 16) & (h2 < 16)
     start, star, h1, h2 = start[hex_ok], star[hex_ok], h1[hex_ok], h2[hex_ok]
-    prefix = np.bitwise_xor.accumulate(data)
-    good = (prefix[star - 1] ^ prefix[start]) == (h1 << 4 | h2)
+    good = _body_xor(data, start, star) == (h1 << 4 | h2)
     cr, lf = arr[star + 3] == 0x0D, arr[star + 3] == 0x0A
     end = star + 3 + np.where(cr & (arr[star + 4] == 0x0A), 2, cr | lf)
     return start, star, end, good
+
+
+def _body_xor(data: np.ndarray, start: np.ndarray, star: np.ndarray) -> np.ndarray:
+    """XOR of the bytes strictly between each ``$`` (``start``) and its ``*`` (``star``), the
+    checksum of phins.md §1.1: one pass over the bodies (the ranges are disjoint and in order)."""
+    if not len(start):
+        return np.zeros(0, dtype=np.uint8)
+    bounds = np.empty(2 * len(start), dtype=np.intp)
+    bounds[0::2], bounds[1::2] = start + 1, star  # body, then the gap up to the next body
+    return np.bitwise_xor.reduceat(data, bounds)[0::2]
 
 
 def _first_of_runs(arr: np.ndarray, start: np.ndarray, star: np.ndarray, group: np.ndarray) -> np.ndarray:
