@@ -65,18 +65,44 @@ class Message:
         return out
 
 
+_get_raw, _set_raw = Message.raw.__get__, Message.raw.__set__
+
+
+class _RawAsTuple(Message):
+    """A Message that holds its raw values as a tuple (``raw_values``, in the order of the
+    class's ``raw_names``) and makes the ``raw`` mapping the first time it is read (then keeps
+    it). A decoder fills ``fields`` and ``raw_values``; the many messages whose raw values are
+    never read cost a tuple instead of a dict and its read-only mapping."""
+
+    __slots__ = ("raw_values",)
+    raw_names: tuple[str, ...] = ()
+
+    @property
+    def raw(self) -> MappingProxyType:
+        try:
+            return _get_raw(self)
+        except AttributeError:  # first read
+            raw = MappingProxyType(dict(zip(self.raw_names, self.raw_values, strict=True)))
+            _set_raw(self, raw)
+            return raw
+
+
 @cache
-def message_class(protocol: str, type: str) -> type[Message]:
+def message_class(protocol: str, type: str, raw_names: tuple[str, ...] | None = None) -> type[Message]:
     """The :class:`Message` subclass of one ``protocol`` and ``type``, for a framer's hot path.
 
-    Its ``protocol`` and ``type`` are class attributes, so a decoder that fills the slots
-    directly (``object.__new__`` then ``Message.fields.__set__`` and ``Message.raw.__set__``
-    with fresh read-only mappings) fills two slots instead of four. Its instances are Messages
-    in every other way: same attributes, equality, repr and ``to_dict``.
+    Its ``protocol`` and ``type`` are class attributes, so a decoder that fills the slots directly
+    (``object.__new__``, then ``Message.fields.__set__`` with a fresh read-only mapping) fills two
+    slots instead of four. Without ``raw_names`` the decoder also fills ``Message.raw``; with them,
+    the raw values' tuple (slot ``raw_values``, in ``raw_names`` order) and ``raw`` is made on
+    first read. Its instances are Messages in every other way: same attributes, equality, repr
+    and ``to_dict``.
     """
-    return builtins.type("Message", (Message,), {
+    base = Message if raw_names is None else _RawAsTuple
+    extra = {} if raw_names is None else {"raw_names": tuple(raw_names)}
+    return builtins.type("Message", (base,), {
         "__slots__": (), "__module__": __name__, "__qualname__": f"message_class({protocol!r}, {type!r})",
-        "__doc__": f"A {protocol} {type} :class:`Message`.", "protocol": protocol, "type": type})
+        "__doc__": f"A {protocol} {type} :class:`Message`.", "protocol": protocol, "type": type, **extra})
 
 
 class Frame(NamedTuple):

@@ -56,21 +56,24 @@ def split_body(body: str) -> tuple[str, list[str]]:
     return tokens[0], tokens[1:]
 
 
-_SET_FIELDS, _SET_RAW = Message.fields.__set__, Message.raw.__set__
+_SET_FIELDS = Message.fields.__set__
 _NEW = object.__new__
 
 
 def _message_source(indent: str, fields: str, raw: str, target: str) -> list[str]:
     """Source lines that make ``target`` a Message of the sentence's
-    :func:`~acq.message.message_class` (protocol and type are class attributes) from two fresh
-    dicts: the slots are set directly, without the copies ``Message.__init__`` makes."""
+    :func:`~acq.message.message_class` (protocol and type are class attributes, the raw values a
+    tuple) from a fresh dict and tuple: the slots are set directly, without the copies
+    ``Message.__init__`` makes."""
     return [f"{indent}{target} = _new(_Message)", f"{indent}_sf({target}, _proxy({fields}))",
-            f"{indent}_sr({target}, _proxy({raw}))"]
+            f"{indent}_sv({target}, {raw})"]
 
 
 def _namespace(sentence: Sentence) -> dict:
-    ns = {**NAMESPACE, "_Message": message_class("nmea", sentence.type), "_array": np.array, "_f64": np.float64,
-          "_new": _NEW, "_proxy": MappingProxyType, "_sf": _SET_FIELDS, "_sr": _SET_RAW, "_map": map, "_list": list,
+    cls = message_class("nmea", sentence.type, sentence.names)
+    ns = {**NAMESPACE, "_Message": cls, "_array": np.array, "_f64": np.float64,
+          "_new": _NEW, "_proxy": MappingProxyType, "_sf": _SET_FIELDS, "_sv": cls.raw_values.__set__, "_map": map,
+          "_list": list,
           "_zip": zip, "_stack": np.stack, "_asarray": np.asarray, "_repeat": repeat, "_consume": deque,
           "_len": len}
     ns.update({f"_p{i}": f.kind.parse for i, f in enumerate(sentence.fields)})
@@ -105,8 +108,7 @@ def _compile(sentence: Sentence) -> Callable[[Sequence[str]], Message]:
         if s.vector:
             src += [f"    _v = _array(({s.expr}), _f64)", "    _v.flags.writeable = False",
                     f"    fields[{s.name!r}] = _v"]
-    raw = ", ".join(f"{n!r}: {n}" for n in names)
-    src += _message_source("    ", "fields", f"{{{raw}}}", "m")
+    src += _message_source("    ", "fields", f"({', '.join(names)},)", "m")
     src.append("    return m")
     exec("\n".join(src), ns)  # noqa: S102 - source built from the table above
     return ns["decode"]
@@ -139,17 +141,16 @@ def _compile_rows(sentence: Sentence) -> Callable[[Sequence[Sequence[str]]], lis
         src += [f"    _w = _stack([_asarray(c, _f64) for c in _vec{k}({args})], axis=-1).reshape(-1, 3)",
                 "    _w.flags.writeable = False", f"    _r{k} = _list(_w)"]
     scalars = [s for s in sentence.si if not s.vector]
-    used = [n for n in names if any(n in s.code.co_names for s in scalars)] or list(names[:1])
+    used = [n for n in names if any(n in s.code.co_names for s in scalars)] or ([] if vectors else list(names[:1]))
     items = [f"{s.name!r}: {s.expr}" for s in scalars] + [f"{s.name!r}: _e{k}" for k, s in enumerate(vectors)]
-    raw = ", ".join(f"{n!r}: {n}" for n in names)
-    # The dicts in list comprehensions, the messages and their slots in C loops (map): a seventh
-    # less time per sentence than one Python loop that builds and fills each message in turn.
+    # The field dicts in a list comprehension; the messages, their slots and the raw values'
+    # tuples in C loops (map, zip): a third less time per sentence than one Python loop that
+    # builds and fills each message, raw dict included, in turn.
     rows = [f"_e{k}" for k in range(len(vectors))], [f"_r{k}" for k in range(len(vectors))]
     src += [f"    _fields = {_comprehension(', '.join(items), used + rows[0], used + rows[1])}",
-            f"    _raws = {_comprehension(raw, list(names), list(names))}",
-            "    out = _list(_map(_new, _repeat(_Message, _len(_raws))))",
+            "    out = _list(_map(_new, _repeat(_Message, _len(_fields))))",
             "    _consume(_map(_sf, out, _map(_proxy, _fields)), 0)",
-            "    _consume(_map(_sr, out, _map(_proxy, _raws)), 0)",
+            f"    _consume(_map(_sv, out, _zip({', '.join(names)})), 0)",
             "    return out"]
     exec("\n".join(src), ns)  # noqa: S102 - source built from the table above
     return ns["decode_rows"]
