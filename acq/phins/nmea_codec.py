@@ -71,10 +71,9 @@ def _message_source(indent: str, fields: str, raw: str, target: str) -> list[str
 
 def _namespace(sentence: Sentence) -> dict:
     cls = message_class("nmea", sentence.type, sentence.names)
-    ns = {**NAMESPACE, "_Message": cls, "_array": np.array, "_f64": np.float64,
-          "_new": _NEW, "_proxy": MappingProxyType, "_sf": _SET_FIELDS, "_sv": cls.raw_values.__set__, "_map": map,
-          "_list": list,
-          "_zip": zip, "_stack": np.stack, "_asarray": np.asarray, "_repeat": repeat, "_consume": deque,
+    ns = {**NAMESPACE, "_Message": cls, "_new": _NEW, "_proxy": MappingProxyType, "_sf": _SET_FIELDS,
+          "_sv": cls.raw_values.__set__, "_array": np.array, "_f64": np.float64, "_stack": np.stack,
+          "_asarray": np.asarray, "_map": map, "_list": list, "_zip": zip, "_repeat": repeat, "_consume": deque,
           "_len": len}
     ns.update({f"_p{i}": f.kind.parse for i, f in enumerate(sentence.fields)})
     ns.update({f"_c{i}": f.kind.parse_column for i, f in enumerate(sentence.fields)})

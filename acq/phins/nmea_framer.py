@@ -145,14 +145,15 @@ class NmeaFramer:
             if split > 0:
                 # The frames and messages hold no reference cycles: the cyclic collector would only
                 # traverse them (and the heap) again and again while they pile up (cf. acq.gx3.framer).
+                # It stays off until the list is made: a caller that drops the frames before it
+                # allocates again then has no collection traverse them at all.
                 enabled = gc.isenabled()
                 gc.disable()
                 try:
-                    frames = self._batch(buf[:split])
+                    return self._batch(buf[:split]) + self._scalar(buf[split:], final)
                 finally:
                     if enabled:
                         gc.enable()
-                return frames + self._scalar(buf[split:], final)
         return self._scalar(buf, final)
 
     def _batch(self, head: bytes) -> list[Frame]:
