@@ -70,12 +70,13 @@ def test_long_buffers_of_every_vector_decode_as_the_codec_does():
     Python/numpy types, repr and JSON; and it stays immutable."""
     rng = np.random.default_rng(7)
     lines = [GOOD[i] for i in rng.permutation(np.repeat(np.arange(len(GOOD)), 30))]
-    framer = NmeaFramer()
-    frames = framer.feed(b"".join(lines)) + framer.flush()
-    assert [f.raw for f in frames] == lines and framer.stats.frame_count == len(lines)
-    for frame in frames:
+    frames, _ = feed_all(b"".join(lines))  # one 64 KiB read after another: the batch path
+    short, _ = feed_all(b"".join(lines), chunks=(100,))  # short reads: sentence by sentence
+    assert [f.raw for f in frames] == [f.raw for f in short] == lines
+    for frame, other in zip(frames, short, strict=True):
         message, want = frame.message, decode_sentence(frame.raw)
         assert isinstance(message, Message) and _same_message(message, want)
+        assert _same_message(other.message, want) and message.raw is message.raw  # made once
         assert repr(message) == repr(want) and message.to_dict() == want.to_dict()
     message = frames[0].message
     with pytest.raises(AttributeError, match="immutable"):
