@@ -65,17 +65,22 @@ class Message:
         return out
 
 
-_get_raw, _set_raw = Message.raw.__get__, Message.raw.__set__
+_get_fields, _get_raw, _set_raw = Message.fields.__get__, Message.raw.__get__, Message.raw.__set__
 
 
-class _RawAsTuple(Message):
-    """A Message that holds its raw values as a tuple (``raw_values``, in the order of the
-    class's ``raw_names``) and makes the ``raw`` mapping the first time it is read (then keeps
-    it). A decoder fills ``fields`` and ``raw_values``; the many messages whose raw values are
-    never read cost a tuple instead of a dict and its read-only mapping."""
+class _Compact(Message):
+    """A Message that keeps its fields as a plain dict (handed out as a fresh read-only view on
+    each read of ``fields``) and its raw values as a tuple (``raw_values``, in the order of the
+    class's ``raw_names``; the ``raw`` view is made on the first read, then kept). A decoder fills
+    the ``fields`` slot with a dict it hands over and ``raw_values``: per message a tuple instead of
+    a dict and two views, and only the message and its frame for the cyclic collector to visit."""
 
     __slots__ = ("raw_values",)
     raw_names: tuple[str, ...] = ()
+
+    @property
+    def fields(self) -> MappingProxyType:
+        return MappingProxyType(_get_fields(self))
 
     @property
     def raw(self) -> MappingProxyType:
@@ -92,13 +97,13 @@ def message_class(protocol: str, type: str, raw_names: tuple[str, ...] | None = 
     """The :class:`Message` subclass of one ``protocol`` and ``type``, for a framer's hot path.
 
     Its ``protocol`` and ``type`` are class attributes, so a decoder that fills the slots directly
-    (``object.__new__``, then ``Message.fields.__set__`` with a fresh read-only mapping) fills two
-    slots instead of four. Without ``raw_names`` the decoder also fills ``Message.raw``; with them,
-    the raw values' tuple (slot ``raw_values``, in ``raw_names`` order) and ``raw`` is made on
-    first read. Its instances are Messages in every other way: same attributes, equality, repr
-    and ``to_dict``.
+    (``object.__new__``, then ``Message.fields.__set__`` and ``Message.raw.__set__`` with fresh
+    read-only mappings) fills two slots instead of four. With ``raw_names`` the decoder instead
+    hands over a fresh fields dict (``Message.fields.__set__``, never shown but through read-only
+    views) and the tuple of raw values (slot ``raw_values``, in ``raw_names`` order). Its
+    instances are Messages in every other way: same attributes, equality, repr and ``to_dict``.
     """
-    base = Message if raw_names is None else _RawAsTuple
+    base = Message if raw_names is None else _Compact
     extra = {} if raw_names is None else {"raw_names": tuple(raw_names)}
     return builtins.type("Message", (base,), {
         "__slots__": (), "__module__": __name__, "__qualname__": f"message_class({protocol!r}, {type!r})",

@@ -18,7 +18,6 @@ from collections.abc import Callable, Mapping, Sequence
 from functools import reduce
 from itertools import repeat
 from operator import xor
-from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -62,16 +61,15 @@ _NEW = object.__new__
 
 def _message_source(indent: str, fields: str, raw: str, target: str) -> list[str]:
     """Source lines that make ``target`` a Message of the sentence's
-    :func:`~acq.message.message_class` (protocol and type are class attributes, the raw values a
-    tuple) from a fresh dict and tuple: the slots are set directly, without the copies
-    ``Message.__init__`` makes."""
-    return [f"{indent}{target} = _new(_Message)", f"{indent}_sf({target}, _proxy({fields}))",
-            f"{indent}_sv({target}, {raw})"]
+    :func:`~acq.message.message_class` (protocol and type are class attributes; the fields dict
+    handed over, the raw values a tuple) from a fresh dict and tuple: the slots are set directly,
+    without the copies ``Message.__init__`` makes."""
+    return [f"{indent}{target} = _new(_Message)", f"{indent}_sf({target}, {fields})", f"{indent}_sv({target}, {raw})"]
 
 
 def _namespace(sentence: Sentence) -> dict:
     cls = message_class("nmea", sentence.type, sentence.names)
-    ns = {**NAMESPACE, "_Message": cls, "_new": _NEW, "_proxy": MappingProxyType, "_sf": _SET_FIELDS,
+    ns = {**NAMESPACE, "_Message": cls, "_new": _NEW, "_sf": _SET_FIELDS,
           "_sv": cls.raw_values.__set__, "_array": np.array, "_f64": np.float64, "_stack": np.stack,
           "_asarray": np.asarray, "_map": map, "_list": list, "_zip": zip, "_repeat": repeat, "_consume": deque,
           "_len": len}
@@ -148,7 +146,7 @@ def _compile_rows(sentence: Sentence) -> Callable[[Sequence[Sequence[str]]], lis
     rows = [f"_e{k}" for k in range(len(vectors))], [f"_r{k}" for k in range(len(vectors))]
     src += [f"    _fields = {_comprehension(', '.join(items), used + rows[0], used + rows[1])}",
             "    out = _list(_map(_new, _repeat(_Message, _len(_fields))))",
-            "    _consume(_map(_sf, out, _map(_proxy, _fields)), 0)",
+            "    _consume(_map(_sf, out, _fields), 0)",
             f"    _consume(_map(_sv, out, _zip({', '.join(names)})), 0)",
             "    return out"]
     exec("\n".join(src), ns)  # noqa: S102 - source built from the table above
