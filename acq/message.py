@@ -3,7 +3,8 @@
 A framer turns bytes into :class:`Frame` objects: the exact bytes of one frame as they sat in
 the stream, plus the decoded :class:`Message`. Messages are immutable; their ``fields`` are
 SI values in polecal frames (DESIGN.md §3) under documented names, and ``raw`` keeps the
-values as the device sent them (vendor units and signs).
+values as the device sent them (vendor units and signs). A framer's hot path may build them as
+a :func:`message_class` (fewer objects per message, the same Message to its readers).
 """
 
 from __future__ import annotations
@@ -93,21 +94,19 @@ class _Compact(Message):
 
 
 @cache
-def message_class(protocol: str, type: str, raw_names: tuple[str, ...] | None = None) -> type[Message]:
+def message_class(protocol: str, type: str, raw_names: tuple[str, ...]) -> type[Message]:
     """The :class:`Message` subclass of one ``protocol`` and ``type``, for a framer's hot path.
 
-    Its ``protocol`` and ``type`` are class attributes, so a decoder that fills the slots directly
-    (``object.__new__``, then ``Message.fields.__set__`` and ``Message.raw.__set__`` with fresh
-    read-only mappings) fills two slots instead of four. With ``raw_names`` the decoder instead
-    hands over a fresh fields dict (``Message.fields.__set__``, never shown but through read-only
-    views) and the tuple of raw values (slot ``raw_values``, in ``raw_names`` order). Its
-    instances are Messages in every other way: same attributes, equality, repr and ``to_dict``.
+    Its ``protocol`` and ``type`` are class attributes. A decoder makes an instance with
+    ``object.__new__`` and fills two slots: ``Message.fields.__set__`` with a fresh dict it hands
+    over (shown only through read-only views) and ``raw_values`` with the tuple of raw values in
+    ``raw_names`` order. Its instances are Messages in every other way: same attributes, equality,
+    repr and ``to_dict``.
     """
-    base = Message if raw_names is None else _Compact
-    extra = {} if raw_names is None else {"raw_names": tuple(raw_names)}
-    return builtins.type("Message", (base,), {
+    return builtins.type("Message", (_Compact,), {
         "__slots__": (), "__module__": __name__, "__qualname__": f"message_class({protocol!r}, {type!r})",
-        "__doc__": f"A {protocol} {type} :class:`Message`.", "protocol": protocol, "type": type, **extra})
+        "__doc__": f"A {protocol} {type} :class:`Message`.", "protocol": protocol, "type": type,
+        "raw_names": tuple(raw_names)})
 
 
 class Frame(NamedTuple):
