@@ -3,19 +3,22 @@
 A framer turns bytes into :class:`Frame` objects: the exact bytes of one frame as they sat in
 the stream, plus the decoded :class:`Message`. Messages are immutable; their ``fields`` are
 SI values in polecal frames (DESIGN.md §3) under documented names, and ``raw`` keeps the
-values as the device sent them (vendor units and signs).
+values as the device sent them (vendor units and signs). A framer's hot path may build them as
+a :func:`message_class` (fewer objects per message, the same Message to its readers).
 """
 
 from __future__ import annotations
 
+import builtins
 from collections import Counter
 from dataclasses import dataclass, field
+from functools import cache
 from types import MappingProxyType
 from typing import Any, NamedTuple
 
 import numpy as np
 
-__all__ = ["Frame", "FramerStats", "Message", "jsonable"]
+__all__ = ["Frame", "FramerStats", "Message", "jsonable", "message_class"]
 
 
 class Message:
@@ -61,6 +64,49 @@ class Message:
         if self.raw:
             out["raw"] = jsonable(dict(self.raw))
         return out
+
+
+_get_fields, _get_raw, _set_raw = Message.fields.__get__, Message.raw.__get__, Message.raw.__set__
+
+
+class _Compact(Message):
+    """A Message that keeps its fields as a plain dict (handed out as a fresh read-only view on
+    each read of ``fields``) and its raw values as a tuple (``raw_values``, in the order of the
+    class's ``raw_names``; the ``raw`` view is made on the first read, then kept). A decoder fills
+    the ``fields`` slot with a dict it hands over and ``raw_values``: per message a tuple instead of
+    a dict and two views, and only the message and its frame for the cyclic collector to visit."""
+
+    __slots__ = ("raw_values",)
+    raw_names: tuple[str, ...] = ()
+
+    @property
+    def fields(self) -> MappingProxyType:
+        return MappingProxyType(_get_fields(self))
+
+    @property
+    def raw(self) -> MappingProxyType:
+        try:
+            return _get_raw(self)
+        except AttributeError:  # first read
+            raw = MappingProxyType(dict(zip(self.raw_names, self.raw_values, strict=True)))
+            _set_raw(self, raw)
+            return raw
+
+
+@cache
+def message_class(protocol: str, type: str, raw_names: tuple[str, ...]) -> type[Message]:
+    """The :class:`Message` subclass of one ``protocol`` and ``type``, for a framer's hot path.
+
+    Its ``protocol`` and ``type`` are class attributes. A decoder makes an instance with
+    ``object.__new__`` and fills two slots: ``Message.fields.__set__`` with a fresh dict it hands
+    over (shown only through read-only views) and ``raw_values`` with the tuple of raw values in
+    ``raw_names`` order. Its instances are Messages in every other way: same attributes, equality,
+    repr and ``to_dict``.
+    """
+    return builtins.type("Message", (_Compact,), {
+        "__slots__": (), "__module__": __name__, "__qualname__": f"message_class({protocol!r}, {type!r})",
+        "__doc__": f"A {protocol} {type} :class:`Message`.", "protocol": protocol, "type": type,
+        "raw_names": tuple(raw_names)})
 
 
 class Frame(NamedTuple):

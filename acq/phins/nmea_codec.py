@@ -13,16 +13,17 @@ type whose tokens do not parse raises :class:`~acq.errors.ProtocolError` naming 
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from functools import reduce
+from itertools import repeat
 from operator import xor
-from types import MappingProxyType
 from typing import Any
 
 import numpy as np
 
 from acq.errors import ProtocolError
-from acq.message import Message
+from acq.message import Message, message_class
 from acq.phins.nmea_table import NAMESPACE, SENTENCES, Sentence
 
 __all__ = [
@@ -54,23 +55,24 @@ def split_body(body: str) -> tuple[str, list[str]]:
     return tokens[0], tokens[1:]
 
 
-_SET_SLOT = {name: Message.__dict__[name].__set__ for name in Message.__slots__}
+_SET_FIELDS = Message.fields.__set__
 _NEW = object.__new__
 
 
-def _message_source(indent: str, type_name: str, fields: str, raw: str, target: str) -> list[str]:
-    """Source lines that make ``target`` a :class:`~acq.message.Message` of two fresh dicts: the
-    slots are set directly (what ``Message.__init__`` does, without copying the dicts again)."""
-    return [f"{indent}{target} = _new(_Message)", f"{indent}_sp({target}, 'nmea')",
-            f"{indent}_st({target}, {type_name!r})", f"{indent}_sf({target}, _proxy({fields}))",
-            f"{indent}_sr({target}, _proxy({raw}))"]
+def _message_source(indent: str, fields: str, raw: str, target: str) -> list[str]:
+    """Source lines that make ``target`` a Message of the sentence's
+    :func:`~acq.message.message_class` (protocol and type are class attributes; the fields dict
+    handed over, the raw values a tuple) from a fresh dict and tuple: the slots are set directly,
+    without the copies ``Message.__init__`` makes."""
+    return [f"{indent}{target} = _new(_Message)", f"{indent}_sf({target}, {fields})", f"{indent}_sv({target}, {raw})"]
 
 
 def _namespace(sentence: Sentence) -> dict:
-    ns = {**NAMESPACE, "_Message": Message, "_array": np.array, "_f64": np.float64, "_new": _NEW,
-          "_proxy": MappingProxyType, "_sp": _SET_SLOT["protocol"], "_st": _SET_SLOT["type"],
-          "_sf": _SET_SLOT["fields"], "_sr": _SET_SLOT["raw"], "_map": map, "_list": list, "_zip": zip,
-          "_stack": np.stack, "_asarray": np.asarray}
+    cls = message_class("nmea", sentence.type, sentence.names)
+    ns = {**NAMESPACE, "_Message": cls, "_new": _NEW, "_sf": _SET_FIELDS,
+          "_sv": cls.raw_values.__set__, "_array": np.array, "_f64": np.float64, "_stack": np.stack,
+          "_asarray": np.asarray, "_map": map, "_list": list, "_zip": zip, "_repeat": repeat, "_consume": deque,
+          "_len": len}
     ns.update({f"_p{i}": f.kind.parse for i, f in enumerate(sentence.fields)})
     ns.update({f"_c{i}": f.kind.parse_column for i, f in enumerate(sentence.fields)})
     return ns
@@ -103,8 +105,7 @@ def _compile(sentence: Sentence) -> Callable[[Sequence[str]], Message]:
         if s.vector:
             src += [f"    _v = _array(({s.expr}), _f64)", "    _v.flags.writeable = False",
                     f"    fields[{s.name!r}] = _v"]
-    raw = ", ".join(f"{n!r}: {n}" for n in names)
-    src += _message_source("    ", sentence.type, "fields", f"{{{raw}}}", "m")
+    src += _message_source("    ", "fields", f"({', '.join(names)},)", "m")
     src.append("    return m")
     exec("\n".join(src), ns)  # noqa: S102 - source built from the table above
     return ns["decode"]
@@ -123,8 +124,7 @@ def _compile_rows(sentence: Sentence) -> Callable[[Sequence[Sequence[str]]], lis
     _check_names(sentence)
     names = sentence.names
     ns = _namespace(sentence)
-    fast = "_new=_new, _sp=_sp, _st=_st, _sf=_sf, _sr=_sr, _proxy=_proxy"  # locals: the per-row names
-    src = [f"def decode_rows(columns, {fast}):", f"    {', '.join(names)}{',' if len(names) == 1 else ''} = columns"]
+    src = ["def decode_rows(columns):", f"    {', '.join(names)}{',' if len(names) == 1 else ''} = columns"]
     src += [f"    {n} = _c{i}({n})" for i, n in enumerate(names)]
     vectors = [s for s in sentence.si if s.vector]
     for k, s in enumerate(vectors):
@@ -137,17 +137,27 @@ def _compile_rows(sentence: Sentence) -> Callable[[Sequence[Sequence[str]]], lis
         args = ", ".join(f"_asarray({u}, _f64)" for u in used)
         src += [f"    _w = _stack([_asarray(c, _f64) for c in _vec{k}({args})], axis=-1).reshape(-1, 3)",
                 "    _w.flags.writeable = False", f"    _r{k} = _list(_w)"]
-    loop = list(names) + [f"_e{k}" for k in range(len(vectors))]
-    lists = list(names) + [f"_r{k}" for k in range(len(vectors))]
-    scalars = [f"{s.name!r}: {s.expr}" for s in sentence.si if not s.vector]
-    scalars += [f"{s.name!r}: _e{k}" for k, s in enumerate(vectors)]
-    raw = ", ".join(f"{n!r}: {n}" for n in names)
-    src += ["    out = []", "    append = out.append",
-            f"    for {', '.join(loop)}{',' if len(loop) == 1 else ''} in _zip({', '.join(lists)}):"]
-    src += _message_source("        ", sentence.type, f"{{{', '.join(scalars)}}}", f"{{{raw}}}", "m")
-    src += ["        append(m)", "    return out"]
+    scalars = [s for s in sentence.si if not s.vector]
+    used = [n for n in names if any(n in s.code.co_names for s in scalars)] or ([] if vectors else list(names[:1]))
+    items = [f"{s.name!r}: {s.expr}" for s in scalars] + [f"{s.name!r}: _e{k}" for k, s in enumerate(vectors)]
+    # The field dicts in a list comprehension; the messages, their slots and the raw values'
+    # tuples in C loops (map, zip): a third less time per sentence than one Python loop that
+    # builds and fills each message, raw dict included, in turn.
+    rows = [f"_e{k}" for k in range(len(vectors))], [f"_r{k}" for k in range(len(vectors))]
+    src += [f"    _fields = {_comprehension(', '.join(items), used + rows[0], used + rows[1])}",
+            "    out = _list(_map(_new, _repeat(_Message, _len(_fields))))",
+            "    _consume(_map(_sf, out, _fields), 0)",
+            f"    _consume(_map(_sv, out, _zip({', '.join(names)})), 0)",
+            "    return out"]
     exec("\n".join(src), ns)  # noqa: S102 - source built from the table above
     return ns["decode_rows"]
+
+
+def _comprehension(items: str, variables: list[str], lists: list[str]) -> str:
+    """Source of ``[{items} for variables in zip(lists)]`` (one list: no zip)."""
+    if len(lists) == 1:
+        return f"[{{{items}}} for {variables[0]} in {lists[0]}]"
+    return f"[{{{items}}} for {', '.join(variables)} in _zip({', '.join(lists)})]"
 
 
 _DECODERS = {name: _compile(s) for name, s in SENTENCES.items()}

@@ -145,14 +145,15 @@ class NmeaFramer:
             if split > 0:
                 # The frames and messages hold no reference cycles: the cyclic collector would only
                 # traverse them (and the heap) again and again while they pile up (cf. acq.gx3.framer).
+                # It stays off until the list is made: a caller that drops the frames before it
+                # allocates again then has no collection traverse them at all.
                 enabled = gc.isenabled()
                 gc.disable()
                 try:
-                    frames = self._batch(buf[:split])
+                    return self._batch(buf[:split]) + self._scalar(buf[split:], final)
                 finally:
                     if enabled:
                         gc.enable()
-                return frames + self._scalar(buf[split:], final)
         return self._scalar(buf, final)
 
     def _batch(self, head: bytes) -> list[Frame]:
@@ -170,8 +171,7 @@ class NmeaFramer:
         left = len(rows)  # good sentences not decoded by type
         if len(rows):
             g_start, g_star = start[rows], star[rows]
-            key_end, keys, inverse = _table_keys(arr, g_start, g_star)
-            names = [k.rstrip(b"\0").decode("latin-1") for k in keys]
+            key_end, names, inverse = _table_keys(arr, g_start, g_star)
             n_fields = np.array([len(SENTENCES[n].fields) if n in ROW_DECODERS else -1 for n in names])
             commas = np.flatnonzero(arr == 0x2C)
             fit = np.flatnonzero(n_fields[inverse] == np.where(key_end < g_star, _count(commas, key_end, g_star), 0))
@@ -181,9 +181,9 @@ class NmeaFramer:
             unique = order[first]
             tokens = _token_columns(arr, key_end[unique] + 1, g_star[unique], 1)[0]  # all fields, row by row
             messages: list = []
-            done = np.zeros(len(keys), dtype=bool)
+            done = np.zeros(len(names), dtype=bool)
             pos = 0
-            for g, count in enumerate(np.bincount(group[first], minlength=len(keys)).tolist()):
+            for g, count in enumerate(np.bincount(group[first], minlength=len(names)).tolist()):
                 if not count:
                     continue
                 n = int(n_fields[g])
@@ -198,7 +198,7 @@ class NmeaFramer:
             which[rows[order]] = np.cumsum(first) - 1
             messages.append(None)
             decoded = list(itemgetter(*which.tolist())(messages)) if len(start) > 1 else [messages[which[0]]]
-            for g, count in enumerate(np.bincount(group, minlength=len(keys)).tolist()):
+            for g, count in enumerate(np.bincount(group, minlength=len(names)).tolist()):
                 if count and done[g]:
                     stats.frames[names[g]] += count
                     left -= count
@@ -367,11 +367,20 @@ def _find_sentences(arr: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np
     h1, h2 = _HEX_VALUE[arr[star + 1]], _HEX_VALUE[arr[star + 2]]
     hex_ok = (h1 < 16) & (h2 < 16)
     start, star, h1, h2 = start[hex_ok], star[hex_ok], h1[hex_ok], h2[hex_ok]
-    prefix = np.bitwise_xor.accumulate(data)
-    good = (prefix[star - 1] ^ prefix[start]) == (h1 << 4 | h2)
+    good = _body_xor(data, start, star) == (h1 << 4 | h2)
     cr, lf = arr[star + 3] == 0x0D, arr[star + 3] == 0x0A
     end = star + 3 + np.where(cr & (arr[star + 4] == 0x0A), 2, cr | lf)
     return start, star, end, good
+
+
+def _body_xor(data: np.ndarray, start: np.ndarray, star: np.ndarray) -> np.ndarray:
+    """XOR of the bytes strictly between each ``$`` (``start``) and its ``*`` (``star``), the
+    checksum of phins.md §1.1: one pass over the bodies (the ranges are disjoint and in order)."""
+    if not len(start):
+        return np.zeros(0, dtype=np.uint8)
+    bounds = np.empty(2 * len(start), dtype=np.intp)
+    bounds[0::2], bounds[1::2] = start + 1, star  # body, then the gap up to the next body
+    return np.bitwise_xor.reduceat(data, bounds)[0::2]
 
 
 def _first_of_runs(arr: np.ndarray, start: np.ndarray, star: np.ndarray, group: np.ndarray) -> np.ndarray:
@@ -392,22 +401,37 @@ def _first_of_runs(arr: np.ndarray, start: np.ndarray, star: np.ndarray, group: 
 
 
 _PIXSE = np.frombuffer(b"PIXSE,", dtype=np.uint8)
-_DELIMITERS = np.array([0x2C, 0x2A], dtype=np.uint8)  # ',' '*'
+_LOW40, _LOW32, _PIXSE_BIT = np.uint64(2**40 - 1), np.uint64(2**32 - 1), np.uint64(2**63)
 
 
-def _table_keys(arr: np.ndarray, start: np.ndarray, star: np.ndarray) -> tuple[np.ndarray, list[bytes], np.ndarray]:
+def _is_delimiter(column: np.ndarray) -> np.ndarray:
+    return (column == 0x2C) | (column == 0x2A)  # ',' '*'
+
+
+def _table_keys(arr: np.ndarray, start: np.ndarray, star: np.ndarray) -> tuple[np.ndarray, list[str], np.ndarray]:
     """Type names of the sentences ``[start, star)`` as :data:`~acq.phins.nmea_table.SENTENCES` spells
     them — five letters, or ``PIXSE,`` and six — where they end (``key_end``), the distinct names
-    and each sentence's index among them. A sentence named otherwise gets a name no table entry
-    has (it is decoded one by one)."""
-    head = arr[(start + 1)[:, None] + np.arange(13)]  # arr is padded past the last sentence
-    pixse = np.all(head[:, :6] == _PIXSE, axis=1) & np.isin(head[:, 12], _DELIMITERS) & (start + 13 <= star)
-    five = ~pixse & np.isin(head[:, 5], _DELIMITERS) & (start + 6 <= star)
-    block = np.ascontiguousarray(head[:, :12])
-    block[~pixse, 5:] = 0
-    block[~(pixse | five), 0] = 0x24  # '$': in no name
-    keys, inverse = np.unique(block.view("S12").ravel(), return_inverse=True)
-    return start + 1 + np.where(pixse, 12, 5), [bytes(k) for k in keys], inverse.ravel()
+    and each sentence's index among them. A sentence named otherwise gets the name ``""``, which
+    no table entry has (it is decoded one by one).
+
+    Each name is packed into one integer (the five letters; or a flag bit and the six letters
+    after ``PIXSE,``), so that finding the distinct names sorts integers, not strings.
+    """
+    head = np.ascontiguousarray(arr[(start + 1)[:, None] + np.arange(_PAD)])  # arr is padded past the end
+    pixse = np.all(head[:, :6] == _PIXSE, axis=1) & _is_delimiter(head[:, 12]) & (start + 13 <= star)
+    five = ~pixse & _is_delimiter(head[:, 5]) & (start + 6 <= star)
+    words = head.view("<u8")  # bytes 0-7 and 8-15 of each name, little end first
+    after_pixse = words[:, 0] >> np.uint64(48) | (words[:, 1] & _LOW32) << np.uint64(16) | _PIXSE_BIT
+    packed = np.where(pixse, after_pixse, np.where(five, words[:, 0] & _LOW40, np.uint64(0)))
+    keys, inverse = np.unique(packed, return_inverse=True)
+    return start + 1 + np.where(pixse, 12, 5), [_unpack_name(int(k)) for k in keys], inverse.ravel()
+
+
+def _unpack_name(key: int) -> str:
+    """The type name packed by :func:`_table_keys` (``""``: not a table spelling)."""
+    if key >> 63:
+        return "PIXSE," + (key & (2**48 - 1)).to_bytes(6, "little").decode("latin-1")
+    return key.to_bytes(5, "little").decode("latin-1") if key else ""
 
 
 def _count(positions: np.ndarray, begin, stop) -> np.ndarray:
