@@ -33,18 +33,26 @@ the mount, the bias and the time model are told by the vehicle's slow motion, wh
 GX3 noise alone. Near-singular ``S`` at DC (the telescoping) is not a problem here, because the
 GX3 white noise floors it; a ridge of :data:`RIDGE` × the mean power keeps every inverse finite.
 
-Slow noise. Below :data:`LOW_CUTOFF_HZ` the residual holds the GX3 white noise, the bias
-wander and the fitted bias itself (DC); the flex and the differenced PHINS noise have vanished
-there (∝ f²). ``S`` is held there at its level just above the cutoff: the wander's share of the
-covariance comes from the configured densities through the estimator's influence
-(:mod:`calib.fine_align_wander`), and measured in ``S`` too it would be counted twice — the
-bias, reported as the window's mean, would get the wander's σ instead of its own ``√(S(0)/K)``.
-
-The same hold covers the band of the vehicle's motion (:func:`motion_band_hz`): there the fit
-has absorbed the noise along the regressors, so the residual's periodogram is lowest exactly
-where the weights matter most, and weights taken from it would make the σ come out low. Held
-at its level just above that band, ``S`` is the GX3 noise there (the flex telescopes, ∝ f²) — or,
-should the pole's vibration reach into it, a little more: conservative.
+Slow noise. Below the pole's modes the tilt's spectrum is flat (a mode well above its frequency
+responds quasi-statically), so the flex share of ``S`` goes as ``sin²(πfT)``, and so does the
+differenced PHINS attitude noise: at low frequency the residual is the GX3 white noise — the
+floor the bias and the mount are told against — plus a rising ``s = sin²(πfT)`` part. Below the
+top of :func:`low_band` (the frequency where ``tr S`` has risen :data:`LOW_FIT_LEVEL`-fold above
+its level at :data:`LOW_CUTOFF_HZ`, and at least twice the band of the vehicle's motion,
+:func:`motion_band_hz`), ``S`` is therefore the fit ``A + B s + C s²`` to the raw cross-periodogram
+over ``[LOW_CUTOFF_HZ, top]`` (:func:`_low_model`; ``C`` takes the rise of a mode's response as it
+is approached). ``S(0) = A`` is the white floor. A spectrum held flat at its level above the
+motion band (as before) carries there the flex of that band, down to DC: on a broadly damped
+pole 5 × the GX3 noise in amplitude, so the bias 1σ came out 2–4 × too large and the mount's too large
+where the vehicle moves slowest (bench/RESULTS.md, flexing dives). The smoothed periodogram
+itself is not used there: its kernel carries the ``f²`` rise of the neighbouring bins into the
+low ones (the same excess at DC), and with few degrees of freedom per bin it would weight the
+motion band by chance. Below the cutoff lie the DC bin (the fitted bias) and the bias wander;
+the wander's share of the covariance comes from the configured densities through the
+estimator's influence (:mod:`calib.fine_align_wander`) — fitted into ``S`` too it would be
+counted twice. The fit has absorbed the noise along its 9 regressors in the motion band, a few
+of its hundreds of degrees of freedom there: the periodogram of the fitted residuals is that of
+the true ones within a few per cent (measured on the truth simulator's dives).
 
 Gaps. Intervals dropped from the regular grid (a gap, a hand rotation on deck) are zeros in
 both residual and Jacobian: the estimator stays consistent; the covariance is the sandwich of
@@ -57,9 +65,9 @@ from __future__ import annotations
 import numpy as np
 from scipy import fft as sfft
 
-__all__ = ["BANDWIDTH_HZ", "FLEX_LEVEL", "LOW_CUTOFF_HZ", "MIN_BINS", "RELATIVE_BANDWIDTH", "RIDGE",
-           "MOTION_SHARE", "ResidualWhitener", "band_noise", "clipped", "flex_band",
-           "motion_band_hz", "regular_slots"]
+__all__ = ["BANDWIDTH_HZ", "FLEX_LEVEL", "LOW_CUTOFF_HZ", "LOW_FIT_LEVEL", "LOW_FIT_TOP_HZ", "LOW_FLOOR_SHARE",
+           "MIN_BINS", "RELATIVE_BANDWIDTH", "RIDGE", "MOTION_SHARE", "ResidualWhitener", "band_noise", "clipped",
+           "flex_band", "low_band", "motion_band_hz", "regular_slots"]
 
 BANDWIDTH_HZ = 0.1
 """Least width of the Daniell kernel smoothing the cross-periodogram (Hz): 2·60 degrees of freedom
@@ -73,7 +81,8 @@ MIN_BINS = 15
 RIDGE = 1e-6
 """Ridge added to S(f), relative to its mean power: keeps the inverse finite on a silent axis."""
 LOW_CUTOFF_HZ = 0.05
-"""Below this frequency S(f) is held at its mean over [f_c, 2 f_c] (module notes, "Slow noise")."""
+"""The low band's fit starts at this frequency (Hz; below it: the DC bin and the bias wander; module notes,
+"Slow noise")."""
 
 
 def regular_slots(t_start, t_end) -> tuple[np.ndarray, float]:
@@ -109,6 +118,56 @@ def _daniell(P: np.ndarray, half: np.ndarray) -> np.ndarray:
     return (c[centre + half + 1] - c[centre - half]) / (2 * half + 1)[:, None, None]
 
 
+LOW_FIT_LEVEL = 10.0
+"""The low band's fit (:func:`low_band`) reaches up to where ``tr S`` first exceeds this × its level at
+:data:`LOW_CUTOFF_HZ` (the flex has risen 10 dB above the floor there: further up its tilt spectrum need not
+be flat) …"""
+LOW_FIT_TOP_HZ = 1.0
+"""… and no further than this (Hz), but at least to twice the band of the vehicle's motion."""
+LOW_FLOOR_SHARE = 0.1
+"""Least eigenvalue of the low band's model, relative to the smallest of ``S`` at :data:`LOW_CUTOFF_HZ`: a fit
+that extrapolates the white floor to nothing must not make the estimate look exact."""
+
+
+def low_band(f: np.ndarray, S: np.ndarray, motion_hz: float, step_s: float) -> tuple[int, int] | None:
+    """Bins ``[start, stop)`` of the low band's fit (module notes, "Slow noise"), or None when the record
+    is too short for it (fewer than 3 × :data:`MIN_BINS` bins).
+
+    ``start``: the first bin at :data:`LOW_CUTOFF_HZ`; ``stop``: where ``tr S`` (smoothed) first exceeds
+    :data:`LOW_FIT_LEVEL` × its level at the cutoff, at least ``2 motion_hz``, at most
+    :data:`LOW_FIT_TOP_HZ` and half the grid's Nyquist frequency.
+    """
+    start = int(np.searchsorted(f, LOW_CUTOFF_HZ))
+    power = np.trace(S, axis1=1, axis2=2).real
+    if start >= f.size:
+        return None
+    rise = np.flatnonzero(power[start:] > LOW_FIT_LEVEL * power[start])
+    top = f[start + rise[0]] if rise.size else f[-1]
+    top = min(max(top, 2.0 * motion_hz), LOW_FIT_TOP_HZ, 0.25 / step_s)
+    stop = int(np.searchsorted(f, top))
+    return (start, stop) if stop - start >= 3 * MIN_BINS else None
+
+
+def _low_model(f: np.ndarray, P: np.ndarray, S: np.ndarray, band: tuple[int, int], step_s: float) -> np.ndarray:
+    """``S(f) = A + B s + C s²``, ``s = sin²(πfT)``, on bins ``[0, stop)``: (stop, 3, 3) (module notes, "Slow noise").
+
+    A, B, C (3 × 3 Hermitian) by least squares on the raw cross-periodogram ``P`` over the fit band, each
+    bin weighted by ``1/(tr S)²`` (a periodogram's variance is its power squared); every matrix's
+    eigenvalues are then held at or above :data:`LOW_FLOOR_SHARE` × the smallest of ``S`` at the cutoff.
+    """
+    start, stop = band
+    s = np.sin(np.pi * f * step_s) ** 2
+    X = np.stack([np.ones(stop - start), s[start:stop], s[start:stop] ** 2], axis=1)
+    w = 1.0 / np.maximum(np.trace(S[start:stop], axis1=1, axis2=2).real, 1e-300)
+    coef = np.linalg.lstsq(X * w[:, None], P[start:stop].reshape(stop - start, 9) * w[:, None], rcond=None)[0]
+    X_all = np.stack([np.ones(stop), s[:stop], s[:stop] ** 2], axis=1)
+    model = (X_all @ coef).reshape(stop, 3, 3)
+    model = 0.5 * (model + np.conj(np.swapaxes(model, 1, 2)))
+    floor = LOW_FLOOR_SHARE * float(np.linalg.eigvalsh(S[start]).min())
+    lam, V = np.linalg.eigh(model)
+    return (V * np.maximum(lam, floor)[:, None, :]) @ np.conj(np.swapaxes(V, 1, 2))
+
+
 class ResidualWhitener:
     """The whitening ``W(f)`` of the residuals on their regular grid (module notes).
 
@@ -129,8 +188,10 @@ class ResidualWhitener:
             hold_below_hz: float = LOW_CUTOFF_HZ) -> ResidualWhitener:
         """Estimate ``S(f)`` from residuals (K, 3) rad/s, μ, of intervals [t_start, t_end] (K,) s.
 
-        Below ``hold_below_hz`` (at least :data:`LOW_CUTOFF_HZ`; :func:`motion_band_hz` of the
-        regressors) ``S`` is held at its mean over ``[f_h, 2 f_h]`` (module notes, "Slow noise").
+        Below the top of :func:`low_band` (at least ``2 hold_below_hz``, the band of the vehicle's
+        motion, :func:`motion_band_hz` of the regressors) ``S`` is the white floor plus its rise,
+        ``A + B s + C s²`` (module notes, "Slow noise"); on a record too short for that fit it is
+        held below :data:`LOW_CUTOFF_HZ` at its mean over ``[f_c, 2 f_c]``.
         """
         slots, step = regular_slots(t_start, t_end)
         r = np.asarray(residuals, dtype=float)
@@ -146,11 +207,11 @@ class ResidualWhitener:
                           np.rint(0.5 * RELATIVE_BANDWIDTH * bins).astype(np.int64))
         S = _daniell(P, half)
         f = sfft.rfftfreq(n, step)
-        hold = min(max(hold_below_hz, LOW_CUTOFF_HZ), 0.25 / step)
-        low = f < hold
-        level = (f >= hold) & (f <= 2.0 * hold)
-        if low.any() and level.any():
-            S[low] = S[level].mean(axis=0).real
+        band = low_band(f, S, hold_below_hz, step)
+        if band is not None:
+            S[:band[1]] = _low_model(f, P, S, band, step)
+        elif f[-1] > LOW_CUTOFF_HZ:  # a short record: S held below the cutoff at its level just above
+            S[f < LOW_CUTOFF_HZ] = S[(f >= LOW_CUTOFF_HZ) & (f <= 2.0 * LOW_CUTOFF_HZ)].mean(axis=0).real
         S[0] = S[0].real
         if n % 2 == 0:
             S[-1] = S[-1].real
