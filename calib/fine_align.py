@@ -427,7 +427,9 @@ def fine_align(t_gx3, gyro_mu, t_phins, q_b_to_w=None, *, rates_b=None, rates_in
     noise : the GX3 noise densities, e.g. ``config.microstrain.noise``
         (:class:`calib.config.MicrostrainNoise`: ``gyro_white_radps_rthz``,
         ``gyro_bias_instability_radps``, ``gyro_bias_walk_radps2_rthz``): the covariance then
-        includes the bias wander (:mod:`calib.fine_align_wander`; the white noise is measured
+        includes the bias wander (:mod:`calib.fine_align_wander`), and the fit's weights its
+        spectrum (:func:`calib.fine_align_spectrum.wander_power`: the slowest turns, where the wander
+        outweighs the white noise, count less; the white noise is measured
         from the residuals, which also carry the PHINS noise and the pole vibration). None: a
         constant bias is assumed in the covariance too (it is then low on long windows).
     options : :class:`FineAlignOptions`.
@@ -472,7 +474,7 @@ def fine_align(t_gx3, gyro_mu, t_phins, q_b_to_w=None, *, rates_b=None, rates_in
                 whitener = ResidualWhitener.fit(data.t_start, data.t_end,
                                                 clipped(model.raw_residuals(x), 2.0 * options.huber_scale),
                                                 options.spectrum_bandwidth_hz,
-                                                motion_band_hz(data.t_start, data.t_end, data.omega_b))
+                                                motion_band_hz(data.t_start, data.t_end, data.omega_b), wander)
             model.whitener = whitener
         return model, whitener
 

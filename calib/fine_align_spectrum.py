@@ -47,12 +47,18 @@ pole 5 × the GX3 noise in amplitude, so the bias 1σ came out 2–4 × too larg
 where the vehicle moves slowest (bench/RESULTS.md, flexing dives). The smoothed periodogram
 itself is not used there: its kernel carries the ``f²`` rise of the neighbouring bins into the
 low ones (the same excess at DC), and with few degrees of freedom per bin it would weight the
-motion band by chance. Below the cutoff lie the DC bin (the fitted bias) and the bias wander;
-the wander's share of the covariance comes from the configured densities through the
-estimator's influence (:mod:`calib.fine_align_wander`) — fitted into ``S`` too it would be
-counted twice. The fit has absorbed the noise along its 9 regressors in the motion band, a few
-of its hundreds of degrees of freedom there: the periodogram of the fitted residuals is that of
-the true ones within a few per cent (measured on the truth simulator's dives).
+motion band by chance. Below the cutoff lie the DC bin (the fitted bias) and the bias wander,
+which the fit does not see: with the configured densities (``wander``) their spectrum
+(:func:`wander_power`) is added to ``S`` at every frequency but DC — GLS on the whole noise: the
+slowest turns, where a wander of 18°/h outweighs the GX3 white noise below ≈ 0.01 Hz, count less, the
+faster motion more (10-minute flexing dives: the mount's RMS error −20 % on a broadly damped pole,
+bench/RESULTS.md). The wander's share of the *covariance* still comes from the configured densities
+through the estimator's exact influence (:mod:`calib.fine_align_wander`); the Newey–West term of
+the sandwich, seconds long, does not see it, so it is not counted twice. DC keeps the white floor:
+the bias is the window's mean, which the wander's DC is part of. The fit has absorbed the noise
+along its 9 regressors in the motion band, a few of its hundreds of degrees of freedom there: the
+periodogram of the fitted residuals is that of the true ones within a few per cent (measured on
+the truth simulator's dives).
 
 Gaps. Intervals dropped from the regular grid (a gap, a hand rotation on deck) are zeros in
 both residual and Jacobian: the estimator stays consistent; the covariance is the sandwich of
@@ -67,7 +73,7 @@ from scipy import fft as sfft
 
 __all__ = ["BANDWIDTH_HZ", "FLEX_LEVEL", "LOW_CUTOFF_HZ", "LOW_FIT_LEVEL", "LOW_FIT_TOP_HZ", "LOW_FLOOR_SHARE",
            "MIN_BINS", "RELATIVE_BANDWIDTH", "RIDGE", "MOTION_SHARE", "ResidualWhitener", "band_noise", "clipped",
-           "flex_band", "low_band", "motion_band_hz", "regular_slots"]
+           "flex_band", "low_band", "motion_band_hz", "regular_slots", "wander_power"]
 
 BANDWIDTH_HZ = 0.1
 """Least width of the Daniell kernel smoothing the cross-periodogram (Hz): 2·60 degrees of freedom
@@ -185,8 +191,9 @@ class ResidualWhitener:
 
     @classmethod
     def fit(cls, t_start, t_end, residuals, bandwidth_hz: float = BANDWIDTH_HZ,
-            hold_below_hz: float = LOW_CUTOFF_HZ) -> ResidualWhitener:
-        """Estimate ``S(f)`` from residuals (K, 3) rad/s, μ, of intervals [t_start, t_end] (K,) s.
+            hold_below_hz: float = LOW_CUTOFF_HZ, wander=None) -> ResidualWhitener:
+        """Estimate ``S(f)`` from residuals (K, 3) rad/s, μ, of intervals [t_start, t_end] (K,) s;
+        ``wander`` (:class:`calib.fine_align_wander.BiasWander` or None): its spectrum added but at DC.
 
         Below the top of :func:`low_band` (at least ``2 hold_below_hz``, the band of the vehicle's
         motion, :func:`motion_band_hz` of the regressors) ``S`` is the white floor plus its rise,
@@ -212,6 +219,8 @@ class ResidualWhitener:
             S[:band[1]] = _low_model(f, P, S, band, step)
         elif f[-1] > LOW_CUTOFF_HZ:  # a short record: S held below the cutoff at its level just above
             S[f < LOW_CUTOFF_HZ] = S[(f >= LOW_CUTOFF_HZ) & (f <= 2.0 * LOW_CUTOFF_HZ)].mean(axis=0).real
+        if wander is not None:
+            S[1:] += wander_power(wander, f[1:], step)[:, None, None] * np.eye(3)
         S[0] = S[0].real
         if n % 2 == 0:
             S[-1] = S[-1].real
@@ -245,6 +254,18 @@ class ResidualWhitener:
     def inverse_apply(self, x) -> np.ndarray:
         """``S⁻¹ x`` = ``Wᵀ W x`` at the intervals in use (..., K, 3)."""
         return self.adjoint(self.apply(x))
+
+
+def wander_power(wander, f_hz: np.ndarray, step_s: float) -> np.ndarray:
+    """The configured bias wander's power (F,) in ``S``'s units ((rad/s)² per grid step) at ``f_hz`` > 0.
+
+    Two-sided: rate random walk ``K²/(2πf)²`` plus the bias instability as the flicker ``B²/(4 ln 2)/f``
+    (:mod:`calib.fine_align_wander`), over the step ``T``. ``wander``: a
+    :class:`calib.fine_align_wander.BiasWander`.
+    """
+    f = np.asarray(f_hz, dtype=float)
+    h = wander.instability_radps**2 / (4.0 * np.log(2.0))
+    return (wander.walk_radps2_rthz**2 / (2.0 * np.pi * f) ** 2 + h / f) / step_s
 
 
 MOTION_SHARE = 0.9
