@@ -408,8 +408,9 @@ def whittle_floor(t_gx3, gyro_mu, nav, q_b_to_w, result, err) -> np.ndarray:
     The Whittle bound ``(Σ_f J̃ᴴ S⁻¹ J̃)⁻¹`` (calib/fine_align_spectrum.py) with ``S`` the spectrum of the
     *true* residual: polecal's rate model evaluated at the true mount, bias and time model (from the
     errors ``err`` of ``result``), i.e. the realised pole flex, GX3 and PHINS noise and bias wander of the
-    run — what an estimator that knew the noise's spectrum exactly could reach (the slow bias wander, held
-    at its level above 0.05 Hz as in the estimator, is left out: its share is the configured one).
+    run — what an estimator that knew the noise's spectrum exactly could reach (the slow bias wander is left
+    out: below 0.05 Hz the spectrum is the white floor plus its rise, as in the estimator; the wander's share
+    of the 1σ is the configured one).
     """
     from calib.fine_align_data import gyro_run, phins_intervals, select_intervals
     from calib.fine_align_model import FLEX, TIME, flex_term
@@ -450,7 +451,12 @@ def _z_table(rows: list[dict]) -> tuple[str, str]:
     return "/".join(f"{v:.2f}" for v in rms), f"{within:.1%} (worst estimate {per.min():.0%})"
 
 
-def flex_study(seeds: int = 20, long_seeds: int = 4, worlds=FLEX_RUN_WORLDS, write: bool = True) -> str:
+FLEX_LONG_SEEDS = 8
+"""30-minute dives per world in the flexing-dive study (4 were too few to tell an RMS z of 1.4 from 1)."""
+
+
+def flex_study(seeds: int = 20, long_seeds: int = FLEX_LONG_SEEDS, worlds=FLEX_RUN_WORLDS,
+               write: bool = True) -> str:
     """The flexing-dive study (markdown; written into bench/RESULTS.md with ``write``).
 
     Per world: ``seeds`` 10-minute dives and ``long_seeds`` 30-minute ones (seeds 1…): polecal with its
@@ -497,7 +503,8 @@ and four worlds the residual model does not assume — `broadband` (0.3°, a pol
 2.5 Hz + 10 % torsion about the pole axis); the vehicle's own forcing of the pole on top. Arrays as
 `polecal align fine` sees them (GX3 at its timer readings' true times, its 0–50 ms validity delay left for τ;
 PHINS at validity; no byte round trip — that path is tests/calib/test_fine_align_honesty.py's). `spectral`: polecal
-(generalised least squares on the measured residual spectrum, calib/fine_align_spectrum.py); `white (before)`:
+(generalised least squares on the measured residual spectrum, calib/fine_align_spectrum.py: below the pole's modes
+the white floor plus its sin²(πfT) rise, with the configured bias wander added); `white (before)`:
 the same code with the per-axis white weights of before, on the same runs. Closed-form baseline: Kabsch on
 0.2 s delta angles, bias from the mean residual (`closed_form_baseline`), on the same arrays. Floor: the Whittle
 Cramér–Rao bound with the spectrum of the run's *true* residual (`whittle_floor`; the slow bias wander, whose
@@ -574,8 +581,12 @@ if __name__ == "__main__":
 
     if "--sweep" in sys.argv:
         print(sweep())
-    elif "--flex" in sys.argv:
-        print(flex_study())
+    elif "--flex" in sys.argv:  # [--worlds a,b] [--seeds N] [--long-seeds M]: a part, not written
+        def _arg(name, default):
+            return sys.argv[sys.argv.index(name) + 1] if name in sys.argv else default
+        part = any(name in sys.argv for name in ("--worlds", "--seeds", "--long-seeds"))
+        print(flex_study(int(_arg("--seeds", 20)), int(_arg("--long-seeds", FLEX_LONG_SEEDS)),
+                         tuple(_arg("--worlds", ",".join(FLEX_RUN_WORLDS)).split(",")), write=not part))
     elif "--deck" in sys.argv:
         print(deck_study())
     elif "--honesty" in sys.argv:
