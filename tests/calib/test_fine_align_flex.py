@@ -110,6 +110,25 @@ def test_gls_on_telescoping_flex_reaches_the_whittle_bound_with_an_honest_sigma(
     assert np.all(np.median(sig_white, axis=0) > 3.0 * spread)       # the white model: several-fold too big
 
 
+def test_the_white_floor_under_a_broadband_pole_sets_an_honest_bias_sigma():
+    """A broadly damped pole (ζ = 0.5 at 2 Hz, 0.3°) still telescopes: its rate has no power at DC, where the
+    spectrum is the GX3 white floor — not the flex of the vehicle's band (5 × the floor at 0.3 Hz). The bias
+    1σ ``√(S(0)/K)`` against the Monte Carlo spread of the mean residual (40 runs: ±11 % on a std)."""
+    rng = np.random.default_rng(4)
+    k, runs, white = 12_000, 40, 2.3e-3
+    means, sigmas, floors = [], [], []
+    for _ in range(runs):
+        noise = np.diff(_resonant_tilt(rng, k, 2.0, 0.5, 0.3 * DEG), axis=0) / STEP
+        noise += rng.standard_normal((k, 3)) * white
+        w = ResidualWhitener.fit(*_grid(k), noise - noise.mean(axis=0), hold_below_hz=0.2)
+        floors.append(np.sqrt(np.diagonal(w.S[0]).real))
+        sigmas.append(np.sqrt(np.diagonal(w.S[0]).real / k))
+        means.append(noise.mean(axis=0))
+    assert np.all(np.abs(np.median(floors, axis=0) / white - 1.0) < 0.2), np.median(floors, axis=0)
+    spread = np.sqrt(np.mean(np.square(means), axis=0))
+    assert np.all(np.abs(np.median(sigmas, axis=0) / spread - 1.0) < 0.3), (np.median(sigmas, axis=0), spread)
+
+
 def _resample(long: ResidualWhitener, like: ResidualWhitener) -> np.ndarray:
     """``long``'s spectral matrices at ``like``'s frequencies."""
     idx = np.clip(np.searchsorted(long.frequencies_hz, like.frequencies_hz), 0, long.S.shape[0] - 1)

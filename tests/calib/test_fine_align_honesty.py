@@ -141,9 +141,11 @@ def test_normalised_errors_within_3_sigma_in_95_percent(normalised_errors):
 
 
 def test_sigma_is_not_inflated(normalised_errors):
-    """An honest σ is not a padded one: the RMS normalised error over all runs is near 1, not ≪ 1."""
+    """An honest σ is not a padded one: the RMS normalised error over all runs is near 1, not ≪ 1 — within the
+    issue's 0.7–1.3, over all runs and over the flexing dives alone (80 and 32 normalised errors: an RMS z
+    of 1 is measured within ±0.08 and ±0.13)."""
     rms = np.sqrt(np.mean(normalised_errors**2))
-    assert 0.5 < rms < 1.5, f"RMS normalised error {rms:.2f}"
+    assert 0.7 < rms < 1.3, f"RMS normalised error {rms:.2f}"
     flexing = np.array([world is not None for *_, world in RUNS])
     rms_flex = np.sqrt(np.mean(normalised_errors[flexing] ** 2))
-    assert 0.5 < rms_flex < 1.5, f"RMS normalised error on the flexing dives {rms_flex:.2f}"
+    assert 0.7 < rms_flex < 1.3, f"RMS normalised error on the flexing dives {rms_flex:.2f}"
