@@ -414,7 +414,7 @@ def whittle_floor(t_gx3, gyro_mu, nav, q_b_to_w, result, err) -> np.ndarray:
     """
     from calib.fine_align_data import gyro_run, phins_intervals, select_intervals
     from calib.fine_align_model import FLEX, TIME, flex_term
-    from calib.fine_align_spectrum import ResidualWhitener
+    from calib.fine_align_spectrum import ResidualWhitener, gx3_white_floor
 
     ms = load_config().microstrain
     phins = phins_intervals(nav.t_s, q_b_to_w, velocity_ned=nav.vel_ned_mps)
@@ -437,7 +437,8 @@ def whittle_floor(t_gx3, gyro_mu, nav, q_b_to_w, result, err) -> np.ndarray:
         if not wild.any():
             break
         keep[np.flatnonzero(keep)[wild]] = False
-    model.whitener = ResidualWhitener.fit(model.rel_start, model.rel_end, model.raw_residuals(x))
+    model.whitener = ResidualWhitener.fit(model.rel_start, model.rel_end, model.raw_residuals(x),
+                                          floor=gx3_white_floor(gyro.integral, *model.edges))
     J = model.jacobian(x)
     cov = np.linalg.inv(J.T @ J)
     return np.sqrt(np.diag(cov))[:8]

@@ -80,6 +80,7 @@ from calib.fine_align_spectrum import (
     band_noise,
     clipped,
     flex_band,
+    gx3_white_floor,
     motion_band_hz,
 )
 from calib.fine_align_wander import BiasWander, wander_covariance
@@ -474,7 +475,8 @@ def fine_align(t_gx3, gyro_mu, t_phins, q_b_to_w=None, *, rates_b=None, rates_in
                 whitener = ResidualWhitener.fit(data.t_start, data.t_end,
                                                 clipped(model.raw_residuals(x), 2.0 * options.huber_scale),
                                                 options.spectrum_bandwidth_hz,
-                                                motion_band_hz(data.t_start, data.t_end, data.omega_b), wander)
+                                                motion_band_hz(data.t_start, data.t_end, data.omega_b), wander,
+                                                gx3_white_floor(gyro.integral, *model.edges))
             model.whitener = whitener
         return model, whitener
 

@@ -73,7 +73,7 @@ from scipy import fft as sfft
 
 __all__ = ["BANDWIDTH_HZ", "FLEX_LEVEL", "LOW_CUTOFF_HZ", "LOW_FIT_LEVEL", "LOW_FIT_TOP_HZ", "LOW_FLOOR_SHARE",
            "MIN_BINS", "RELATIVE_BANDWIDTH", "RIDGE", "MOTION_SHARE", "ResidualWhitener", "band_noise", "clipped",
-           "flex_band", "low_band", "motion_band_hz", "regular_slots", "wander_power"]
+           "flex_band", "low_band", "motion_band_hz", "regular_slots", "wander_power", "gx3_white_floor"]
 
 BANDWIDTH_HZ = 0.1
 """Least width of the Daniell kernel smoothing the cross-periodogram (Hz): 2·60 degrees of freedom
@@ -191,9 +191,10 @@ class ResidualWhitener:
 
     @classmethod
     def fit(cls, t_start, t_end, residuals, bandwidth_hz: float = BANDWIDTH_HZ,
-            hold_below_hz: float = LOW_CUTOFF_HZ, wander=None) -> ResidualWhitener:
+            hold_below_hz: float = LOW_CUTOFF_HZ, wander=None, floor=None) -> ResidualWhitener:
         """Estimate ``S(f)`` from residuals (K, 3) rad/s, μ, of intervals [t_start, t_end] (K,) s;
-        ``wander`` (:class:`calib.fine_align_wander.BiasWander` or None): its spectrum added but at DC.
+        ``wander`` (:class:`calib.fine_align_wander.BiasWander` or None): its spectrum added but at DC;
+        ``floor`` (3,) or None: least power of each μ axis (:func:`gx3_white_floor`).
 
         Below the top of :func:`low_band` (at least ``2 hold_below_hz``, the band of the vehicle's
         motion, :func:`motion_band_hz` of the regressors) ``S`` is the white floor plus its rise,
@@ -219,6 +220,9 @@ class ResidualWhitener:
             S[:band[1]] = _low_model(f, P, S, band, step)
         elif f[-1] > LOW_CUTOFF_HZ:  # a short record: S held below the cutoff at its level just above
             S[f < LOW_CUTOFF_HZ] = S[(f >= LOW_CUTOFF_HZ) & (f <= 2.0 * LOW_CUTOFF_HZ)].mean(axis=0).real
+        if floor is not None:  # adding to a diagonal keeps S positive definite
+            diagonal = np.diagonal(S, axis1=1, axis2=2).real
+            S += np.maximum(np.asarray(floor, dtype=float) - diagonal, 0.0)[:, :, None] * np.eye(3)
         if wander is not None:
             S[1:] += wander_power(wander, f[1:], step)[:, None, None] * np.eye(3)
         S[0] = S[0].real
@@ -266,6 +270,32 @@ def wander_power(wander, f_hz: np.ndarray, step_s: float) -> np.ndarray:
     f = np.asarray(f_hz, dtype=float)
     h = wander.instability_radps**2 / (4.0 * np.log(2.0))
     return (wander.walk_radps2_rthz**2 / (2.0 * np.pi * f) ** 2 + h / f) / step_s
+
+
+WHITE_BAND = 0.7
+""":func:`gx3_white_floor` reads the GX3's own spectrum above this fraction of its Nyquist frequency."""
+
+
+def gx3_white_floor(integral, t_start, t_end) -> np.ndarray:
+    """The GX3 white noise's share of ``S`` (3,) per μ axis ((rad/s)² per interval): a floor under the residual's.
+
+    The GX3's own rates well above the vehicle's motion and the pole's modes (the top of its band,
+    :data:`WHITE_BAND` of Nyquist: 35–50 Hz at 100 Hz) are its white noise alone; their periodogram gives
+    the per-sample variance, and the interval means over ``[t_start, t_end]`` (K,) s, GX3 time, of a unit
+    white sequence on the same samples (seeded) the factor to the interval mean's. The residual's spectrum
+    cannot lie below it at any frequency (module notes, "Slow noise": a low band fitted to a strongly
+    rising flex must not extrapolate the floor away). An internal low-pass of the sensor only lowers it.
+    integral : :class:`calib.rates.RateIntegral` of the GX3 run.
+    """
+    from calib.rates import RateIntegral
+
+    w = integral.omega - integral.omega.mean(axis=0)
+    f = sfft.rfftfreq(w.shape[0])
+    power = np.abs(sfft.rfft(w, axis=0, workers=FFT_WORKERS)) ** 2 / w.shape[0]
+    sample_var = power[f >= 0.5 * WHITE_BAND].mean(axis=0)
+    unit = np.random.default_rng(0).standard_normal((w.shape[0], 1)) * np.ones(3)
+    means = RateIntegral(integral.t + integral.origin, unit).mean(t_start, t_end)[:, 0]
+    return sample_var * float(np.mean(means**2))
 
 
 MOTION_SHARE = 0.9
