@@ -35,29 +35,31 @@ GX3 white noise floors it; a ridge of :data:`RIDGE` × the mean power keeps ever
 
 Slow noise. Below the pole's modes the tilt's spectrum is flat (a mode well above its frequency
 responds quasi-statically), so the flex share of ``S`` goes as ``sin²(πfT)``, and so does the
-differenced PHINS attitude noise: at low frequency the residual is the GX3 white noise — the
-floor the bias and the mount are told against — plus a rising ``s = sin²(πfT)`` part. Below the
-top of :func:`low_band` (the frequency where ``tr S`` has risen :data:`LOW_FIT_LEVEL`-fold above
-its level at :data:`LOW_CUTOFF_HZ`, and at least twice the band of the vehicle's motion,
+differenced PHINS attitude noise: at low frequency the residual is the GX3 white noise — the floor
+the bias and the mount are told against — plus a rising ``s = sin²(πfT)`` part. Below the top of
+:func:`low_band` (the frequency where ``tr S`` has risen :data:`LOW_FIT_LEVEL`-fold above its level
+at :data:`LOW_CUTOFF_HZ`, and at least twice the band of the vehicle's motion,
 :func:`motion_band_hz`), ``S`` is therefore the fit ``A + B s + C s²`` to the raw cross-periodogram
 over ``[LOW_CUTOFF_HZ, top]`` (:func:`_low_model`; ``C`` takes the rise of a mode's response as it
-is approached). ``S(0) = A`` is the white floor. A spectrum held flat at its level above the
-motion band (as before) carries there the flex of that band, down to DC: on a broadly damped
-pole 5 × the GX3 noise in amplitude, so the bias 1σ came out 2–4 × too large and the mount's too large
-where the vehicle moves slowest (bench/RESULTS.md, flexing dives). The smoothed periodogram
-itself is not used there: its kernel carries the ``f²`` rise of the neighbouring bins into the
-low ones (the same excess at DC), and with few degrees of freedom per bin it would weight the
-motion band by chance. Below the cutoff lie the DC bin (the fitted bias) and the bias wander,
-which the fit does not see: with the configured densities (``wander``) their spectrum
+is approached). ``S(0) = A`` is the white floor — never below the GX3's own white noise (``floor``,
+:func:`gx3_white_floor`, read from the top of the GX3's band): where the flex already rises steeply
+at the cutoff, the extrapolation can fall short of it (a quarter, on one broadly damped pole). A
+spectrum held flat at its level above the motion band (as before) carries there the flex of that
+band, down to DC: on a broadly damped pole 5 × the GX3 noise in amplitude, so the bias 1σ came out
+2–4 × too large and the mount's too large where the vehicle moves slowest (bench/RESULTS.md, flexing
+dives). The smoothed periodogram itself is not used there: its kernel carries the ``f²`` rise of the
+neighbouring bins into the low ones (the same excess at DC), and with few degrees of freedom per bin
+it would weight the motion band by chance. Below the cutoff lie the DC bin (the fitted bias) and the
+bias wander, which the fit does not see: with the configured densities (``wander``) their spectrum
 (:func:`wander_power`) is added to ``S`` at every frequency but DC — GLS on the whole noise: the
-slowest turns, where a wander of 18°/h outweighs the GX3 white noise below ≈ 0.01 Hz, count less, the
-faster motion more (10-minute flexing dives: the mount's RMS error −20 % on a broadly damped pole,
-bench/RESULTS.md). The wander's share of the *covariance* still comes from the configured densities
-through the estimator's exact influence (:mod:`calib.fine_align_wander`); the Newey–West term of
-the sandwich, seconds long, does not see it, so it is not counted twice. DC keeps the white floor:
-the bias is the window's mean, which the wander's DC is part of. The fit has absorbed the noise
-along its 9 regressors in the motion band, a few of its hundreds of degrees of freedom there: the
-periodogram of the fitted residuals is that of the true ones within a few per cent (measured on
+slowest turns, where a wander of 18°/h outweighs the GX3 white noise below ≈ 0.01 Hz, count less,
+the faster motion more (10-minute flexing dives: the mount's RMS error −20 % on a broadly damped
+pole, bench/RESULTS.md). The wander's share of the *covariance* still comes from the configured
+densities through the estimator's exact influence (:mod:`calib.fine_align_wander`); the Newey–West
+term of the sandwich, seconds long, does not see it, so it is not counted twice. DC keeps the white
+floor: the bias is the window's mean, which the wander's DC is part of. The fit has absorbed the
+noise along its 9 regressors in the motion band, a few of its hundreds of degrees of freedom there:
+the periodogram of the fitted residuals is that of the true ones within a few per cent (measured on
 the truth simulator's dives).
 
 Gaps. Intervals dropped from the regular grid (a gap, a hand rotation on deck) are zeros in

@@ -129,6 +129,24 @@ def test_the_white_floor_under_a_broadband_pole_sets_an_honest_bias_sigma():
     assert np.all(np.abs(np.median(sigmas, axis=0) / spread - 1.0) < 0.3), (np.median(sigmas, axis=0), spread)
 
 
+def test_the_gx3_white_floor_is_read_above_the_motion_and_the_pole():
+    """100 Hz GX3 rates: a vehicle's slow swing, a 0.3° pole mode at 4 Hz and white noise; the floor is the
+    variance of the interval means (20 Hz) of the white noise alone, whatever rides on it."""
+    from calib.fine_align_spectrum import gx3_white_floor
+    from calib.rates import RateIntegral
+
+    rng = np.random.default_rng(5)
+    t = np.arange(60_000) * 0.01
+    white = rng.standard_normal((t.size, 3)) * np.array([5.2e-3, 4.0e-3, 6.0e-3])
+    motion = 0.05 * np.sin(2 * np.pi * 0.1 * t)[:, None] + 2 * np.pi * 4.0 * 0.3 * DEG * np.cos(
+        2 * np.pi * 4.0 * t)[:, None] * np.array([1.0, 0.7, 0.2])
+    edges = np.arange(1.0, 590.0, STEP)
+    a, b = edges[:-1], edges[1:]
+    truth = np.var(RateIntegral(t, white).mean(a, b), axis=0)
+    floor = gx3_white_floor(RateIntegral(t, motion + white), a, b)
+    np.testing.assert_allclose(floor, truth, rtol=0.05)
+
+
 def _resample(long: ResidualWhitener, like: ResidualWhitener) -> np.ndarray:
     """``long``'s spectral matrices at ``like``'s frequencies."""
     idx = np.clip(np.searchsorted(long.frequencies_hz, like.frequencies_hz), 0, long.S.shape[0] - 1)
