@@ -282,8 +282,9 @@ def gx3_white_floor(integral, t_start, t_end) -> np.ndarray:
     """The GX3 white noise's share of ``S`` (3,) per μ axis ((rad/s)² per interval): a floor under the residual's.
 
     The GX3's own rates well above the vehicle's motion and the pole's modes (the top of its band,
-    :data:`WHITE_BAND` of Nyquist: 35–50 Hz at 100 Hz) are its white noise alone; their periodogram gives
-    the per-sample variance, and the interval means over ``[t_start, t_end]`` (K,) s, GX3 time, of a unit
+    :data:`WHITE_BAND` of Nyquist: 35–50 Hz at 100 Hz) are its white noise alone; their robust variance
+    (1.4826 × MAD: sparse spikes stay out), over the band's share of the spectrum, gives the per-sample
+    one, and the interval means over ``[t_start, t_end]`` (K,) s, GX3 time, of a unit
     white sequence on the same samples (seeded) the factor to the interval mean's. The residual's spectrum
     cannot lie below it at any frequency (module notes, "Slow noise": a low band fitted to a strongly
     rising flex must not extrapolate the floor away). An internal low-pass of the sensor only lowers it.
@@ -292,9 +293,11 @@ def gx3_white_floor(integral, t_start, t_end) -> np.ndarray:
     from calib.rates import RateIntegral
 
     w = integral.omega - integral.omega.mean(axis=0)
-    f = sfft.rfftfreq(w.shape[0])
-    power = np.abs(sfft.rfft(w, axis=0, workers=FFT_WORKERS)) ** 2 / w.shape[0]
-    sample_var = power[f >= 0.5 * WHITE_BAND].mean(axis=0)
+    top = sfft.rfftfreq(w.shape[0]) >= 0.5 * WHITE_BAND
+    spec = sfft.rfft(w, axis=0, workers=FFT_WORKERS)
+    high = sfft.irfft(spec * top[:, None], n=w.shape[0], axis=0, workers=FFT_WORKERS)
+    robust = 1.4826 * np.median(np.abs(high - np.median(high, axis=0)), axis=0)  # spikes are sparse
+    sample_var = robust**2 / top.mean()
     unit = np.random.default_rng(0).standard_normal((w.shape[0], 1)) * np.ones(3)
     means = RateIntegral(integral.t + integral.origin, unit).mean(t_start, t_end)[:, 0]
     return sample_var * float(np.mean(means**2))
