@@ -33,18 +33,34 @@ the mount, the bias and the time model are told by the vehicle's slow motion, wh
 GX3 noise alone. Near-singular ``S`` at DC (the telescoping) is not a problem here, because the
 GX3 white noise floors it; a ridge of :data:`RIDGE` × the mean power keeps every inverse finite.
 
-Slow noise. Below :data:`LOW_CUTOFF_HZ` the residual holds the GX3 white noise, the bias
-wander and the fitted bias itself (DC); the flex and the differenced PHINS noise have vanished
-there (∝ f²). ``S`` is held there at its level just above the cutoff: the wander's share of the
-covariance comes from the configured densities through the estimator's influence
-(:mod:`calib.fine_align_wander`), and measured in ``S`` too it would be counted twice — the
-bias, reported as the window's mean, would get the wander's σ instead of its own ``√(S(0)/K)``.
-
-The same hold covers the band of the vehicle's motion (:func:`motion_band_hz`): there the fit
-has absorbed the noise along the regressors, so the residual's periodogram is lowest exactly
-where the weights matter most, and weights taken from it would make the σ come out low. Held
-at its level just above that band, ``S`` is the GX3 noise there (the flex telescopes, ∝ f²) — or,
-should the pole's vibration reach into it, a little more: conservative.
+Slow noise. Below the pole's modes the tilt's spectrum is flat (a mode well above its frequency
+responds quasi-statically), so the flex share of ``S`` goes as ``sin²(πfT)``, and so does the
+differenced PHINS attitude noise: at low frequency the residual is the GX3 white noise — the floor
+the bias and the mount are told against — plus a rising ``s = sin²(πfT)`` part. Below the top of
+:func:`low_band` (the frequency where ``tr S`` has risen :data:`LOW_FIT_LEVEL`-fold above its level
+at :data:`LOW_CUTOFF_HZ`, and at least twice the band of the vehicle's motion,
+:func:`motion_band_hz`), ``S`` is therefore the fit ``A + B s + C s²`` to the raw cross-periodogram
+over ``[LOW_CUTOFF_HZ, top]`` (:func:`_low_model`; ``C`` takes the rise of a mode's response as it
+is approached). ``S(0) = A`` is the white floor — never below the GX3's own white noise (``floor``,
+:func:`gx3_white_floor`, read from the top of the GX3's band): where the flex already rises steeply
+at the cutoff, the extrapolation can fall short of it (a quarter, on one broadly damped pole). A
+spectrum held flat at its level above the motion band (as before) carries there the flex of that
+band, down to DC: on a broadly damped pole 5 × the GX3 noise in amplitude, so the bias 1σ came out
+2–4 × too large and the mount's too large where the vehicle moves slowest (bench/RESULTS.md, flexing
+dives). The smoothed periodogram itself is not used there: its kernel carries the ``f²`` rise of the
+neighbouring bins into the low ones (the same excess at DC), and with few degrees of freedom per bin
+it would weight the motion band by chance. Below the cutoff lie the DC bin (the fitted bias) and the
+bias wander, which the fit does not see: with the configured densities (``wander``) their spectrum
+(:func:`wander_power`) is added to ``S`` at every frequency but DC — GLS on the whole noise: the
+slowest turns, where a wander of 18°/h outweighs the GX3 white noise below ≈ 0.01 Hz, count less,
+the faster motion more (10-minute flexing dives: the mount's RMS error −20 % on a broadly damped
+pole, bench/RESULTS.md). The wander's share of the *covariance* still comes from the configured
+densities through the estimator's exact influence (:mod:`calib.fine_align_wander`); the Newey–West
+term of the sandwich, seconds long, does not see it, so it is not counted twice. DC keeps the white
+floor: the bias is the window's mean, which the wander's DC is part of. The fit has absorbed the
+noise along its 9 regressors in the motion band, a few of its hundreds of degrees of freedom there:
+the periodogram of the fitted residuals is that of the true ones within a few per cent (measured on
+the truth simulator's dives).
 
 Gaps. Intervals dropped from the regular grid (a gap, a hand rotation on deck) are zeros in
 both residual and Jacobian: the estimator stays consistent; the covariance is the sandwich of
@@ -57,9 +73,9 @@ from __future__ import annotations
 import numpy as np
 from scipy import fft as sfft
 
-__all__ = ["BANDWIDTH_HZ", "FLEX_LEVEL", "LOW_CUTOFF_HZ", "MIN_BINS", "RELATIVE_BANDWIDTH", "RIDGE",
-           "MOTION_SHARE", "ResidualWhitener", "band_noise", "clipped", "flex_band",
-           "motion_band_hz", "regular_slots"]
+__all__ = ["BANDWIDTH_HZ", "FLEX_LEVEL", "LOW_CUTOFF_HZ", "LOW_FIT_LEVEL", "LOW_FIT_TOP_HZ", "LOW_FLOOR_SHARE",
+           "MIN_BINS", "RELATIVE_BANDWIDTH", "RIDGE", "MOTION_SHARE", "ResidualWhitener", "band_noise", "clipped",
+           "flex_band", "low_band", "motion_band_hz", "regular_slots", "wander_power", "gx3_white_floor"]
 
 BANDWIDTH_HZ = 0.1
 """Least width of the Daniell kernel smoothing the cross-periodogram (Hz): 2·60 degrees of freedom
@@ -73,7 +89,8 @@ MIN_BINS = 15
 RIDGE = 1e-6
 """Ridge added to S(f), relative to its mean power: keeps the inverse finite on a silent axis."""
 LOW_CUTOFF_HZ = 0.05
-"""Below this frequency S(f) is held at its mean over [f_c, 2 f_c] (module notes, "Slow noise")."""
+"""The low band's fit starts at this frequency (Hz; below it: the DC bin and the bias wander; module notes,
+"Slow noise")."""
 
 
 def regular_slots(t_start, t_end) -> tuple[np.ndarray, float]:
@@ -109,6 +126,56 @@ def _daniell(P: np.ndarray, half: np.ndarray) -> np.ndarray:
     return (c[centre + half + 1] - c[centre - half]) / (2 * half + 1)[:, None, None]
 
 
+LOW_FIT_LEVEL = 10.0
+"""The low band's fit (:func:`low_band`) reaches up to where ``tr S`` first exceeds this × its level at
+:data:`LOW_CUTOFF_HZ` (the flex has risen 10 dB above the floor there: further up its tilt spectrum need not
+be flat) …"""
+LOW_FIT_TOP_HZ = 1.0
+"""… and no further than this (Hz), but at least to twice the band of the vehicle's motion."""
+LOW_FLOOR_SHARE = 0.1
+"""Least eigenvalue of the low band's model, relative to the smallest of ``S`` at :data:`LOW_CUTOFF_HZ`: a fit
+that extrapolates the white floor to nothing must not make the estimate look exact."""
+
+
+def low_band(f: np.ndarray, S: np.ndarray, motion_hz: float, step_s: float) -> tuple[int, int] | None:
+    """Bins ``[start, stop)`` of the low band's fit (module notes, "Slow noise"), or None when the record
+    is too short for it (fewer than 3 × :data:`MIN_BINS` bins).
+
+    ``start``: the first bin at :data:`LOW_CUTOFF_HZ`; ``stop``: where ``tr S`` (smoothed) first exceeds
+    :data:`LOW_FIT_LEVEL` × its level at the cutoff, at least ``2 motion_hz``, at most
+    :data:`LOW_FIT_TOP_HZ` and half the grid's Nyquist frequency.
+    """
+    start = int(np.searchsorted(f, LOW_CUTOFF_HZ))
+    power = np.trace(S, axis1=1, axis2=2).real
+    if start >= f.size:
+        return None
+    rise = np.flatnonzero(power[start:] > LOW_FIT_LEVEL * power[start])
+    top = f[start + rise[0]] if rise.size else f[-1]
+    top = min(max(top, 2.0 * motion_hz), LOW_FIT_TOP_HZ, 0.25 / step_s)
+    stop = int(np.searchsorted(f, top))
+    return (start, stop) if stop - start >= 3 * MIN_BINS else None
+
+
+def _low_model(f: np.ndarray, P: np.ndarray, S: np.ndarray, band: tuple[int, int], step_s: float) -> np.ndarray:
+    """``S(f) = A + B s + C s²``, ``s = sin²(πfT)``, on bins ``[0, stop)``: (stop, 3, 3) (module notes, "Slow noise").
+
+    A, B, C (3 × 3 Hermitian) by least squares on the raw cross-periodogram ``P`` over the fit band, each
+    bin weighted by ``1/(tr S)²`` (a periodogram's variance is its power squared); every matrix's
+    eigenvalues are then held at or above :data:`LOW_FLOOR_SHARE` × the smallest of ``S`` at the cutoff.
+    """
+    start, stop = band
+    s = np.sin(np.pi * f * step_s) ** 2
+    X = np.stack([np.ones(stop - start), s[start:stop], s[start:stop] ** 2], axis=1)
+    w = 1.0 / np.maximum(np.trace(S[start:stop], axis1=1, axis2=2).real, 1e-300)
+    coef = np.linalg.lstsq(X * w[:, None], P[start:stop].reshape(stop - start, 9) * w[:, None], rcond=None)[0]
+    X_all = np.stack([np.ones(stop), s[:stop], s[:stop] ** 2], axis=1)
+    model = (X_all @ coef).reshape(stop, 3, 3)
+    model = 0.5 * (model + np.conj(np.swapaxes(model, 1, 2)))
+    floor = LOW_FLOOR_SHARE * float(np.linalg.eigvalsh(S[start]).min())
+    lam, V = np.linalg.eigh(model)
+    return (V * np.maximum(lam, floor)[:, None, :]) @ np.conj(np.swapaxes(V, 1, 2))
+
+
 class ResidualWhitener:
     """The whitening ``W(f)`` of the residuals on their regular grid (module notes).
 
@@ -126,11 +193,15 @@ class ResidualWhitener:
 
     @classmethod
     def fit(cls, t_start, t_end, residuals, bandwidth_hz: float = BANDWIDTH_HZ,
-            hold_below_hz: float = LOW_CUTOFF_HZ) -> ResidualWhitener:
-        """Estimate ``S(f)`` from residuals (K, 3) rad/s, μ, of intervals [t_start, t_end] (K,) s.
+            hold_below_hz: float = LOW_CUTOFF_HZ, wander=None, floor=None) -> ResidualWhitener:
+        """Estimate ``S(f)`` from residuals (K, 3) rad/s, μ, of intervals [t_start, t_end] (K,) s;
+        ``wander`` (:class:`calib.fine_align_wander.BiasWander` or None): its spectrum added but at DC;
+        ``floor`` (3,) or None: least power of each μ axis (:func:`gx3_white_floor`).
 
-        Below ``hold_below_hz`` (at least :data:`LOW_CUTOFF_HZ`; :func:`motion_band_hz` of the
-        regressors) ``S`` is held at its mean over ``[f_h, 2 f_h]`` (module notes, "Slow noise").
+        Below the top of :func:`low_band` (at least ``2 hold_below_hz``, the band of the vehicle's
+        motion, :func:`motion_band_hz` of the regressors) ``S`` is the white floor plus its rise,
+        ``A + B s + C s²`` (module notes, "Slow noise"); on a record too short for that fit it is
+        held below :data:`LOW_CUTOFF_HZ` at its mean over ``[f_c, 2 f_c]``.
         """
         slots, step = regular_slots(t_start, t_end)
         r = np.asarray(residuals, dtype=float)
@@ -146,11 +217,16 @@ class ResidualWhitener:
                           np.rint(0.5 * RELATIVE_BANDWIDTH * bins).astype(np.int64))
         S = _daniell(P, half)
         f = sfft.rfftfreq(n, step)
-        hold = min(max(hold_below_hz, LOW_CUTOFF_HZ), 0.25 / step)
-        low = f < hold
-        level = (f >= hold) & (f <= 2.0 * hold)
-        if low.any() and level.any():
-            S[low] = S[level].mean(axis=0).real
+        band = low_band(f, S, hold_below_hz, step)
+        if band is not None:
+            S[:band[1]] = _low_model(f, P, S, band, step)
+        elif f[-1] > LOW_CUTOFF_HZ:  # a short record: S held below the cutoff at its level just above
+            S[f < LOW_CUTOFF_HZ] = S[(f >= LOW_CUTOFF_HZ) & (f <= 2.0 * LOW_CUTOFF_HZ)].mean(axis=0).real
+        if floor is not None:  # adding to a diagonal keeps S positive definite
+            diagonal = np.diagonal(S, axis1=1, axis2=2).real
+            S += np.maximum(np.asarray(floor, dtype=float) - diagonal, 0.0)[:, :, None] * np.eye(3)
+        if wander is not None:
+            S[1:] += wander_power(wander, f[1:], step)[:, None, None] * np.eye(3)
         S[0] = S[0].real
         if n % 2 == 0:
             S[-1] = S[-1].real
@@ -184,6 +260,47 @@ class ResidualWhitener:
     def inverse_apply(self, x) -> np.ndarray:
         """``S⁻¹ x`` = ``Wᵀ W x`` at the intervals in use (..., K, 3)."""
         return self.adjoint(self.apply(x))
+
+
+def wander_power(wander, f_hz: np.ndarray, step_s: float) -> np.ndarray:
+    """The configured bias wander's power (F,) in ``S``'s units ((rad/s)² per grid step) at ``f_hz`` > 0.
+
+    Two-sided: rate random walk ``K²/(2πf)²`` plus the bias instability as the flicker ``B²/(4 ln 2)/f``
+    (:mod:`calib.fine_align_wander`), over the step ``T``. ``wander``: a
+    :class:`calib.fine_align_wander.BiasWander`.
+    """
+    f = np.asarray(f_hz, dtype=float)
+    h = wander.instability_radps**2 / (4.0 * np.log(2.0))
+    return (wander.walk_radps2_rthz**2 / (2.0 * np.pi * f) ** 2 + h / f) / step_s
+
+
+WHITE_BAND = 0.7
+""":func:`gx3_white_floor` reads the GX3's own spectrum above this fraction of its Nyquist frequency."""
+
+
+def gx3_white_floor(integral, t_start, t_end) -> np.ndarray:
+    """The GX3 white noise's share of ``S`` (3,) per μ axis ((rad/s)² per interval): a floor under the residual's.
+
+    The GX3's own rates well above the vehicle's motion and the pole's modes (the top of its band,
+    :data:`WHITE_BAND` of Nyquist: 35–50 Hz at 100 Hz) are its white noise alone; their robust variance
+    (1.4826 × MAD: sparse spikes stay out), over the band's share of the spectrum, gives the per-sample
+    one, and the interval means over ``[t_start, t_end]`` (K,) s, GX3 time, of a unit
+    white sequence on the same samples (seeded) the factor to the interval mean's. The residual's spectrum
+    cannot lie below it at any frequency (module notes, "Slow noise": a low band fitted to a strongly
+    rising flex must not extrapolate the floor away). An internal low-pass of the sensor only lowers it.
+    integral : :class:`calib.rates.RateIntegral` of the GX3 run.
+    """
+    from calib.rates import RateIntegral
+
+    w = integral.omega - integral.omega.mean(axis=0)
+    top = sfft.rfftfreq(w.shape[0]) >= 0.5 * WHITE_BAND
+    spec = sfft.rfft(w, axis=0, workers=FFT_WORKERS)
+    high = sfft.irfft(spec * top[:, None], n=w.shape[0], axis=0, workers=FFT_WORKERS)
+    robust = 1.4826 * np.median(np.abs(high - np.median(high, axis=0)), axis=0)  # spikes are sparse
+    sample_var = robust**2 / top.mean()
+    unit = np.random.default_rng(0).standard_normal((w.shape[0], 1)) * np.ones(3)
+    means = RateIntegral(integral.t + integral.origin, unit).mean(t_start, t_end)[:, 0]
+    return sample_var * float(np.mean(means**2))
 
 
 MOTION_SHARE = 0.9

@@ -110,6 +110,43 @@ def test_gls_on_telescoping_flex_reaches_the_whittle_bound_with_an_honest_sigma(
     assert np.all(np.median(sig_white, axis=0) > 3.0 * spread)       # the white model: several-fold too big
 
 
+def test_the_white_floor_under_a_broadband_pole_sets_an_honest_bias_sigma():
+    """A broadly damped pole (ζ = 0.5 at 2 Hz, 0.3°) still telescopes: its rate has no power at DC, where the
+    spectrum is the GX3 white floor — not the flex of the vehicle's band (5 × the floor at 0.3 Hz). The bias
+    1σ ``√(S(0)/K)`` against the Monte Carlo spread of the mean residual (40 runs: ±11 % on a std)."""
+    rng = np.random.default_rng(4)
+    k, runs, white = 12_000, 40, 2.3e-3
+    means, sigmas, floors = [], [], []
+    for _ in range(runs):
+        noise = np.diff(_resonant_tilt(rng, k, 2.0, 0.5, 0.3 * DEG), axis=0) / STEP
+        noise += rng.standard_normal((k, 3)) * white
+        w = ResidualWhitener.fit(*_grid(k), noise - noise.mean(axis=0), hold_below_hz=0.2)
+        floors.append(np.sqrt(np.diagonal(w.S[0]).real))
+        sigmas.append(np.sqrt(np.diagonal(w.S[0]).real / k))
+        means.append(noise.mean(axis=0))
+    assert np.all(np.abs(np.median(floors, axis=0) / white - 1.0) < 0.2), np.median(floors, axis=0)
+    spread = np.sqrt(np.mean(np.square(means), axis=0))
+    assert np.all(np.abs(np.median(sigmas, axis=0) / spread - 1.0) < 0.3), (np.median(sigmas, axis=0), spread)
+
+
+def test_the_gx3_white_floor_is_read_above_the_motion_and_the_pole():
+    """100 Hz GX3 rates: a vehicle's slow swing, a 0.3° pole mode at 4 Hz and white noise; the floor is the
+    variance of the interval means (20 Hz) of the white noise alone, whatever rides on it."""
+    from calib.fine_align_spectrum import gx3_white_floor
+    from calib.rates import RateIntegral
+
+    rng = np.random.default_rng(5)
+    t = np.arange(60_000) * 0.01
+    white = rng.standard_normal((t.size, 3)) * np.array([5.2e-3, 4.0e-3, 6.0e-3])
+    motion = 0.05 * np.sin(2 * np.pi * 0.1 * t)[:, None] + 2 * np.pi * 4.0 * 0.3 * DEG * np.cos(
+        2 * np.pi * 4.0 * t)[:, None] * np.array([1.0, 0.7, 0.2])
+    edges = np.arange(1.0, 590.0, STEP)
+    a, b = edges[:-1], edges[1:]
+    truth = np.var(RateIntegral(t, white).mean(a, b), axis=0)
+    floor = gx3_white_floor(RateIntegral(t, motion + white), a, b)
+    np.testing.assert_allclose(floor, truth, rtol=0.05)
+
+
 def _resample(long: ResidualWhitener, like: ResidualWhitener) -> np.ndarray:
     """``long``'s spectral matrices at ``like``'s frequencies."""
     idx = np.clip(np.searchsorted(long.frequencies_hz, like.frequencies_hz), 0, long.S.shape[0] - 1)
