@@ -34,6 +34,7 @@ from fusion.sim.gx3 import inertial_errors
 from fusion.sim.params import rng_streams
 from polecal.cli import main
 from polecal.sim_log import write_sim_log
+from tests.parallel import map_in_processes
 
 RUNS = ([("deck", 300.0, seed, None) for seed in range(1, 6)] + [("dive", 600.0, 1, None)]
         + [("dive", 360.0, seed, world) for seed, world in enumerate(("broadband", "narrowband", "two-mode",
@@ -121,15 +122,18 @@ def _with_velocity(arrays) -> dict:
                       velocity_ned=nav.vel_ned_mps, q_b_to_mu_coarse=ms.q_b_to_mu, noise=ms.noise).to_json_dict()
 
 
+def normalised_run(run_in_folder: tuple) -> np.ndarray:
+    """Normalised errors (8,) of one row of :data:`RUNS`, run through the log path in ``folder``."""
+    (scenario, duration, seed, world), folder = run_in_folder
+    _, runs = through_log(scenario, duration, seed, folder, flex_world=world)
+    errors, sigma, _ = runs["cli"]
+    return errors / sigma
+
+
 @pytest.fixture(scope="module")
 def normalised_errors(tmp_path_factory):
-    rows = []
-    for scenario, duration, seed, world in RUNS:
-        _, runs = through_log(scenario, duration, seed, tmp_path_factory.mktemp(f"{scenario}{seed}"),
-                              flex_world=world)
-        errors, sigma, _ = runs["cli"]
-        rows.append(errors / sigma)
-    return np.array(rows)
+    folders = [tmp_path_factory.mktemp(f"{scenario}{seed}") for scenario, _, seed, _ in RUNS]
+    return np.array(map_in_processes(normalised_run, zip(RUNS, folders, strict=True)))
 
 
 def test_normalised_errors_within_3_sigma_in_95_percent(normalised_errors):
