@@ -221,7 +221,9 @@ class ResidualWhitener:
         if band is not None:
             S[:band[1]] = _low_model(f, P, S, band, step)
         elif f[-1] > LOW_CUTOFF_HZ:  # a short record: S held below the cutoff at its level just above
-            S[f < LOW_CUTOFF_HZ] = S[(f >= LOW_CUTOFF_HZ) & (f <= 2.0 * LOW_CUTOFF_HZ)].mean(axis=0).real
+            above = np.flatnonzero(f >= LOW_CUTOFF_HZ)  # its bins up to twice the cutoff, at least the first
+            upto = max(int(np.searchsorted(f, 2.0 * LOW_CUTOFF_HZ, side="right")), above[0] + 1)
+            S[f < LOW_CUTOFF_HZ] = S[above[0]:upto].mean(axis=0).real
         if floor is not None:  # adding to a diagonal keeps S positive definite
             diagonal = np.diagonal(S, axis1=1, axis2=2).real
             S += np.maximum(np.asarray(floor, dtype=float) - diagonal, 0.0)[:, :, None] * np.eye(3)

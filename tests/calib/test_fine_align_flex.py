@@ -45,6 +45,18 @@ def _resonant_tilt(rng, k: int, freq_hz: float, damping: float, rms: float, axes
     return x * rms / np.sqrt(np.mean(np.sum(x**2, axis=1)))
 
 
+def test_a_record_too_short_for_the_low_band_keeps_a_finite_spectrum():
+    """A deck record of 9 s (bins 0.11 Hz apart: none between the 0.05 Hz cutoff and twice it) holds
+    S below the cutoff at its first bin above it: finite, positive, near the white level."""
+    rng = np.random.default_rng(3)
+    sigma = np.array([1.0, 2.0, 0.5]) * 1e-3
+    k = 180
+    w = ResidualWhitener.fit(*_grid(k), rng.standard_normal((k, 3)) * sigma)
+    assert np.all(np.isfinite(w.S)) and np.all(np.isfinite(w.W))
+    diag = np.sqrt(np.diagonal(w.S, axis1=1, axis2=2).real)
+    np.testing.assert_allclose(np.median(diag, axis=0), sigma, rtol=0.3)
+
+
 def test_white_noise_whitens_to_its_scale_and_the_adjoint_is_exact():
     rng = np.random.default_rng(1)
     sigma = np.array([1.0, 2.0, 0.5]) * 1e-3
