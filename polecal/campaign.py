@@ -235,7 +235,7 @@ class _CurrentStatistics:
         self.samples = self.flagged = 0
 
     def __call__(self, batch, events, utc_offset_s: float) -> None:
-        from fusion.product.quality import FLAG_MASKS, FLAG_MEANINGS, fill_missing, quality_flags
+        from fusion.product.quality import AGAINST_THE_CURRENT, FLAG_MASKS, FLAG_MEANINGS, fill_missing, quality_flags
 
         if self.export is not None:
             self.export(batch, events, utc_offset_s)
@@ -244,7 +244,7 @@ class _CurrentStatistics:
         current = fill_missing(batch.current, batch.adv.t_s)
         flags = quality_flags(current, batch.adv, batch.fusion, events=events)
         self.samples += len(current.t_s)
-        self.flagged += int(np.count_nonzero(flags))
+        self.flagged += int(np.count_nonzero(flags & AGAINST_THE_CURRENT))
         for mask, meaning in zip(FLAG_MASKS, FLAG_MEANINGS, strict=True):
             count = int(np.count_nonzero(flags & mask))
             if count:

@@ -400,14 +400,14 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
 
 def _warn_unusable(summary: FuseSummary, export: CurrentExport | None) -> None:
     """Warnings for a run whose outputs are complete but unusable: a filter that never converged
-    (every sample is its start-up), a current product whose every sample carries a quality flag."""
+    (every sample is its start-up), a current product whose every sample carries a flag against the current itself."""
     if not summary.events.get("converged"):
         summary.warnings.append(f"the filter never converged over the {summary.log_span_s:.1f} s fused: the motion "
                                 "is its start-up transient and the current is flagged fusion_filter_unsettled; "
                                 "fuse a longer log (minutes)")
     if export is not None and export.samples and export.flagged == export.samples:
-        summary.warnings.append(f"all {export.samples:,} current samples written carry a quality flag (qc_flag ≠ 0): "
-                                "none is usable as it stands")
+        summary.warnings.append(f"all {export.samples:,} current samples written carry a quality flag against the "
+                                "current itself (qc_flag bit 1, 2, 8 or 16): none is usable as it stands")
 
 
 def _fraction(read_s: float, lo: float, hi: float) -> float:

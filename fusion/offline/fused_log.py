@@ -490,7 +490,8 @@ class CurrentExport:
     (``netcdf_path``: one file, the samples and the averages) — with the quality flags of
     :mod:`fusion.product.quality`, a :class:`CurrentBatch` at a time. ADV samples without fused head
     motion are kept, NaN and flagged ``fusion_missing``; a batch with no fused sample at all is
-    skipped. ``samples`` and ``flagged`` count the samples written and those with a flag."""
+    skipped. ``samples`` and ``flagged`` count the samples written and those with a flag against the current
+    itself (:data:`fusion.product.quality.AGAINST_THE_CURRENT`)."""
 
     def __init__(self, csv_path: str | Path | None = None, netcdf_path: str | Path | None = None,
                  attrs: dict | None = None):
@@ -514,7 +515,7 @@ class CurrentExport:
 
     def __call__(self, batch: CurrentBatch, events: list[FusionEvent], utc_offset_s: float) -> None:
         """Flag and write one batch (``events``: all fusion events so far; UTC = t + ``utc_offset_s``)."""
-        from fusion.product.quality import fill_missing, quality_flags
+        from fusion.product.quality import AGAINST_THE_CURRENT, fill_missing, quality_flags
 
         if batch.current is None:
             return
@@ -527,7 +528,7 @@ class CurrentExport:
         if self._nc is not None:
             self._nc.append(current, flags)
         self.samples += len(current.t_s)
-        self.flagged += int(np.count_nonzero(flags))
+        self.flagged += int(np.count_nonzero(flags & AGAINST_THE_CURRENT))
 
     def close(self) -> None:
         """Close the CSV and write the NetCDF averages file (if anything was written)."""

@@ -61,9 +61,9 @@ from fusion.errors import FusionError
 from fusion.filters.result import FusionEvent, FusionResult
 from fusion.product.current import CurrentResult
 
-__all__ = ["FLAG_MASKS", "FLAG_MEANINGS", "FUSION_INTERPOLATED", "FUSION_MISSING", "FUSION_UNSETTLED",
-           "HEAD_MOTION_DOMINATES", "LOW_CORRELATION", "QualityOptions", "SpectralScreen", "fill_missing",
-           "quality_flags", "screen_spectra", "unsettled_periods"]
+__all__ = ["AGAINST_THE_CURRENT", "FLAG_MASKS", "FLAG_MEANINGS", "FUSION_INTERPOLATED", "FUSION_MISSING",
+           "FUSION_UNSETTLED", "HEAD_MOTION_DOMINATES", "LOW_CORRELATION", "QualityOptions", "SpectralScreen",
+           "fill_missing", "quality_flags", "screen_spectra", "unsettled_periods"]
 
 LOW_CORRELATION = 1
 FUSION_UNSETTLED = 2
@@ -71,6 +71,9 @@ HEAD_MOTION_DOMINATES = 4
 FUSION_MISSING = 8
 FUSION_INTERPOLATED = 16
 FLAG_MASKS = (LOW_CORRELATION, FUSION_UNSETTLED, HEAD_MOTION_DOMINATES, FUSION_MISSING, FUSION_INTERPOLATED)
+AGAINST_THE_CURRENT = LOW_CORRELATION | FUSION_UNSETTLED | FUSION_MISSING | FUSION_INTERPOLATED
+"""The flags that speak against a sample's current itself; ``head_motion_dominates`` screens the
+turbulence spectra of its window and says nothing against the mean current (module notes)."""
 FLAG_MEANINGS = ("low_beam_correlation", "fusion_filter_unsettled", "head_motion_dominates", "fusion_missing",
                  "fusion_interpolated_across_gap")
 """CF ``flag_masks`` and ``flag_meanings`` (module docstring), in the same order."""

@@ -7,6 +7,8 @@ so the truth is evaluated at ``t − epoch − 2 ms``. The calibration given is 
 answer key (true mount and gyro bias; time offset 0: both clocks are disciplined to the host).
 """
 
+import contextlib
+import io
 import json
 
 import numpy as np
@@ -49,8 +51,10 @@ def dive(tmp_path_factory):
     p = sim.params
     calib = truth_calib(tmp / "align.json", p)
     out = tmp / "fused.mcap"
-    code = main([str(a) for a in ("fuse", log, "--calib", calib, "--out", out, "--csv", tmp / "motion.csv",
-                                  "--current-csv", tmp / "current.csv", "--netcdf", tmp / "current.nc")])
+    with contextlib.redirect_stderr(io.StringIO()) as err:
+        code = main([str(a) for a in ("fuse", log, "--calib", calib, "--out", out, "--csv", tmp / "motion.csv",
+                                      "--current-csv", tmp / "current.csv", "--netcdf", tmp / "current.nc")])
+    (tmp / "fuse.stderr").write_text(err.getvalue())
     assert code == 0
     return sim, log, calib, out, tmp
 
@@ -256,6 +260,17 @@ def test_ctrl_c_keeps_every_output_valid_and_names_them(dive, tmp_path, monkeypa
     assert code == 130 and "kept what was fused so far" in err and str(out) in err and str(csv) in err
     assert open_log(out).topics["/fusion/motion"].message_count == 4096
     assert sorted(p.name for p in tmp_path.iterdir()) == ["motion.csv", "partial.mcap"]
+
+
+def test_the_turbulence_screen_alone_raises_no_unusable_warning(dive):
+    """On a dive the vehicle's and the pole's motion dominate the turbulence bands, so most samples
+    carry head_motion_dominates (bit 4): a screen of the spectra, nothing against the mean current,
+    which is within its accuracy (test_current_against_the_simulator_current) — no warning calls the
+    samples unusable for it."""
+    *_, tmp = dive
+    flags = np.loadtxt(tmp / "current.csv", delimiter=",", comments="#", skiprows=3, usecols=8).astype(int)
+    assert np.mean(flags & 4 != 0) > 0.5
+    assert "carry a quality flag" not in (tmp / "fuse.stderr").read_text()
 
 
 def test_a_log_too_short_to_converge_is_fused_with_a_warning(tmp_path, capsys):
