@@ -420,6 +420,11 @@ class LogWriter:
         return self._error
 
     @property
+    def closed(self) -> bool:
+        """True once :meth:`close` has run: the log is final."""
+        return self._closed
+
+    @property
     def stats(self) -> LogStats:
         with self._lock:
             current = self._part.sink.committed if self._part is not None else 0

@@ -256,13 +256,19 @@ class DeckSession:
 
     def _log_fusion(self, feed, estimates) -> None:
         """Log the live estimates (/fusion/motion, the pole's frames on /tf), so the live view shows them."""
+        from acq.errors import LogFileError
         from fusion.offline.fused_log import live_messages
 
         if not estimates or not self.recorders or not self.logging:
             return
         r = self.recorders[0]
-        for topic, obj, t_s in live_messages(estimates, feed.filter.model.geometry):
-            r.writer.write_json(topic, obj, r.host.to_utc_ns(t_s))
+        try:
+            for topic, obj, t_s in live_messages(estimates, feed.filter.model.geometry):
+                r.writer.write_json(topic, obj, r.host.to_utc_ns(t_s))
+        except LogFileError:
+            if r.writer.closed:  # the logging run ended (its log is final): estimates after it are not logged
+                return
+            raise
 
     def _on_start(self, recorders) -> None:
         self.recorders = list(recorders)

@@ -77,6 +77,8 @@ def logged(path, topics) -> dict[str, set]:
     return out
 
 
+# the deck's fusion thread once wrote into the log after the logging run had closed it
+@pytest.mark.filterwarnings("error::pytest.PytestUnhandledThreadExceptionWarning")
 def test_the_deck_serves_imu_and_live_fusion_equal_to_its_log(tmp_path):
     sim = swinging_sim(14.0)
     topics = {"/gx3/imu", "/fusion/motion", "/tf", "/gx3/clock"}
