@@ -135,6 +135,45 @@ class FramerStats:
                 "bad_checksums": self.bad_checksums, "frames": dict(self.frames)}
 
 
+class BufferedFramer:
+    """What a framer that holds back the start of an incomplete frame shares: ``stats``, the buffer
+    and its stream offset, :meth:`feed` and :meth:`flush` around the subclass's ``_process(final)``
+    (→ frames), which hands the bytes it has decided to :meth:`_consume`.
+
+    The buffer is replaced, never resized in place: a thread that holds a decoder's frame (Dask's
+    statistical profiler does) keeps numpy views of the old buffer alive, and resizing a viewed
+    bytearray raises ``BufferError`` (tests/acq/test_framer_buffers.py).
+    """
+
+    def __init__(self):
+        self.stats = FramerStats()
+        self._buf = bytearray()
+        self._base = 0  # stream offset of self._buf[0]
+
+    @property
+    def buffered(self) -> int:
+        """Bytes held back: the start of a frame that is not complete yet."""
+        return len(self._buf)
+
+    def feed(self, data: bytes | bytearray | memoryview) -> list[Frame]:
+        """Add bytes; return the frames completed by them, in stream order."""
+        self.stats.bytes_in += len(data)
+        self._buf = self._buf + data
+        return self._process(final=False)
+
+    def flush(self) -> list[Frame]:
+        """End of stream: return the frames still findable in the buffer and skip the rest."""
+        return self._process(final=True)
+
+    def _consume(self, pos: int) -> None:
+        """Drop the first ``pos`` buffered bytes (framed or skipped)."""
+        self._buf = self._buf[pos:]
+        self._base += pos
+
+    def _process(self, final: bool) -> list[Frame]:
+        raise NotImplementedError
+
+
 def _equal(a, b) -> bool:
     if isinstance(a, dict) and isinstance(b, dict):
         return a.keys() == b.keys() and all(_equal(a[k], b[k]) for k in a)

@@ -54,7 +54,7 @@ import numpy as np
 from acq.errors import ProtocolError
 from acq.gx3.codec import _decode_unchecked, decode_records, plausible, record_dtype
 from acq.gx3.table import DATA_HEADERS, FLAG_LITTLE_ENDIAN, REPLIES
-from acq.message import Frame, FramerStats, Message
+from acq.message import BufferedFramer, Frame, FramerStats, Message
 
 __all__ = ["Gx3Framer", "frames_from_columns", "scan"]
 
@@ -267,7 +267,7 @@ def frames_from_columns(block: bytes, offset: int, header: int, fields: dict[str
                      zip(*_row_lists(fields, cache), strict=True), zip(*_row_lists(raw, cache), strict=True))
 
 
-class Gx3Framer:
+class Gx3Framer(BufferedFramer):
     """Feed GX3 bytes in chunks of any size; get :class:`~acq.message.Frame` objects.
 
     Parameters
@@ -284,28 +284,15 @@ class Gx3Framer:
         self.follow_settings = follow_settings
         self._grammar = _Grammar(_accept_set(accept))
         self._state = _ScanState()
-        self._buf = bytearray()
-        self._base = 0  # stream offset of self._buf[0]
-        self.stats = FramerStats()
+        super().__init__()
 
     @property
     def accept(self) -> frozenset[int]:
         return self._grammar.accept
 
-    @property
-    def buffered(self) -> int:
-        """Bytes held back: the start of a frame that is not complete yet."""
-        return len(self._buf)
-
-    def feed(self, data: bytes | bytearray | memoryview) -> list[Frame]:
-        """Add bytes; return the frames completed by them, in stream order."""
-        self.stats.bytes_in += len(data)
-        self._buf = self._buf + data  # never resized in place (see _process)
-        return self._process(final=False)
-
     def flush(self) -> list[Frame]:
         """End of stream: return the frames still findable in the buffer and skip the rest."""
-        frames = self._process(final=True)
+        frames = super().flush()
         self._state.at_boundary = True
         return frames
 
@@ -315,8 +302,7 @@ class Gx3Framer:
         frames: list[Frame] = []
         for start, h, k in runs:
             frames.extend(self._frames(buf, start, h, k))
-        self._buf = buf[pos:]  # a new buffer: a view of the old one may still be alive
-        self._base += pos
+        self._consume(pos)
         return frames
 
     def _frames(self, buf: bytearray, start: int, h: int, k: int) -> list[Frame]:

@@ -39,7 +39,7 @@ from functools import cache
 
 import numpy as np
 
-from acq.message import Frame, FramerStats, Message
+from acq.message import BufferedFramer, Frame, FramerStats, Message
 from acq.nortek.codec import (
     PROTOCOL,
     VelocityContext,
@@ -221,7 +221,7 @@ def _decode_found(buf: bytes, found: list[tuple[int, int]],
     return messages, ctx
 
 
-class NortekFramer:
+class NortekFramer(BufferedFramer):
     """Feed Vector bytes with :meth:`feed`; get :class:`acq.message.Frame` objects (protocol nortek).
 
     Parameters
@@ -235,35 +235,17 @@ class NortekFramer:
     """
 
     def __init__(self, context: VelocityContext | None = None):
+        super().__init__()
         self.context = context or VelocityContext()
-        self.stats = FramerStats()
-        self._buf = bytearray()
-        self._base = 0  # stream offset of self._buf[0]
-
-    @property
-    def buffered(self) -> int:
-        """Bytes held back: a possible record start whose record is not complete yet."""
-        return len(self._buf)
-
-    def feed(self, data: bytes | bytearray | memoryview) -> list[Frame]:
-        """Add bytes; return the records completed by them, in stream order."""
-        self.stats.bytes_in += len(data)
-        self._buf = self._buf + data  # never resized in place (see _process)
-        return self._process(final=False)
-
-    def flush(self) -> list[Frame]:
-        """End of stream: return the records still findable in the buffer and skip the rest."""
-        return self._process(final=True)
 
     def _process(self, final: bool) -> list[Frame]:
         found, pos = scan(self._buf, 0, self.stats, final=final)
         block = bytes(self._buf[:pos])
-        self._buf = self._buf[pos:]  # a new buffer: a view of the old one may still be alive
         messages, self.context = _decode_found(block, found, self.context)
         counts = self.stats.frames
         frames = []
         for (start, length), msg in zip(found, messages, strict=True):
             counts[msg.type] += 1
             frames.append(Frame(block[start:start + length], msg, self._base + start))
-        self._base += pos
+        self._consume(pos)
         return frames
