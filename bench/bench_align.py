@@ -44,7 +44,6 @@ through the log path), ``--deck`` and ``--flex`` (issue 14's pole worlds); run t
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import io
 import tempfile
 import time
@@ -560,8 +559,10 @@ def _z_table(rows: list[dict]) -> tuple[str, str]:
     return "/".join(f"{v:.2f}" for v in rms), f"{within:.1%} (worst estimate {per.min():.0%})"
 
 
-FLEX_LONG_SEEDS = 8
-"""30-minute dives per world in the flexing-dive study (4 were too few to tell an RMS z of 1.4 from 1)."""
+FLEX_LONG_SEEDS = 20
+"""30-minute dives per world in the flexing-dive study: as many as the 10-minute ones, so that the honesty
+target (≥ 20 seeded runs per estimate, issue 14) holds for both lengths (8 were too few to tell an RMS z of
+0.6 from 0.8)."""
 
 
 def flex_study(seeds: int = 20, long_seeds: int = FLEX_LONG_SEEDS, worlds=FLEX_RUN_WORLDS,
@@ -574,10 +575,7 @@ def flex_study(seeds: int = 20, long_seeds: int = FLEX_LONG_SEEDS, worlds=FLEX_R
     the RMS of the normalised errors, the share within 3σ, the Whittle floor. Run it niced:
     ``nice -n 10 python -m bench.bench_align --flex``.
     """
-    head = ("| world | dive | model | runs (refused) | max rotation error ° (median) | closed-form baseline ° max "
-            "(median) | max bias error rad/s | baseline bias max | max τ error ms | max skew error ppm | "
-            "within 3σ (worst estimate) | RMS z (rot x/y/z, bias x/y/z, τ, skew) | 1σ / Whittle floor, rotation "
-            "(median) | 1σ / floor, τ (median) |\n" + "|---" * 14 + "|")
+    head = _study_head("dive")
     started = time.time()
     lines, detail, results = [head], [], []
     for world in worlds:
@@ -621,21 +619,41 @@ slow bias wander, whose share of the 1σ comes from the configured densities, le
 reported 1σ."""
 
 
-def _study_result(world: str, duration: float, name: str, runs: list[dict], refused: int) -> list[Result]:
+def _study_head(run: str) -> str:
+    """The header of a study table; ``run``: what its second column names (the dive, the deck run)."""
+    columns = ["world", run, "model", "runs (refused)", "max rotation error ° (median)",
+               "closed-form baseline ° max (median)", "RMS rotation error °", "runs within the target",
+               "max bias error rad/s", "baseline bias max", "max τ error ms", "max skew error ppm",
+               "within 3σ (worst estimate)", "RMS z (rot x/y/z, bias x/y/z, τ, skew)",
+               "1σ / Whittle floor, rotation (median)", "1σ / floor, τ (median)"]
+    return "| " + " | ".join(columns) + " |\n" + "|---" * len(columns) + "|"
+
+
+ROTATION_TARGET_DEG = {False: 0.1, True: 0.05}
+"""Issue 14's rotation targets, degrees: 10-minute dives (False), 30-minute ones (True)."""
+DECK_TARGET_DEG = 0.02
+"""The deck calibration's rotation target, degrees (issue 5)."""
+
+
+def _study_result(world: str, duration: float, name: str, runs: list[dict], refused: int,
+                  target: float | None = None) -> list[Result]:
     """The study's result line of one world, dive length and residual model: the max rotation error of
     polecal against the closed-form baseline's on the same runs (issue 14's targets)."""
     if not runs:
         return []
-    rot = max(np.degrees(np.linalg.norm(r["err"][:3])) for r in runs)
+    errors = np.array([np.degrees(np.linalg.norm(r["err"][:3])) for r in runs])
     base = max(r["base_rot_deg"] for r in runs)
-    return [Result(f"{world}, {duration / 60:.0f} min, {name}: max rotation error", rot * 1e3, "mdeg",
-                   baseline=base * 1e3, target="< 50 mdeg" if duration >= 1800.0 else "< 100 mdeg",
-                   note=f"{len(runs)} runs ({refused} refused); baseline: the closed-form aligner's max")]
+    target = ROTATION_TARGET_DEG[duration >= 1800.0] if target is None else target
+    return [Result(f"{world}, {duration / 60:.0f} min, {name}: max rotation error", errors.max() * 1e3, "mdeg",
+                   baseline=base * 1e3, target=f"< {target * 1e3:g} mdeg",
+                   note=f"{len(runs)} runs ({refused} refused), {np.mean(errors < target):.0%} within the target, "
+                        f"RMS {np.sqrt(np.mean(errors**2)) * 1e3:.1f} mdeg; baseline: the closed-form aligner's max")]
 
 
-def _study_row(world: str, duration: float, name: str, runs: list[dict], refused: int, n: int) -> str:
+def _study_row(world: str, duration: float, name: str, runs: list[dict], refused: int, n: int,
+               target: float | None = None) -> str:
     if not runs:
-        return f"| {world} | {duration / 60:.0f} min | {name} | 0 ({refused}) |" + " |" * 10
+        return f"| {world} | {duration / 60:.0f} min | {name} | 0 ({refused}) |" + " |" * 12
     rot = np.array([np.degrees(np.linalg.norm(r["err"][:3])) for r in runs])
     base = np.array([r["base_rot_deg"] for r in runs])
     bias = np.array([np.abs(r["err"][3:6]).max() for r in runs])
@@ -645,8 +663,10 @@ def _study_row(world: str, duration: float, name: str, runs: list[dict], refused
     ratio_rot = np.median([np.linalg.norm(r["sigma"][:3]) / np.linalg.norm(r["floor"][:3]) for r in runs])
     ratio_tau = np.median([r["sigma"][6] / r["floor"][6] for r in runs])
     rms, within = _z_table(runs)
+    target = ROTATION_TARGET_DEG[duration >= 1800.0] if target is None else target
     return (f"| {world} | {duration / 60:.0f} min | {name} | {len(runs)} ({refused}) | "
             f"{rot.max():.4f} ({np.median(rot):.4f}) | {base.max():.4f} ({np.median(base):.4f}) | "
+            f"{np.sqrt(np.mean(rot**2)):.4f} | {np.mean(rot < target):.0%} (< {target:g}°) | "
             f"{bias.max():.1e} | {base_bias.max():.1e} | {tau.max():.3f} | {skew.max():.2f} | {within} | {rms} | "
             f"{ratio_rot:.2f} | {ratio_tau:.2f} |")
 
@@ -664,18 +684,13 @@ def deck_study(seeds: int = 10, duration_s: float = 600.0, write: bool = True) -
                 refused[name] += 1
             else:
                 rows[name].append(run)
-    head = ("| world | run | model | runs (refused) | max rotation error ° (median) | closed-form baseline ° max "
-            "(median) | max bias error rad/s | baseline bias max | max τ error ms | max skew error ppm | "
-            "within 3σ (worst estimate) | RMS z (rot x/y/z, bias x/y/z, τ, skew) | 1σ / Whittle floor, rotation "
-            "(median) | 1σ / floor, τ (median) |\n" + "|---" * 14 + "|")
+    head = _study_head("run")
     lines = [f"{seeds} seeds of {duration_s / 60:.0f} minutes; the baseline does not drop the hand rotations.",
              "", head]
     results = []
     for name in variants:
-        lines.append(_study_row("rigid", duration_s, name, rows[name], refused[name], seeds).replace(
-            "| rigid |", "| deck |", 1))
-        results += [dataclasses.replace(r, name=r.name.replace("rigid", "deck", 1), target="< 20 mdeg")
-                    for r in _study_result("rigid", duration_s, name, rows[name], refused[name])]
+        lines.append(_study_row("deck", duration_s, name, rows[name], refused[name], seeds, DECK_TARGET_DEG))
+        results += _study_result("deck", duration_s, name, rows[name], refused[name], DECK_TARGET_DEG)
         print(lines[-1], flush=True)
     text = "\n".join(lines)
     if write:
