@@ -39,7 +39,7 @@ are dropped (Std Bin has more); the whole-log reader :func:`read_channels` (behi
 :func:`~acq.log.arrays.load_log_arrays`), which sees the whole port first, keeps Std Bin alone.
 
 With ``background`` the reading and decoding run in a child process that sends each window
-through a pipe as soon as it is ready (at most one window waits), so a consumer such as
+through a pipe as soon as it is ready (at most :data:`READ_AHEAD` windows wait), so a consumer such as
 ``polecal fuse`` works on one window while the next is decoded on another core.
 """
 
@@ -48,7 +48,9 @@ from __future__ import annotations
 import bisect
 import math
 import multiprocessing
+import queue
 import signal
+import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -771,28 +773,55 @@ def _serve_windows(conn, path, info: LogInfo, options: dict) -> None:
         conn.close()
 
 
+READ_AHEAD = 2
+"""Windows the background reader may have decoded before the consumer takes them (memory: this many
+windows and the one in use)."""
+
+
 def _windows_from_child(path, info: LogInfo, options: dict) -> Iterator[LogWindow]:
-    """The windows of :func:`_windows`, computed by a child process (one window in flight)."""
+    """The windows of :func:`_windows`, computed by a child process; a receiving thread holds up to
+    :data:`READ_AHEAD` of them, so the child decodes on while the consumer works."""
     ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
     receive, send = ctx.Pipe(duplex=False)
     process = ctx.Process(target=_serve_windows, args=(send, path, info, options), name="polecal-log-reader",
                           daemon=True)
     process.start()
     send.close()
+    ready: queue.Queue = queue.Queue(maxsize=READ_AHEAD)
+    stop = threading.Event()
+
+    def pull() -> None:
+        while not stop.is_set():
+            try:
+                item = receive.recv()
+            except (EOFError, OSError):
+                item = ("lost", None)
+            while not stop.is_set():
+                try:
+                    ready.put(item, timeout=0.1)
+                    break
+                except queue.Full:
+                    continue
+            if item[0] != "window":
+                return
+
+    puller = threading.Thread(target=pull, name="polecal-log-receiver", daemon=True)
+    puller.start()
     try:
         while True:
-            try:
-                kind, value = receive.recv()
-            except EOFError:
-                raise LogFileError(f"{path}: the log reader process ended unexpectedly") from None
+            kind, value = ready.get()
             if kind == "window":
                 yield value
             elif kind == "error":
                 raise value
+            elif kind == "lost":
+                raise LogFileError(f"{path}: the log reader process ended unexpectedly")
             else:
                 return
     finally:
-        receive.close()
+        stop.set()
         if process.is_alive():
             process.terminate()
         process.join()
+        puller.join()
+        receive.close()

@@ -35,7 +35,9 @@ from __future__ import annotations
 
 import json
 import multiprocessing
+import queue
 import signal
+import threading
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -283,9 +285,14 @@ def _serve(conn, path: str) -> None:
             pass
 
 
+SINK_DEPTH = 4
+"""Batches a :class:`_ProcessSink` holds for its child (the fusion runs on while the writer formats and
+compresses: with one batch in flight the fusing process waited 6 of the 25 s of a 1-hour dive on it)."""
+
+
 class _ProcessSink:
-    """Writes in a child process fed through a pipe (one batch in flight: memory stays bounded).
-    An error there is raised here at the next write or at :meth:`close`."""
+    """Writes in a child process fed through a pipe by a sender thread, at most :data:`SINK_DEPTH` batches
+    waiting (memory stays bounded). An error there is raised here at the next write or at :meth:`close`."""
 
     def __init__(self, path: Path):
         ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
@@ -294,11 +301,15 @@ class _ProcessSink:
         self._process.start()
         child.close()
         self._closed = False
+        self._failed = False
         error = self._receive()
         if error is not None:
             self._closed = True
             self._process.join()
             raise error
+        self._queue: queue.Queue = queue.Queue(maxsize=SINK_DEPTH)
+        self._sender = threading.Thread(target=self._send_all, name="polecal-fused-sender", daemon=True)
+        self._sender.start()
 
     def _receive(self):
         try:
@@ -306,27 +317,39 @@ class _ProcessSink:
         except (EOFError, OSError):
             return LogFileError("the fused-log writer process ended unexpectedly")
 
+    def _send_all(self) -> None:
+        """The sender thread: pass each batch on, then the end (None), unless the child has spoken — it
+        does before the end only when it failed — or is gone: then the rest is dropped."""
+        while True:
+            ops = self._queue.get()
+            if self._failed and ops is not None:
+                continue
+            try:
+                if ops is not None and self._conn.poll():
+                    self._failed = True
+                    continue
+                if not self._failed:
+                    self._conn.send(ops)
+            except OSError:
+                self._failed = True
+            if ops is None:
+                return
+
     def write(self, ops: list[tuple]) -> None:
         if self._closed:
             raise LogFileError("the fused log is closed")
-        try:
-            if not self._conn.poll():  # the child speaks before the end only when it failed
-                self._conn.send(ops)
-                return
-        except OSError:
-            pass
-        self.close()
-        raise LogFileError("the fused-log writer process ended unexpectedly")
+        if self._failed:
+            self.close()
+            raise LogFileError("the fused-log writer process ended unexpectedly")
+        self._queue.put(ops)
 
     def close(self) -> None:
         if self._closed:
             return
         self._closed = True
-        try:
-            self._conn.send(None)
-        except OSError:
-            pass
-        error = self._receive()
+        self._queue.put(None)
+        self._sender.join()
+        error = self._receive()  # the child's last word: its first error, or None
         self._conn.close()
         self._process.join()
         if error is not None:

@@ -10,6 +10,9 @@ answer key (true mount and gyro bias; time offset 0: both clocks are disciplined
 import contextlib
 import io
 import json
+import os
+import signal
+import time
 
 import numpy as np
 import pytest
@@ -326,6 +329,35 @@ def test_the_background_writer_writes_the_same_log(in_memory, tmp_path):
 def test_the_background_writer_names_a_file_it_cannot_write(tmp_path):
     with pytest.raises(LogFileError, match="missing"):
         FusedLogWriter(tmp_path / "missing" / "fused.mcap", background=True)
+
+
+def test_the_background_writer_raises_the_error_its_child_met(tmp_path):
+    """A batch the child cannot write (here a config JSON cannot hold) ends the child with that error; the
+    fusing process, which queues batches without waiting, raises it at its next write or at close, not
+    later, and never hangs; what was written before stays a valid log."""
+    path = tmp_path / "fused.mcap"
+    writer = FusedLogWriter(path, background=True)
+    writer.write_config({"run": 1}, 1.0)
+    writer.write_config({"not json": {1, 2}}, 2.0)
+    with pytest.raises(TypeError, match="set"):
+        for _ in range(200):  # the child's error arrives while the queue is fed
+            writer.write_config({"run": 2}, 3.0)
+            time.sleep(0.01)
+        writer.close()
+    _, configs = read_topic(path, "/polecal/config")
+    assert configs == [{"run": 1}]
+
+
+def test_the_background_writer_names_a_child_that_died(tmp_path):
+    writer = FusedLogWriter(tmp_path / "fused.mcap", background=True)
+    writer.write_config({"run": 1}, 1.0)
+    os.kill(writer._sink._process.pid, signal.SIGKILL)
+    writer._sink._process.join()
+    with pytest.raises(LogFileError, match="writer process ended unexpectedly"):
+        for _ in range(200):
+            writer.write_config({"run": 2}, 2.0)
+            time.sleep(0.01)
+        writer.close()
 
 
 def test_seed_model_forward_only_in_a_window(dive, tmp_path, capsys):
