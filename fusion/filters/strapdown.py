@@ -86,6 +86,10 @@ FIT_LAG_S = 5.0
 """Longest lag of :func:`structure_fit`, s: the acceleration error of the strapdown (the flex tilt's
 error through gravity) sits at the vehicle's 0.05–0.3 Hz motions, so it looks white over a few s."""
 
+FIT_LAGS = 16
+"""Lags of :func:`structure_fit`, geometrically spaced (the short ones hold σ², the long ones q_v; every lag
+up to 5 s — 100 at 20 Hz — cost a median over the fit's rows each and told no more)."""
+
 __all__ = ["StrapdownOptions", "VelocityBlend", "structure_fit", "strapdown_velocity"]
 
 
@@ -198,15 +202,18 @@ class _Drift:
 
     def smoothed(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Times (M,), smoothed drift ``e`` (M, 3) and its variance (M, 3) at the rows held."""
+        x, P, xp, Pp = (np.array(rows) for rows in (self.x, self.P, self.xp, self.Pp))
         m = len(self.t)
-        xs, Ps = [None] * m, [None] * m
-        xs[-1], Ps[-1] = self.x[-1], self.P[-1]
+        Phi_T = np.zeros((m - 1, 1, 2, 2))  # Φᵀ of each step k → k+1
+        Phi_T[..., 0, 0] = Phi_T[..., 1, 1] = 1.0
+        Phi_T[:, 0, 1, 0] = self.h[1:]
+        C = P[:-1] @ Phi_T @ np.linalg.inv(Pp[1:])  # (M−1, 3, 2, 2): the RTS gains, all at once
+        C_T = np.swapaxes(C, 2, 3)
+        xs, Ps = x.copy(), P.copy()
         for k in range(m - 2, -1, -1):
-            Phi = np.array([[1.0, self.h[k + 1]], [0.0, 1.0]])
-            C = self.P[k] @ Phi.T @ np.linalg.inv(self.Pp[k + 1])    # (3, 2, 2)
-            xs[k] = self.x[k] + np.einsum("aij,aj->ai", C, xs[k + 1] - self.xp[k + 1])
-            Ps[k] = self.P[k] + C @ (Ps[k + 1] - self.Pp[k + 1]) @ np.transpose(C, (0, 2, 1))
-        return np.array(self.t), np.array([x[:, 0] for x in xs]), np.array([P[:, 0, 0] for P in Ps])
+            xs[k] += np.einsum("aij,aj->ai", C[k], xs[k + 1] - xp[k + 1])
+            Ps[k] += C[k] @ (Ps[k + 1] - Pp[k + 1]) @ C_T[k]
+        return np.array(self.t), xs[:, :, 0], Ps[:, :, 0, 0]
 
     def drop_before(self, t: float) -> None:
         """Forget the rows before the last one at or before ``t`` (that one stays, for interpolation)."""
@@ -219,8 +226,10 @@ def structure_fit(d: np.ndarray, period_s: float, max_lag_s: float = FIT_LAG_S) 
     """``σ²`` (3,) m²/s² and ``q_v`` (3,) m²/s³ per axis from ``d`` (M, 3) m/s, one row per ``period_s``:
     the robust variance of ``d_{k+m} − d_k`` (1.4826 × median absolute difference, squared) is
     ``2σ² + q_v m Δt`` for a white error of variance σ² on a random walk of intensity q_v; a least-
-    squares line over the lags m Δt ≤ ``max_lag_s`` gives both (clipped at ≥ 0)."""
-    lags = np.arange(1, max(2, int(round(max_lag_s / period_s))) + 1)
+    squares line over :data:`FIT_LAGS` lags spaced geometrically up to m Δt = ``max_lag_s`` gives both
+    (clipped at ≥ 0)."""
+    longest = max(2, int(round(max_lag_s / period_s)))
+    lags = np.unique(np.rint(np.geomspace(1, longest, min(longest, FIT_LAGS))).astype(np.int64))
     lags = lags[lags < len(d)]
     if len(lags) < 2:
         raise FusionError(f"the velocity blend needs more than {len(d)} rows to fit its noise")
