@@ -69,6 +69,7 @@ from acq.atomic_file import fsync_dir
 from acq.errors import LogFileError
 from acq.log.attitude_frames import AttitudeFrames
 from acq.log.foxglove_messages import foxglove_log
+from acq.log.mcap_batch import add_messages
 from acq.log.schemas import SCHEMAS, schema_bytes, schema_name_for_topic
 
 __all__ = ["LogStats", "LogWriter", "MAGIC", "PROFILE", "RAW_ENCODING", "new_mcap_writer",
@@ -312,8 +313,9 @@ class LogWriter:
     def write_encoded_many(self, topic: str, payloads: list[bytes], log_times_ns: list[int],
                            schema_name: str | None = None) -> None:
         """:meth:`write_encoded` of each of ``payloads`` at the matching ``log_times_ns`` (ns), in
-        one call: the schema and channel are looked up and the lock taken once for the batch (the
-        flush interval is checked after it)."""
+        one call: the schema and channel are looked up and the lock taken once for the batch, the
+        records written at once (:func:`acq.log.mcap_batch.add_messages`; the flush interval is checked
+        after it)."""
         if len(payloads) != len(log_times_ns):
             raise ValueError(f"{len(payloads)} payloads for {len(log_times_ns)} log times on {topic}")
         if not payloads:
@@ -326,12 +328,11 @@ class LogWriter:
         with self._lock:
             part = self._writable()
             channel_id = self._json_channel(part, topic, schema_name)
-            add, mirror = part.writer.add_message, self._mirror
             sequence = self._sequence.get(topic, 0)
-            for i, (log_time, data) in enumerate(zip(times, payloads, strict=True)):
-                add(channel_id, log_time, data, log_time, (sequence + i) & 0xFFFFFFFF)
-                if mirror is not None:
-                    mirror(topic, schema_name, data, log_time)
+            add_messages(part.writer, channel_id, times, payloads, sequence)
+            if self._mirror is not None:
+                for log_time, data in zip(times, payloads, strict=True):
+                    self._mirror(topic, schema_name, data, log_time)
             self._sequence[topic] = sequence + len(times)
             self._written += len(times)
             now = self._clock()
