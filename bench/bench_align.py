@@ -615,18 +615,28 @@ below the pole's modes the white floor plus its sin²(πfT) rise, with the confi
 `white (before)`: the same code with the per-axis white weights of before, on the same runs. Closed-form
 baseline: Kabsch on 0.2 s delta angles, bias from the mean residual (`closed_form_baseline`), on the same
 arrays. Floor: the Whittle Cramér–Rao bound with the spectrum of the run's *true* residual (`whittle_floor`; the
-slow bias wander, whose share of the 1σ comes from the configured densities, left out of it). z = error /
-reported 1σ."""
+slow bias wander, whose share of the 1σ comes from the configured densities, left out of it); "expected within
+it at the Whittle floor": the share of runs an estimator at that bound would bring within the rotation target
+(the mean over the runs of P(|e| < target), e ~ N(0, floor²)) — the targets bound a random error, and this is
+about the most any estimator of these data can pass. z = error / reported 1σ."""
 
 
 def _study_head(run: str) -> str:
     """The header of a study table; ``run``: what its second column names (the dive, the deck run)."""
     columns = ["world", run, "model", "runs (refused)", "max rotation error ° (median)",
                "closed-form baseline ° max (median)", "RMS rotation error °", "runs within the target",
+               "expected within it at the Whittle floor",
                "max bias error rad/s", "baseline bias max", "max τ error ms", "max skew error ppm",
                "within 3σ (worst estimate)", "RMS z (rot x/y/z, bias x/y/z, τ, skew)",
                "1σ / Whittle floor, rotation (median)", "1σ / floor, τ (median)"]
     return "| " + " | ".join(columns) + " |\n" + "|---" * len(columns) + "|"
+
+
+def _share_at_floor(runs: list[dict], target_deg: float) -> float:
+    """The share of runs an efficient estimator would bring within ``target_deg``: the mean over the runs of
+    P(|e| < target) for e ~ N(0, diag(floor²)), each run's Whittle floor of the rotation (its Cramér–Rao
+    bound; the slow bias wander left out, so a share no estimator of these data exceeds)."""
+    return float(np.mean([_pass_probability(r["floor"][:3], np.radians(target_deg)) for r in runs]))
 
 
 ROTATION_TARGET_DEG = {False: 0.1, True: 0.05}
@@ -646,14 +656,15 @@ def _study_result(world: str, duration: float, name: str, runs: list[dict], refu
     target = ROTATION_TARGET_DEG[duration >= 1800.0] if target is None else target
     return [Result(f"{world}, {duration / 60:.0f} min, {name}: max rotation error", errors.max() * 1e3, "mdeg",
                    baseline=base * 1e3, target=f"< {target * 1e3:g} mdeg",
-                   note=f"{len(runs)} runs ({refused} refused), {np.mean(errors < target):.0%} within the target, "
+                   note=f"{len(runs)} runs ({refused} refused), {np.mean(errors < target):.0%} within the target "
+                        f"({_share_at_floor(runs, target):.0%} expected at the Whittle floor), "
                         f"RMS {np.sqrt(np.mean(errors**2)) * 1e3:.1f} mdeg; baseline: the closed-form aligner's max")]
 
 
 def _study_row(world: str, duration: float, name: str, runs: list[dict], refused: int, n: int,
                target: float | None = None) -> str:
     if not runs:
-        return f"| {world} | {duration / 60:.0f} min | {name} | 0 ({refused}) |" + " |" * 12
+        return f"| {world} | {duration / 60:.0f} min | {name} | 0 ({refused}) |" + " |" * 13
     rot = np.array([np.degrees(np.linalg.norm(r["err"][:3])) for r in runs])
     base = np.array([r["base_rot_deg"] for r in runs])
     bias = np.array([np.abs(r["err"][3:6]).max() for r in runs])
@@ -667,6 +678,7 @@ def _study_row(world: str, duration: float, name: str, runs: list[dict], refused
     return (f"| {world} | {duration / 60:.0f} min | {name} | {len(runs)} ({refused}) | "
             f"{rot.max():.4f} ({np.median(rot):.4f}) | {base.max():.4f} ({np.median(base):.4f}) | "
             f"{np.sqrt(np.mean(rot**2)):.4f} | {np.mean(rot < target):.0%} (< {target:g}°) | "
+            f"{_share_at_floor(runs, target):.0%} | "
             f"{bias.max():.1e} | {base_bias.max():.1e} | {tau.max():.3f} | {skew.max():.2f} | {within} | {rms} | "
             f"{ratio_rot:.2f} | {ratio_tau:.2f} |")
 
