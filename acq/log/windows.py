@@ -202,7 +202,7 @@ class _Reader:
                 decoder.feed(host_s, data)
 
     def window(self, index: int, start: float, end: float, margin: float, final: bool, read_s: float,
-               span: tuple[float, float] | None) -> LogWindow | None:
+               span: tuple[float, float] | None, orientation: bool = True) -> LogWindow | None:
         for kind, decoder in self.decoders.items():
             self.buffers[kind].add(*decoder.decode(final))
         out: dict[str, object] = {"gx3": None, "phins": None, "adv": None}
@@ -215,7 +215,7 @@ class _Reader:
             if not len(t):
                 continue
             if kind == "gx3":
-                out["gx3"] = gx3_from_table(t, table)
+                out["gx3"] = gx3_from_table(t, table, orientation)
             elif kind == "phins":
                 out["phins"], has_rates = phins_from_table(t, table)
             else:
@@ -655,7 +655,8 @@ def _messages(info: LogInfo, topics: dict[str, str], lo_ns: int | None, hi_ns: i
 def iter_log_windows(path, *, window_s: float = WINDOW_S, margin_s: float = MARGIN_S, slack_s: float = SLACK_S,
                      span: tuple[float, float] | None = None, gx3: str = "gx3", phins: str = "phins",
                      adv: str = "adv", info: LogInfo | None = None, batch: bool = True,
-                     background: bool = False, adv_settings: dict | None = None) -> Iterator[LogWindow]:
+                     background: bool = False, adv_settings: dict | None = None,
+                     orientation: bool = True) -> Iterator[LogWindow]:
     """Windows of the log at ``path`` (module docstring).
 
     window_s, margin_s, slack_s : s. span : (t0, t1) host times (s since the Unix epoch) to
@@ -666,7 +667,9 @@ def iter_log_windows(path, *, window_s: float = WINDOW_S, margin_s: float = MARG
     through the live streams. background : read and decode in a child process, a window ahead
     of the consumer (the same windows; an error there is raised here). adv_settings : the
     Vector's ``fs_hz`` and ``coord_system`` until its own configuration is seen
-    (:class:`acq.nortek.adv_decode.AdvDecoder`).
+    (:class:`acq.nortek.adv_decode.AdvDecoder`). orientation : give the GX3's own orientation
+    (``q_mu_to_w``, from its matrices) when it sends one; False: leave it out (the fusion does not
+    use it, and turning a window's matrices into quaternions costs more than decoding them).
     """
     if not (window_s > 0 and margin_s > 0 and slack_s >= 0):
         raise ValueError(f"need window_s > 0, margin_s > 0, slack_s ≥ 0, got {window_s}, {margin_s}, {slack_s}")
@@ -675,13 +678,13 @@ def iter_log_windows(path, *, window_s: float = WINDOW_S, margin_s: float = MARG
     if not any(f"/{name}/raw" in info.topics for name in names.values()):
         raise LogFileError(f"{path}: none of /{gx3}/raw, /{phins}/raw, /{adv}/raw is in this log")
     options = {"window_s": window_s, "margin_s": margin_s, "slack_s": slack_s, "span": span, "names": names,
-               "batch": batch, "adv_settings": adv_settings}
+               "batch": batch, "adv_settings": adv_settings, "orientation": orientation}
     return _windows_from_child(path, info, options) if background else _windows(path, info, **options)
 
 
 def _windows(path, info: LogInfo, *, window_s: float, margin_s: float, slack_s: float,
              span: tuple[float, float] | None, names: dict[str, str], batch: bool,
-             adv_settings: dict | None) -> Iterator[LogWindow]:
+             adv_settings: dict | None, orientation: bool = True) -> Iterator[LogWindow]:
     reader = _Reader(info, names, batch, adv_settings)
     lo_ns = hi_ns = None
     if span is not None:
@@ -693,14 +696,14 @@ def _windows(path, info: LogInfo, *, window_s: float, margin_s: float, slack_s: 
         if end is None:
             end = read_s + window_s
         while read_s > end + margin_s + slack_s:
-            window = reader.window(index, end - window_s, end, margin_s, False, read_s, span)
+            window = reader.window(index, end - window_s, end, margin_s, False, read_s, span, orientation)
             if window is not None:
                 yield window
                 index += 1
             end += window_s
         reader.feed(kind, read_s, data)
     if end is not None:
-        window = reader.window(index, end - window_s, end, margin_s, True, read_s, span)
+        window = reader.window(index, end - window_s, end, margin_s, True, read_s, span, orientation)
         if window is not None:
             yield window
 

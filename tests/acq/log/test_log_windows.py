@@ -163,6 +163,20 @@ def test_windows_read_in_a_child_process_are_the_same(dive):
     early.close()  # a consumer that stops early ends the reader
 
 
+def test_windows_without_the_gx3_orientation_are_otherwise_the_same(dive):
+    """``orientation=False`` (what `polecal fuse` reads) leaves out the GX3's own orientation alone."""
+    _, path, arrays = dive
+    assert arrays.gx3.q_mu_to_w is not None  # the log has the GX3's matrices
+    full = list(iter_log_windows(path, window_s=40.0))
+    bare = list(iter_log_windows(path, window_s=40.0, orientation=False))
+    assert len(full) == len(bare) >= 3
+    for a, b in zip(full, bare, strict=True):
+        assert a.gx3.q_mu_to_w is not None and b.gx3.q_mu_to_w is None
+        np.testing.assert_array_equal(a.gx3.t_s, b.gx3.t_s)
+        np.testing.assert_array_equal(a.gx3.gyro_radps, b.gx3.gyro_radps)
+        np.testing.assert_array_equal(a.phins.t_s, b.phins.t_s)
+
+
 def test_a_damaged_log_is_reported_from_the_reader_process(dive, tmp_path):
     _, path, _ = dive
     data = bytearray(path.read_bytes())
