@@ -320,7 +320,7 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
     current = CurrentStream(geometry.q_b_to_adv) if has_adv else None
     adv_settings = {"fs_hz": config.adv.sample_rate_hz, "coord_system": config.adv.coord_system}
     windows = iter_log_windows(log, window_s=window_s, span=absolute, info=info, background=background,
-                               adv_settings=adv_settings)
+                               adv_settings=adv_settings, orientation=False)  # the fusion does not use it
     first = next(windows, None)
     strapdown = None
     if first is not None and first.phins is not None and len(first.phins) > 1 and smooth:

@@ -48,7 +48,7 @@ from scipy.spatial.transform import Rotation
 
 from acq.errors import LogFileError
 from acq.log.foxglove_messages import foxglove_log, frame_transforms
-from acq.log.writer import LogWriter
+from acq.log.writer import LogWriter, _json_bytes
 from acq.samples import AdvSamples
 from fusion.errors import FusionError
 from fusion.filters.result import RECORD_KEYS, FusionEvent, FusionResult
@@ -133,8 +133,9 @@ class FusedLogWriter:
                 np.asarray(result.t_s))
         ops = [rows] + _event_ops(result.events)
         if q_b_to_w is not None and self.geometry is not None and len(result):
-            ops += [("json", "/tf", tf, t_ns, None)
-                    for t_ns, tf in pole_transforms(result.t_s, q_b_to_w, result.flex_tilt_rad, self.geometry)]
+            pick = _tf_rows(np.asarray(result.t_s, dtype=float))  # the writer makes the frames of these rows
+            ops.append(("tf", np.asarray(result.t_s)[pick], np.asarray(q_b_to_w)[pick],
+                        np.asarray(result.flex_tilt_rad)[pick], self.geometry))
         self._sink.write(ops)
 
     def write_events(self, events: list[FusionEvent]) -> None:
@@ -166,6 +167,13 @@ class FusedLogWriter:
         self.close()
 
 
+def _tf_rows(t_s: np.ndarray, rate_hz: float = TF_RATE_HZ) -> np.ndarray:
+    """Indices of the first sample of each ``1/rate_hz`` interval of ``t_s`` (N,) s (rows of those alone
+    give themselves back)."""
+    slot = np.floor(t_s * rate_hz)
+    return np.flatnonzero(np.concatenate([[True], np.diff(slot) > 0]))
+
+
 def pole_transforms(t_s: np.ndarray, q_b_to_w: np.ndarray, flex_tilt_rad: np.ndarray, geometry: Geometry,
                     rate_hz: float = TF_RATE_HZ) -> list[tuple[int, dict]]:
     """``(log time ns, foxglove.FrameTransforms)`` of the pole at the first sample of each
@@ -173,8 +181,7 @@ def pole_transforms(t_s: np.ndarray, q_b_to_w: np.ndarray, flex_tilt_rad: np.nda
     mount with the fused flex tilt δθ (N, 3) rad, b: R_μb(t) = Exp(δθ) R_μb, DESIGN.md §5.5; the
     GX3 swung about the pivot, ``p + Exp(δθ)(l − p)``), gx3 → adv (rigid on the same pole)."""
     t_s = np.asarray(t_s, dtype=float)
-    slot = np.floor(t_s * rate_hz)
-    pick = np.flatnonzero(np.concatenate([[True], np.diff(slot) > 0]))
+    pick = _tf_rows(t_s, rate_hz)
     flex = Rotation.from_rotvec(np.asarray(flex_tilt_rad, dtype=float)[pick])
     r_b_mu = Rotation.from_quat(geometry.q_b_to_mu, scalar_first=True)
     r_mu_b = flex * r_b_mu.inv()
@@ -223,12 +230,16 @@ def _event_ops(events: list[FusionEvent]) -> list[tuple]:
 
 
 def _apply(log: LogWriter, ops: list[tuple]) -> None:
-    """Write ``ops`` to ``log``: ("config", obj, t_ns), ("json", topic, obj, t_ns, schema) or
-    ("rows", topic, schema, names, columns, t_s) — one message per row, :func:`json_rows`."""
+    """Write ``ops`` to ``log``: ("config", obj, t_ns), ("json", topic, obj, t_ns, schema),
+    ("rows", topic, schema, names, columns, t_s) — one message per row, :func:`json_rows` — or
+    ("tf", t_s, q_b_to_w, flex_tilt_rad, geometry) — ``/tf`` of those rows, :func:`pole_transforms`."""
     for op in ops:
         if op[0] == "rows":
             _, topic, schema, names, columns, t_s = op
             log.write_encoded_many(topic, json_rows(names, columns), _ns(t_s), schema)
+        elif op[0] == "tf":
+            frames = pole_transforms(*op[1:])
+            log.write_encoded_many("/tf", [_json_bytes(tf) for _, tf in frames], [t for t, _ in frames])
         elif op[0] == "json":
             _, topic, obj, t_ns, schema = op
             log.write_json(topic, obj, t_ns, schema_name=schema)
