@@ -81,6 +81,7 @@ def test_swapped_ports_are_named_on_screen_within_10_s(tmp_path):
                 while "NO BYTE" not in rendered_text(app):  # the PHINS port's check ends 5 s after opening
                     assert time.monotonic() - start < 10.0, f"no finding on the PHINS port:\n{rendered_text(app)}"
                     await pilot.pause(0.2)
+                app.clear_notifications()  # the toast (checked above) would cover the notice lines on 80×24
                 await pilot.pause(0.6)
                 small = rendered_text(app), cells_shown_whole(app, "devices"), app.screen.query_one("#devices")
                 await pilot.resize_terminal(120, 40)
