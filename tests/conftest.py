@@ -3,6 +3,11 @@
 The suite leaves ``git status`` clean: tests write only into ``tmp_path``. When the tests run from
 a git checkout, the status is taken at the start of the session and again at its end; a file the
 run created, changed or deleted fails the session, naming the files.
+
+Run in parallel (``-n 2 --dist loadgroup``, pytest-xdist; README's test command), the tests that drive
+devices in real time — serial ports on pseudo-terminals, emulators, the deck's terminal UI, a README
+block that logs — share one worker and run there in turn (:data:`REAL_TIME`), so that two of them never
+compete for the processor their timing needs; the other workers take the rest.
 """
 
 from __future__ import annotations
@@ -53,6 +58,19 @@ def changed_files(before: dict, after: dict) -> list[str]:
         code = after[path][0] if path in after else "back to clean:"
         lines.append(f"{code} {path}")
     return lines
+
+
+REAL_TIME = ("tests/acq/record/", "tests/acq/link/", "tests/acq/device/", "tests/polecal/deck/",
+             "tests/acq/gx3/test_gx3_emulator.py", "tests/acq/mip/test_mip_emulator.py",
+             "tests/acq/nortek/test_nortek_emulator.py", "tests/polecal/test_readme.py", "tests/polecal/test_demo.py")
+"""Test files and folders (from the checkout's root) whose tests run devices in real time (module docstring)."""
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    for item in items:
+        path = Path(str(item.fspath)).resolve()
+        if path.is_relative_to(ROOT) and path.relative_to(ROOT).as_posix().startswith(REAL_TIME):
+            item.add_marker(pytest.mark.xdist_group("real-time"))
 
 
 def pytest_sessionstart(session) -> None:
