@@ -53,6 +53,7 @@ import signal
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 from mcap.exceptions import McapError
@@ -66,6 +67,7 @@ from acq.gx3.framer import _accept_set, _Grammar, _ScanState
 from acq.gx3.framer import scan as gx3_scan
 from acq.gx3.table import FLAG_LITTLE_ENDIAN
 from acq.log.arrays import (
+    PHINS_KEYS,
     adv_samples,
     disciplined,
     gx3_from_table,
@@ -83,7 +85,7 @@ from acq.mip.batch import locate as mip_locate
 from acq.mip.table import CHECKSUM_LEN as MIP_CHECKSUM_LEN
 from acq.mip.table import HEADER_LEN as MIP_HEADER_LEN
 from acq.nortek.adv_decode import AdvDecoder, AdvRows
-from acq.phins.nmea_epoch import EpochAssembler
+from acq.phins.nmea_epoch import EpochAssembler, epoch_fields
 from acq.phins.nmea_framer import NmeaFramer
 from acq.phins.stdbin_batch import _INCOMPLETE as _STDBIN_INCOMPLETE
 from acq.phins.stdbin_batch import _INVALID as _STDBIN_INVALID
@@ -524,15 +526,21 @@ _PHINS_FLOATS = ("utc_s", "roll_rad", "pitch_rad", "heading_rad", "rates_b_radps
                  "lat_deg", "lon_deg", "depth_m")
 
 
+_NMEA_EPOCH_KEYS = ("time_utc_s", *PHINS_KEYS)
+"""The NMEA epoch fields the batch decoder keeps: its time of day and the table's (:func:`phins_table`)."""
+
+
 class PhinsBatchDecoder:
     """A PHINS port's reads (Std Bin, NMEA or both) decoded as :class:`acq.device.streams.PhinsStream`
     decodes them, with Std Bin a window at a time by :mod:`acq.phins.stdbin_batch`.
 
     Std Bin telegrams are stamped as :class:`Gx3BatchDecoder` stamps frames and their 100 µs
-    validity time unwrapped across midnight (:class:`acq.clock.tick_unwrap.TickUnwrapper`). NMEA goes
-    through the streaming framer and epoch assembler read by read — only reads holding a ``$``
-    (or following one the framer still holds), so a Std Bin port costs a framer call for about
-    one read in two. Epochs are kept in stream order (read, then offset); once a Std Bin epoch has
+    validity time unwrapped across midnight (:class:`acq.clock.tick_unwrap.TickUnwrapper`). NMEA: the
+    reads since the last :meth:`decode` go through the streaming framer in one call (its vectorised
+    path) and the epoch assembler frame by frame; an epoch is stamped with the read in which the
+    frame closing it became complete — its line end, or the byte after it when it has none (the
+    framer holds a sentence that may still grow one) — the read the live stream decodes it in.
+    Epochs are kept in stream order (read, then offset); once a Std Bin epoch has
     been seen, NMEA epochs are dropped — unless ``keep_nmea`` (the whole-log reader
     :func:`read_channels` decides once it has seen the whole port). The table's ``stdbin`` column
     says which epochs are Std Bin.
@@ -542,42 +550,59 @@ class PhinsBatchDecoder:
         self.reads = _Reads()
         self.keep_nmea = keep_nmea
         self.nmea = NmeaFramer()
-        self.epochs = EpochAssembler()
+        self.epochs = EpochAssembler(merge=partial(epoch_fields, keys=_NMEA_EPOCH_KEYS))
         self.nmea_time = TickUnwrapper(1_000_000, modulus=SECONDS_PER_DAY * 1_000_000)
         self.stdbin_time = TickUnwrapper(10_000, modulus=SECONDS_PER_DAY * 10_000)
         self.stdbin_seen = False
         self._first_read = 0    # stream index of the first read in self.reads
         self._count = 0         # reads fed
-        self._unfed = 0         # bytes not given to the NMEA framer (its offsets lag by this much)
+        self.nmea_reads = _Reads()  # the reads from the first byte the NMEA framer may still hold
+        self._nmea_first_read = 0   # stream index of the first read in self.nmea_reads
+        self._nmea_base = 0         # stream offset of self.nmea_reads.buf[0]
+        self._nmea_fed = 0          # bytes of self.nmea_reads.buf given to the framer
         self._nmea_rows: list[tuple[int, int, float, float, dict]] = []  # read, offset, host, dev, payload
 
     def feed(self, host_s: float, data: bytes) -> None:
         if not data:
             return
         self.reads.feed(host_s, data)
-        if self.nmea.buffered or b"$" in data:
-            for frame in self.nmea.feed(data):
-                if frame.message.type.startswith(("unknown", "malformed")):
-                    continue  # on a mixed port (PhinsPortFramer)
-                for epoch in self.epochs.push(frame.message):
-                    self._nmea_epoch(epoch, frame.offset + self._unfed, host_s)
-        else:
-            self._unfed += len(data)
+        self.nmea_reads.feed(host_s, data)
         self._count += 1
 
-    def _nmea_epoch(self, epoch, offset: int, host_s: float) -> None:
-        payload = {"type": epoch.type, **epoch.fields}
+    def _frame_nmea(self) -> None:
+        """The NMEA epochs of the reads fed since the last call (class docstring)."""
+        reads = self.nmea_reads
+        base = self._nmea_base
+        for frame in self.nmea.feed(bytes(reads.buf[self._nmea_fed:])):
+            if frame.message.type.startswith(("unknown", "malformed")):
+                continue  # on a mixed port (PhinsPortFramer)
+            epochs = self.epochs.push(frame.message)
+            if not epochs:
+                continue
+            raw = frame.raw
+            complete = frame.offset - base + len(raw) + (0 if raw.endswith(b"\n") else 1)  # bytes it needed
+            k = bisect.bisect_left(reads.ends, complete)
+            for epoch in epochs:
+                self._nmea_epoch(epoch, frame.offset, reads.hosts[k], self._nmea_first_read + k)
+        cut = len(reads.buf) - self.nmea.buffered
+        self._nmea_first_read += reads.consume(cut)
+        self._nmea_base += cut
+        self._nmea_fed = len(reads.buf)
+
+    def _nmea_epoch(self, fields: dict, offset: int, host_s: float, read: int) -> None:
+        payload = {"type": "epoch", **fields}
         if not is_phins_sample(payload):
             return
-        t_day = epoch.fields.get("time_utc_s")
+        t_day = fields.get("time_utc_s")
         dev = math.nan
         if t_day is not None and t_day == t_day:
             dev = self.nmea_time.update(int(round(t_day * 1e6)) % (SECONDS_PER_DAY * 1_000_000))
-        self._nmea_rows.append((self._count, offset, host_s, dev, payload))
+        self._nmea_rows.append((read, offset, host_s, dev, payload))
 
     def decode(self, final: bool = False) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         """(host (N,) s, device time (N,) s or NaN, :data:`~acq.log.arrays.PHINS_KEYS` table) of the
         navigation epochs returned by the reads fed so far."""
+        self._frame_nmea()
         buf = bytes(self.reads.buf)
         cap = stdbin_decode_capture(buf)
         cut = len(buf) - cap.buffered

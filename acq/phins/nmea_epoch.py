@@ -27,14 +27,14 @@ earlier in :data:`EPOCH_TYPES` wins (HEHDT heading over HSATIT's, ATITUD roll ov
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
 from acq.message import Message
 from acq.phins.nmea_table import STANDARD_BURST
 
-__all__ = ["EPOCH_TYPES", "BurstSplitter", "EpochAssembler", "epoch_columns", "epoch_message"]
+__all__ = ["EPOCH_TYPES", "BurstSplitter", "EpochAssembler", "epoch_columns", "epoch_fields", "epoch_message"]
 
 #: Navigation sentence types that form epochs, in field-precedence order.
 EPOCH_TYPES = STANDARD_BURST + (
@@ -81,12 +81,28 @@ def epoch_message(messages: Sequence[Message]) -> Message:
     return Message("nmea", "epoch", fields, {m.type: dict(m.raw) for m in messages})
 
 
-class EpochAssembler:
-    """Push decoded NMEA messages one by one; get epoch messages as bursts complete."""
+def epoch_fields(messages: Sequence[Message], keys: Iterable[str]) -> dict:
+    """The fields ``keys`` of :func:`epoch_message` of ``messages`` (those the burst has), without making
+    the epoch: for a reader of a few fields, the merge alone (every field and raw value copied per
+    epoch cost 20 times more)."""
+    out: dict = {}
+    for m in sorted(messages, key=lambda m: _RANK[m.type]):
+        fields = m.fields
+        for k in keys:
+            if k not in out and k in fields:
+                out[k] = fields[k]
+    return out
 
-    def __init__(self, start_types: Iterable[str] = ("HEHDT",), end_types: Iterable[str] = ("PIXSE,HT_STS",)):
+
+class EpochAssembler:
+    """Push decoded NMEA messages one by one; get epoch messages as bursts complete — or, with
+    ``merge``, what it makes of each burst's messages (e.g. ``functools.partial(epoch_fields, keys=…)``)."""
+
+    def __init__(self, start_types: Iterable[str] = ("HEHDT",), end_types: Iterable[str] = ("PIXSE,HT_STS",),
+                 merge: Callable[[Sequence[Message]], object] = epoch_message):
         self._splitter = BurstSplitter(start_types, end_types)
         self._members: list[Message] = []
+        self._merge = merge
 
     def push(self, message: Message) -> list[Message]:
         """Epochs completed by ``message`` (zero, one, or two when it both ends one and is an end type)."""
@@ -103,9 +119,9 @@ class EpochAssembler:
         """Close the open epoch, if any (end of stream)."""
         return [self._close()] if self._members else []
 
-    def _close(self) -> Message:
+    def _close(self):
         members, self._members = self._members, []
-        return epoch_message(members)
+        return self._merge(members)
 
 
 def epoch_columns(columns: Mapping[str, Mapping[str, np.ndarray]], start_types: Iterable[str] = ("HEHDT",),

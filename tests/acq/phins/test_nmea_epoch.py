@@ -1,6 +1,7 @@
 """Bursts → navigation epochs, on the real bursts of the vectors (lines 1–6 and 22–34)."""
 
 import math
+from functools import partial
 
 import numpy as np
 import pytest
@@ -9,7 +10,7 @@ from hypothesis import strategies as st
 
 from acq.message import Message
 from acq.phins.nmea_codec import decode_sentence, frame_body
-from acq.phins.nmea_epoch import EpochAssembler
+from acq.phins.nmea_epoch import EpochAssembler, epoch_fields
 from acq.phins.nmea_framer import decode_capture
 from tests.paths import TEST_DATA
 
@@ -118,3 +119,22 @@ def test_batch_epochs_equal_streaming_epochs_with_lost_sentences(bursts):
         if name in cols:
             want = [e.fields.get(name, math.nan if cols[name].dtype.kind == "f" else 0) for e in streaming]
             np.testing.assert_array_equal(cols[name], want)
+
+
+@settings(max_examples=60, deadline=None)
+@given(bursts=st.lists(st.tuples(st.sampled_from([ROCK, ATL]), st.sets(st.integers(0, 12), max_size=3)),
+                       min_size=1, max_size=6),
+       keys=st.lists(st.sampled_from(["heading_rad", "roll_rad", "pitch_rad", "time_utc_s", "lat_deg", "depth_m",
+                                      "vel_ned_mps", "rates_b_radps", "user_status", "no_such_field"]),
+                     min_size=1, max_size=5, unique=True))
+def test_an_assembler_merging_a_few_fields_gives_the_epochs_fields(bursts, keys):
+    """``merge=epoch_fields`` (what a reader of a few fields uses): the same bursts, and each one's
+    fields ``keys`` as the full epoch has them, precedence included (real bursts, sentences lost)."""
+    lines = [ln for burst, lost in bursts for i, ln in enumerate(burst) if i not in lost]
+    full = epochs_of(lines)
+    few = epochs_of(lines, merge=partial(epoch_fields, keys=keys))
+    assert len(few) == len(full)
+    for got, epoch in zip(few, full, strict=True):
+        assert set(got) == {k for k in keys if k in epoch.fields}
+        for k, value in got.items():
+            np.testing.assert_array_equal(value, epoch.fields[k])
