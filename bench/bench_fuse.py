@@ -1,8 +1,8 @@
 """`polecal fuse`: throughput and peak memory against the log's duration (issue 6 §4).
 
 Input: simulated ``dive`` runs (seed 7, 100 Hz GX3, 20 Hz Std Bin PHINS, 16 Hz ADV) written as
-raw-channel logs by :func:`polecal.sim_log.write_sim_log`, of 20 min and 2 h (``--quick``:
-10 min). Each measurement runs in a fresh child process, so its peak RSS (``ru_maxrss``,
+raw-channel logs by :func:`polecal.sim_log.write_sim_log`, of 20 min, 1 h (issue 17's target) and 2 h
+(``--quick``: 10 min). Each measurement runs in a fresh child process, so its peak RSS (``ru_maxrss``,
 interpreter and imports included) is its own:
 
 * ``polecal fuse LOG --out FUSED.mcap`` — windowed reading with the batch decoders, full
@@ -124,7 +124,7 @@ def _child(script: str, *args) -> dict:
 
 
 def run(quick: bool = False) -> list[Result]:
-    durations = (600.0,) if quick else (1200.0, 7200.0)
+    durations = (600.0,) if quick else (1200.0, 3600.0, 7200.0)
     results = []
     with tempfile.TemporaryDirectory() as tmp:
         for duration in durations:
