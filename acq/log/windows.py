@@ -555,25 +555,25 @@ class PhinsBatchDecoder:
         self.stdbin_time = TickUnwrapper(10_000, modulus=SECONDS_PER_DAY * 10_000)
         self.stdbin_seen = False
         self._first_read = 0    # stream index of the first read in self.reads
-        self._count = 0         # reads fed
-        self.nmea_reads = _Reads()  # the reads from the first byte the NMEA framer may still hold
+        self.nmea_reads = _Reads()  # the reads from the first byte the NMEA framer still holds (those end it)
         self._nmea_first_read = 0   # stream index of the first read in self.nmea_reads
         self._nmea_base = 0         # stream offset of self.nmea_reads.buf[0]
-        self._nmea_fed = 0          # bytes of self.nmea_reads.buf given to the framer
         self._nmea_rows: list[tuple[int, int, float, float, dict]] = []  # read, offset, host, dev, payload
 
     def feed(self, host_s: float, data: bytes) -> None:
-        if not data:
-            return
         self.reads.feed(host_s, data)
         self.nmea_reads.feed(host_s, data)
-        self._count += 1
+
+    def feed_many(self, hosts: list[float], datas: list[bytes]) -> None:
+        """:meth:`feed` of each read in turn (host times ``hosts`` s, bytes ``datas``)."""
+        self.reads.feed_many(hosts, datas)
+        self.nmea_reads.feed_many(hosts, datas)
 
     def _frame_nmea(self) -> None:
         """The NMEA epochs of the reads fed since the last call (class docstring)."""
         reads = self.nmea_reads
         base = self._nmea_base
-        for frame in self.nmea.feed(bytes(reads.buf[self._nmea_fed:])):
+        for frame in self.nmea.feed(bytes(reads.buf[self.nmea.buffered:])):  # the framer holds the rest
             if frame.message.type.startswith(("unknown", "malformed")):
                 continue  # on a mixed port (PhinsPortFramer)
             epochs = self.epochs.push(frame.message)
@@ -587,7 +587,6 @@ class PhinsBatchDecoder:
         cut = len(reads.buf) - self.nmea.buffered
         self._nmea_first_read += reads.consume(cut)
         self._nmea_base += cut
-        self._nmea_fed = len(reads.buf)
 
     def _nmea_epoch(self, fields: dict, offset: int, host_s: float, read: int) -> None:
         payload = {"type": "epoch", **fields}
