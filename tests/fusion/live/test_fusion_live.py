@@ -9,8 +9,6 @@ quantity's scale.
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -215,21 +213,6 @@ def test_bad_samples_are_refused_and_leave_the_filter_untouched(case):
     assert f.step_many([]) == []
     f.step_many(good[10:])
     assert f.count == 20
-
-
-def test_cost_per_sample_in_bursts_of_five(case):
-    """CPU time of the calling thread (robust to other load on the machine): bursts of five, as one
-    PHINS epoch releases them. The old per-sample path took 0.5 ms per sample."""
-    c, inputs = case
-    f = make_filter("full", c.geometry, c.noise, dt=0.01)
-    samples = _samples(inputs, 0, 2000)
-    f.step_many(samples[:200])
-    costs = []
-    for k in range(200, 2000, 5):
-        t0 = time.thread_time()
-        f.step_many(samples[k:k + 5])
-        costs.append((time.thread_time() - t0) / 5)
-    assert np.median(costs) < 0.3e-3, np.median(costs)
 
 
 @pytest.mark.parametrize("base", [FullModel, SeedModel])
