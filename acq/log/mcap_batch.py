@@ -5,7 +5,8 @@
 updated — about 10 µs a message, most of what writing a fused log costs. :func:`add_messages`
 writes the same records for a whole batch: the 31-byte headers (opcode, record length, channel,
 sequence, log and publish time; MCAP spec, "Message") laid out by one numpy structured array, the
-payloads joined behind them, the index entries and statistics updated once. Chunks close where
+payloads joined behind them, the index entries and statistics updated once, the chunk's message
+index of the channel written from one array at the chunk's end. Chunks close where
 ``add_message`` would close them (after the record that takes the chunk past the Writer's
 ``chunk_size``), so the file is byte for byte the one ``add_message`` writes
 (tests/acq/log/test_mcap_batch.py).
@@ -20,6 +21,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from mcap.opcode import Opcode
 from mcap.records import MessageIndex
 from mcap.writer import Writer
 
@@ -32,6 +34,21 @@ HEADER = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel_id", "<u2"), (
 """A Message record before its data: opcode, record length (the bytes after it), then the message's fields."""
 FIELDS_LEN = HEADER.itemsize - 9
 """Bytes of a Message record's fields before its data (channel id, sequence, log and publish time)."""
+
+
+class _PackedIndex(MessageIndex):
+    """A chunk's MessageIndex record of one channel written from one numpy array (MCAP spec, "Message
+    Index": channel id, byte length, then (log time, offset) pairs as uint64) instead of two
+    ``write8`` calls per entry — the same bytes. ``records`` stays the list of (log time, offset)
+    tuples that ``Writer.add_message`` appends to."""
+
+    def write(self, stream) -> None:
+        entries = np.array(self.records, dtype="<u8").reshape(-1, 2)
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(entries.nbytes)
+        stream.write(entries.tobytes())
+        stream.finish_record()
 
 
 def _internals(writer: Writer):
@@ -97,8 +114,9 @@ def _append(builder, statistics, channel_id: int, times: np.ndarray, payloads, h
         builder.message_start_time = min(builder.message_start_time, t_lo)
     builder.message_end_time = max(builder.message_end_time, t_hi)
     index = builder.message_indices.get(channel_id)
-    if not index:
-        index = builder.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+    if not isinstance(index, _PackedIndex):
+        records = index.records if index else []
+        index = builder.message_indices[channel_id] = _PackedIndex(channel_id=channel_id, records=records)
     index.records.extend(zip(times.tolist(), offsets.tolist(), strict=True))
     builder.num_messages += len(times)
     statistics.message_start_time = t_lo if statistics.message_count == 0 else min(statistics.message_start_time, t_lo)

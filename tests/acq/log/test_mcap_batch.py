@@ -12,18 +12,18 @@ from mcap.writer import CompressionType, IndexType, Writer
 from acq.log.mcap_batch import _internals, add_messages
 
 
-def _file(batches, *, batched: bool, chunk_size: int, chunked: bool = True) -> bytes:
+def _file(batches, *, batched: bool | str, chunk_size: int, chunked: bool = True) -> bytes:
     """An MCAP file of ``batches`` [(channel, [(t_ns, data), …], first_sequence)], written with
-    add_messages (``batched``) or add_message per message."""
+    add_messages (``batched``), add_message per message, or ("alternate") the two in turn."""
     out = io.BytesIO()
     writer = Writer(out, chunk_size=chunk_size, compression=CompressionType.ZSTD, index_types=IndexType.ALL,
                     use_chunking=chunked)
     writer.start("test", "polecal")
     schema = writer.register_schema("s", "jsonschema", b"{}")
     ids = [writer.register_channel(f"/t{i}", "json", schema) for i in range(3)]
-    for channel, messages, sequence in batches:
+    for k, (channel, messages, sequence) in enumerate(batches):
         times, payloads = [t for t, _ in messages], [d for _, d in messages]
-        if batched:
+        if batched is True or (batched == "alternate" and k % 2):
             add_messages(writer, ids[channel], times, payloads, sequence)
         else:
             for i, (t, d) in enumerate(messages):
@@ -54,6 +54,16 @@ def test_a_batch_writes_the_bytes_add_message_writes(chunk_size):
     assert _file(batches, batched=True, chunk_size=chunk_size) == plain
     reader = make_reader(io.BytesIO(plain))
     assert sum(1 for _ in reader.iter_messages()) == sum(len(m) for _, m, _ in batches)
+
+
+def test_single_messages_and_batches_on_one_channel_share_its_index():
+    """A channel whose chunk index was begun by add_message and continued by a batch (and back):
+    one MessageIndex record per channel and chunk, entries in order, the bytes add_message writes."""
+    rng = random.Random(3)
+    batches = [(0, messages, sequence) for _, messages, sequence in _batches(rng, 8)]
+    plain = _file(batches, batched=False, chunk_size=1 << 20)
+    assert _file(batches, batched="alternate", chunk_size=1 << 20) == plain
+    assert _file(batches, batched="alternate", chunk_size=2048) == _file(batches, batched=False, chunk_size=2048)
 
 
 @settings(max_examples=30, deadline=None)
