@@ -3,16 +3,21 @@
 ``foxglove.Log`` of a device or fusion event (:func:`foxglove_log`, for the Log panel) and
 ``foxglove.FrameTransform(s)`` (:func:`frame_transform`, :func:`frame_transforms`, for the 3D
 panel), field for field as foxglove-sdk's ``schemas/jsonschema`` define them; times are
-``{sec, nsec}`` since the Unix epoch.
+``{sec, nsec}`` since the Unix epoch. :func:`frame_transforms_json` writes many pole frames at
+once, the bytes the log writer makes of :func:`frame_transforms`' dicts.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
+
+import numpy as np
+import orjson
 
 from acq.log.schemas import LOG_LEVELS
 
-__all__ = ["foxglove_log", "frame_transform", "frame_transforms"]
+__all__ = ["foxglove_log", "frame_transform", "frame_transforms", "frame_transforms_json"]
 
 _WARNING_KINDS = frozenset({"disconnect", "open_failed", "framer_errors", "clock_reset", "clock_step",
                             "clock_glitch", "gap", "adapt"})
@@ -77,3 +82,43 @@ def frame_transforms(t_ns: int, q_b_to_w, lever_mu_b_m, q_mu_to_b, lever_adv_mu_
     return {"transforms": [_transform(t, "world", "body", (0.0, 0.0, 0.0), q_b_to_w),
                            _transform(t, "body", "gx3", lever_mu_b_m, q_mu_to_b),
                            _transform(t, "gx3", "adv", lever_adv_mu_mu, q_adv_to_mu)]}
+
+
+def _transform_template(parent: str, child: str, translation: bytes, rotation: bytes) -> bytes:
+    """One FrameTransform of :func:`_transform` as a bytes %-template: its time ``%s`` twice (sec, nsec),
+    then the given translation and rotation texts (their own %s or numbers)."""
+    names = orjson.dumps({"parent_frame_id": parent, "child_frame_id": child})[1:-1]
+    return (b'{"timestamp":{"sec":%s,"nsec":%s},' + names + b',"translation":' + translation
+            + b',"rotation":' + rotation + b"}")
+
+
+def frame_transforms_json(t_ns: list[int], q_b_to_w: np.ndarray, lever_mu_b_m: np.ndarray, q_mu_to_b: np.ndarray,
+                          lever_adv_mu_mu, q_adv_to_mu, encode: Callable[[dict], bytes]) -> list[bytes]:
+    """Compact JSON of :func:`frame_transforms` at each of the times ``t_ns`` (N ints, ns), with
+    ``q_b_to_w`` (N, 4), ``lever_mu_b_m`` (N, 3), ``q_mu_to_b`` (N, 4) per frame and the gx3 → adv
+    transform constant — byte for byte what ``encode`` (the log writer's compact JSON) makes of
+    those dicts, from one orjson call for the numbers and one template. A frame with a value that
+    is not a number is its dict through ``encode`` (whose rule for such values holds)."""
+    xyzw = b'{"x":%s,"y":%s,"z":%s,"w":%s}'
+    const = orjson.dumps({"x": 0.0, "y": 0.0, "z": 0.0})
+    adv = tuple(float(v) for v in lever_adv_mu_mu)
+    w, x, y, z = (float(v) for v in q_adv_to_mu)
+    template = b'{"transforms":[' + b",".join([
+        _transform_template("world", "body", const, xyzw),
+        _transform_template("body", "gx3", b'{"x":%s,"y":%s,"z":%s}', xyzw),
+        _transform_template("gx3", "adv", orjson.dumps(dict(zip("xyz", adv, strict=True))),
+                            orjson.dumps({"x": x, "y": y, "z": z, "w": w}))]) + b"]}"
+    n = len(t_ns)
+    if n == 0:
+        return []
+    q_bw, gx3, q_mb = (np.asarray(a, dtype=float).reshape(n, -1) for a in (q_b_to_w, lever_mu_b_m, q_mu_to_b))
+    floats = np.concatenate([q_bw[:, [1, 2, 3, 0]], gx3, q_mb[:, [1, 2, 3, 0]]], axis=1)  # (N, 11)
+    good = np.isfinite(floats).all(axis=1)
+    numbers = orjson.dumps(np.where(good[:, None], floats, 0.0), option=orjson.OPT_SERIALIZE_NUMPY)[2:-2]
+    rows = [row.split(b",") for row in numbers.split(b"],[")]
+    times = [tuple(str(v).encode() for v in divmod(int(t), 1_000_000_000)) for t in t_ns]
+    out = [template % (sec, nsec, *r[:4], sec, nsec, *r[4:], sec, nsec) for (sec, nsec), r in zip(times, rows,
+                                                                                                  strict=True)]
+    for i in np.flatnonzero(~good).tolist():
+        out[i] = encode(frame_transforms(t_ns[i], q_bw[i], gx3[i], q_mb[i], adv, (w, x, y, z)))
+    return out

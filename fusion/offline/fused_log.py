@@ -3,7 +3,8 @@ the current resolved and averaged chunk by chunk without seams, and its CSV / Ne
 
 Fused log (:class:`FusedLogWriter`, an :class:`acq.log.writer.LogWriter`; JSON with JSON Schema,
 ``log_time`` = the sample's time on the PHINS clock, ns since the Unix epoch; numbers of the
-per-sample topics written ``%.9g`` by :func:`json_rows`, a NaN left out; by ``polecal fuse``
+per-sample topics written at 9 significant digits by :func:`~fusion.offline.json_rows.json_rows`, a
+NaN left out; by ``polecal fuse``
 from a child process, so that formatting and compression overlap with the fusion):
 
 =======================  =========================  ==================================================
@@ -33,7 +34,6 @@ where the input was cut into chunks (:class:`CurrentStream`).
 
 from __future__ import annotations
 
-import json
 import multiprocessing
 import queue
 import signal
@@ -47,17 +47,19 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from acq.errors import LogFileError
-from acq.log.foxglove_messages import foxglove_log, frame_transforms
+from acq.log.foxglove_messages import foxglove_log, frame_transforms, frame_transforms_json
 from acq.log.writer import LogWriter, _json_bytes
 from acq.samples import AdvSamples
 from fusion.errors import FusionError
 from fusion.filters.result import RECORD_KEYS, FusionEvent, FusionResult
 from fusion.model.inputs import Geometry
+from fusion.offline.json_rows import json_rows
 from fusion.product.current import CurrentResult, current_ned
+from fusion.rowwise import quat_product, rotate_by, rotvec_quat
 
 __all__ = ["AVERAGE_TOPICS", "MOTION_EXTRA", "SPAN_S", "TF_RATE_HZ", "AttitudeQueue", "CurrentBatch",
            "CurrentExport", "CurrentStream", "FusedLogWriter", "MotionCsv", "json_rows", "live_messages",
-           "pole_transforms"]
+           "pole_transforms", "pole_transforms_json"]
 
 MOTION_EXTRA = ("sigma_v_adv_ned_mps", "flex_tilt_rad", "nis", "alpha")
 """Motion keys beyond the contract: ADV head velocity 1σ [3], flex tilt [3] rad (b), the gyro
@@ -75,37 +77,6 @@ _VECTORS = RECORD_KEYS + ("sigma_v_adv_ned_mps", "flex_tilt_rad")
 
 def _ns(t_s: np.ndarray) -> list[int]:
     return np.round(np.asarray(t_s) * 1e9).astype(np.int64).tolist()
-
-
-def json_rows(names: tuple[str, ...], columns: list[np.ndarray]) -> list[bytes]:
-    """Compact JSON objects ``{name: value, …}``, one per row of ``columns`` ((N,) or (N, k) floats:
-    a number or a list of k numbers per name), from one bytes %-template — no ``json.dumps`` per row.
-
-    Numbers are written ``%.9g``: 9 significant digits give back every float32 exactly (the GX3
-    sends float32) and a float64 to 5·10⁻¹⁰ relative — a million times finer than the
-    uncertainties the fusion reports with its values (``sigma_*``), and the precision of the
-    motion CSV. A value that is not a number (NaN, ±inf; a vector with such a component) is left
-    out of its row: its key is missing (:mod:`acq.log.schemas`).
-    """
-    parts, blocks = [], []
-    for name, column in zip(names, columns, strict=True):
-        column = np.asarray(column, dtype=float)
-        width = 1 if column.ndim == 1 else column.shape[1]
-        key = json.dumps(name).replace("%", "%%")
-        parts.append((f"{key}:" + ("%.9g" if column.ndim == 1 else "[" + ",".join(["%.9g"] * width) + "]"), width))
-        blocks.append(column.reshape(len(column), width))
-    template = ("{" + ",".join(p for p, _ in parts) + "}").encode()
-    block = np.concatenate(blocks, axis=1) if blocks else np.empty((0, 0))
-    rows = [template % tuple(row) for row in block.tolist()]
-    finite = np.isfinite(block)
-    for i in np.flatnonzero(~finite.all(axis=1)).tolist():
-        kept, start = [], 0
-        for part, width in parts:
-            if finite[i, start:start + width].all():
-                kept.append(part % tuple(block[i, start:start + width].tolist()))
-            start += width
-        rows[i] = ("{" + ",".join(kept) + "}").encode()
-    return rows
 
 
 class FusedLogWriter:
@@ -171,7 +142,27 @@ def _tf_rows(t_s: np.ndarray, rate_hz: float = TF_RATE_HZ) -> np.ndarray:
     """Indices of the first sample of each ``1/rate_hz`` interval of ``t_s`` (N,) s (rows of those alone
     give themselves back)."""
     slot = np.floor(t_s * rate_hz)
-    return np.flatnonzero(np.concatenate([[True], np.diff(slot) > 0]))
+    return np.flatnonzero(np.concatenate([[len(slot) > 0], np.diff(slot) > 0]))
+
+
+def _pole_frames(t_s: np.ndarray, q_b_to_w: np.ndarray, flex_tilt_rad: np.ndarray, geometry: Geometry,
+                 rate_hz: float) -> tuple:
+    """(log times ns, q_b_to_w (K, 4), gx3 origin in b (K, 3), q_mu_to_b (K, 4), adv origin in μ (3,),
+    q_adv_to_mu (4,)) of the pole's frames at the first sample of each ``1/rate_hz`` interval
+    (:func:`pole_transforms`)."""
+    t_s = np.asarray(t_s, dtype=float)
+    pick = _tf_rows(t_s, rate_hz)
+    tilt = np.asarray(flex_tilt_rad, dtype=float)[pick]
+    q_b_mu = np.asarray(geometry.q_b_to_mu, dtype=float)
+    p, lever = geometry.pivot_m, geometry.lever_arm_m
+    with np.errstate(invalid="ignore"):  # a tilt that is not a number gives a frame without those keys
+        q_mu_b = quat_product(rotvec_quat(tilt), (q_b_mu * [1.0, -1.0, -1.0, -1.0])[None])  # Exp(δθ) R_μb
+        (gx3_b,) = rotate_by(tilt, lever - p)
+    r_b_mu = Rotation.from_quat(q_b_mu, scalar_first=True)
+    adv_mu = r_b_mu.apply(geometry.adv_lever_arm_m - lever)
+    q_adv_mu = (r_b_mu * Rotation.from_quat(geometry.q_b_to_adv, scalar_first=True).inv()).as_quat(scalar_first=True)
+    t_ns = np.round(t_s[pick] * 1e9).astype(np.int64).tolist()
+    return t_ns, np.asarray(q_b_to_w, dtype=float)[pick], p + gx3_b, q_mu_b, adv_mu, q_adv_mu
 
 
 def pole_transforms(t_s: np.ndarray, q_b_to_w: np.ndarray, flex_tilt_rad: np.ndarray, geometry: Geometry,
@@ -180,20 +171,18 @@ def pole_transforms(t_s: np.ndarray, q_b_to_w: np.ndarray, flex_tilt_rad: np.nda
     ``1/rate_hz`` interval of ``t_s`` (N,) s: world → body (``q_b_to_w`` (N, 4)), body → gx3 (the
     mount with the fused flex tilt δθ (N, 3) rad, b: R_μb(t) = Exp(δθ) R_μb, DESIGN.md §5.5; the
     GX3 swung about the pivot, ``p + Exp(δθ)(l − p)``), gx3 → adv (rigid on the same pole)."""
-    t_s = np.asarray(t_s, dtype=float)
-    pick = _tf_rows(t_s, rate_hz)
-    flex = Rotation.from_rotvec(np.asarray(flex_tilt_rad, dtype=float)[pick])
-    r_b_mu = Rotation.from_quat(geometry.q_b_to_mu, scalar_first=True)
-    r_mu_b = flex * r_b_mu.inv()
-    p, lever = geometry.pivot_m, geometry.lever_arm_m
-    gx3_b = p + flex.apply(lever - p)
-    adv_mu = r_b_mu.apply(geometry.adv_lever_arm_m - lever)
-    q_adv_mu = (r_b_mu * Rotation.from_quat(geometry.q_b_to_adv, scalar_first=True).inv()).as_quat(scalar_first=True)
-    q_mu_b = r_mu_b.as_quat(scalar_first=True).tolist()
-    q_bw = np.asarray(q_b_to_w, dtype=float)[pick].tolist()
-    gx3_b, adv_mu, q_adv_mu = gx3_b.tolist(), adv_mu.tolist(), q_adv_mu.tolist()
-    return [(_ns_of(t_s[i]), frame_transforms(_ns_of(t_s[i]), q_bw[k], gx3_b[k], q_mu_b[k], adv_mu, q_adv_mu))
-            for k, i in enumerate(pick.tolist())]
+    t_ns, q_bw, gx3_b, q_mu_b, adv_mu, q_adv_mu = _pole_frames(t_s, q_b_to_w, flex_tilt_rad, geometry, rate_hz)
+    q_bw, gx3_b, q_mu_b = q_bw.tolist(), gx3_b.tolist(), q_mu_b.tolist()
+    adv_mu, q_adv_mu = adv_mu.tolist(), q_adv_mu.tolist()
+    return [(t, frame_transforms(t, q_bw[k], gx3_b[k], q_mu_b[k], adv_mu, q_adv_mu)) for k, t in enumerate(t_ns)]
+
+
+def pole_transforms_json(t_s: np.ndarray, q_b_to_w: np.ndarray, flex_tilt_rad: np.ndarray, geometry: Geometry,
+                         rate_hz: float = TF_RATE_HZ) -> tuple[list[int], list[bytes]]:
+    """The log times (ns) and messages of :func:`pole_transforms` as the fused log holds them (compact
+    JSON, :func:`acq.log.foxglove_messages.frame_transforms_json`): the same bytes, made at once."""
+    t_ns, *frames = _pole_frames(t_s, q_b_to_w, flex_tilt_rad, geometry, rate_hz)
+    return t_ns, frame_transforms_json(t_ns, *frames, encode=_json_bytes)
 
 
 def live_messages(estimates, geometry: Geometry) -> list[tuple[str, dict, float]]:
@@ -238,8 +227,8 @@ def _apply(log: LogWriter, ops: list[tuple]) -> None:
             _, topic, schema, names, columns, t_s = op
             log.write_encoded_many(topic, json_rows(names, columns), _ns(t_s), schema)
         elif op[0] == "tf":
-            frames = pole_transforms(*op[1:])
-            log.write_encoded_many("/tf", [_json_bytes(tf) for _, tf in frames], [t for t, _ in frames])
+            t_ns, messages = pole_transforms_json(*op[1:])
+            log.write_encoded_many("/tf", messages, t_ns)
         elif op[0] == "json":
             _, topic, obj, t_ns, schema = op
             log.write_json(topic, obj, t_ns, schema_name=schema)

@@ -296,9 +296,9 @@ def test_json_rows_hold_the_values_to_nine_significant_digits():
     vec[:4] = [[np.nan, np.inf, -np.inf], [0.0, -0.0, 1.0], [1e-300, 5e-324, 1.7e308], [0.1, 2.0 / 3.0, 1e9]]
     nis = rng.normal(size=500)
     rows = json_rows(("v_ned_mps", "nis"), [vec, nis])
-    assert rows[1] == b'{"v_ned_mps":[0,-0,1],"nis":%s}' % (b"%.9g" % nis[1])
-    assert rows[0] == b'{"nis":%s}' % (b"%.9g" % nis[0])  # a vector that is not all numbers is left out
     back = [json.loads(r) for r in rows]
+    assert back[1] == {"v_ned_mps": [0.0, -0.0, 1.0], "nis": float(f"{nis[1]:.9g}")}
+    assert back[0] == {"nis": float(f"{nis[0]:.9g}")}  # a vector that is not all numbers is left out
     assert [list(b) for b in back] == [["nis"]] + [["v_ned_mps", "nis"]] * 499
     got = np.array([b.get("v_ned_mps", [np.nan] * 3) for b in back], dtype=float)
     finite = np.isfinite(vec)

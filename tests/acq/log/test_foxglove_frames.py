@@ -14,9 +14,10 @@ import pytest
 
 from acq.log.foxglove_messages import foxglove_log
 from acq.log.schemas import SCHEMAS
+from acq.log.writer import _json_bytes
 from calib.config import load_config
 from fusion.model.inputs import Geometry
-from fusion.offline.fused_log import pole_transforms
+from fusion.offline.fused_log import pole_transforms, pole_transforms_json
 from fusion.product.current import bin_average
 
 jsonschema = pytest.importorskip("jsonschema")
@@ -65,6 +66,25 @@ def test_the_pole_frames_put_the_gx3_and_the_adv_where_the_lever_arms_say(geomet
     head_b = vector(body_gx3["translation"]) + R_b_gx3 @ vector(gx3_adv["translation"])
     np.testing.assert_allclose(head_b, pivot + flex @ (adv - pivot), atol=1e-7)
     np.testing.assert_allclose(R_b_gx3 @ R_gx3_adv, flex, atol=1e-7)  # probe mount: identity (default)
+
+
+def test_the_fused_logs_frames_are_the_bytes_of_the_frame_dicts(geometry):
+    """The batch path the fused log uses writes what the writer's JSON of each dict is, byte for byte:
+    random attitudes and tilts, irregular times, and frames holding a NaN (whose keys drop out)."""
+    rng = np.random.default_rng(4)
+    t = 1.72e9 + np.cumsum(rng.uniform(0.001, 0.03, 3000))
+    q = rng.normal(size=(len(t), 4))
+    q /= np.linalg.norm(q, axis=1)[:, None]
+    tilt = rng.normal(size=(len(t), 3)) * 10.0 ** rng.integers(-9, 0, (len(t), 1))
+    q[60:80, 2] = np.nan        # spans of 0.2–0.6 s: frames among them
+    tilt[300:320, 0] = np.inf
+    t_ns, messages = pole_transforms_json(t, q, tilt, geometry)
+    frames = pole_transforms(t, q, tilt, geometry)
+    assert t_ns == [ns for ns, _ in frames] and len(frames) > 400
+    assert messages == [_json_bytes(tf) for _, tf in frames]
+    dropped = sum(m.count(b'"x"') + m.count(b'"y"') < 12 for m in messages)  # a NaN's key is left out
+    assert 2 <= dropped < 20
+    assert pole_transforms_json(t[:0], q[:0], tilt[:0], geometry) == ([], [])
 
 
 def test_events_as_foxglove_log():

@@ -139,3 +139,33 @@ def test_rowwise_helpers_match_scipy():
     e = rotate_by(tilt, pole)[0]
     np.testing.assert_allclose(np.cross(e, pole + s), 0.0, atol=1e-15)  # along pole + s …
     assert np.allclose(tilt @ pole, 0.0, atol=1e-15)                     # … without torsion
+
+
+def test_rowwise_slerp_and_product_match_scipy():
+    """Knots at uneven times, steps from 1e-9 rad to nearly π, quaternions of either sign, the
+    interpolation times at the knots themselves and between them: what scipy's Slerp gives."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    from fusion.rowwise import quat_product, rotvec_quat, slerp
+
+    rng = np.random.default_rng(9)
+    m = 400
+    t_knots = np.cumsum(rng.uniform(0.01, 0.2, m))
+    steps = rng.normal(size=(m, 3))
+    steps *= (np.repeat([1e-9, 1e-4, 0.1, 1.0, 3.1], m // 5) / np.linalg.norm(steps, axis=1))[:, None]
+    r = Rotation.from_rotvec(steps[0]) * Rotation.identity()
+    knots = [r]
+    for v in steps[1:]:
+        r = r * Rotation.from_rotvec(v)
+        knots.append(r)
+    q = np.array([k.as_quat(scalar_first=True) for k in knots]) * rng.choice([-1.0, 1.0], (m, 1))
+    t = np.concatenate([t_knots, rng.uniform(t_knots[0], t_knots[-1], 3000)])
+    expected = Slerp(t_knots, Rotation.from_quat(q, scalar_first=True))(t).as_quat(scalar_first=True)
+    got = slerp(t_knots, q, t)
+    np.testing.assert_allclose(frames.canonical(got), frames.canonical(expected), atol=1e-12)
+    a, b = frames.canonical(rng.normal(size=(50, 4))), frames.canonical(rng.normal(size=(50, 4)))
+    product = (Rotation.from_quat(a, scalar_first=True) * Rotation.from_quat(b, scalar_first=True))
+    expected = frames.canonical(product.as_quat(scalar_first=True))
+    np.testing.assert_allclose(frames.canonical(quat_product(a, b)), expected, atol=1e-14)
+    v = rng.normal(size=(50, 3)) * np.repeat([1e-9, 1e-5, 0.01, 1.0, 3.1], 10)[:, None]
+    np.testing.assert_allclose(frames.canonical(rotvec_quat(v)), frames.exp_map(v), atol=1e-15)
