@@ -35,13 +35,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.ndimage import uniform_filter1d
-from scipy.spatial.transform import Rotation, Slerp
 
 from acq.samples import ImuSamples, NavSamples
 from calib import frames
 from calib.config import Config, load_config
 from fusion.errors import FusionError
 from fusion.model.nav_derived import DerivedNavSamples, derive_body_kinematics, needs_derivation, phins_spans
+from fusion.rowwise import slerp
 
 __all__ = ["EARTH_RATE_RADPS", "FIELDS", "FusionInputs", "Geometry", "align_inputs"]
 
@@ -264,11 +264,10 @@ def align_inputs(gx3: ImuSamples, phins: NavSamples, *, time_map: Callable[[np.n
             alpha_p = uniform_filter1d(rates.derivative()(tp) if alpha_p is None else alpha_p, size=width, axis=0,
                                        mode="nearest")
         alpha = rates.derivative()(tk) if alpha_p is None else CubicSpline(tp, alpha_p, axis=0)(tk)
-        slerp = Slerp(tp, Rotation.from_quat(q_p[i:j + 1], scalar_first=True))
         parts["t_s"].append(tk)
         parts["omega_mu_radps"].append(np.asarray(gx3.gyro_radps, dtype=float)[keep])
         parts["f_mu_mps2"].append(np.asarray(gx3.accel_mps2, dtype=float)[keep])
-        parts["q_b_to_w"].append(frames.canonical(slerp(tk).as_quat(scalar_first=True)))
+        parts["q_b_to_w"].append(frames.canonical(slerp(tp, q_p[i:j + 1], tk)))
         parts["omega_b_radps"].append(rates(tk))
         parts["alpha_b_radps2"].append(alpha)
         parts["f_b_mps2"].append(CubicSpline(tp, phins.accel_b_mps2[i:j + 1], axis=0)(tk))

@@ -24,12 +24,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.interpolate import CubicSpline
-from scipy.spatial.transform import Rotation, Slerp
 
 from acq.samples import AdvSamples
 from fusion.errors import FusionError
 from fusion.filters.result import FusionResult
-from fusion.rowwise import matvec, quat_matrix, rotvec_matrix
+from fusion.rowwise import matvec, quat_matrix, rotvec_matrix, slerp
 
 __all__ = ["BinAverage", "CurrentResult", "bin_average", "current_ned"]
 
@@ -102,7 +101,7 @@ def current_ned(fusion: FusionResult, q_b_to_w: np.ndarray, adv: AdvSamples, q_b
     v_head = CubicSpline(t_f, fusion.v_adv_ned_mps, axis=0)(t)
     sig_head = np.sqrt(np.maximum(CubicSpline(t_f, fusion.sigma_v_adv_ned_mps**2, axis=0)(t), 0.0))
     tilt = CubicSpline(t_f, fusion.flex_tilt_rad, axis=0)(t)
-    attitude = Slerp(t_f, Rotation.from_quat(q_b_to_w, scalar_first=True))(t).as_quat(scalar_first=True)
+    attitude = slerp(t_f, q_b_to_w, t)
     R_adv_b = quat_matrix(np.asarray(q_b_to_adv, dtype=float)[None])[0].T
     R_adv_w = quat_matrix(attitude) @ rotvec_matrix(tilt) @ R_adv_b
     c = v_head + matvec(R_adv_w, np.asarray(adv.vel_xyz_mps, dtype=float)[keep])
