@@ -161,59 +161,92 @@ def strapdown_velocity(t_s: np.ndarray, accel: np.ndarray, history: tuple | None
 
 class _Drift:
     """Per-axis Kalman filter over ``d`` at the measurement rows, kept for the fixed-lag RTS pass:
-    per row ``t``, filtered ``x`` (3, 2) and ``P`` (3, 2, 2), predicted ``xp``, ``Pp``, and the step
-    ``h`` into it. Process intensities per axis: ``q_v`` (3,) (white acceleration error) and
-    ``q_a`` (scalar, acceleration-error walk), set before each :meth:`update`."""
+    per row ``t``, filtered ``x`` and ``P``, predicted ``xp``, ``Pp``, and the step ``h`` into it.
+    Process intensities per axis: ``q_v`` (3,) (white acceleration error) and ``q_a`` (scalar,
+    acceleration-error walk), set before each :meth:`update`.
+
+    The three axes are independent two-state filters (module docstring), so each row is held as
+    plain floats — ``x`` and ``xp`` (x₀, x₁) per axis, ``P`` and ``Pp`` (P₀₀, P₀₁, P₁₀, P₁₁) per axis —
+    and updated with scalar arithmetic: a row costs a few µs, where numpy's (3, 2, 2) arrays spent
+    ~30 µs on call overhead (72 000 rows an hour at 20 Hz)."""
 
     def __init__(self, q_a: float):
         self.q_a = q_a
         self.t: list[float] = []
-        self.x: list[np.ndarray] = []
-        self.P: list[np.ndarray] = []
-        self.xp: list[np.ndarray] = []
-        self.Pp: list[np.ndarray] = []
+        self.x: list[tuple[float, ...]] = []    # (6,): x₀, x₁ of axes 0, 1, 2
+        self.P: list[tuple[float, ...]] = []    # (12,): P₀₀, P₀₁, P₁₀, P₁₁ of axes 0, 1, 2
+        self.xp: list[tuple[float, ...]] = []
+        self.Pp: list[tuple[float, ...]] = []
         self.h: list[float] = []
 
-    def update(self, t: float, d: np.ndarray, r: np.ndarray, q_v: np.ndarray) -> None:
-        """Row at ``t``: ``d`` (3,) m/s, measurement variances ``r`` (3,), white intensities ``q_v`` (3,)."""
+    def update(self, t: float, d: list[float], r: list[float], q_v: list[float]) -> None:
+        """Row at ``t``: ``d`` (3,) m/s, measurement variances ``r`` (3,), white intensities ``q_v`` (3,) (floats).
+
+        Predict with Φ = [[1, h], [0, 1]] and Q = q_v h [[1, 0], [0, 0]] + q_a [[h³/3, h²/2], [h²/2, h]],
+        then update with the measurement ``d`` of x₀ (variance ``r``)."""
         if not self.t:
-            xk = np.zeros((3, 2))
-            xk[:, 0] = d
-            Pk = np.zeros((3, 2, 2))
-            Pk[:, 0, 0], Pk[:, 1, 1] = r, 1e-4
             h = 0.0
+            xk = (d[0], 0.0, d[1], 0.0, d[2], 0.0)
+            Pk = (r[0], 0.0, 0.0, 1e-4, r[1], 0.0, 0.0, 1e-4, r[2], 0.0, 0.0, 1e-4)
         else:
             h = t - self.t[-1]
-            Phi = np.array([[1.0, h], [0.0, 1.0]])
             q_a = self.q_a
-            Q = np.zeros((3, 2, 2))
-            Q[:, 0, 0] = q_v * h + q_a * h**3 / 3.0
-            Q[:, 0, 1] = Q[:, 1, 0] = q_a * h * h / 2.0
-            Q[:, 1, 1] = q_a * h
-            xk = self.x[-1] @ Phi.T
-            Pk = Phi @ self.P[-1] @ Phi.T + Q
-        self.xp.append(xk)
-        self.Pp.append(Pk)
+            q01, q11, q00_a = q_a * h * h / 2.0, q_a * h, q_a * h**3 / 3.0
+            x, P = self.x[-1], self.P[-1]
+            xk, Pk = [], []
+            for i in range(3):
+                p00, p01, p10, p11 = P[4 * i:4 * i + 4]
+                a00, a01 = p00 + h * p10, p01 + h * p11
+                xk += (x[2 * i] + h * x[2 * i + 1], x[2 * i + 1])
+                Pk += (a00 + a01 * h + q_v[i] * h + q00_a, a01 + q01, p10 + p11 * h + q01, p11 + q11)
+        self.xp.append(tuple(xk))
+        self.Pp.append(tuple(Pk))
         self.h.append(h)
-        gain = Pk[:, :, 0] / (Pk[:, 0, 0] + r)[:, None]            # (3, 2)
-        self.x.append(xk + (d - xk[:, 0])[:, None] * gain)
-        self.P.append(Pk - gain[:, :, None] * Pk[:, 0, None, :])
+        x_new, P_new = [], []
+        for i in range(3):
+            k00, k01, k10, k11 = Pk[4 * i:4 * i + 4]
+            s = k00 + r[i]
+            g0, g1 = k00 / s, k10 / s
+            y = d[i] - xk[2 * i]
+            x_new += (xk[2 * i] + y * g0, xk[2 * i + 1] + y * g1)
+            P_new += (k00 - g0 * k00, k01 - g0 * k01, k10 - g1 * k00, k11 - g1 * k01)
+        self.x.append(tuple(x_new))
+        self.P.append(tuple(P_new))
         self.t.append(t)
 
     def smoothed(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Times (M,), smoothed drift ``e`` (M, 3) and its variance (M, 3) at the rows held."""
-        x, P, xp, Pp = (np.array(rows) for rows in (self.x, self.P, self.xp, self.Pp))
+        """Times (M,), smoothed drift ``e`` (M, 3) and its variance (M, 3) at the rows held (RTS:
+        C_k = P_k Φᵀ Pp_{k+1}⁻¹, x̂_k = x_k + C_k (x̂_{k+1} − xp_{k+1}), P̂_k = P_k + C_k (P̂_{k+1} − Pp_{k+1}) C_kᵀ)."""
         m = len(self.t)
+        P = np.array(self.P).reshape(m, 3, 2, 2)
+        Pp = np.array(self.Pp).reshape(m, 3, 2, 2)
         Phi_T = np.zeros((m - 1, 1, 2, 2))  # Φᵀ of each step k → k+1
         Phi_T[..., 0, 0] = Phi_T[..., 1, 1] = 1.0
         Phi_T[:, 0, 1, 0] = self.h[1:]
-        C = P[:-1] @ Phi_T @ np.linalg.inv(Pp[1:])  # (M−1, 3, 2, 2): the RTS gains, all at once
-        C_T = np.swapaxes(C, 2, 3)
-        xs, Ps = x.copy(), P.copy()
-        for k in range(m - 2, -1, -1):
-            xs[k] += np.einsum("aij,aj->ai", C[k], xs[k + 1] - xp[k + 1])
-            Ps[k] += C[k] @ (Ps[k + 1] - Pp[k + 1]) @ C_T[k]
-        return np.array(self.t), xs[:, :, 0], Ps[:, :, 0, 0]
+        gains = (P[:-1] @ Phi_T @ np.linalg.inv(Pp[1:])).reshape(m - 1, 12)  # all at once
+        x, xp, P, Pp = np.array(self.x), np.array(self.xp), P.reshape(m, 12), Pp.reshape(m, 12)
+        e, var = np.empty((m, 3)), np.empty((m, 3))
+        for i in range(3):  # rows k = m−2 … 0, each with the gain C_k and row k+1's prediction
+            j, q = 2 * i, 4 * i
+            columns = [gains[::-1, q + n] for n in range(4)] + [xp[:0:-1, j + n] for n in range(2)] \
+                + [Pp[:0:-1, q + n] for n in range(4)] + [x[-2::-1, j + n] for n in range(2)] \
+                + [P[-2::-1, q + n] for n in range(4)]
+            s0, s1 = x[-1, j:j + 2].tolist()
+            s00, s01, s10, s11 = P[-1, q:q + 4].tolist()
+            e_axis, var_axis = [s0], [s00]
+            for c00, c01, c10, c11, xp0, xp1, pp00, pp01, pp10, pp11, x0, x1, p00, p01, p10, p11 in zip(
+                    *(c.tolist() for c in columns), strict=True):
+                d0, d1 = s0 - xp0, s1 - xp1
+                s0, s1 = x0 + c00 * d0 + c01 * d1, x1 + c10 * d0 + c11 * d1
+                q00, q01, q10, q11 = s00 - pp00, s01 - pp01, s10 - pp10, s11 - pp11
+                e00, e01 = c00 * q00 + c01 * q10, c00 * q01 + c01 * q11
+                e10, e11 = c10 * q00 + c11 * q10, c10 * q01 + c11 * q11
+                s00, s01 = p00 + e00 * c00 + e01 * c01, p01 + e00 * c10 + e01 * c11
+                s10, s11 = p10 + e10 * c00 + e11 * c01, p11 + e10 * c10 + e11 * c11
+                e_axis.append(s0)
+                var_axis.append(s00)
+            e[:, i], var[:, i] = e_axis[::-1], var_axis[::-1]
+        return np.array(self.t), e, var
 
     def drop_before(self, t: float) -> None:
         """Forget the rows before the last one at or before ``t`` (that one stays, for interpolation)."""
@@ -264,9 +297,9 @@ class VelocityBlend:
         self.exact = exact
         self.q_accel = noise.accel_white_mps2_rthz**2
         self.q_attitude = (GRAVITY_MPS2 * noise.phins_attitude_rad) ** 2 / options.phins_rate_hz
-        self.sigma2 = np.full(3, noise.phins_velocity_mps**2)   # until the first fit
-        self.q_tilt = np.array([1.0, 1.0, 0.0]) * noise.phins_accel_white_mps2_rthz**2
-        self.q_fit = np.zeros(3)  # until the first fit
+        self.sigma2 = [noise.phins_velocity_mps**2] * 3   # m²/s², per NED axis, until the first fit
+        self.q_tilt = [noise.phins_accel_white_mps2_rthz**2] * 2 + [0.0]  # m²/s³
+        self.q_fit = [0.0] * 3  # m²/s³, until the first fit
         self.drift = _Drift(options.accel_error_walk_mps3_rthz**2)
         self.held: list[tuple[object, np.ndarray, np.ndarray]] = []  # (result chunk, v_s, torsion variance)
         self.tail: tuple | None = None  # strapdown_velocity's history
@@ -293,9 +326,12 @@ class VelocityBlend:
         v_s = self._velocity(inputs.t_s, a)
         d_all = result.v_mu_ned_mps - v_s
         period = 1.0 / self.options.phins_rate_hz
-        var_dv = result.sigma_dv_b_mps**2
-        for k in np.flatnonzero(inputs.t_s >= self.next_row_t - 1e-9):
-            t = float(inputs.t_s[k])
+        candidates = np.flatnonzero(inputs.t_s >= self.next_row_t - 1e-9)
+        times = inputs.t_s[candidates].tolist()
+        var_dv = (result.sigma_dv_b_mps[candidates] ** 2).tolist()
+        betas = result.beta[candidates].tolist()
+        for n, k in enumerate(candidates.tolist()):
+            t = times[n]
             if t < self.next_row_t - 1e-9:
                 continue
             self.next_row_t = t + period * (1.0 - 1e-6)
@@ -303,7 +339,8 @@ class VelocityBlend:
             self.count += 1
             if self.count in FIT_AT or self.count % FIT_EVERY == 0:
                 self._fit(period)
-            self.drift.update(t, d_all[k], self.sigma2 + var_dv[k], self._intensity(float(result.beta[k])))
+            r = [s2 + v for s2, v in zip(self.sigma2, var_dv[n], strict=True)]
+            self.drift.update(t, d_all[k].tolist(), r, self._intensity(betas[n]))
         self.held.append((result, v_s, self._torsion(inputs, result)))
         return [] if self.exact else self._emit(float(inputs.t_s[-1]) - self.options.lag_s)
 
@@ -312,15 +349,15 @@ class VelocityBlend:
         result does not depend on how the run is cut into chunks)."""
         del self.rows_d[:-FIT_ROWS_MAX]
         sigma2, q_v = structure_fit(np.array(self.rows_d), period)
-        self.sigma2 = np.maximum(sigma2, 1e-10)
-        self.q_fit = q_v
+        self.sigma2 = np.maximum(sigma2, 1e-10).tolist()
+        self.q_fit = q_v.tolist()
 
-    def _intensity(self, beta: float) -> np.ndarray:
+    def _intensity(self, beta: float) -> list[float]:
         """q_v (3,) m²/s³ of a row: the fit, floored by the GX3's accelerometer white noise (scaled by
         the Δv filter's measured white-noise scale ``beta`` ≥ 1) and the PHINS attitude noise through
         gravity, plus the flex-tilt term the fit cannot see (module docstring)."""
         floor = max(beta, 1.0) * self.q_accel + self.q_attitude
-        return np.maximum(self.q_fit, floor) + self.q_tilt
+        return [max(q, floor) + tilt for q, tilt in zip(self.q_fit, self.q_tilt, strict=True)]
 
     def _torsion(self, inputs: FusionInputs, result) -> np.ndarray:
         """Variance (N, 3) m²/s², NED, the pole's torsion adds to the head velocity (module docstring):

@@ -163,7 +163,7 @@ class _FitOnlyBlend:
 
         class FitOnly(VelocityBlend):
             def _intensity(self, beta):
-                return np.maximum(self.q_fit, self.q_accel + self.q_attitude)
+                return [max(q, self.q_accel + self.q_attitude) for q in self.q_fit]
 
             def _torsion(self, inputs, result):
                 return np.zeros((len(result), 3))
