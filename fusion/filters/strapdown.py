@@ -304,7 +304,7 @@ class VelocityBlend:
         self.held: list[tuple[object, np.ndarray, np.ndarray]] = []  # (result chunk, v_s, torsion variance)
         self.tail: tuple | None = None  # strapdown_velocity's history
         self.next_row_t = -np.inf
-        self.rows_d: list[np.ndarray] = []  # d at the rows, the last FIT_ROWS_MAX of them
+        self.rows_d = np.empty((0, 3))  # d at the rows, m/s: the last FIT_ROWS_MAX before the chunk, and its own
         self.count = 0
         pole = geometry.pole_m / np.linalg.norm(geometry.pole_m)
         head = geometry.adv_pole_m - (geometry.adv_pole_m @ pole) * pole  # head off the pole axis, m, b
@@ -327,28 +327,31 @@ class VelocityBlend:
         d_all = result.v_mu_ned_mps - v_s
         period = 1.0 / self.options.phins_rate_hz
         candidates = np.flatnonzero(inputs.t_s >= self.next_row_t - 1e-9)
-        times = inputs.t_s[candidates].tolist()
-        var_dv = (result.sigma_dv_b_mps[candidates] ** 2).tolist()
-        betas = result.beta[candidates].tolist()
-        for n, k in enumerate(candidates.tolist()):
-            t = times[n]
-            if t < self.next_row_t - 1e-9:
-                continue
-            self.next_row_t = t + period * (1.0 - 1e-6)
-            self.rows_d.append(d_all[k])
+        rows, next_t = [], self.next_row_t
+        for n, t in enumerate(inputs.t_s[candidates].tolist()):  # one row per PHINS period
+            if t >= next_t - 1e-9:
+                rows.append(n)
+                next_t = t + period * (1.0 - 1e-6)
+        self.next_row_t = next_t
+        picked = candidates[rows]
+        self.rows_d = np.concatenate([self.rows_d[-FIT_ROWS_MAX:], d_all[picked]])
+        first = len(self.rows_d) - len(picked)  # where this chunk's rows start in rows_d
+        var_dv = (result.sigma_dv_b_mps[picked] ** 2).tolist()
+        for j, (t, d, var, beta) in enumerate(zip(inputs.t_s[picked].tolist(), d_all[picked].tolist(), var_dv,
+                                                  result.beta[picked].tolist(), strict=True)):
             self.count += 1
             if self.count in FIT_AT or self.count % FIT_EVERY == 0:
-                self._fit(period)
-            r = [s2 + v for s2, v in zip(self.sigma2, var_dv[n], strict=True)]
-            self.drift.update(t, d_all[k].tolist(), r, self._intensity(betas[n]))
+                self._fit(period, first + j + 1)
+            r = [s2 + v for s2, v in zip(self.sigma2, var, strict=True)]
+            self.drift.update(t, d, r, self._intensity(beta))
         self.held.append((result, v_s, self._torsion(inputs, result)))
         return [] if self.exact else self._emit(float(inputs.t_s[-1]) - self.options.lag_s)
 
-    def _fit(self, period: float) -> None:
-        """σ_v² and q_v from the rows so far (:func:`structure_fit`), at fixed row counts (so the
-        result does not depend on how the run is cut into chunks)."""
-        del self.rows_d[:-FIT_ROWS_MAX]
-        sigma2, q_v = structure_fit(np.array(self.rows_d), period)
+    def _fit(self, period: float, upto: int) -> None:
+        """σ_v² and q_v from the last :data:`FIT_ROWS_MAX` rows before row ``upto`` of ``rows_d``
+        (:func:`structure_fit`), at fixed row counts (so the result does not depend on how the run
+        is cut into chunks)."""
+        sigma2, q_v = structure_fit(self.rows_d[max(0, upto - FIT_ROWS_MAX):upto], period)
         self.sigma2 = np.maximum(sigma2, 1e-10).tolist()
         self.q_fit = q_v.tolist()
 
