@@ -38,8 +38,8 @@ from mcap.well_known import MessageEncoding
 from acq.errors import LogFileError
 from acq.log.writer import MAGIC, part_path
 
-__all__ = ["LogInfo", "McapScanner", "ScannedMessage", "TopicInfo", "iter_json", "iter_messages", "iter_raw",
-           "json_to_arrays", "log_parts", "open_log", "read_json", "topics"]
+__all__ = ["LogInfo", "McapScanner", "ScannedMessage", "TopicInfo", "iter_json", "iter_message_batches",
+           "iter_messages", "iter_raw", "json_to_arrays", "log_parts", "open_log", "read_json", "topics"]
 
 _HEAD = struct.Struct("<BQ")  # record opcode, body length
 _MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
@@ -96,6 +96,11 @@ class McapScanner:
 
     def items(self, topics: Iterable[str] | None = None) -> Iterator[ScannedMessage | Metadata | Attachment]:
         """Messages of ``topics`` (all if None), Metadata and Attachment records, in file order."""
+        for batch in self.batches(topics):
+            yield from batch
+
+    def batches(self, topics: Iterable[str] | None = None) -> Iterator[list[ScannedMessage | Metadata | Attachment]]:
+        """The :meth:`items`, a record at a time: a chunk's messages come in one list."""
         self._topics = None if topics is None else frozenset(topics)
         self._wanted = None if topics is None else set()
         f = self._f
@@ -134,7 +139,7 @@ class McapScanner:
                 self.data_end = True
                 return
             if batch:
-                yield from batch
+                yield batch
 
     # -- records ------------------------------------------------------------------------------
 
@@ -341,13 +346,20 @@ def topics(path: str | Path) -> dict[str, int]:
 
 def iter_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[ScannedMessage]:
     """Messages of ``topics`` (all if None) in log order; a corrupt record raises LogFileError."""
+    for batch in iter_message_batches(path, topics):
+        yield from batch
+
+
+def iter_message_batches(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[list[ScannedMessage]]:
+    """:func:`iter_messages` a chunk at a time (lists of its messages, in log order)."""
     path = _check_complete(path)
     wanted = None if topics is None else frozenset(topics)
     with open(path, "rb") as f:
         scanner = McapScanner(f)
-        for item in scanner.items(wanted):
-            if isinstance(item, ScannedMessage):
-                yield item
+        for batch in scanner.batches(wanted):
+            messages = [item for item in batch if isinstance(item, ScannedMessage)]
+            if messages:
+                yield messages
         _raise_problem(path, scanner)
         if wanted is not None:
             present = {c.topic for c in scanner.channels.values()}

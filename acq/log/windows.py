@@ -77,7 +77,7 @@ from acq.log.arrays import (
     phins_from_table,
     phins_table,
 )
-from acq.log.reader import LogInfo, iter_messages, open_log
+from acq.log.reader import LogInfo, iter_message_batches, open_log
 from acq.message import FramerStats
 from acq.mip.batch import _IMU_SPECS as _MIP_SPECS
 from acq.mip.batch import decode_capture as mip_decode_capture
@@ -191,11 +191,9 @@ class _Reader:
             self.decoders["adv"] = _AdvBlocks(adv_settings)
         self.buffers = {kind: _Clocked() for kind in self.topic}
 
-    def feed(self, kind: str, host_s: float, data: bytes) -> None:
-        self.decoders[kind].feed(host_s, data)
-
     def feed_many(self, kind: str, hosts: list[float], datas: list[bytes]) -> None:
-        """:meth:`feed` of each read in turn (in one call where the decoder takes them so)."""
+        """The reads (host times ``hosts`` s, bytes ``datas``) to the ``kind`` decoder, in turn (in one
+        call where the decoder takes them so)."""
         decoder = self.decoders[kind]
         if hasattr(decoder, "feed_many"):
             decoder.feed_many(hosts, datas)
@@ -658,19 +656,29 @@ class PhinsBatchDecoder:
 _VECTORS = ("rates_b_radps", "vel_ned_mps", "accel_b_mps2")
 
 
+SEEK_BATCH = 4096
+"""Messages a batch of :func:`_messages` holds when a span is read through the mcap index."""
+
+
 def _messages(info: LogInfo, topics: dict[str, str], lo_ns: int | None, hi_ns: int | None):
-    """(kind, log_time_ns, data) of the raw reads in file order, within [lo_ns, hi_ns) if given."""
+    """Batches (lists) of (kind, log_time_ns, data) of the raw reads in file order, within [lo_ns, hi_ns)
+    if given: a chunk at a time from the whole file, :data:`SEEK_BATCH` at a time from the index."""
     kind_of = {topic: kind for kind, topic in topics.items()}
     if lo_ns is None or not info.indexed:
-        for message in iter_messages(info.path, topics=list(kind_of)):
-            if (lo_ns is None or message.log_time >= lo_ns) and (hi_ns is None or message.log_time < hi_ns):
-                yield kind_of[message.channel.topic], message.log_time, message.data
+        lo, hi = -1 if lo_ns is None else lo_ns, math.inf if hi_ns is None else hi_ns
+        for batch in iter_message_batches(info.path, topics=list(kind_of)):
+            yield [(kind_of[m.channel.topic], m.log_time, m.data) for m in batch if lo <= m.log_time < hi]
         return
     with open(info.path, "rb") as f:
         try:
+            batch = []
             for _, channel, message in SeekingReader(f).iter_messages(list(kind_of), log_time_order=False,
                                                                       starting_at=lo_ns, ending_before=hi_ns):
-                yield kind_of[channel.topic], message.log_time, message.data
+                batch.append((kind_of[channel.topic], message.log_time, message.data))
+                if len(batch) == SEEK_BATCH:
+                    yield batch
+                    batch = []
+            yield batch
         except (McapError, ValueError, EOFError) as exc:
             raise LogFileError(f"log file {info.path} is damaged: {exc}; `polecal recover {info.path}` "
                                "rewrites it into a valid file") from None
@@ -714,19 +722,37 @@ def _windows(path, info: LogInfo, *, window_s: float, margin_s: float, slack_s: 
     if span is not None:
         lo_ns = max(0, int((span[0] - margin_s) * 1e9))
         hi_ns = int(min(span[1] + margin_s, 1e10) * 1e9)
+    unfed: dict[str, tuple[list, list]] = {kind: ([], []) for kind in reader.decoders}  # hosts, bytes
+
+    def feed() -> None:  # the reads since the last window, a device at a time (its order kept)
+        for kind, (hosts, datas) in unfed.items():
+            if hosts:
+                reader.feed_many(kind, hosts, datas)
+                hosts.clear()
+                datas.clear()
+
     index, end, read_s = 0, None, math.nan
-    for kind, log_time, data in _messages(info, reader.topic, lo_ns, hi_ns):
-        read_s = log_time * 1e-9
-        if end is None:
-            end = read_s + window_s
-        while read_s > end + margin_s + slack_s:
-            window = reader.window(index, end - window_s, end, margin_s, False, read_s, span, orientation)
-            if window is not None:
-                yield window
-                index += 1
-            end += window_s
-        reader.feed(kind, read_s, data)
+    close = math.inf  # read time past which the window ending at ``end`` is complete
+    for batch in _messages(info, reader.topic, lo_ns, hi_ns):
+        for kind, log_time, data in batch:
+            read_s = log_time * 1e-9
+            if end is None:
+                end = read_s + window_s
+                close = end + margin_s + slack_s
+            if read_s > close:
+                feed()
+                while read_s > close:
+                    window = reader.window(index, end - window_s, end, margin_s, False, read_s, span, orientation)
+                    if window is not None:
+                        yield window
+                        index += 1
+                    end += window_s
+                    close = end + margin_s + slack_s
+            hosts, datas = unfed[kind]
+            hosts.append(read_s)
+            datas.append(data)
     if end is not None:
+        feed()
         window = reader.window(index, end - window_s, end, margin_s, True, read_s, span, orientation)
         if window is not None:
             yield window
@@ -759,15 +785,16 @@ def read_channels(path, info: LogInfo, names: dict[str, str | None], *, batch: b
 
     total = max(1, sum(info.topics[topic].message_count for topic in reader.topic.values()))
     done = 0
-    for kind, log_time, data in _messages(info, reader.topic, None, None):
-        hosts, datas = unfed[kind]
-        hosts.append(log_time * 1e-9)
-        datas.append(data)
-        done += 1
-        if done % decode_every == 0:
-            decode()
-        if progress is not None and done % 256 == 0:
-            progress(done / total)
+    for batch in _messages(info, reader.topic, None, None):
+        for kind, log_time, data in batch:
+            hosts, datas = unfed[kind]
+            hosts.append(log_time * 1e-9)
+            datas.append(data)
+            done += 1
+            if done % decode_every == 0:
+                decode()
+            if progress is not None and done % 256 == 0:
+                progress(done / total)
     decode(final=True)
     out = {}
     for kind in reader.decoders:
