@@ -351,6 +351,13 @@ class _Pending:
     h: list[float] = field(default_factory=list)
 
 
+BLOCK_SPAN = 0.01
+"""Share of the fit's span a block of :meth:`ClockDiscipline.update_many` may cover with its model
+frozen (its outputs then agree with :meth:`ClockDiscipline.update` to tens of µs)."""
+EVENTS_ONLY_BLOCK_SPAN = 0.1
+"""The same when only the events are wanted (``events_only``)."""
+
+
 class ClockDiscipline:
     """Online discipline of one device clock to host time (module docstring: model, LP, slew).
 
@@ -371,6 +378,11 @@ class ClockDiscipline:
         device times); 1e-6.
     resolution_s : device time resolution (PHINS validity time 1e-4); floors ``t0_sigma_s``; 1e-6.
     block_n : largest block :meth:`update_many` processes with a frozen model; 256.
+    events_only : only the events and segments are wanted, not the outputs (the segmentation pass of
+        :func:`discipline_offline`): a block may then cover :data:`EVENTS_ONLY_BLOCK_SPAN` of the
+        fit's span instead of :data:`BLOCK_SPAN`, and run past a sample its model would put after
+        its host time (the classification of residuals, early below ``early_s`` or late above
+        ``late_s``, moves by the frozen model's change over the block: µs against ms); False.
     """
 
     def __init__(self, *, window_s: float = 300.0, max_skew_ppm: float = 500.0,
@@ -378,7 +390,7 @@ class ClockDiscipline:
                  acquire_early_s: float = 1.0, late_s: float = 0.25, persist_s: float = 2.0,
                  confirm_n: int = 3, slew: float = 0.01, acquire_slew: float = 0.25,
                  min_step_s: float = 1e-6,
-                 resolution_s: float = 1e-6, block_n: int = 256) -> None:
+                 resolution_s: float = 1e-6, block_n: int = 256, events_only: bool = False) -> None:
         positive = {"window_s": window_s, "max_skew_ppm": max_skew_ppm, "lock_s": lock_s,
                     "early_s": early_s, "acquire_early_s": acquire_early_s, "late_s": late_s,
                     "persist_s": persist_s, "min_step_s": min_step_s, "resolution_s": resolution_s}
@@ -412,6 +424,8 @@ class ClockDiscipline:
         self.min_step_s = float(min_step_s)
         self.resolution_s = float(resolution_s)
         self.block_n = int(block_n)
+        self.events_only = bool(events_only)
+        self._block_span = EVENTS_ONLY_BLOCK_SPAN if events_only else BLOCK_SPAN
         self.events: list[ClockEvent] = []
         self.n_updates = 0
         self.n_late = 0
@@ -592,9 +606,11 @@ class ClockDiscipline:
         np.subtract(x[1:], x[:-1], out=dx[1:])
         p = self._primary
         limit = min(p.x_first + (self.window_s if self._secondary is not None else 0.5 * self.window_s),
-                    self._x_last + 0.01 * (p.x_last - p.x_first))
+                    self._x_last + self._block_span * (p.x_last - p.x_first))
         c, out = self._block_outputs(x, off)
-        ok = (dx > 0) & (r >= -self.early_s) & (r <= self.late_s) & (x < limit) & (out <= h[i:j])
+        ok = (dx > 0) & (r >= -self.early_s) & (r <= self.late_s) & (x < limit)
+        if not self.events_only:
+            ok &= out <= h[i:j]
         k = int(np.argmin(ok)) if not ok.all() else len(ok)
         return k, (x, y, off, r, c, out)
 
@@ -758,7 +774,7 @@ def discipline_offline(t_dev_s: ArrayLike, t_host_s: ArrayLike, *, window_s: flo
                          f"non-empty, got shapes {d.shape} and {h.shape}")
     if not 0 < bin_s < window_s:
         raise ValueError(f"discipline_offline: need 0 < bin_s < window_s, got {bin_s!r}, {window_s!r}")
-    cd = ClockDiscipline(**online)
+    cd = ClockDiscipline(**online, events_only=True)
     cd.update_many(d, h)
     n = len(d)
     good = np.ones(n, bool)

@@ -399,6 +399,54 @@ def test_output_strictly_increasing_for_any_latency(samples, vectorised, dev0_s)
     assert np.all(np.diff(t_off) > 0)
 
 
+def _anomalous_streams():
+    """(name, device times, host times, options) of the anomalies above: a reset, a step forward, a host
+    suspend, a device-clock pause, a corrupt timestamp, a stall, a stale start-up burst, a wandering skew."""
+    s, d, keep, _ = _reset_stream(12)
+    yield "reset", d, s.h[keep], {}
+    s = make_stream(120, 20, 0.0, 14, quant_s=1e-4)
+    d = s.d.copy()
+    d[int(np.count_nonzero(s.t - s.t[0] < 40)):] += 3600.0
+    yield "step", d, s.h, {"resolution_s": 1e-4}
+    s = make_stream(150, 100, 50.0, 15)
+    rel = s.t - s.t[0]
+    keep = (rel < 60) | (rel >= 70)
+    yield "suspend", s.d[keep], np.where(rel >= 70, s.h - 10.0, s.h)[keep], {}
+    s = make_stream(120, 100, 0.0, 16)
+    rel = s.t - s.t[0]
+    keep = (rel < 50) | (rel >= 53)
+    yield "pause", np.where(rel >= 53, s.d - 3.0, s.d)[keep], s.h[keep], {}
+    for bad in (+5.0, -5.0, -2000.0, 0.02, -0.02):
+        s = make_stream(90, 100, 50.0, 17)
+        d = s.d.copy()
+        d[6500] += bad
+        yield f"glitch {bad}", d, s.h, {}
+    s = make_stream(120, 100, 30.0, 9, stall_p=0.0)
+    h = s.h.copy()
+    burst = (s.t - s.t[0] >= 90) & (s.t - s.t[0] < 90.6)
+    h[burst] = s.t[burst][-1] + BASE_S + 1e-3
+    yield "stall", s.d, np.maximum.accumulate(h), {}
+    s = make_stream(90, 100, -40.0, 10)
+    h = s.h.copy()
+    h[s.t - s.t[0] < 1.5] = s.t[0] + 1.5 + BASE_S
+    yield "stale start", s.d, np.maximum.accumulate(h + np.arange(len(h)) * 1e-9), {}
+    s = make_stream(900, 100, 80.0, 22, skew_drift_ppm_per_min=2.0, stall_p=0.05, stall_s=0.3)
+    yield "wandering skew, stalls", s.d, s.h, {}
+
+
+def test_the_events_only_pass_finds_the_events_the_full_pass_finds():
+    """discipline_offline's segmentation pass (``events_only``: longer frozen-model blocks, outputs not
+    wanted) finds the same events, at the same samples, as the pass whose outputs are kept."""
+    for name, d, h, options in _anomalous_streams():
+        full, fast = ClockDiscipline(**options), ClockDiscipline(**options, events_only=True)
+        full.update_many(d, h)
+        fast.update_many(d, h)
+        events = [[(e.kind, e.index, e.n_samples, e.segment) for e in cd.events] for cd in (full, fast)]
+        assert events[1] == events[0], name
+        counts = [(cd.n_late, cd.n_glitch, cd._pending.kind) for cd in (full, fast)]
+        assert counts[1] == counts[0], name
+
+
 # -- offline -----------------------------------------------------------------------------------
 
 
