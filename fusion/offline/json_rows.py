@@ -6,7 +6,7 @@ number in CPython, 5–8 µs a ``/fusion/motion`` row. Here the numbers are roun
 digits in numpy (:func:`nine_digits`), written at once by orjson (its shortest round-trip form of
 each rounded double — the same 9 digits, ``0.0000284222413`` or ``8.14218052e-6`` where ``%.9g``
 writes ``2.84222413e-05`` and ``8.14218052e-06``), and put behind their keys by one ``%s``
-template for the whole block: about half the time, the same values as ``%.9g``.
+template, a few hundred rows at a time: about half the time, the same values as ``%.9g``.
 """
 
 from __future__ import annotations
@@ -70,10 +70,23 @@ def json_rows(names: tuple[str, ...], columns: list[np.ndarray]) -> list[bytes]:
         return []
     block = np.concatenate(blocks, axis=1)
     n, width = block.shape
-    if n == 0:
-        return []
     if width == 0:
         return [template] * n
+    rows: list[bytes] = []
+    step = max(1, BLOCK_NUMBERS // width)
+    for start in range(0, n, step):
+        rows += _rows(template, parts, block[start:start + step])
+    return rows
+
+
+BLOCK_NUMBERS = 32_768
+"""Numbers formatted per pass (a few hundred kB of temporaries, which stay in cache and are reused:
+over a whole window of rows at once, fresh pages for each temporary cost a third more)."""
+
+
+def _rows(template: bytes, parts: list[tuple[bytes, int]], block: np.ndarray) -> list[bytes]:
+    """:func:`json_rows` of the rows of ``block`` (N, width)."""
+    n, width = block.shape
     finite = np.isfinite(block)
     text = orjson.dumps(nine_digits(np.where(finite, block, 0.0)).ravel(), option=orjson.OPT_SERIALIZE_NUMPY)
     numbers = text[1:-1].split(b",")
