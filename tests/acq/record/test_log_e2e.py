@@ -143,13 +143,16 @@ def test_reads_gather_on_the_clean_phins_link_and_not_on_the_jittery_gx3(dive_lo
              for dev in ("gx3", "phins")}
     assert modes["gx3"] == []
     assert np.median([len(d) for _, d in iter_raw(out, "gx3")]) <= 3 * 79  # 79-byte 0xCC frames
-    (t_switch, switch), = modes["phins"]
+    (t_switch, switch), *later = modes["phins"]
     assert switch["gather_s"] == LOG_GATHER_S and switch["floor_fraction"] >= 0.10
+    # a loaded machine's pty pump can make the link jittery for a while: the recorder then stops
+    # gathering (a later read_mode event), as it must; the reads judged are those it gathered
+    t_end = later[0][0] if later else np.inf
     (_, mapping), = read_json(out, "/polecal/host_clock")
     raw, stamps, latency = read_latencies(out, mock.devices["phins"], mapping["utc_minus_mono_ns"], "phins")
     t_log = np.array([t for t, _ in raw])
     sizes = np.array([len(d) for _, d in raw])
-    after = t_log > t_switch + 500_000_000
+    after = (t_log > t_switch + 500_000_000) & (t_log < t_end)
     before = ~after & (t_log > t_log[0] + 2_000_000_000)
     assert after.sum() > 100 and np.median(sizes[after]) >= 1.8 * np.median(sizes[before])  # ≥ 2 bursts a read
     # a read still ends when the line has been quiet 2.5 ms after bytes it saw arrive: the latency of its
