@@ -102,10 +102,9 @@ def _append(builder, statistics, channel_id: int, times: np.ndarray, payloads, h
             offsets: np.ndarray) -> None:
     """One run of records into the open chunk, with its index entries and the statistics."""
     width = HEADER.itemsize
-    pieces = []
-    for i, data in enumerate(payloads):
-        pieces.append(headers[i * width:(i + 1) * width])
-        pieces.append(data)
+    pieces: list = [b""] * (2 * len(payloads))
+    pieces[0::2] = [headers[i:i + width] for i in range(0, len(headers), width)]
+    pieces[1::2] = payloads
     builder.record_writer.write(b"".join(pieces))
     t_lo, t_hi = int(times.min()), int(times.max())
     if builder.num_messages == 0:
