@@ -215,37 +215,29 @@ class _Drift:
         self.t.append(t)
 
     def smoothed(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Times (M,), smoothed drift ``e`` (M, 3) and its variance (M, 3) at the rows held (RTS:
-        C_k = P_k Φᵀ Pp_{k+1}⁻¹, x̂_k = x_k + C_k (x̂_{k+1} − xp_{k+1}), P̂_k = P_k + C_k (P̂_{k+1} − Pp_{k+1}) C_kᵀ)."""
+        """Times (M,), smoothed drift ``e`` (M, 3) and its variance (M, 3) at the rows held.
+
+        RTS: with C_k = P_k Φᵀ Pp_{k+1}⁻¹, x̂_k = C_k x̂_{k+1} + (x_k − C_k xp_{k+1}) and
+        P̂_k = C_k P̂_{k+1} C_kᵀ + (P_k − C_k Pp_{k+1} C_kᵀ): affine maps of the row after, composed
+        backwards from the last row by a parallel prefix scan (:func:`_affine_scan`) over all rows
+        and axes at once, in numpy."""
         m = len(self.t)
+        x = np.array(self.x).reshape(m, 3, 2)
+        xp = np.array(self.xp).reshape(m, 3, 2)
         P = np.array(self.P).reshape(m, 3, 2, 2)
         Pp = np.array(self.Pp).reshape(m, 3, 2, 2)
+        if m == 1:
+            return np.array(self.t), x[:, :, 0], P[:, :, 0, 0]
         Phi_T = np.zeros((m - 1, 1, 2, 2))  # Φᵀ of each step k → k+1
         Phi_T[..., 0, 0] = Phi_T[..., 1, 1] = 1.0
         Phi_T[:, 0, 1, 0] = self.h[1:]
-        gains = (P[:-1] @ Phi_T @ np.linalg.inv(Pp[1:])).reshape(m - 1, 12)  # all at once
-        x, xp, P, Pp = np.array(self.x), np.array(self.xp), P.reshape(m, 12), Pp.reshape(m, 12)
-        e, var = np.empty((m, 3)), np.empty((m, 3))
-        for i in range(3):  # rows k = m−2 … 0, each with the gain C_k and row k+1's prediction
-            j, q = 2 * i, 4 * i
-            columns = [gains[::-1, q + n] for n in range(4)] + [xp[:0:-1, j + n] for n in range(2)] \
-                + [Pp[:0:-1, q + n] for n in range(4)] + [x[-2::-1, j + n] for n in range(2)] \
-                + [P[-2::-1, q + n] for n in range(4)]
-            s0, s1 = x[-1, j:j + 2].tolist()
-            s00, s01, s10, s11 = P[-1, q:q + 4].tolist()
-            e_axis, var_axis = [s0], [s00]
-            for c00, c01, c10, c11, xp0, xp1, pp00, pp01, pp10, pp11, x0, x1, p00, p01, p10, p11 in zip(
-                    *(c.tolist() for c in columns), strict=True):
-                d0, d1 = s0 - xp0, s1 - xp1
-                s0, s1 = x0 + c00 * d0 + c01 * d1, x1 + c10 * d0 + c11 * d1
-                q00, q01, q10, q11 = s00 - pp00, s01 - pp01, s10 - pp10, s11 - pp11
-                e00, e01 = c00 * q00 + c01 * q10, c00 * q01 + c01 * q11
-                e10, e11 = c10 * q00 + c11 * q10, c10 * q01 + c11 * q11
-                s00, s01 = p00 + e00 * c00 + e01 * c01, p01 + e00 * c10 + e01 * c11
-                s10, s11 = p10 + e10 * c00 + e11 * c01, p11 + e10 * c10 + e11 * c11
-                e_axis.append(s0)
-                var_axis.append(s00)
-            e[:, i], var[:, i] = e_axis[::-1], var_axis[::-1]
+        C = _matrix(P[:-1] @ Phi_T @ np.linalg.inv(Pp[1:]))                  # rows k = 0 … m−2
+        b = _sub(_vector(x[:-1]), _matvec(C, _vector(xp[1:])))
+        B = _sub(_matrix(P[:-1]), _congruence(C, _matrix(Pp[1:])))
+        A, b, B = _affine_scan(*(tuple(part[::-1] for part in parts) for parts in (C, b, B)))  # from row m−2 down
+        x_end, P_end = _vector(x[-1:]), _matrix(P[-1:])
+        e = np.concatenate([_add(_matvec(A, x_end), b)[0][::-1], x[-1:, :, 0]])
+        var = np.concatenate([_add(_congruence(A, P_end), B)[0][::-1], P[-1:, :, 0, 0]])
         return np.array(self.t), e, var
 
     def drop_before(self, t: float) -> None:
@@ -253,6 +245,69 @@ class _Drift:
         k = max(0, int(np.searchsorted(self.t, t, side="right")) - 1)
         for rows in (self.t, self.x, self.P, self.xp, self.Pp, self.h):
             del rows[:k]
+
+
+# 2 × 2 matrices and 2-vectors held as tuples of their components' arrays ((…) each: a00, a01, a10, a11
+# or v0, v1), so that the smoother's scan works on all rows and axes with plain array arithmetic.
+
+def _matrix(a: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Components of (…, 2, 2) matrices."""
+    return a[..., 0, 0], a[..., 0, 1], a[..., 1, 0], a[..., 1, 1]
+
+
+def _vector(v: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Components of (…, 2) vectors."""
+    return v[..., 0], v[..., 1]
+
+
+def _add(p: tuple, q: tuple) -> tuple:
+    return tuple(u + v for u, v in zip(p, q, strict=True))
+
+
+def _sub(p: tuple, q: tuple) -> tuple:
+    return tuple(u - v for u, v in zip(p, q, strict=True))
+
+
+def _matmul(a: tuple, c: tuple) -> tuple:
+    a00, a01, a10, a11 = a
+    c00, c01, c10, c11 = c
+    return a00 * c00 + a01 * c10, a00 * c01 + a01 * c11, a10 * c00 + a11 * c10, a10 * c01 + a11 * c11
+
+
+def _matvec(a: tuple, v: tuple) -> tuple:
+    a00, a01, a10, a11 = a
+    v0, v1 = v
+    return a00 * v0 + a01 * v1, a10 * v0 + a11 * v1
+
+
+def _congruence(a: tuple, x: tuple) -> tuple:
+    """A X Aᵀ."""
+    t00, t01, t10, t11 = _matmul(a, x)
+    a00, a01, a10, a11 = a
+    return t00 * a00 + t01 * a01, t00 * a10 + t01 * a11, t10 * a00 + t11 * a01, t10 * a10 + t11 * a11
+
+
+def _affine_scan(A: tuple, b: tuple, B: tuple) -> tuple[tuple, tuple, tuple]:
+    """Inclusive Hillis–Steele scan of the maps g_j(y, X) = (A_j y + b_j, A_j X A_jᵀ + B_j), j = 0 … L−1
+    (components (L, …)): the composition g_j ∘ g_{j−1} ∘ … ∘ g_0 for every j, as (A, b, B) — with
+    (A, b, B) ∘ (A', b', B') = (A A', A b' + b, A B' Aᵀ + B), in ⌈log₂ L⌉ passes."""
+    A, b, B = ([np.ascontiguousarray(part) for part in parts] for parts in (A, b, B))
+    n = len(A[0])
+    shift = 1
+    while shift < n:
+        outer = tuple(part[shift:] for part in A)
+        inner_A, inner_b, inner_B = (tuple(part[:-shift] for part in parts) for parts in (A, b, B))
+        new_A = _matmul(outer, inner_A)
+        new_b = _matvec(outer, inner_b)
+        new_B = _congruence(outer, inner_B)
+        for parts, new in ((A, new_A), (b, new_b), (B, new_B)):
+            for part, value in zip(parts, new, strict=True):
+                if parts is A:
+                    part[shift:] = value
+                else:
+                    part[shift:] += value
+        shift *= 2
+    return A, b, B
 
 
 def structure_fit(d: np.ndarray, period_s: float, max_lag_s: float = FIT_LAG_S) -> tuple[np.ndarray, np.ndarray]:
