@@ -71,6 +71,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from array import array
 from dataclasses import dataclass
 
 import numpy as np
@@ -166,41 +167,42 @@ class _Drift:
     acceleration-error walk), set before each :meth:`update`.
 
     The three axes are independent two-state filters (module docstring), so each row is held as
-    plain floats — ``x`` and ``xp`` (x₀, x₁) per axis, ``P`` and ``Pp`` (P₀₀, P₀₁, P₁₀, P₁₁) per axis —
-    and updated with scalar arithmetic: a row costs a few µs, where numpy's (3, 2, 2) arrays spent
-    ~30 µs on call overhead (72 000 rows an hour at 20 Hz)."""
+    plain floats — ``x`` and ``xp`` (x₀, x₁) per axis, ``P`` and ``Pp`` (P₀₀, P₀₁, P₁₀, P₁₁) per axis,
+    end to end in ``array('d')`` buffers that numpy copies at once — and updated with scalar
+    arithmetic: a row costs a few µs, where numpy's (3, 2, 2) arrays spent ~30 µs on call overhead
+    (72 000 rows an hour at 20 Hz)."""
+
+    X, PP = 6, 12  # floats a row holds in x (xp) and in P (Pp)
 
     def __init__(self, q_a: float):
         self.q_a = q_a
         self.t: list[float] = []
-        self.x: list[tuple[float, ...]] = []    # (6,): x₀, x₁ of axes 0, 1, 2
-        self.P: list[tuple[float, ...]] = []    # (12,): P₀₀, P₀₁, P₁₀, P₁₁ of axes 0, 1, 2
-        self.xp: list[tuple[float, ...]] = []
-        self.Pp: list[tuple[float, ...]] = []
-        self.h: list[float] = []
+        self.h = array("d")
+        self.x, self.P, self.xp, self.Pp = array("d"), array("d"), array("d"), array("d")
+        self._last: tuple[list[float], list[float]] | None = None  # x, P of the last row
 
     def update(self, t: float, d: list[float], r: list[float], q_v: list[float]) -> None:
         """Row at ``t``: ``d`` (3,) m/s, measurement variances ``r`` (3,), white intensities ``q_v`` (3,) (floats).
 
         Predict with Φ = [[1, h], [0, 1]] and Q = q_v h [[1, 0], [0, 0]] + q_a [[h³/3, h²/2], [h²/2, h]],
         then update with the measurement ``d`` of x₀ (variance ``r``)."""
-        if not self.t:
+        if self._last is None:
             h = 0.0
-            xk = (d[0], 0.0, d[1], 0.0, d[2], 0.0)
-            Pk = (r[0], 0.0, 0.0, 1e-4, r[1], 0.0, 0.0, 1e-4, r[2], 0.0, 0.0, 1e-4)
+            xk = [d[0], 0.0, d[1], 0.0, d[2], 0.0]
+            Pk = [r[0], 0.0, 0.0, 1e-4, r[1], 0.0, 0.0, 1e-4, r[2], 0.0, 0.0, 1e-4]
         else:
             h = t - self.t[-1]
             q_a = self.q_a
             q01, q11, q00_a = q_a * h * h / 2.0, q_a * h, q_a * h**3 / 3.0
-            x, P = self.x[-1], self.P[-1]
+            x, P = self._last
             xk, Pk = [], []
             for i in range(3):
                 p00, p01, p10, p11 = P[4 * i:4 * i + 4]
                 a00, a01 = p00 + h * p10, p01 + h * p11
                 xk += (x[2 * i] + h * x[2 * i + 1], x[2 * i + 1])
                 Pk += (a00 + a01 * h + q_v[i] * h + q00_a, a01 + q01, p10 + p11 * h + q01, p11 + q11)
-        self.xp.append(tuple(xk))
-        self.Pp.append(tuple(Pk))
+        self.xp.extend(xk)
+        self.Pp.extend(Pk)
         self.h.append(h)
         x_new, P_new = [], []
         for i in range(3):
@@ -210,9 +212,10 @@ class _Drift:
             y = d[i] - xk[2 * i]
             x_new += (xk[2 * i] + y * g0, xk[2 * i + 1] + y * g1)
             P_new += (k00 - g0 * k00, k01 - g0 * k01, k10 - g1 * k00, k11 - g1 * k01)
-        self.x.append(tuple(x_new))
-        self.P.append(tuple(P_new))
+        self.x.extend(x_new)
+        self.P.extend(P_new)
         self.t.append(t)
+        self._last = x_new, P_new
 
     def smoothed(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Times (M,), smoothed drift ``e`` (M, 3) and its variance (M, 3) at the rows held.
@@ -243,8 +246,9 @@ class _Drift:
     def drop_before(self, t: float) -> None:
         """Forget the rows before the last one at or before ``t`` (that one stays, for interpolation)."""
         k = max(0, int(np.searchsorted(self.t, t, side="right")) - 1)
-        for rows in (self.t, self.x, self.P, self.xp, self.Pp, self.h):
-            del rows[:k]
+        for rows, width in ((self.t, 1), (self.h, 1), (self.x, self.X), (self.xp, self.X), (self.P, self.PP),
+                            (self.Pp, self.PP)):
+            del rows[:k * width]
 
 
 # 2 × 2 matrices and 2-vectors held as tuples of their components' arrays ((…) each: a00, a01, a10, a11
