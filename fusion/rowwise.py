@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from calib import frames
+
 __all__ = ["cross", "cross_matrix_t", "matvec", "matvec_t", "quat_matrix", "quat_product", "rotate_by",
            "rotvec_matrix", "rotvec_quat", "slerp", "tilt_from_displacement"]
 
@@ -144,7 +146,7 @@ def slerp(t_knots: np.ndarray, q_knots: np.ndarray, t: np.ndarray) -> np.ndarray
     k = np.clip(np.searchsorted(t_knots, t, side="right") - 1, 0, len(t_knots) - 2)
     u = (t - t_knots[k]) / (t_knots[k + 1] - t_knots[k])
     q0 = q[k]
-    step = quat_product(q0 * [1.0, -1.0, -1.0, -1.0], q[k + 1])
+    step = quat_product(frames.conjugate(q0), q[k + 1])
     step[step[:, 0] < 0.0] *= -1.0                       # the shortest way round: angle ≤ π
     sin_half = np.sqrt(np.einsum("ij,ij->i", step[:, 1:], step[:, 1:]))
     half = np.arctan2(sin_half, step[:, 0])

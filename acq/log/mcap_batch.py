@@ -27,13 +27,9 @@ from mcap.writer import Writer
 
 __all__ = ["add_messages"]
 
-MESSAGE_OPCODE = 0x05
-"""MCAP record opcode of a Message."""
 HEADER = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel_id", "<u2"), ("sequence", "<u4"),
                    ("log_time", "<u8"), ("publish_time", "<u8")])
 """A Message record before its data: opcode, record length (the bytes after it), then the message's fields."""
-FIELDS_LEN = HEADER.itemsize - 9
-"""Bytes of a Message record's fields before its data (channel id, sequence, log and publish time)."""
 
 
 class _PackedIndex(MessageIndex):
@@ -79,7 +75,7 @@ def add_messages(writer: Writer, channel_id: int, log_times_ns: Sequence[int], p
     times = np.asarray(log_times_ns, dtype=np.uint64)
     sizes = np.fromiter(map(len, payloads), dtype=np.int64, count=n) + HEADER.itemsize
     head = np.zeros(n, dtype=HEADER)
-    head["opcode"] = MESSAGE_OPCODE
+    head["opcode"] = Opcode.MESSAGE
     head["length"] = sizes - 9
     head["channel_id"] = channel_id
     head["sequence"] = (first_sequence + np.arange(n, dtype=np.int64)) & 0xFFFFFFFF

@@ -190,6 +190,21 @@ class _Reader:
         if "adv" in self.topic:
             self.decoders["adv"] = _AdvBlocks(adv_settings)
         self.buffers = {kind: _Clocked() for kind in self.topic}
+        self.held: dict[str, tuple[list[float], list[bytes]]] = {kind: ([], []) for kind in self.decoders}
+
+    def hold(self, kind: str, host_s: float, data: bytes) -> None:
+        """Keep one read (host time s, bytes) of the ``kind`` device for the next :meth:`feed_held`."""
+        hosts, datas = self.held[kind]
+        hosts.append(host_s)
+        datas.append(data)
+
+    def feed_held(self) -> None:
+        """The reads held since the last call to their decoders, a device at a time (its order kept)."""
+        for kind, (hosts, datas) in self.held.items():
+            if hosts:
+                self.feed_many(kind, hosts, datas)
+                hosts.clear()
+                datas.clear()
 
     def feed_many(self, kind: str, hosts: list[float], datas: list[bytes]) -> None:
         """The reads (host times ``hosts`` s, bytes ``datas``) to the ``kind`` decoder, in turn (in one
@@ -722,15 +737,6 @@ def _windows(path, info: LogInfo, *, window_s: float, margin_s: float, slack_s: 
     if span is not None:
         lo_ns = max(0, int((span[0] - margin_s) * 1e9))
         hi_ns = int(min(span[1] + margin_s, 1e10) * 1e9)
-    unfed: dict[str, tuple[list, list]] = {kind: ([], []) for kind in reader.decoders}  # hosts, bytes
-
-    def feed() -> None:  # the reads since the last window, a device at a time (its order kept)
-        for kind, (hosts, datas) in unfed.items():
-            if hosts:
-                reader.feed_many(kind, hosts, datas)
-                hosts.clear()
-                datas.clear()
-
     index, end, read_s = 0, None, math.nan
     close = math.inf  # read time past which the window ending at ``end`` is complete
     for batch in _messages(info, reader.topic, lo_ns, hi_ns):
@@ -740,7 +746,7 @@ def _windows(path, info: LogInfo, *, window_s: float, margin_s: float, slack_s: 
                 end = read_s + window_s
                 close = end + margin_s + slack_s
             if read_s > close:
-                feed()
+                reader.feed_held()
                 while read_s > close:
                     window = reader.window(index, end - window_s, end, margin_s, False, read_s, span, orientation)
                     if window is not None:
@@ -748,11 +754,9 @@ def _windows(path, info: LogInfo, *, window_s: float, margin_s: float, slack_s: 
                         index += 1
                     end += window_s
                     close = end + margin_s + slack_s
-            hosts, datas = unfed[kind]
-            hosts.append(read_s)
-            datas.append(data)
+            reader.hold(kind, read_s, data)
     if end is not None:
-        feed()
+        reader.feed_held()
         window = reader.window(index, end - window_s, end, margin_s, True, read_s, span, orientation)
         if window is not None:
             yield window
@@ -774,22 +778,17 @@ def read_channels(path, info: LogInfo, names: dict[str, str | None], *, batch: b
     """
     reader = _Reader(info, names, batch, adv_settings, keep_nmea=True)
     parts: dict[str, list] = {kind: [] for kind in reader.decoders}
-    unfed: dict[str, tuple[list, list]] = {kind: ([], []) for kind in reader.decoders}  # hosts, bytes
 
     def decode(final: bool = False) -> None:
-        for kind, (hosts, datas) in unfed.items():
-            reader.feed_many(kind, hosts, datas)
-            hosts.clear()
-            datas.clear()
-            parts[kind].append(reader.decoders[kind].decode(final))
+        reader.feed_held()
+        for kind, decoder in reader.decoders.items():
+            parts[kind].append(decoder.decode(final))
 
     total = max(1, sum(info.topics[topic].message_count for topic in reader.topic.values()))
     done = 0
     for batch in _messages(info, reader.topic, None, None):
         for kind, log_time, data in batch:
-            hosts, datas = unfed[kind]
-            hosts.append(log_time * 1e-9)
-            datas.append(data)
+            reader.hold(kind, log_time * 1e-9, data)
             done += 1
             if done % decode_every == 0:
                 decode()

@@ -301,15 +301,11 @@ def _affine_scan(A: tuple, b: tuple, B: tuple) -> tuple[tuple, tuple, tuple]:
     while shift < n:
         outer = tuple(part[shift:] for part in A)
         inner_A, inner_b, inner_B = (tuple(part[:-shift] for part in parts) for parts in (A, b, B))
-        new_A = _matmul(outer, inner_A)
-        new_b = _matvec(outer, inner_b)
-        new_B = _congruence(outer, inner_B)
-        for parts, new in ((A, new_A), (b, new_b), (B, new_B)):
-            for part, value in zip(parts, new, strict=True):
-                if parts is A:
-                    part[shift:] = value
-                else:
-                    part[shift:] += value
+        new_A, new_b, new_B = _matmul(outer, inner_A), _matvec(outer, inner_b), _congruence(outer, inner_B)
+        for part, value in zip(A, new_A, strict=True):
+            part[shift:] = value
+        for part, value in zip(b + B, new_b + new_B, strict=True):
+            part[shift:] += value
         shift *= 2
     return A, b, B
 

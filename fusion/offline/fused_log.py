@@ -50,6 +50,7 @@ from acq.errors import LogFileError
 from acq.log.foxglove_messages import foxglove_log, frame_transforms, frame_transforms_json
 from acq.log.writer import LogWriter, _json_bytes
 from acq.samples import AdvSamples
+from calib import frames
 from fusion.errors import FusionError
 from fusion.filters.result import RECORD_KEYS, FusionEvent, FusionResult
 from fusion.model.inputs import Geometry
@@ -156,13 +157,12 @@ def _pole_frames(t_s: np.ndarray, q_b_to_w: np.ndarray, flex_tilt_rad: np.ndarra
     q_b_mu = np.asarray(geometry.q_b_to_mu, dtype=float)
     p, lever = geometry.pivot_m, geometry.lever_arm_m
     with np.errstate(invalid="ignore"):  # a tilt that is not a number gives a frame without those keys
-        q_mu_b = quat_product(rotvec_quat(tilt), (q_b_mu * [1.0, -1.0, -1.0, -1.0])[None])  # Exp(δθ) R_μb
+        q_mu_b = quat_product(rotvec_quat(tilt), frames.conjugate(q_b_mu)[None])  # Exp(δθ) R_μb
         (gx3_b,) = rotate_by(tilt, lever - p)
     r_b_mu = Rotation.from_quat(q_b_mu, scalar_first=True)
     adv_mu = r_b_mu.apply(geometry.adv_lever_arm_m - lever)
     q_adv_mu = (r_b_mu * Rotation.from_quat(geometry.q_b_to_adv, scalar_first=True).inv()).as_quat(scalar_first=True)
-    t_ns = np.round(t_s[pick] * 1e9).astype(np.int64).tolist()
-    return t_ns, np.asarray(q_b_to_w, dtype=float)[pick], p + gx3_b, q_mu_b, adv_mu, q_adv_mu
+    return _ns(t_s[pick]), np.asarray(q_b_to_w, dtype=float)[pick], p + gx3_b, q_mu_b, adv_mu, q_adv_mu
 
 
 def pole_transforms(t_s: np.ndarray, q_b_to_w: np.ndarray, flex_tilt_rad: np.ndarray, geometry: Geometry,

@@ -18,6 +18,11 @@ import orjson
 
 __all__ = ["json_rows", "nine_digits"]
 
+BLOCK_NUMBERS = 32_768
+"""Numbers formatted per pass (a few hundred kB of temporaries, which stay in cache and are reused:
+over a whole window of rows at once, fresh pages for each temporary cost a third more)."""
+
+
 _EXACT_POWER = 22
 """10**k is a double exactly for |k| ≤ 22: scaling by it is one correctly rounded operation."""
 _TIE_MARGIN = 1e-6
@@ -77,11 +82,6 @@ def json_rows(names: tuple[str, ...], columns: list[np.ndarray]) -> list[bytes]:
     for start in range(0, n, step):
         rows += _rows(template, parts, block[start:start + step])
     return rows
-
-
-BLOCK_NUMBERS = 32_768
-"""Numbers formatted per pass (a few hundred kB of temporaries, which stay in cache and are reused:
-over a whole window of rows at once, fresh pages for each temporary cost a third more)."""
 
 
 def _rows(template: bytes, parts: list[tuple[bytes, int]], block: np.ndarray) -> list[bytes]:
