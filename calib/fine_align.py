@@ -29,7 +29,10 @@ Steps:
    (Bartlett) ``B`` over neighbouring grid slots (what the spectrum estimate missed); with the
    GX3 noise densities (``noise=``), plus the share of the bias wander (bias instability, rate
    random walk) over the window (:mod:`calib.fine_align_wander`), which is
-   too slow for the Newey–West lags and leaks into the rotation at the period of turns;
+   too slow for the Newey–West lags and leaks into the rotation at the period of turns; with the
+   spectral whitening also the share of the pole's slow tilt turning the vehicle's rates (a mount
+   that wanders with the tilt, :mod:`calib.fine_align_tilt`), its power read from the residual
+   spectrum's rise;
 6. refusal (:class:`calib.errors.CalibrationError`) when the motion cannot fix the rotation
    about some axis (:mod:`calib.excitation`: one-axis motion, too little motion, too short a
    record — each named, with the axis), when the two streams do not match, or, with the time
@@ -83,6 +86,7 @@ from calib.fine_align_spectrum import (
     gx3_white_floor,
     motion_band_hz,
 )
+from calib.fine_align_tilt import tilt_covariance
 from calib.fine_align_wander import BiasWander, wander_covariance
 from calib.rates import earth_rate_body
 
@@ -255,15 +259,18 @@ class FineAlignResult:
 
 def _sandwich_covariance(J_fit: np.ndarray, J: np.ndarray, r: np.ndarray, c: float, lags: int,
                          influence_of, t_mid: np.ndarray, window: tuple[float, float],
-                         wander: BiasWander | None) -> np.ndarray:
-    """Covariance ``A⁻¹ B A⁻ᵀ`` of the Huber estimating equation ``J_fitᵀ ψ(r) = 0``, plus the bias wander's.
+                         wander: BiasWander | None, tilt: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """Covariance ``A⁻¹ B A⁻ᵀ`` of the Huber estimating equation ``J_fitᵀ ψ(r) = 0``, plus the bias wander's
+    and the pole's slow tilt's.
 
     ``A = Σ_inliers J_fitᵀ J`` (``J`` exact, ``J_fit`` the one fitted with), ``B`` the Newey–West
-    (Bartlett, ``lags``) long-run covariance of the per-interval scores ``J_fitᵀ ψ(r)``. With
-    ``wander``, a bias change ``δb_k`` (μ) over interval k moves the solution by
-    ``A⁻¹ J_fit,kᵀ W δb_k`` (inlier rows), and the bias error is taken against the time mean of
-    the bias over ``window`` (dropped stretches included);
-    :func:`calib.fine_align_wander.wander_covariance` of those influences is added.
+    (Bartlett, ``lags``) long-run covariance of the per-interval scores ``J_fitᵀ ψ(r)``. A disturbance
+    ``δr_k`` (μ) of the raw residual of interval k moves the solution by ``A⁻¹ J_fit,kᵀ W δr_k`` (inlier
+    rows). With ``wander``, a bias change over the intervals, the bias error taken against the time mean
+    of the bias over ``window`` (dropped stretches included):
+    :func:`calib.fine_align_wander.wander_covariance` of those influences is added. With ``tilt`` =
+    (rates (K, 3) rad/s μ, ``S_φ(0)`` (3, 3) rad² per interval), the pole's tilt turning the vehicle's
+    rates: :func:`calib.fine_align_tilt.tilt_covariance`.
     J_fit, J : (3K, P) whitened Jacobians; r : (3K,) whitened residuals at the solution;
     influence_of : maps the inlier-masked ``J_fit`` to its (K, 3, P) influence rows on the raw
     residuals (:meth:`calib.fine_align_model.RateMatchModel.raw_influence`); t_mid : (K,) s, interval mid
@@ -279,11 +286,14 @@ def _sandwich_covariance(J_fit: np.ndarray, J: np.ndarray, r: np.ndarray, c: flo
     except np.linalg.LinAlgError:
         return np.full((P, P), np.inf)
     cov = A_inv @ B @ A_inv.T * n / max(n - P, 1)
-    if wander is not None:
-        u = influence_of(J_fit * inlier[:, None])
-        mean_of = np.zeros((3, P))
-        mean_of[range(3), range(3, 6)] = 1.0  # the bias error is against the window's mean bias
-        cov += wander_covariance(u @ A_inv.T, t_mid, wander, mean_of=mean_of, window=window)
+    if wander is not None or tilt is not None:
+        influence = influence_of(J_fit * inlier[:, None]) @ A_inv.T
+        if wander is not None:
+            mean_of = np.zeros((3, P))
+            mean_of[range(3), range(3, 6)] = 1.0  # the bias error is against the window's mean bias
+            cov += wander_covariance(influence, t_mid, wander, mean_of=mean_of, window=window)
+        if tilt is not None:
+            cov += tilt_covariance(influence, *tilt)
     return 0.5 * (cov + cov.T)
 
 
@@ -530,7 +540,7 @@ def fine_align(t_gx3, gyro_mu, t_phins, q_b_to_w=None, *, rates_b=None, rates_in
         model.jacobian(x), model.jacobian_exact_time(x), model.residuals(x), options.huber_scale,
         max(10, int(round(options.hac_span_s / float(np.median(data.t_end - data.t_start))))),
         model.raw_influence, 0.5 * (data.t_start + data.t_end), (float(data.t_start[0]), float(data.t_end[-1])),
-        wander)
+        wander, None if model.whitener is None else (model.rates_mu(x), model.whitener.tilt_power))
     excitation = measure_excitation(data.omega_b, model.gyro_means, R, data.alpha_b,
                                     band_noise(data.t_start, data.t_end, model.raw_residuals(x), data.omega_b))
     _check(excitation, cov, max_sigma, options, _duration(data), expected)

@@ -168,6 +168,11 @@ class RateMatchModel:
         """``ω_b + c u`` (K, 3) rad/s, b: what the GX3 turns at, in body axes."""
         return self.omega_b if self.flex_u is None else self.omega_b + full[FLEX] * self.flex_u
 
+    def rates_mu(self, x) -> np.ndarray:
+        """``R_bμ (ω_b + c u)`` (K, 3) rad/s, μ: the vehicle's rates as the GX3 turns with them."""
+        full = self.unpack(x)
+        return self._body_rates(full) @ self.rotation(full).T
+
     def raw_residuals(self, x) -> np.ndarray:
         """Unwhitened residuals ``R_bμ (ω_b + c u) + b_g − ω̄_μ(τ, ε)`` (K, 3) rad/s, μ."""
         full = self.unpack(x)

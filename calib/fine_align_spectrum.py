@@ -41,15 +41,17 @@ the bias and the mount are told against — plus a rising ``s = sin²(πfT)`` pa
 at :data:`LOW_CUTOFF_HZ`, and at least twice the band of the vehicle's motion,
 :func:`motion_band_hz`), ``S`` is therefore the fit ``A + B s + C s²`` to the raw cross-periodogram
 over ``[LOW_CUTOFF_HZ, top]`` (:func:`_low_model`; ``C`` takes the rise of a mode's response as it
-is approached). ``S(0) = A`` is the white floor — never below the GX3's own white noise (``floor``,
-:func:`gx3_white_floor`, read from the top of the GX3's band): where the flex already rises steeply
-at the cutoff, the extrapolation can fall short of it (a quarter, on one broadly damped pole). A
-spectrum held flat at its level above the motion band (as before) carries there the flex of that
-band, down to DC: on a broadly damped pole 5 × the GX3 noise in amplitude, so the bias 1σ came out
-2–4 × too large and the mount's too large where the vehicle moves slowest (bench/RESULTS.md, flexing
-dives). The smoothed periodogram itself is not used there: its kernel carries the ``f²`` rise of the
-neighbouring bins into the low ones (the same excess at DC), and with few degrees of freedom per bin
-it would weight the motion band by chance. Below the cutoff lie the DC bin (the fitted bias) and the
+is approached). ``S(0) = A`` is the white floor — never below the GX3's own white noise in any direction of
+the μ axes (``floor``, :func:`gx3_white_floor`, read from the top of the GX3's band; :func:`_at_least`):
+where the flex already rises steeply at the cutoff, the extrapolation can fall short of it (a quarter, on
+one broadly damped pole). A spectrum held flat at its level above the motion band (as before) carries there
+the flex of that band, down to DC: on a broadly damped pole 5 × the GX3 noise in amplitude, so the bias 1σ
+came out 2–4 × too large and the mount's too large where the vehicle moves slowest (bench/RESULTS.md,
+flexing dives). ``B`` itself is the tilt's power below the pole's modes, ``S_φ(0) = B T²/4``
+(:func:`tilt_power_from_rise`), which the covariance needs for the tilt's other way into the rates, as a
+wandering mount (:mod:`calib.fine_align_tilt`). The smoothed periodogram itself is not used there: its
+kernel carries the ``f²`` rise of the neighbouring bins into the low ones (the same excess at DC), and with
+few degrees of freedom per bin it would weight the motion band by chance. Below the cutoff lie the DC bin (the fitted bias) and the
 bias wander, which the fit does not see: with the configured densities (``wander``) their spectrum
 (:func:`wander_power`) is added to ``S`` at every frequency but DC — GLS on the whole noise: the
 slowest turns, where a wander of 18°/h outweighs the GX3 white noise below ≈ 0.01 Hz, count less,
@@ -75,7 +77,8 @@ from scipy import fft as sfft
 
 __all__ = ["BANDWIDTH_HZ", "FLEX_LEVEL", "LOW_CUTOFF_HZ", "LOW_FIT_LEVEL", "LOW_FIT_TOP_HZ", "LOW_FLOOR_SHARE",
            "MIN_BINS", "RELATIVE_BANDWIDTH", "RIDGE", "MOTION_SHARE", "ResidualWhitener", "band_noise", "clipped",
-           "flex_band", "low_band", "motion_band_hz", "regular_slots", "wander_power", "gx3_white_floor"]
+           "flex_band", "low_band", "motion_band_hz", "regular_slots", "tilt_power_from_rise", "wander_power",
+           "gx3_white_floor"]
 
 BANDWIDTH_HZ = 0.1
 """Least width of the Daniell kernel smoothing the cross-periodogram (Hz): 2·60 degrees of freedom
@@ -156,8 +159,10 @@ def low_band(f: np.ndarray, S: np.ndarray, motion_hz: float, step_s: float) -> t
     return (start, stop) if stop - start >= 3 * MIN_BINS else None
 
 
-def _low_model(f: np.ndarray, P: np.ndarray, S: np.ndarray, band: tuple[int, int], step_s: float) -> np.ndarray:
-    """``S(f) = A + B s + C s²``, ``s = sin²(πfT)``, on bins ``[0, stop)``: (stop, 3, 3) (module notes, "Slow noise").
+def _low_model(f: np.ndarray, P: np.ndarray, S: np.ndarray, band: tuple[int, int],
+               step_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """``S(f) = A + B s + C s²``, ``s = sin²(πfT)``, on bins ``[0, stop)``: (stop, 3, 3) (module notes, "Slow noise"),
+    and ``B`` (3, 3), the quasi-static tilt's share (:func:`_held_psd` of its real part).
 
     A, B, C (3 × 3 Hermitian) by least squares on the raw cross-periodogram ``P`` over the fit band, each
     bin weighted by ``1/(tr S)²`` (a periodogram's variance is its power squared); every matrix's
@@ -173,7 +178,43 @@ def _low_model(f: np.ndarray, P: np.ndarray, S: np.ndarray, band: tuple[int, int
     model = 0.5 * (model + np.conj(np.swapaxes(model, 1, 2)))
     floor = LOW_FLOOR_SHARE * float(np.linalg.eigvalsh(S[start]).min())
     lam, V = np.linalg.eigh(model)
-    return (V * np.maximum(lam, floor)[:, None, :]) @ np.conj(np.swapaxes(V, 1, 2))
+    rise = coef[1].reshape(3, 3).real
+    return (V * np.maximum(lam, floor)[:, None, :]) @ np.conj(np.swapaxes(V, 1, 2)), _held_psd(rise)
+
+
+def _at_least(S: np.ndarray, floor: np.ndarray) -> np.ndarray:
+    """``S`` (F, 3, 3) raised to ``S ⪰ diag(floor)`` in every direction, not only on the diagonal.
+
+    The GX3's white noise is in every residual, independently per μ axis, so no combination of the axes
+    can be quieter than it: ``F^{-1/2} S F^{-1/2}`` has its eigenvalues held at 1 or above (``F = diag(floor)``).
+    Held on the diagonal alone, a fit that extrapolates the pole's flex (a rank-2 process, perpendicular to the
+    pole) below the cutoff can leave some off-axis combination of the axes below the GX3's noise; generalised
+    least squares then leans on that combination and its 1σ comes out low (×1.5 for the roll mount on a broadly
+    damped pole).
+    """
+    root = np.sqrt(np.maximum(floor, 1e-300))
+    M = S / root[:, None] / root[None, :]
+    lam, V = np.linalg.eigh(M)
+    M = (V * np.maximum(lam, 1.0)[:, None, :]) @ np.conj(np.swapaxes(V, 1, 2))
+    return M * root[:, None] * root[None, :]
+
+
+def _held_psd(M: np.ndarray) -> np.ndarray:
+    """The symmetric part of a real (3, 3) matrix with its negative eigenvalues set to zero."""
+    lam, V = np.linalg.eigh(0.5 * (M + M.T))
+    return (V * np.maximum(lam, 0.0)) @ V.T
+
+
+def tilt_power_from_rise(rise: np.ndarray, step_s: float) -> np.ndarray:
+    """The pole tilt's low-frequency power ``S_φ(0)`` (3, 3), μ, rad² per grid step, from the rise ``B``
+    of ``S = A + B s + …`` (module notes, "Slow noise"; :mod:`calib.fine_align_tilt`).
+
+    The telescoped tilt adds ``4 sin²(πfT)/T² · S_φ(f)`` to the residual's spectrum; below the pole's
+    modes ``S_φ`` is flat (a mode well above the frequency responds quasi-statically), so
+    ``B = 4 S_φ(0)/T²``. The differenced PHINS attitude noise rises the same way and is counted as tilt:
+    a bound, far below the pole's on a flexing dive.
+    """
+    return np.asarray(rise, dtype=float) * step_s**2 / 4.0
 
 
 class ResidualWhitener:
@@ -185,9 +226,11 @@ class ResidualWhitener:
     step_s : grid step (s); bandwidth_hz : the smoothing kernel's width.
     """
 
-    def __init__(self, slots: np.ndarray, n: int, S: np.ndarray, step_s: float, bandwidth_hz: float = BANDWIDTH_HZ):
+    def __init__(self, slots: np.ndarray, n: int, S: np.ndarray, step_s: float, bandwidth_hz: float = BANDWIDTH_HZ,
+                 tilt_power: np.ndarray | None = None):
         self.slots, self.n, self.S, self.step_s = slots, int(n), S, float(step_s)
         self.bandwidth_hz = float(bandwidth_hz)
+        self.tilt_power = np.zeros((3, 3)) if tilt_power is None else np.asarray(tilt_power, dtype=float)
         L = np.linalg.cholesky(S)
         self.W = np.linalg.inv(L)
 
@@ -218,15 +261,19 @@ class ResidualWhitener:
         S = _daniell(P, half)
         f = sfft.rfftfreq(n, step)
         band = low_band(f, S, hold_below_hz, step)
+        rise = np.zeros((3, 3))
         if band is not None:
-            S[:band[1]] = _low_model(f, P, S, band, step)
+            S[:band[1]], rise = _low_model(f, P, S, band, step)
         elif f[-1] > LOW_CUTOFF_HZ:  # a short record: S held below the cutoff at its level just above
             above = np.flatnonzero(f >= LOW_CUTOFF_HZ)  # its bins up to twice the cutoff, at least the first
             upto = max(int(np.searchsorted(f, 2.0 * LOW_CUTOFF_HZ, side="right")), above[0] + 1)
-            S[f < LOW_CUTOFF_HZ] = S[above[0]:upto].mean(axis=0).real
-        if floor is not None:  # adding to a diagonal keeps S positive definite
-            diagonal = np.diagonal(S, axis1=1, axis2=2).real
-            S += np.maximum(np.asarray(floor, dtype=float) - diagonal, 0.0)[:, :, None] * np.eye(3)
+            held = S[above[0]:upto].mean(axis=0).real
+            S[f < LOW_CUTOFF_HZ] = held
+            if floor is not None:  # all of the power above the GX3's own at the cutoff counted as tilt: a bound
+                excess = held - np.diag(np.minimum(np.asarray(floor, dtype=float), np.diag(held)))
+                rise = _held_psd(excess) / np.sin(np.pi * f[above[0]] * step) ** 2
+        if floor is not None:
+            S = _at_least(S, np.asarray(floor, dtype=float))
         if wander is not None:
             S[1:] += wander_power(wander, f[1:], step)[:, None, None] * np.eye(3)
         S[0] = S[0].real
@@ -235,7 +282,7 @@ class ResidualWhitener:
         S = 0.5 * (S + np.conj(np.swapaxes(S, 1, 2)))
         power = float(np.mean(np.trace(S, axis1=1, axis2=2).real)) / 3.0
         S = S + (RIDGE * max(power, 1e-300)) * np.eye(3)
-        return cls(slots, n, S, step, bandwidth_hz)
+        return cls(slots, n, S, step, bandwidth_hz, tilt_power_from_rise(rise, step))
 
     @property
     def frequencies_hz(self) -> np.ndarray:
