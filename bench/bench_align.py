@@ -559,13 +559,18 @@ def _z_table(rows: list[dict]) -> tuple[str, str]:
     return "/".join(f"{v:.2f}" for v in rms), f"{within:.1%} (worst estimate {per.min():.0%})"
 
 
+FLEX_SEEDS = 40
+"""10-minute dives per world in the flexing-dive study. The simulator draws the GX3's noise from the seed alone,
+so the same realisations sit under every world, and a single one of them can carry an estimate 3.5σ off (on 30
+minutes seeds 5 and 13 do, about body X, whatever the pole — the GX3's noise alone, redrawn, gives RMS z 1.04
+on seed 5's motion): 40 runs set an RMS z to ±11 %, 20 to ±16 %."""
+
 FLEX_LONG_SEEDS = 20
-"""30-minute dives per world in the flexing-dive study: as many as the 10-minute ones, so that the honesty
-target (≥ 20 seeded runs per estimate, issue 14) holds for both lengths (8 were too few to tell an RMS z of
-0.6 from 0.8)."""
+"""30-minute dives per world in the flexing-dive study: the honesty target's ≥ 20 seeded runs per estimate
+(issue 14; 8 were too few to tell an RMS z of 0.6 from 0.8)."""
 
 
-def flex_study(seeds: int = 20, long_seeds: int = FLEX_LONG_SEEDS, worlds=FLEX_RUN_WORLDS,
+def flex_study(seeds: int = FLEX_SEEDS, long_seeds: int = FLEX_LONG_SEEDS, worlds=FLEX_RUN_WORLDS,
                write: bool = True) -> str:
     """The flexing-dive study (markdown; written into bench/RESULTS.md with ``write``).
 
@@ -739,7 +744,7 @@ if __name__ == "__main__":
         def _arg(name, default):
             return sys.argv[sys.argv.index(name) + 1] if name in sys.argv else default
         part = any(name in sys.argv for name in ("--worlds", "--seeds", "--long-seeds"))
-        print(flex_study(int(_arg("--seeds", 20)), int(_arg("--long-seeds", FLEX_LONG_SEEDS)),
+        print(flex_study(int(_arg("--seeds", FLEX_SEEDS)), int(_arg("--long-seeds", FLEX_LONG_SEEDS)),
                          tuple(_arg("--worlds", ",".join(FLEX_RUN_WORLDS)).split(",")), write=not part))
     elif "--deck" in sys.argv:
         print(deck_study())

@@ -69,6 +69,7 @@ class MicrostrainNoise:
     accel_white_mps2_rthz: float = _key("float", low=0.0)
     accel_bias_instability_mps2: float = _key("float", low=0.0)
     accel_bias_walk_mps3_rthz: float = _key("float", low=0.0)
+    gyro_bias_instability_tau_s: float = _key("float", low=0.0)
 
 
 @dataclass(frozen=True)

@@ -51,18 +51,17 @@ flexing dives). ``B`` itself is the tilt's power below the pole's modes, ``S_φ(
 (:func:`tilt_power_from_rise`), which the covariance needs for the tilt's other way into the rates, as a
 wandering mount (:mod:`calib.fine_align_tilt`). The smoothed periodogram itself is not used there: its
 kernel carries the ``f²`` rise of the neighbouring bins into the low ones (the same excess at DC), and with
-few degrees of freedom per bin it would weight the motion band by chance. Below the cutoff lie the DC bin (the fitted bias) and the
-bias wander, which the fit does not see: with the configured densities (``wander``) their spectrum
-(:func:`wander_power`) is added to ``S`` at every frequency but DC — GLS on the whole noise: the
-slowest turns, where a wander of 18°/h outweighs the GX3 white noise below ≈ 0.01 Hz, count less,
-the faster motion more (10-minute flexing dives: the mount's RMS error −20 % on a broadly damped
-pole, bench/RESULTS.md). The wander's share of the *covariance* still comes from the configured
-densities through the estimator's exact influence (:mod:`calib.fine_align_wander`); the Newey–West
-term of the sandwich, seconds long, does not see it, so it is not counted twice. DC keeps the white
-floor: the bias is the window's mean, which the wander's DC is part of. The fit has absorbed the
-noise along its 9 regressors in the motion band, a few of its hundreds of degrees of freedom there:
-the periodogram of the fitted residuals is that of the true ones within a few per cent (measured on
-the truth simulator's dives).
+few degrees of freedom per bin it would weight the motion band by chance. Below the cutoff lie the DC bin
+(the fitted bias) and the bias wander, which the fit does not see: with the configured densities
+(``wander``) their spectrum (:func:`wander_power`) is added to ``S`` at every frequency but DC — GLS on the
+whole noise: the slowest turns, where a wander of 18°/h outweighs the GX3 white noise below ≈ 0.01 Hz, count
+less, the faster motion more (10-minute flexing dives: the mount's RMS error −20 % on a broadly damped pole,
+bench/RESULTS.md). The wander's share of the *covariance* still comes from the configured densities through
+the estimator's exact influence (:mod:`calib.fine_align_wander`); the Newey–West term of the sandwich,
+seconds long, does not see it, so it is not counted twice. DC keeps the white floor: the bias is the
+window's mean, which the wander's DC is part of. The fit has absorbed the noise along its 9 regressors in
+the motion band, a few of its hundreds of degrees of freedom there: the periodogram of the fitted residuals
+is that of the true ones within a few per cent (measured on the truth simulator's dives).
 
 Gaps. Intervals dropped from the regular grid (a gap, a hand rotation on deck) are zeros in
 both residual and Jacobian: the estimator stays consistent; the covariance is the sandwich of
@@ -314,13 +313,11 @@ class ResidualWhitener:
 def wander_power(wander, f_hz: np.ndarray, step_s: float) -> np.ndarray:
     """The configured bias wander's power (F,) in ``S``'s units ((rad/s)² per grid step) at ``f_hz`` > 0.
 
-    Two-sided: rate random walk ``K²/(2πf)²`` plus the bias instability as the flicker ``B²/(4 ln 2)/f``
-    (:mod:`calib.fine_align_wander`), over the step ``T``. ``wander``: a
-    :class:`calib.fine_align_wander.BiasWander`.
+    Its two-sided density (:meth:`calib.fine_align_wander.BiasWander.power`: rate random walk plus the
+    bias instability, Gauss–Markov with the configured correlation time or else the flicker bound) over the
+    step ``T``. ``wander``: a :class:`calib.fine_align_wander.BiasWander`.
     """
-    f = np.asarray(f_hz, dtype=float)
-    h = wander.instability_radps**2 / (4.0 * np.log(2.0))
-    return (wander.walk_radps2_rthz**2 / (2.0 * np.pi * f) ** 2 + h / f) / step_s
+    return wander.power(f_hz) / step_s
 
 
 WHITE_BAND = 0.7

@@ -12,17 +12,22 @@ the covariance is computed here from the configured densities, not from the resi
 Noise model (IEEE 952 conventions, two-sided power spectral densities of the rate):
 
 * rate random walk, ``db = K dW``: ``S(f) = K²/(2πf)²``, Allan variance ``K² τ/3``;
-* bias instability: a flicker noise ``S(f) = h/|f|`` whose Allan deviation is flat at ``B``
-  (the Allan floor, as :mod:`fusion.model.noise` reads the configured value), ``h = B²/(4 ln 2)``.
-  No correlation time is configured, and none is needed: a first-order Gauss–Markov process
-  of Allan peak ``B`` (σ = B/0.6174), whatever its correlation time ``τ_c``, has at every
-  frequency at most 1.16 × this flicker's power (equality near ``1/(2πτ_c)``), and much less
-  away from its corner.
+* bias instability ``B`` (the Allan floor, as :mod:`fusion.model.noise` reads the configured value):
+  with its configured correlation time ``τ_c`` (``gyro_bias_instability_tau_s``, the one the fusion
+  filter's Gauss–Markov states use, DESIGN.md §5), a first-order Gauss–Markov process of Allan peak
+  ``B``: σ = B/:data:`GM_ALLAN_PEAK`, ``S(f) = 2σ²τ_c/(1 + (2πfτ_c)²)``. Without one (``τ_c = 0``), the
+  flicker noise ``S(f) = h/|f|`` whose Allan deviation is flat at ``B``, ``h = B²/(4 ln 2)``: a bound on
+  every such process, whatever its ``τ_c`` — at every frequency at most 1.16 × this flicker's power
+  (equality near ``1/(2πτ_c)``), and much less away from its corner. The bound costs: on the truth
+  simulator's dives (τ_c = 100 s) it counted about three times the wander's real share of the mount's
+  variance on 10 minutes (RMS z 0.65–0.8 for roll and pitch, bench/RESULTS.md, flexing dives); with the
+  configured τ_c the wander's share is the process's own, and a τ_c ten times shorter or longer than
+  configured moves that share by less than the white noise's.
 
 Neither process is stationary, but both have a stationary *variogram*
 ``γ(Δ) = E[(b(t + Δ) − b(t))²] = ∫ S(f) 2(1 − cos 2πfΔ) df``:
 
-    γ_K(Δ) = K² |Δ|,        γ_B(Δ) = 4h ln|Δ| + const = (B²/ln 2) ln|Δ| + const,
+    γ_K(Δ) = K² |Δ|,   γ_GM(Δ) = 2σ² (1 − e^{−|Δ|/τ_c}),   γ_B(Δ) = 4h ln|Δ| + const = (B²/ln 2) ln|Δ| + const,
 
 and every error of interest is a zero-sum combination ``e = Σ_k v_k δb_k`` of the bias wander
 over the intervals (the estimated constant bias absorbs its mean; the bias is reported as the
@@ -45,19 +50,24 @@ import numpy as np
 
 from calib.errors import CalibrationError
 
-__all__ = ["BiasWander", "wander_covariance"]
+__all__ = ["GM_ALLAN_PEAK", "BiasWander", "wander_covariance"]
+
+GM_ALLAN_PEAK = 0.6174
+"""Peak Allan deviation of a first-order Gauss–Markov process, in units of its σ (at τ ≈ 1.89 τ_c)."""
 
 
 @dataclass(frozen=True)
 class BiasWander:
     """GX3 gyro bias wander per μ axis: bias instability ``B`` (rad/s, Allan floor), rate random
-    walk ``K`` (rad/s²/√Hz)."""
+    walk ``K`` (rad/s²/√Hz), the instability's correlation time ``τ_c`` (s; 0: unknown, the flicker
+    bound — module notes)."""
 
     instability_radps: float
     walk_radps2_rthz: float
+    instability_tau_s: float = 0.0
 
     def __post_init__(self):
-        for name in ("instability_radps", "walk_radps2_rthz"):
+        for name in ("instability_radps", "walk_radps2_rthz", "instability_tau_s"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
                     or value < 0.0:
@@ -66,9 +76,11 @@ class BiasWander:
     @classmethod
     def from_noise(cls, noise) -> BiasWander:
         """From the configured densities (``calib.config.MicrostrainNoise`` or any object with
-        ``gyro_bias_instability_radps`` and ``gyro_bias_walk_radps2_rthz``)."""
+        ``gyro_bias_instability_radps`` and ``gyro_bias_walk_radps2_rthz``; its
+        ``gyro_bias_instability_tau_s`` if it has one, else the flicker bound)."""
         try:
-            return cls(noise.gyro_bias_instability_radps, noise.gyro_bias_walk_radps2_rthz)
+            return cls(noise.gyro_bias_instability_radps, noise.gyro_bias_walk_radps2_rthz,
+                       getattr(noise, "gyro_bias_instability_tau_s", 0.0))
         except AttributeError as exc:
             raise CalibrationError(
                 f"fine alignment noise= needs gyro_bias_instability_radps and gyro_bias_walk_radps2_rthz, "
@@ -77,8 +89,21 @@ class BiasWander:
     def variogram(self, lag_s, cutoff_s: float) -> np.ndarray:
         """``γ(Δ)`` (rad/s)² of lags ``lag_s`` (any shape, s); flicker cut off below ``cutoff_s``."""
         lag = np.abs(np.asarray(lag_s, dtype=float))
-        return (self.walk_radps2_rthz**2 * lag
-                + self.instability_radps**2 / math.log(2.0) * np.log1p(lag / cutoff_s))
+        walk = self.walk_radps2_rthz**2 * lag
+        if self.instability_tau_s > 0.0:
+            sigma = self.instability_radps / GM_ALLAN_PEAK
+            return walk + 2.0 * sigma**2 * -np.expm1(-lag / self.instability_tau_s)
+        return walk + self.instability_radps**2 / math.log(2.0) * np.log1p(lag / cutoff_s)
+
+    def power(self, f_hz) -> np.ndarray:
+        """Two-sided power spectral density ((rad/s)²/Hz) at frequencies ``f_hz`` > 0 (module notes)."""
+        f = np.asarray(f_hz, dtype=float)
+        walk = self.walk_radps2_rthz**2 / (2.0 * np.pi * f) ** 2
+        if self.instability_tau_s > 0.0:
+            tau = self.instability_tau_s
+            sigma = self.instability_radps / GM_ALLAN_PEAK
+            return walk + 2.0 * sigma**2 * tau / (1.0 + (2.0 * np.pi * f * tau) ** 2)
+        return walk + self.instability_radps**2 / (4.0 * np.log(2.0)) / f
 
 
 def wander_covariance(influence: np.ndarray, t_s: np.ndarray, wander: BiasWander, *, mean_of=None,

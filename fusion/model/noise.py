@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from calib.config import Config, load_config
+from calib.fine_align_wander import GM_ALLAN_PEAK
 from fusion.errors import FusionError
 
 __all__ = ["ALPHA_START", "ALPHA_TRUSTED", "GM_ALLAN_PEAK", "R_SAFETY", "ImuNoise", "report_p0",
@@ -44,10 +45,6 @@ ALPHA_START = 10.0
 ALPHA_TRUSTED = 2.0
 """The report's α "once confidence has been established" (eq. 3.31): kept to compare the fixed
 scheme with the adaptive one (module docstring)."""
-
-GM_ALLAN_PEAK = 0.6174
-"""Peak Allan deviation of a first-order Gauss–Markov process, in units of its σ."""
-
 
 def white_variance(density, dt: float):
     """Per-sample variance ``σ² = N²/Δt`` of a white noise of density ``N`` (report eq. 3.29)."""
@@ -100,6 +97,8 @@ class ImuNoise:
         base = {name: getattr(ms, name) for name in (
             "gyro_white_radps_rthz", "gyro_bias_instability_radps", "gyro_bias_walk_radps2_rthz",
             "accel_white_mps2_rthz", "accel_bias_instability_mps2", "accel_bias_walk_mps3_rthz")}
+        if ms.gyro_bias_instability_tau_s > 0.0:  # 0: not configured, the filter keeps its default
+            base["bias_instability_tau_s"] = ms.gyro_bias_instability_tau_s
         base.update(phins_gyro_white_radps_rthz=ph.gyro_white_radps_rthz,
                     phins_accel_white_mps2_rthz=ph.accel_white_mps2_rthz, phins_velocity_mps=ph.velocity_mps,
                     phins_attitude_rad=ph.attitude_rad)

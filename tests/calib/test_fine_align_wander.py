@@ -43,6 +43,54 @@ def test_bias_instability_is_the_allan_floor(tau_s):
     assert math.sqrt(allan_variance(tau_s, BiasWander(B, 0.0))) == pytest.approx(B, rel=0.03)
 
 
+@pytest.mark.parametrize("tau_c", [20.0, 100.0])
+def test_gauss_markov_instability_peaks_at_the_allan_floor(tau_c):
+    """A first-order Gauss–Markov process of σ = B/0.6174 has its Allan deviation's peak, B, at τ ≈ 1.89 τ_c."""
+    B = 8.7e-5
+    assert math.sqrt(allan_variance(1.89 * tau_c, BiasWander(B, 0.0, tau_c))) == pytest.approx(B, rel=0.02)
+
+
+def test_gauss_markov_power_integrates_to_its_variance():
+    B, tau_c = 8.7e-5, 100.0
+    f = np.linspace(1e-6, 50.0, 2_000_001)
+    two_sided = 2.0 * np.trapezoid(BiasWander(B, 0.0, tau_c).power(f), f)
+    assert two_sided == pytest.approx((B / 0.6174) ** 2, rel=1e-3)
+
+
+def test_matches_monte_carlo_of_gauss_markov_processes():
+    """The blocked formula against 3000 Gauss–Markov processes drawn here (exact AR(1) steps, τ_c = 60 s):
+    a turn-like square wave on μ y, and the mean over the data, which miss 100 s, against the mean over the window."""
+    rng = np.random.default_rng(11)
+    dt, n, B, tau_c = 0.5, 1200, 8.7e-5, 60.0
+    t = dt * (np.arange(n) + 0.5)
+    kept = (t < 200.0) | (t > 300.0)
+    square = np.sign(np.sin(2 * np.pi * t[kept] / 150.0))
+    v = np.zeros((kept.sum(), 3, 2))
+    v[:, 1, 0] = (square - square.mean()) / kept.sum()
+    v[:, 0, 1] = 1.0 / kept.sum()
+    mean_of = np.zeros((3, 2))
+    mean_of[0, 1] = 1.0
+    cov = wander_covariance(v, t[kept], BiasWander(B, 0.0, tau_c), mean_of=mean_of, window=(0.0, n * dt),
+                            max_blocks=n)
+    sigma, rho = B / 0.6174, math.exp(-dt / tau_c)
+    x = np.zeros((3000, n, 3))
+    x[:, 0] = rng.normal(0.0, sigma, (3000, 3))
+    kicks = rng.normal(0.0, sigma * math.sqrt(1.0 - rho**2), (3000, n, 3))
+    for k in range(1, n):
+        x[:, k] = rho * x[:, k - 1] + kicks[:, k]
+    e = np.einsum("sna,naj->sj", x[:, kept], v)
+    e[:, 1] -= x[:, :, 0].mean(axis=1)
+    np.testing.assert_allclose(np.diag(cov), np.var(e, axis=0), rtol=0.1)
+
+
+def test_the_configured_correlation_time_is_the_fusion_filters():
+    from fusion.model.noise import ImuNoise
+
+    noise = load_config().microstrain.noise
+    assert BiasWander.from_noise(noise).instability_tau_s == noise.gyro_bias_instability_tau_s > 0.0
+    assert ImuNoise.from_config().bias_instability_tau_s == noise.gyro_bias_instability_tau_s
+
+
 def test_matches_monte_carlo_of_random_walks():
     """Blocked formula against 4000 random walks drawn here: a turn-like square wave on μ y, a ramp
     on μ x and z, and a mean over the data with a 100 s gap taken against the mean over the window."""
