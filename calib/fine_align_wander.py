@@ -21,8 +21,9 @@ Noise model (IEEE 952 conventions, two-sided power spectral densities of the rat
   (equality near ``1/(2πτ_c)``), and much less away from its corner. The bound costs: on the truth
   simulator's dives (τ_c = 100 s) it counted about three times the wander's real share of the mount's
   variance on 10 minutes (RMS z 0.65–0.8 for roll and pitch, bench/RESULTS.md, flexing dives); with the
-  configured τ_c the wander's share is the process's own, and a τ_c ten times shorter or longer than
-  configured moves that share by less than the white noise's.
+  configured τ_c the wander's share is the process's own. A τ_c ten times shorter or longer than configured
+  (the simulator's at 10 s or 1000 s, 100 s configured) left the 10-minute rotation RMS z within 0.74–1.17
+  (resonant and broadband poles, 20 dives each).
 
 Neither process is stationary, but both have a stationary *variogram*
 ``γ(Δ) = E[(b(t + Δ) − b(t))²] = ∫ S(f) 2(1 − cos 2πfΔ) df``:
