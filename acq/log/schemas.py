@@ -430,6 +430,8 @@ _NOISE_GX3 = _record({
     "accel_white_mps2_rthz": _number("accelerometer velocity random walk", "m/s²/√Hz"),
     "accel_bias_instability_mps2": _number("accelerometer bias instability", "m/s²"),
     "accel_bias_walk_mps3_rthz": _number("accelerometer bias random walk", "m/s³/√Hz"),
+    "gyro_bias_instability_tau_s": _number("correlation time of the gyro bias instability (Gauss–Markov; 0: unknown)",
+                                           "s"),
 }, description="GX3 noise densities")
 _NOISE_PHINS = _record({
     "attitude_rad": _number("attitude noise, 1σ", "rad"),
