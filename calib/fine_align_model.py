@@ -168,15 +168,19 @@ class RateMatchModel:
         """``ω_b + c u`` (K, 3) rad/s, b: what the GX3 turns at, in body axes."""
         return self.omega_b if self.flex_u is None else self.omega_b + full[FLEX] * self.flex_u
 
+    def _rates_in_mu(self, full, R) -> np.ndarray:
+        """``R (ω_b + c u)`` (K, 3) rad/s, μ, of all parameters ``full`` and their rotation ``R``."""
+        return self._body_rates(full) @ R.T
+
     def rates_mu(self, x) -> np.ndarray:
         """``R_bμ (ω_b + c u)`` (K, 3) rad/s, μ: the vehicle's rates as the GX3 turns with them."""
         full = self.unpack(x)
-        return self._body_rates(full) @ self.rotation(full).T
+        return self._rates_in_mu(full, self.rotation(full))
 
     def raw_residuals(self, x) -> np.ndarray:
         """Unwhitened residuals ``R_bμ (ω_b + c u) + b_g − ω̄_μ(τ, ε)`` (K, 3) rad/s, μ."""
         full = self.unpack(x)
-        r = self._body_rates(full) @ self.rotation(full).T + full[3:6] - self.gyro_means
+        r = self._rates_in_mu(full, self.rotation(full)) + full[3:6] - self.gyro_means
         if self.estimate_time:
             tau, skew = full[TIME] - self.time0[0], (full[TIME + 1] - self.time0[1]) * PPM
             r += self.alpha * (tau - skew * self.rel_mid)[:, None]
@@ -205,7 +209,7 @@ class RateMatchModel:
         full = self.unpack(x)
         R = self.rotation(full)
         M = R @ right_jacobian_so3(full[:3])
-        u = (self._body_rates(full) @ R.T).T.copy()  # R v, (3, K)
+        u = self._rates_in_mu(full, R).T.copy()  # R v, (3, K)
         J = np.zeros((len(PARAMETER_NAMES), u.shape[1], 3))
         for j in range(3):  # −R [v×] J_r e_j = −(R v) × (R J_r e_j) = m × (R v)
             m = M[:, j]

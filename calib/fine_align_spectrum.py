@@ -176,9 +176,13 @@ def _low_model(f: np.ndarray, P: np.ndarray, S: np.ndarray, band: tuple[int, int
     model = (X_all @ coef).reshape(stop, 3, 3)
     model = 0.5 * (model + np.conj(np.swapaxes(model, 1, 2)))
     floor = LOW_FLOOR_SHARE * float(np.linalg.eigvalsh(S[start]).min())
-    lam, V = np.linalg.eigh(model)
-    rise = coef[1].reshape(3, 3).real
-    return (V * np.maximum(lam, floor)[:, None, :]) @ np.conj(np.swapaxes(V, 1, 2)), _held_psd(rise)
+    return _clamped(model, floor), _held_psd(coef[1].reshape(3, 3).real)
+
+
+def _clamped(M: np.ndarray, low: float) -> np.ndarray:
+    """Hermitian matrices M (..., 3, 3) with their eigenvalues held at ``low`` or above."""
+    lam, V = np.linalg.eigh(M)
+    return (V * np.maximum(lam, low)[..., None, :]) @ np.conj(np.swapaxes(V, -1, -2))
 
 
 def _at_least(S: np.ndarray, floor: np.ndarray) -> np.ndarray:
@@ -192,16 +196,12 @@ def _at_least(S: np.ndarray, floor: np.ndarray) -> np.ndarray:
     damped pole).
     """
     root = np.sqrt(np.maximum(floor, 1e-300))
-    M = S / root[:, None] / root[None, :]
-    lam, V = np.linalg.eigh(M)
-    M = (V * np.maximum(lam, 1.0)[:, None, :]) @ np.conj(np.swapaxes(V, 1, 2))
-    return M * root[:, None] * root[None, :]
+    return _clamped(S / root[:, None] / root[None, :], 1.0) * root[:, None] * root[None, :]
 
 
 def _held_psd(M: np.ndarray) -> np.ndarray:
     """The symmetric part of a real (3, 3) matrix with its negative eigenvalues set to zero."""
-    lam, V = np.linalg.eigh(0.5 * (M + M.T))
-    return (V * np.maximum(lam, 0.0)) @ V.T
+    return _clamped(0.5 * (M + M.T), 0.0)
 
 
 def tilt_power_from_rise(rise: np.ndarray, step_s: float) -> np.ndarray:

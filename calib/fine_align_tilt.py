@@ -30,6 +30,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from calib import frames
+
 __all__ = ["tilt_covariance"]
 
 
@@ -41,12 +43,6 @@ def tilt_covariance(influence: np.ndarray, rates_mu: np.ndarray, tilt_power: np.
     tilt_power : (3, 3) rad² per interval, μ, ``S_φ(0)``.
     """
     V = np.asarray(influence, dtype=float)
-    w = np.asarray(rates_mu, dtype=float)
-    # M_k = −V_kᵀ [w_k×]: column j of [w×] is w × e_j, so (V_kᵀ [w×])[:, j] = Σ_a V[k, a, :] (w × e_j)_a
-    cross = np.zeros(w.shape + (3,))
-    cross[:, 0, 1], cross[:, 0, 2] = -w[:, 2], w[:, 1]
-    cross[:, 1, 0], cross[:, 1, 2] = w[:, 2], -w[:, 0]
-    cross[:, 2, 0], cross[:, 2, 1] = -w[:, 1], w[:, 0]
-    M = -np.einsum("kap,kaj->kpj", V, cross)
+    M = -np.einsum("kap,kaj->kpj", V, frames.skew(rates_mu))  # M_k = −V_kᵀ [w_k×]
     cov = np.tensordot(M @ np.asarray(tilt_power, dtype=float), M, axes=([0, 2], [0, 2]))
     return 0.5 * (cov + cov.T)
