@@ -14,8 +14,10 @@ Each sensor where it is best (DESIGN.md §5.10, issue 15): the PHINS below ~0.1�
 velocity, through the lever arm: report eq. 2.4), the GX3's gyros for the pole's rotation
 (the Δv filter's measurement, §5.4) and its accelerometers for the translation above the
 crossover (the strapdown stage), the pole's flex in between (the displacement states, their
-prior's amplitude identified from the gyros). bench/RESULTS.md ``motion``: at least as good as
-every baseline in every band on 12 of 13 simulated worlds;
+prior's amplitude identified from the gyros and gravity). bench/RESULTS.md ``motion``: at least
+as good as every baseline in every band on the 13 simulated worlds, and under 0.6 × the best
+one's total on 12 (on a rigid pole with a clean PHINS velocity the rigid-body formula is nearly
+exact);
 * live: :func:`make_filter` → :class:`~fusion.filters.live.LiveFilter`, ``step(sample)`` per GX3 sample.
 
 Common pieces: :mod:`~fusion.filters.kalman` (predict, Joseph update, NIS, steady state,

@@ -64,12 +64,14 @@ from fusion.model.inputs import FusionInputs, Geometry
 from fusion.model.noise import ImuNoise
 from fusion.rowwise import cross, cross_matrix_t, matvec_t, quat_matrix, rotate_by, tilt_from_displacement
 
-__all__ = ["FLEX_PRIOR_FLOOR_RAD", "FLEX_PRIOR_MARGIN", "FullModel", "FullOptions", "identify_flex_tilt_rms"]
+__all__ = ["FLEX_PRIOR_FLOOR_RAD", "FLEX_PRIOR_MARGIN", "FullModel", "FullOptions", "identify_flex_tilt_rms",
+           "rigid_specific_force"]
 
 FLEX_PRIOR_MARGIN = 1.5
 """Identified prior: this many times the flex tilt RMS the gyros show (:func:`identify_flex_tilt_rms`)."""
-FLEX_PRIOR_FLOOR_RAD = math.radians(0.05)
-"""…and at least this (the quasi-static sag of a stiff pole, ~0.01–0.07°, module docstring)."""
+FLEX_PRIOR_FLOOR_RAD = math.radians(0.005)
+"""…and at least this: a sag the regression of :func:`_sag_variance` cannot tell from its noise (0.002–0.003°
+on the simulated rigid dives of bench/RESULTS.md ``motion``)."""
 HIGHPASS_HZ = 0.2
 """Corner of the high-pass that takes the gyro-integrated tilt's drift away, Hz."""
 
@@ -105,18 +107,25 @@ class FullOptions:
 
 
 def identify_flex_tilt_rms(inputs: FusionInputs, geometry: Geometry, noise: ImuNoise) -> float:
-    """The pole's flex tilt RMS |δθ| (rad) as the gyros show it, for the displacement prior.
+    """The pole's flex tilt RMS |δθ| (rad) as the gyros and gravity show it, for the displacement prior.
 
-    The relative rate ``R_μb (ω̃_μ − b_g) − ω_b`` across the pole (b) is the flex rate (DESIGN.md
-    §5.6); integrated and high-passed at :data:`HIGHPASS_HZ` (a second-order Butterworth run
-    forward and back) it is the flex tilt above that frequency, whose variance, less what the gyro
-    and PHINS rate noise put there (``N²/(4 f_hp)`` per axis for the integral of white noise of
-    density N through that high-pass), is the flex's. Returns
-    ``max(FLEX_PRIOR_MARGIN × that, FLEX_PRIOR_FLOOR_RAD)``: with the configured 0.5° a stiff
-    pole's displacement prior is ten times too wide, and the 1-minute mean tilt — traded against
-    the accelerometer bias, which has the same signature — is known only to ~0.02°; with the
-    identified prior the 1-minute current of a 0.02° pole is 0.57 mm/s against 0.68 (the rigid
-    baseline 0.56; bench/RESULTS.md ``current``).
+    Above :data:`HIGHPASS_HZ` (the pole's modes): the relative rate ``R_μb (ω̃_μ − b_g) − ω_b``
+    across the pole (b) is the flex rate (DESIGN.md §5.6); integrated and high-passed there (a
+    second-order Butterworth run forward and back) it is the flex tilt above that frequency, whose
+    variance, less what the gyro and PHINS rate noise put there (``N²/(4 f_hp)`` per axis for the
+    integral of white noise of density N through that high-pass), is the flex's. Below it (the
+    quasi-static sag the vehicle's slow motion forces, ``u/ω_n²``): :func:`_sag_variance`, from
+    gravity. Returns ``max(FLEX_PRIOR_MARGIN × √(sum), FLEX_PRIOR_FLOOR_RAD)``.
+
+    With the configured 0.5° a stiff pole's displacement prior is ten times too wide, and the
+    1-minute mean tilt — traded against the accelerometer bias, which has the same signature —
+    is known only to ~0.02°. A fixed floor of 0.05° for the sag the gyros cannot see (issue 15)
+    still left the Δv filter a tilt error of 1e-4 rad on a rigid pole: through gravity 0.7 mm/s
+    of Δv error at 0.1–1 Hz on the NMEA dive with a clean PHINS velocity, where the rigid-body
+    formula has 0.31 (bench/RESULTS.md ``motion``). With the sag measured instead (the prior then
+    at the floor) it is 0.33 (polecal's blended velocity 0.40), and the rigid Std Bin and NMEA
+    dives' total error falls from 1.04 to 0.91 and from 1.89 to 1.60 mm/s; the flexing worlds'
+    priors are set by their modes and do not move.
     """
     from scipy.signal import butter, filtfilt
 
@@ -130,11 +139,84 @@ def identify_flex_tilt_rms(inputs: FusionInputs, geometry: Geometry, noise: ImuN
     tilt = np.cumsum(rel, axis=0) * dt
     b, a = butter(2, HIGHPASS_HZ * 2.0 * dt, btype="highpass")
     tilt = filtfilt(b, a, tilt, axis=0)
-    edge = min(len(t) // 4, int(round(1.0 / (HIGHPASS_HZ * dt))))  # the filter's start and end transients
-    var = float(np.sum(np.mean(tilt[edge:len(t) - edge] ** 2, axis=0)))
+    var = _mean_square(tilt, dt)
     n2 = noise.gyro_white_radps_rthz**2 + noise.phins_gyro_white_radps_rthz**2
     var_noise = 2.0 * n2 / (4.0 * HIGHPASS_HZ)  # two axes across the pole
-    return max(FLEX_PRIOR_MARGIN * math.sqrt(max(var - var_noise, 0.0)), FLEX_PRIOR_FLOOR_RAD)
+    var_sag = _sag_variance(inputs, geometry, axis, dt)
+    return max(FLEX_PRIOR_MARGIN * math.sqrt(max(var - var_noise, 0.0) + var_sag), FLEX_PRIOR_FLOOR_RAD)
+
+
+def rigid_specific_force(chunk: FusionInputs, lever_arm_m: np.ndarray) -> np.ndarray:
+    """``f_b + α_b × l + ω_b × (ω_b × l)`` (N, 3) m/s², b: the specific force at the lever arm ``l``
+    (3,) m of a rigid vehicle (DESIGN.md §5.5), written ``α × l + ω (ω·l) − l |ω|²``."""
+    w_b, lever = chunk.omega_b_radps, lever_arm_m
+    return chunk.f_b_mps2 + chunk.alpha_b_radps2 @ cross_matrix_t(lever) + w_b * (w_b @ lever)[:, None] \
+        - np.einsum("ij,ij->i", w_b, w_b)[:, None] * lever
+
+
+def _sag_variance(inputs: FusionInputs, geometry: Geometry, axis: np.ndarray, dt: float) -> float:
+    """Variance, rad² (sum of the axes across the pole ``axis``), of the pole's tilt below
+    :data:`HIGHPASS_HZ`: the quasi-static sag ``δθ = u/ω_n²`` under the angular load ``u`` the
+    vehicle's slow motion puts on the pole (:func:`_pole_load`), with ``1/ω_n²`` measured from gravity.
+
+    Gravity shows the tilt: the GX3's specific force in b, ``f`` (its configured bias removed),
+    against a rigid vehicle's, ``f_r`` (:func:`rigid_specific_force`), both low-passed there
+    (second-order Butterworth, forward and back, before any product: the modes' tip acceleration
+    would rectify), is ``−δθ × f ≈ f − f_r`` (DESIGN.md §5.5: the GX3 sees ``Exp(−δθ) f``), so
+    ``δθ ≈ (f − f_r) × f/|f|²`` across ``f`` — only that part: the tilt about gravity is unseen
+    (of a level pole's two axes, one).
+    ``1/ω_n²`` is the least-squares gain of that seen tilt on the same part of ``u`` (clipped at
+    ≥ 0); the sag is that gain times all of ``u``, both axes. A regression, not a mean square: the
+    accelerometer's and the PHINS' noise, uncorrelated with the load, leave the gain unbiased (a
+    rigid pole's is ~0), and the axis gravity cannot see gets the sag its load gives it (the
+    vehicle's turns bend a level pole about the vertical). A straight line in time is taken out of
+    both: the accelerometer bias's error and its drift have the tilt's signature."""
+    from scipy.signal import butter, filtfilt
+
+    b, a = butter(2, HIGHPASS_HZ * 2.0 * dt)
+    t = inputs.t_s - inputs.t_s[0]
+
+    def slow(x: np.ndarray) -> np.ndarray:
+        x = filtfilt(b, a, x, axis=0)
+        return x - np.polynomial.polynomial.polyval(t, np.polynomial.polynomial.polyfit(t, x, 1)).T
+
+    def seen(x: np.ndarray) -> np.ndarray:  # the part across f and across the pole
+        x = cross(f_slow, x) / np.einsum("ij,ij->i", f_slow, f_slow)[:, None]
+        x = cross(x, f_slow)
+        return x - (x @ axis)[:, None] * axis
+
+    f_tip = (inputs.f_mu_mps2 - geometry.accel_bias_mps2) @ geometry.R_mu_b.T
+    f_slow = filtfilt(b, a, f_tip, axis=0)
+    residual = slow(f_tip - rigid_specific_force(inputs, geometry.lever_arm_m))
+    tilt = cross(residual, f_slow) / np.einsum("ij,ij->i", f_slow, f_slow)[:, None]
+    tilt = tilt - (tilt @ axis)[:, None] * axis
+    load = slow(_pole_load(inputs, geometry))
+    load_seen = seen(load)
+    den = float(np.sum(load_seen * load_seen))
+    gain = max(float(np.sum(tilt * load_seen)) / den, 0.0) if den > 0.0 else 0.0
+    return gain**2 * _mean_square(load, dt)
+
+
+def _pole_load(inputs: FusionInputs, geometry: Geometry) -> np.ndarray:
+    """Angular load (N, 3), rad/s², b, across the pole ``r = l − p`` hinged at the pivot ``p``
+    (DESIGN.md §5.6): ``u = −r × f_p/|r|² − α_⊥ − (ω·r)(r × ω)/|r|²``, with ``f_p = f_b + α × p +
+    ω × (ω × p)`` the specific force at the pivot, from the PHINS (ω_b, α_b, f_b). The pole's
+    deflection ``θ̈ + 2ζω_n θ̇ + ω_n² θ = u`` is ``u/ω_n²`` well below its mode."""
+    r = geometry.pole_m
+    r2 = float(r @ r)
+    along = r / math.sqrt(r2)
+    w, alpha = inputs.omega_b_radps, inputs.alpha_b_radps2
+    f_p = rigid_specific_force(inputs, geometry.pivot_m)
+    alpha_perp = alpha - (alpha @ along)[:, None] * along
+    r_rows = np.broadcast_to(r, w.shape)
+    return -cross(r_rows, f_p) / r2 - alpha_perp - (w @ r)[:, None] * cross(r_rows, w) / r2
+
+
+def _mean_square(tilt: np.ndarray, dt: float) -> float:
+    """Σ over axes of the mean square of ``tilt`` (N, 3), rad², without the start and end transients
+    of a filter at :data:`HIGHPASS_HZ`."""
+    edge = min(len(tilt) // 4, int(round(1.0 / (HIGHPASS_HZ * dt))))
+    return float(np.sum(np.mean(tilt[edge:len(tilt) - edge] ** 2, axis=0)))
 
 
 class FullModel:
@@ -188,10 +270,7 @@ class FullModel:
         if g.latitude_deg is not None:
             w = w - matvec_t(quat_matrix(chunk.q_b_to_w), g.earth_rate_ned_radps)
         f_tip = (chunk.f_mu_mps2 - g.accel_bias_mps2) @ R.T
-        # α × l + ω × (ω × l) = α × l + ω (ω·l) − l |ω|²
-        rigid = chunk.f_b_mps2 + chunk.alpha_b_radps2 @ cross_matrix_t(lever) + w_b * (w_b @ lever)[:, None] \
-            - np.einsum("ij,ij->i", w_b, w_b)[:, None] * lever
-        return {"w": w, "f_tip": f_tip, "rigid": rigid, "wb_r": w_b @ cross_matrix_t(r)}
+        return {"w": w, "f_tip": f_tip, "rigid": rigid_specific_force(chunk, lever), "wb_r": w_b @ cross_matrix_t(r)}
 
     def inputs(self, chunk: FusionInputs, x_lin: np.ndarray | None = None,
                prepared: dict[str, np.ndarray] | None = None) -> tuple[np.ndarray, None, np.ndarray]:

@@ -163,8 +163,9 @@ def test_world_velocities_of_the_microstrain_and_the_adv_head(dive):
 
 def test_live_filter_runs_the_same_model_sample_by_sample():
     case = make_case("dive", 40.0, 6)
-    offline = run_offline(case.inputs, "full", case.geometry, case.noise, smooth=False)
-    live = make_filter("full", case.geometry, case.noise, dt=0.01)
+    same = FullOptions()  # the live filter's prior; offline would identify its own from the data
+    offline = run_offline(case.inputs, "full", case.geometry, case.noise, smooth=False, full_options=same)
+    live = make_filter("full", case.geometry, case.noise, dt=0.01, full_options=same)
     out, times = [], []
     import time
 
