@@ -62,9 +62,17 @@ What ``d`` cannot show, and the model therefore takes from the noise model (1σ 
   variance. Only the σ: the raw rate × ``r_a⊥`` as a correction would add ~1 mm/s of gyro noise
   to every head velocity to remove 2 mm/s of twist in the one world that has it.
 
-Known limits (tests/fusion/compare/test_fusion_motion_bands.py, strict xfails): a mode at 5 Hz (two-mode world,
-Std Bin) leaves 0.8 mm/s of strapdown error at 10–50 Hz that no σ term holds (z 1.5); a GX3 whose
-gyros too are twice as noisy as configured leaves the tilt error they cause uncounted (z 1.4–1.5).
+The pole's motion above 10 Hz (a 5 Hz mode's forcing and harmonics) is near the GX3's Nyquist
+frequency, where any step rule loses gain: the output adds :func:`bandlimited_correction`, which
+makes ``v_s`` the integral of the samples' band-limited interpolant (10–50 Hz error 0.77 → 0.36
+mm/s on 0.1° at 5 Hz, and RMS z 1.53 → 1.31 there and in the two-mode world; bench/RESULTS.md
+``motion``). It has no gain at DC, so ``d`` and the drift filter go without it.
+
+Known limits (tests/fusion/compare/test_fusion_motion_bands.py, strict xfails): on a flexing pole the
+Δv filter's tilt wanders at 0.1–1 Hz (150–230 µrad on 0.1° at 5 Hz, against 36 on a rigid pole: the
+displacement prior's low-frequency room, :mod:`fusion.filters.full`), which enters ``v_c`` and
+``v_s`` alike and so no σ term here (Std Bin flex worlds z 1.27–1.31); a GX3 whose gyros too are
+twice as noisy as configured leaves the tilt error they cause uncounted (z 1.4–1.5).
 """
 
 from __future__ import annotations
@@ -76,6 +84,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.signal import lfilter
+from scipy.special import sici
 
 from calib.rates import GRAVITY_MPS2
 from fusion.errors import FusionError
@@ -91,7 +100,7 @@ FIT_LAGS = 16
 """Lags of :func:`structure_fit`, geometrically spaced (the short ones hold σ², the long ones q_v; every lag
 up to 5 s — 100 at 20 Hz — cost a median over the fit's rows each and told no more)."""
 
-__all__ = ["StrapdownOptions", "VelocityBlend", "structure_fit", "strapdown_velocity"]
+__all__ = ["StrapdownOptions", "VelocityBlend", "bandlimited_correction", "structure_fit", "strapdown_velocity"]
 
 
 @dataclass(frozen=True)
@@ -133,7 +142,8 @@ def strapdown_velocity(t_s: np.ndarray, accel: np.ndarray, history: tuple | None
     """``v_s`` (N, 3) m/s: ``accel`` (N, 3) m/s² at times ``t_s`` (N,) integrated step by step with the
     third-order Adams–Moulton rule ``h (5a_k + 8a_{k−1} − a_{k−2})/12`` (as the Δv filter's inputs,
     :mod:`fusion.filters.model`; the trapezoid's ``(ωΔt)²/12`` would cost 0.4 mm/s on 0.2° of
-    flex at 3 Hz, this rule ~0.04), the trapezoid after a start or an irregular step.
+    flex at 3 Hz, this rule ~0.04), the trapezoid after a start or an irregular step (above 10 Hz
+    even this rule loses gain: :func:`bandlimited_correction`).
     ``history``: the previous call's (last two times, accelerations, last velocity), so that
     consecutive chunks integrate as one; the first call starts from 0. Returns ``v_s`` and the
     history for the next call."""
@@ -158,6 +168,59 @@ def strapdown_velocity(t_s: np.ndarray, accel: np.ndarray, history: tuple | None
         out = v0 + np.cumsum(inc[first - 1:], axis=0)
     keep = min(2, len(t_all))
     return out, (t_all[-keep:], a_all[-keep:], out[-1])
+
+
+BANDLIMITED_HALF_WIDTH = 32
+"""Half-width M, samples, of the band-limited step integral (:func:`bandlimited_correction`): 0.32 s at
+100 Hz; 16 or 128 change the 10–50 Hz error of the 5 Hz pole below by under 0.02 mm/s."""
+
+
+def _bandlimited_kernel(half_width: int) -> np.ndarray:
+    """``D_m``, m = −M … M−1 (M = ``half_width``): the FIR whose output, times the step, is the band-limited
+    velocity less the Adams–Moulton one (:func:`bandlimited_correction`)."""
+    j = np.arange(-half_width, half_width)
+    w = (sici(-np.pi * j)[0] - sici(-np.pi * (j + 1))[0]) / np.pi  # ∫ over [k−1, k] of the sinc at k + j
+    w *= np.hanning(2 * half_width + 2)[1:-1]
+    w /= w.sum()
+    am3 = np.zeros_like(w)
+    am3[half_width - 2:half_width + 1] = np.array([-1.0, 8.0, 5.0]) / 12.0  # a_{k−2}, a_{k−1}, a_k
+    return np.cumsum((w - am3)[::-1])[::-1]  # D_m = Σ_{j ≥ m} c_j, zero outside [−M, M−1]
+
+
+_KERNEL = _bandlimited_kernel(BANDLIMITED_HALF_WIDTH)
+
+
+def bandlimited_correction(t_s: np.ndarray, accel: np.ndarray) -> np.ndarray:
+    """``δ`` (N, 3) m/s to add to :func:`strapdown_velocity`'s ``v_s`` so that it is the integral of the
+    band-limited (Whittaker–Shannon) interpolant of the samples ``accel`` (N, 3) m/s² at ``t_s`` (N,) s.
+
+    Any step rule is a low-order fit: at 100 Hz the Adams–Moulton rule's gain is 0.9 at 20 Hz and
+    0.7 at 30 Hz, and a pole's tip moves there (the forcing and harmonics of a 5 Hz mode: 18.6 mm/s
+    of 10–50 Hz velocity on 0.1° at 5 Hz, bench/RESULTS.md ``motion``), so 0.77 mm/s of it was
+    missed. The band-limited increment over the step [k−1, k] is ``h Σ_j w_j a_{k+j}``,
+    ``w_j = (Si(−πj) − Si(−π(j+1)))/π`` (the sinc's integral over the step; Hann-windowed to
+    ±:data:`BANDLIMITED_HALF_WIDTH` samples, normalised to sum 1, symmetric about the step's middle
+    like the Adams–Moulton weights, so both are exact on a linear acceleration and their difference
+    ``c_j`` sums to zero). The velocity difference ``δ_k = h Σ_{i≤k} Σ_j c_j a_{i+j} = h Σ_m D_m a_{k+m}``,
+    ``D_m = Σ_{j≥m} c_j``, is then a finite filter with no gain at DC: it moves no part of the drift
+    the blend estimates. Zero within M samples of either end and of an irregular step (gap). It
+    took the 10–50 Hz error there from 0.77 to 0.35 mm/s (0.345 with the GX3's noise off: what is
+    left is not the integration)."""
+    t_s = np.asarray(t_s, dtype=float)
+    n, half = len(t_s), BANDLIMITED_HALF_WIDTH
+    out = np.zeros((n, 3))
+    if n < 2 * half + 1:
+        return out
+    h = np.diff(t_s)
+    step = float(np.median(h))
+    bad = np.concatenate([[1.0], (np.abs(h - step) > 0.25 * step).astype(float)])  # step into sample k
+    # window of sample k: samples k−M … k+M−1, steps into k−M+1 … k+M−1
+    blocked = np.convolve(bad, np.ones(2 * half - 1), mode="full")[half - 1:half - 1 + n] > 0
+    blocked[:half] = blocked[n - half:] = True
+    for i in range(3):
+        out[:, i] = step * np.correlate(np.pad(accel[:, i], (half, half - 1)), _KERNEL, mode="valid")
+    out[blocked] = 0.0
+    return out
 
 
 class _Drift:
@@ -356,7 +419,9 @@ class VelocityBlend:
         self.q_tilt = [noise.phins_accel_white_mps2_rthz**2] * 2 + [0.0]  # m²/s³
         self.q_fit = [0.0] * 3  # m²/s³, until the first fit
         self.drift = _Drift(options.accel_error_walk_mps3_rthz**2)
-        self.held: list[tuple[object, np.ndarray, np.ndarray]] = []  # (result chunk, v_s, torsion variance)
+        self.held: list[tuple[object, np.ndarray, np.ndarray, np.ndarray]] = []
+        """(result chunk, v_s, torsion variance, a_μ,w) of each chunk not yet emitted."""
+        self.emitted_tail = (np.empty(0), np.empty((0, 3)))  # times, a_μ,w of the last emitted samples
         self.tail: tuple | None = None  # strapdown_velocity's history
         self.next_row_t = -np.inf
         self.rows_d = np.empty((0, 3))  # d at the rows, m/s: the last FIT_ROWS_MAX before the chunk, and its own
@@ -399,7 +464,7 @@ class VelocityBlend:
                 self._fit(period, first + j + 1)
             r = [s2 + v for s2, v in zip(self.sigma2, var, strict=True)]
             self.drift.update(t, d, r, self._intensity(beta))
-        self.held.append((result, v_s, self._torsion(inputs, result)))
+        self.held.append((result, v_s, self._torsion(inputs, result), a))
         return [] if self.exact else self._emit(float(inputs.t_s[-1]) - self.options.lag_s)
 
     def _fit(self, period: float, upto: int) -> None:
@@ -434,21 +499,38 @@ class VelocityBlend:
         arm = matvec(quat_matrix(inputs.q_b_to_w), np.broadcast_to(self.torsion_arm, (len(t), 3)))
         return arm**2 * np.maximum(power - noise, 0.0)[:, None]
 
+    def _bandlimited(self, count: int) -> list[np.ndarray]:
+        """:func:`bandlimited_correction` of the first ``count`` held chunks, one array each, with the
+        samples around them as the filter's context (the last emitted ones before, the held ones after)."""
+        half = BANDLIMITED_HALF_WIDTH
+        t_before, a_before = self.emitted_tail
+        after = self.held[count:]
+        t_after = np.concatenate([np.empty(0)] + [res.t_s for res, *_ in after])[:half]
+        a_after = np.concatenate([np.empty((0, 3))] + [a for *_, a in after])[:half]
+        t_mid = np.concatenate([res.t_s for res, *_ in self.held[:count]])
+        a_mid = np.concatenate([a for *_, a in self.held[:count]])
+        delta = bandlimited_correction(np.concatenate([t_before, t_mid, t_after]),
+                                       np.concatenate([a_before, a_mid, a_after]))
+        delta = delta[len(t_before):len(t_before) + len(t_mid)]
+        self.emitted_tail = (np.concatenate([t_before, t_mid])[-half:], np.concatenate([a_before, a_mid])[-half:])
+        return np.split(delta, np.cumsum([len(res) for res, *_ in self.held[:count]])[:-1])
+
     def flush(self) -> list:
         """Everything still held, blended."""
         return self._emit(np.inf)
 
     def _emit(self, t_cut: float) -> list:
-        ready = [i for i, (res, _, _) in enumerate(self.held) if res.t_s[-1] <= t_cut]
+        ready = [i for i, (res, *_) in enumerate(self.held) if res.t_s[-1] <= t_cut]
         if not ready or not self.drift.t:
             return []
         t_rows, e, var_e = self.drift.smoothed()
+        delta = self._bandlimited(ready[-1] + 1)
         out = []
-        for res, v_s, var_torsion in self.held[:ready[-1] + 1]:
+        for (res, v_s, var_torsion, _), dv in zip(self.held[:ready[-1] + 1], delta, strict=True):
             t = res.t_s
             e_all = np.stack([np.interp(t, t_rows, e[:, i]) for i in range(3)], axis=1)
             var = np.stack([np.interp(t, t_rows, var_e[:, i]) for i in range(3)], axis=1)
-            v = v_s + e_all
+            v = v_s + e_all + dv
             rot2 = np.maximum(res.sigma_v_adv_ned_mps**2 - res.sigma_v_mu_ned_mps**2, 0.0)
             out.append(dataclasses.replace(res, v_mu_ned_mps=v, v_adv_ned_mps=res.v_adv_ned_mps + v - res.v_mu_ned_mps,
                                            sigma_v_mu_ned_mps=np.sqrt(var),

@@ -210,9 +210,9 @@ def flex_worlds():
 
 
 NOT_YET_HONEST = {
-    "stdbin two-mode": "z 1.53 (v_mu): the strapdown's 10–50 Hz error (0.8 mm/s where the 5 Hz mode's "
-                       "harmonics move the tip) is in no σ term yet",
-    "stdbin GX3 noise ×2": "z 1.36 (v_mu; 2.0 before the β-scaled floor): the flex-tilt error from gyro noise ×2 "
+    "stdbin two-mode": "z 1.30 (v_mu; 1.53 before the band-limited strapdown integral): the 0.1–1 Hz tilt "
+                       "wander the flex prior allows is in no σ term yet",
+    "stdbin GX3 noise ×2": "z 1.37 (v_mu; 2.0 before the β-scaled floor): the flex-tilt error from gyro noise ×2 "
                            "is in no σ term yet",
 }
 """Worlds where the blended σ is still over-confident beyond 1.3 (strict: the mark fails once it is honest)."""
