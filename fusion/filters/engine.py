@@ -339,7 +339,8 @@ class ForwardFilter:
             P_f[r], P_p[r], Phis[r] = upd.P, P_pred, Phi
             nu[r] = M @ upd.nu
             S_inv[r] = np.linalg.inv(M @ upd.S @ M.T)
-            if (r + 1) % opt.converge_check == 0 and not irregular[k] and \
+            # every converge_check-th sample of the run, as the live filter counts them (not from the reset)
+            if (out.start + k + 1) % opt.converge_check == 0 and not irregular[k] and \
                     lev.excess_harm(upd.P - lev.ss.P_post, dv) < opt.converge_tol:
                 stop, converged = k + 1, True
                 break

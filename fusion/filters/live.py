@@ -212,7 +212,7 @@ class LiveFilter:
             self.converged = False
             mon.diverged()
             self.events.append(FusionEvent(t, "divergence", f"innovation test T = {T:.0f}; covariance re-initialised"))
-        elif not self.converged and (self.count + 1) % self.options.converge_check == 0 and \
+        elif not self.converged and not irregular and (self.count + 1) % self.options.converge_check == 0 and \
                 lev.excess_harm(self.P - lev.ss.P_post, lin.slices["dv"]) < self.options.converge_tol:
             self.converged = True
             self.events.append(FusionEvent(t, "converged",

@@ -232,16 +232,16 @@ def test_other_models_take_the_generic_path_with_the_same_results(case, base):
         assert_same(generic.last[key], value)
 
 
-@pytest.mark.xfail(strict=False, reason="after the divergence the live monitor keeps adapting its noise scales "
-                   "(β ≈ 5.7 for about 60 s) where the offline forward filter does not, so on some BLAS builds the "
-                   "live NIS median lies well below the offline one (0.41 against 1.34 seen): open in issue 15")
 def test_live_filter_recovers_from_a_divergence_as_the_offline_one_does():
     """Deck run: hand rotations of the Microstrain (0–80 s, no fusion model holds: the sensor
     turns on its mount) raise divergence alarms; then crane swings, which the model does hold.
     The live filter re-initialises its estimate with its covariance (it is its own linearisation
     point: kept, a diverged estimate fed the nonlinear flex terms and the NIS grew to 1e27) and,
     like the offline forward filter, is healthy again once its noise scales have re-adapted: the
-    NIS of the 2 monitored components near χ²₂ (median 1.39) over the last 20 s."""
+    NIS of the 2 monitored components near χ²₂ (median 1.39) over the last 20 s. Both test for
+    convergence after a reset on the same samples (every ``converge_check``-th of the run: the
+    offline one counted from the reset, converged 0.4 s later and adapted β differently, 0.41
+    against 1.34 seen), so their noise scales and NIS follow each other through the alarms."""
     from fusion.filters import run_offline
 
     case = make_case("deck", 200.0, 3)
@@ -253,6 +253,9 @@ def test_live_filter_recovers_from_a_divergence_as_the_offline_one_does():
     nis = np.concatenate(nis)
     offline = run_offline(case.inputs, "full", case.geometry, case.noise, smooth=False)
     assert any(e.kind == "divergence" for e in live.events)
+    early = [(e.t_s, e.kind) for e in live.events if e.t_s < 100.0]  # three alarms and an adaptation
+    assert [k for _, k in early].count("divergence") == 3 and "adapt" in [k for _, k in early]
+    assert early == [(e.t_s, e.kind) for e in offline.events if e.t_s < 100.0]
     late = case.inputs.t_s > 180.0
     live_median, offline_median = np.median(nis[late]), np.median(offline.nis[late])
     assert 0.7 < live_median < 2.0 and 0.7 < offline_median < 2.0
