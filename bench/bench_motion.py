@@ -52,6 +52,7 @@ SCENARIOS = {
     "nmea flex 0.5° 1 Hz": {"nmea": True, "flex_rms_deg": 0.5, "flex_hz": 1.0},
     "stdbin flex 0.1° 5 Hz": {"nmea": False, "flex_rms_deg": 0.1, "flex_hz": 5.0},
     "nmea rigid, clean PHINS velocity": {"nmea": True, "rigid": True, "clean": True},
+    "stdbin flex 0.2° 3 Hz, clean PHINS velocity": {"nmea": False, "flex_rms_deg": 0.2, "flex_hz": 3.0, "clean": True},
     "nmea broadband flex": {"nmea": True, "world": "broadband"},
     "nmea narrowband flex": {"nmea": True, "world": "narrowband"},
     "stdbin two-mode flex": {"nmea": False, "world": "two-mode"},

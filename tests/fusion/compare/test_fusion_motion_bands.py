@@ -149,6 +149,7 @@ FLEX_CASES = {
     "stdbin two-mode": (False, {"world": "two-mode"}, 6),
     "stdbin GX3 noise ×2": (False, {"flex_rms_deg": 0.3, "flex_hz": 2.0, "gyro_white_radps_rthz": 2 * 5.235988e-4,
                                     "accel_white_mps2_rthz": 2 * 7.84532e-4}, 7),
+    "stdbin clean PHINS velocity": (False, {"flex_rms_deg": 0.2, "flex_hz": 3.0, "phins_velocity_noise_mps": 1e-4}, 8),
 }
 
 
@@ -214,6 +215,8 @@ NOT_YET_HONEST = {
                        "wander the flex prior allows is in no σ term yet",
     "stdbin GX3 noise ×2": "z 1.37 (v_mu; 2.0 before the β-scaled floor): the flex-tilt error from gyro noise ×2 "
                            "is in no σ term yet",
+    "stdbin clean PHINS velocity": "z 2.2 (v_mu): with the PHINS velocity's own error gone, what is left is the Δv "
+                                   "error, correlated over seconds, which the blend averages as if white",
 }
 """Worlds where the blended σ is still over-confident beyond 1.3 (strict: the mark fails once it is honest)."""
 
