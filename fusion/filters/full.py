@@ -123,8 +123,8 @@ def identify_flex_tilt_rms(inputs: FusionInputs, geometry: Geometry, noise: ImuN
     still left the Δv filter a tilt error of 1e-4 rad on a rigid pole: through gravity 0.7 mm/s
     of Δv error at 0.1–1 Hz on the NMEA dive with a clean PHINS velocity, where the rigid-body
     formula has 0.31 (bench/RESULTS.md ``motion``). With the sag measured instead (the prior then
-    at the floor) it is 0.33 (polecal's blended velocity 0.40), and the rigid Std Bin and NMEA
-    dives' total error falls from 1.04 to 0.91 and from 1.89 to 1.60 mm/s; the flexing worlds'
+    at the floor) it is 0.33 (polecal's blended velocity 0.40–0.44), and the rigid Std Bin and
+    NMEA dives' total error falls from 1.04 to 0.90 and from 1.89 to 1.60 mm/s; the flexing worlds'
     priors are set by their modes and do not move.
     """
     from scipy.signal import butter, filtfilt

@@ -17,16 +17,23 @@ gravity through tilt and mount errors). Modelling the drift per NED axis as
 
     d/dt e = a + w_a (intensity q_v),   d/dt a = w_b (intensity q_b)
 
-and ``d`` as ``e`` plus white noise of variance ``σ² + σ_Δv²`` per PHINS epoch, a Kalman filter and
-RTS smoother over ``d`` (sampled once per PHINS epoch, DESIGN.md §5.8; streaming with a fixed
-lag, :class:`VelocityBlend`) estimate ``e``; the output ``v_s + ê`` is the complementary filter
-of the two: PHINS below the crossover ``f_c ≈ (q_v f_p / σ²)^{1/2} / 2π`` (≈ 0.1 Hz at 5 Hz NMEA,
-0.2 Hz at 20 Hz Std Bin), the GX3 above, with the weights the noise levels set. ``σ²`` and
-``q_v`` are measured per axis from ``d`` itself (:func:`structure_fit`, at fixed row counts so
-the result does not depend on how a run is cut): the configured 3 mm/s is a bound — a
-DVL-aided PHINS is often far better — and the crossover should follow what the data hold;
-``q_v`` is floored at ``β N_a² + g² σ_θ²/f_p`` (accelerometer white noise, PHINS attitude noise
-through gravity), then the flex-tilt term below is added. The ADV head's velocity gets the same
+and ``d`` as ``e + c`` plus white noise of variance ``σ²`` per PHINS epoch, where ``c`` is the Δv
+filter's error: not white — its slow part is the pole tilt the displacement prior leaves free,
+correlated over that prior's ``T_c`` — so a first-order Gauss–Markov state of variance ``σ_Δv²``
+(the Δv smoother's, per row) and correlation time ``τ_c = T_c`` (DESIGN.md §5.9: errors that follow
+the pole's tilt are not white, and a white model overstates what averaging buys). Taken as white
+(as before), it was averaged down over the many PHINS epochs below the crossover, and the blend's σ
+came out 1.3–2.3 × too small on Std Bin dives (RMS z 1.27 on 0.2° at 3 Hz, 1.54 with a GX3 twice as
+noisy as configured, 2.34 with a clean PHINS velocity; now 1.10, 1.28, 1.38; bench/RESULTS.md
+``motion``). A Kalman filter and RTS smoother over ``d`` (sampled once per PHINS epoch, DESIGN.md
+§5.8; streaming with a fixed lag, :class:`VelocityBlend`) estimate ``e``; the output ``v_s + ê`` is
+the complementary filter of the two: PHINS below the crossover ``f_c ≈ (q_v f_p / σ²)^{1/2} / 2π``
+(≈ 0.1 Hz at 5 Hz NMEA, 0.2 Hz at 20 Hz Std Bin), the GX3 above, with the weights the noise levels
+set. ``σ²`` and ``q_v`` are measured per axis from ``d`` itself (:func:`structure_fit`, at fixed
+row counts so the result does not depend on how a run is cut): the configured 3 mm/s is a bound — a
+DVL-aided PHINS is often far better — and the crossover should follow what the data hold; ``q_v``
+is floored at ``β N_a² + g² σ_θ²/f_p`` (accelerometer white noise, PHINS attitude noise through
+gravity), then the flex-tilt term below is added. The ADV head's velocity gets the same
 translational correction ``v_s + ê − v_c`` (the PHINS error is common to every point of the rigid
 vehicle; the pole's rotation part is Δv's). 1σ: the smoother's ``e`` variance (and, for the head,
 what its rotation part adds, from the Δv covariance, and the torsion term below).
@@ -70,9 +77,11 @@ mm/s on 0.1° at 5 Hz, and RMS z 1.53 → 1.31 there and in the two-mode world; 
 
 Known limits (tests/fusion/compare/test_fusion_motion_bands.py, strict xfails): on a flexing pole the
 Δv filter's tilt wanders at 0.1–1 Hz (150–230 µrad on 0.1° at 5 Hz, against 36 on a rigid pole: the
-displacement prior's low-frequency room, :mod:`fusion.filters.full`), which enters ``v_c`` and
-``v_s`` alike and so no σ term here (Std Bin flex worlds z 1.27–1.31); a GX3 whose gyros too are
-twice as noisy as configured leaves the tilt error they cause uncounted (z 1.4–1.5).
+displacement prior's low-frequency room, :mod:`fusion.filters.full`); the part of it that enters
+``v_c`` and ``v_s`` alike cancels from ``d`` and is in no σ term, which shows once the PHINS
+velocity's own error is gone (a clean PHINS velocity on a flexing Std Bin dive: z 1.38). With an
+NMEA PHINS the Δv smoother's σ follows the configured, widened input noise: on a rigid pole with
+a clean PHINS velocity it is 2 × the Δv error, and the blend's σ with it (z 0.57).
 """
 
 from __future__ import annotations
@@ -112,14 +121,18 @@ class StrapdownOptions:
         acceleration error may wander (left-over bias, gravity through tilt error), m/s³/√Hz.
     lag_s : fixed lag of the streaming smoother, s (its time constants are seconds: 60 s of later
         data make it exact to well under a µm/s).
+    dv_error_correlation_s : ``τ_c``, s, over which the Δv filter's error is correlated: its slow part
+        is what the displacement prior leaves free, whose correlation time this is
+        (:attr:`fusion.filters.full.FullOptions.flex_correlation_s`; module docstring).
     """
 
     phins_rate_hz: float = 20.0
     accel_error_walk_mps3_rthz: float = 2e-4
     lag_s: float = 60.0
+    dv_error_correlation_s: float = 1.0
 
     def __post_init__(self):
-        for name in ("phins_rate_hz", "accel_error_walk_mps3_rthz", "lag_s"):
+        for name in ("phins_rate_hz", "accel_error_walk_mps3_rthz", "lag_s", "dv_error_correlation_s"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
                 raise FusionError(f"strapdown option {name} must be positive, got {value!r}")
@@ -226,55 +239,68 @@ def bandlimited_correction(t_s: np.ndarray, accel: np.ndarray) -> np.ndarray:
 class _Drift:
     """Per-axis Kalman filter over ``d`` at the measurement rows, kept for the fixed-lag RTS pass:
     per row ``t``, filtered ``x`` and ``P``, predicted ``xp``, ``Pp``, and the step ``h`` into it.
-    Process intensities per axis: ``q_v`` (3,) (white acceleration error) and ``q_a`` (scalar,
-    acceleration-error walk), set before each :meth:`update`.
 
-    The three axes are independent two-state filters (module docstring), so each row is held as
-    plain floats — ``x`` and ``xp`` (x₀, x₁) per axis, ``P`` and ``Pp`` (P₀₀, P₀₁, P₁₀, P₁₁) per axis,
-    end to end in ``array('d')`` buffers that numpy copies at once — and updated with scalar
-    arithmetic: a row costs a few µs, where numpy's (3, 2, 2) arrays spent ~30 µs on call overhead
-    (72 000 rows an hour at 20 Hz)."""
+    States per axis ``[e, a, c]``: the strapdown's drift ``e`` and its rate ``a`` (white
+    intensities ``q_v`` (3,), per row, and ``q_a``, scalar), and the Δv filter's error ``c``, first-
+    order Gauss–Markov of variance ``var_c`` (3,), per row, and correlation time ``tau_c`` s
+    (module docstring); ``d = e + c`` plus white noise of variance ``r`` (3,).
 
-    X, PP = 6, 12  # floats a row holds in x (xp) and in P (Pp)
+    The three axes are independent three-state filters, so each row is held as plain floats — ``x``
+    and ``xp`` (x₀, x₁, x₂) per axis, ``P`` and ``Pp`` (row-major 3 × 3) per axis, end to end in
+    ``array('d')`` buffers that numpy copies at once — and updated with scalar arithmetic: a row
+    costs a few µs, where numpy's (3, 3, 3) arrays spent ~30 µs on call overhead (72 000 rows an
+    hour at 20 Hz)."""
 
-    def __init__(self, q_a: float):
-        self.q_a = q_a
+    X, PP = 9, 27  # floats a row holds in x (xp) and in P (Pp)
+
+    def __init__(self, q_a: float, tau_c: float):
+        self.q_a, self.tau_c = q_a, tau_c
         self.t: list[float] = []
         self.h = array("d")
         self.x, self.P, self.xp, self.Pp = array("d"), array("d"), array("d"), array("d")
         self._last: tuple[list[float], list[float]] | None = None  # x, P of the last row
 
-    def update(self, t: float, d: list[float], r: list[float], q_v: list[float]) -> None:
-        """Row at ``t``: ``d`` (3,) m/s, measurement variances ``r`` (3,), white intensities ``q_v`` (3,) (floats).
+    def update(self, t: float, d: list[float], r: list[float], q_v: list[float], var_c: list[float]) -> None:
+        """Row at ``t``: ``d`` (3,) m/s, white measurement variances ``r`` (3,) m²/s², white intensities
+        ``q_v`` (3,) m²/s³, Δv-error variances ``var_c`` (3,) m²/s² (floats).
 
-        Predict with Φ = [[1, h], [0, 1]] and Q = q_v h [[1, 0], [0, 0]] + q_a [[h³/3, h²/2], [h²/2, h]],
-        then update with the measurement ``d`` of x₀ (variance ``r``)."""
+        Predict with Φ = [[1, h, 0], [0, 1, 0], [0, 0, φ]], φ = exp(−h/τ_c), and
+        Q = q_v h E₀₀ + q_a [[h³/3, h²/2], [h²/2, h]] (e, a) + var_c (1 − φ²) E₂₂, then update with
+        the measurement ``d`` of x₀ + x₂ (variance ``r``)."""
         if self._last is None:
             h = 0.0
-            xk = [d[0], 0.0, d[1], 0.0, d[2], 0.0]
-            Pk = [r[0], 0.0, 0.0, 1e-4, r[1], 0.0, 0.0, 1e-4, r[2], 0.0, 0.0, 1e-4]
+            xk, Pk = [], []
+            for i in range(3):
+                xk += (d[i], 0.0, 0.0)
+                Pk += (r[i], 0.0, 0.0, 0.0, 1e-4, 0.0, 0.0, 0.0, var_c[i])
         else:
             h = t - self.t[-1]
             q_a = self.q_a
+            phi = math.exp(-h / self.tau_c)
             q01, q11, q00_a = q_a * h * h / 2.0, q_a * h, q_a * h**3 / 3.0
             x, P = self._last
             xk, Pk = [], []
             for i in range(3):
-                p00, p01, p10, p11 = P[4 * i:4 * i + 4]
-                a00, a01 = p00 + h * p10, p01 + h * p11
-                xk += (x[2 * i] + h * x[2 * i + 1], x[2 * i + 1])
-                Pk += (a00 + a01 * h + q_v[i] * h + q00_a, a01 + q01, p10 + p11 * h + q01, p11 + q11)
+                p00, p01, p02, p10, p11, p12, p20, p21, p22 = P[9 * i:9 * i + 9]
+                # Φ P: row 0 += h row 1, row 2 ×= φ; then (Φ P) Φᵀ: column 0 += h column 1, column 2 ×= φ
+                a00, a01, a02 = p00 + h * p10, p01 + h * p11, p02 + h * p12
+                a20, a21, a22 = phi * p20, phi * p21, phi * p22
+                xk += (x[3 * i] + h * x[3 * i + 1], x[3 * i + 1], phi * x[3 * i + 2])
+                Pk += (a00 + h * a01 + q_v[i] * h + q00_a, a01 + q01, phi * a02,
+                       p10 + h * p11 + q01, p11 + q11, phi * p12,
+                       a20 + h * a21, a21, phi * a22 + var_c[i] * (1.0 - phi * phi))
         self.xp.extend(xk)
         self.Pp.extend(Pk)
         self.h.append(h)
         x_new, P_new = [], []
         for i in range(3):
-            k00, k01, k10, k11 = Pk[4 * i:4 * i + 4]
-            s = k00 + r[i]
-            g0, g1 = k00 / s, k10 / s
-            y = d[i] - xk[2 * i]
-            x_new += (xk[2 * i] + y * g0, xk[2 * i + 1] + y * g1)
-            P_new += (k00 - g0 * k00, k01 - g0 * k01, k10 - g1 * k00, k11 - g1 * k01)
+            k = Pk[9 * i:9 * i + 9]
+            hp = (k[0] + k[6], k[1] + k[7], k[2] + k[8])  # H P (H = [1, 0, 1]); P H = the same, P symmetric
+            s = hp[0] + hp[2] + r[i]
+            g = (hp[0] / s, hp[1] / s, hp[2] / s)
+            y = d[i] - xk[3 * i] - xk[3 * i + 2]
+            x_new += (xk[3 * i] + g[0] * y, xk[3 * i + 1] + g[1] * y, xk[3 * i + 2] + g[2] * y)
+            P_new += tuple(k[3 * m + n] - g[m] * hp[n] for m in range(3) for n in range(3))
         self.x.extend(x_new)
         self.P.extend(P_new)
         self.t.append(t)
@@ -288,22 +314,23 @@ class _Drift:
         backwards from the last row by a parallel prefix scan (:func:`_affine_scan`) over all rows
         and axes at once, in numpy."""
         m = len(self.t)
-        x = np.array(self.x).reshape(m, 3, 2)
-        xp = np.array(self.xp).reshape(m, 3, 2)
-        P = np.array(self.P).reshape(m, 3, 2, 2)
-        Pp = np.array(self.Pp).reshape(m, 3, 2, 2)
+        x = np.array(self.x).reshape(m, 3, 3)
+        xp = np.array(self.xp).reshape(m, 3, 3)
+        P = np.array(self.P).reshape(m, 3, 3, 3)
+        Pp = np.array(self.Pp).reshape(m, 3, 3, 3)
         if m == 1:
             return np.array(self.t), x[:, :, 0], P[:, :, 0, 0]
-        Phi_T = np.zeros((m - 1, 1, 2, 2))  # Φᵀ of each step k → k+1
+        h = np.array(self.h[1:])
+        Phi_T = np.zeros((m - 1, 1, 3, 3))  # Φᵀ of each step k → k+1
         Phi_T[..., 0, 0] = Phi_T[..., 1, 1] = 1.0
-        Phi_T[:, 0, 1, 0] = self.h[1:]
-        C = _matrix(P[:-1] @ Phi_T @ np.linalg.inv(Pp[1:]))                  # rows k = 0 … m−2
-        b = _sub(_vector(x[:-1]), _matvec(C, _vector(xp[1:])))
-        B = _sub(_matrix(P[:-1]), _congruence(C, _matrix(Pp[1:])))
-        A, b, B = _affine_scan(*(tuple(part[::-1] for part in parts) for parts in (C, b, B)))  # from row m−2 down
-        x_end, P_end = _vector(x[-1:]), _matrix(P[-1:])
-        e = np.concatenate([_add(_matvec(A, x_end), b)[0][::-1], x[-1:, :, 0]])
-        var = np.concatenate([_add(_congruence(A, P_end), B)[0][::-1], P[-1:, :, 0, 0]])
+        Phi_T[:, 0, 1, 0] = h
+        Phi_T[:, 0, 2, 2] = np.exp(-h / self.tau_c)
+        C = P[:-1] @ Phi_T @ np.linalg.inv(Pp[1:])                              # rows k = 0 … m−2
+        b = x[:-1] - _matvec(C, xp[1:])
+        B = P[:-1] - C @ Pp[1:] @ _transpose(C)
+        A, b, B = _affine_scan(C[::-1], b[::-1], B[::-1])  # from row m−2 down
+        e = np.concatenate([(_matvec(A, x[-1:]) + b)[::-1, :, 0], x[-1:, :, 0]])
+        var = np.concatenate([(A @ P[-1:] @ _transpose(A) + B)[::-1, :, 0, 0], P[-1:, :, 0, 0]])
         return np.array(self.t), e, var
 
     def drop_before(self, t: float) -> None:
@@ -314,61 +341,28 @@ class _Drift:
             del rows[:k * width]
 
 
-# 2 × 2 matrices and 2-vectors held as tuples of their components' arrays ((…) each: a00, a01, a10, a11
-# or v0, v1), so that the smoother's scan works on all rows and axes with plain array arithmetic.
-
-def _matrix(a: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Components of (…, 2, 2) matrices."""
-    return a[..., 0, 0], a[..., 0, 1], a[..., 1, 0], a[..., 1, 1]
+def _transpose(a: np.ndarray) -> np.ndarray:
+    return np.swapaxes(a, -1, -2)
 
 
-def _vector(v: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Components of (…, 2) vectors."""
-    return v[..., 0], v[..., 1]
+def _matvec(a: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``a v`` over leading axes: (…, n, n) and (…, n)."""
+    return np.einsum("...ij,...j->...i", a, v)
 
 
-def _add(p: tuple, q: tuple) -> tuple:
-    return tuple(u + v for u, v in zip(p, q, strict=True))
-
-
-def _sub(p: tuple, q: tuple) -> tuple:
-    return tuple(u - v for u, v in zip(p, q, strict=True))
-
-
-def _matmul(a: tuple, c: tuple) -> tuple:
-    a00, a01, a10, a11 = a
-    c00, c01, c10, c11 = c
-    return a00 * c00 + a01 * c10, a00 * c01 + a01 * c11, a10 * c00 + a11 * c10, a10 * c01 + a11 * c11
-
-
-def _matvec(a: tuple, v: tuple) -> tuple:
-    a00, a01, a10, a11 = a
-    v0, v1 = v
-    return a00 * v0 + a01 * v1, a10 * v0 + a11 * v1
-
-
-def _congruence(a: tuple, x: tuple) -> tuple:
-    """A X Aᵀ."""
-    t00, t01, t10, t11 = _matmul(a, x)
-    a00, a01, a10, a11 = a
-    return t00 * a00 + t01 * a01, t00 * a10 + t01 * a11, t10 * a00 + t11 * a01, t10 * a10 + t11 * a11
-
-
-def _affine_scan(A: tuple, b: tuple, B: tuple) -> tuple[tuple, tuple, tuple]:
+def _affine_scan(A: np.ndarray, b: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Inclusive Hillis–Steele scan of the maps g_j(y, X) = (A_j y + b_j, A_j X A_jᵀ + B_j), j = 0 … L−1
-    (components (L, …)): the composition g_j ∘ g_{j−1} ∘ … ∘ g_0 for every j, as (A, b, B) — with
-    (A, b, B) ∘ (A', b', B') = (A A', A b' + b, A B' Aᵀ + B), in ⌈log₂ L⌉ passes."""
-    A, b, B = ([np.ascontiguousarray(part) for part in parts] for parts in (A, b, B))
-    n = len(A[0])
+    (A, B (L, …, n, n), b (L, …, n)): the composition g_j ∘ g_{j−1} ∘ … ∘ g_0 for every j, as (A, b, B) —
+    with (A, b, B) ∘ (A', b', B') = (A A', A b' + b, A B' Aᵀ + B), in ⌈log₂ L⌉ passes."""
+    A, b, B = A.copy(), b.copy(), B.copy()
+    n = len(A)
     shift = 1
     while shift < n:
-        outer = tuple(part[shift:] for part in A)
-        inner_A, inner_b, inner_B = (tuple(part[:-shift] for part in parts) for parts in (A, b, B))
-        new_A, new_b, new_B = _matmul(outer, inner_A), _matvec(outer, inner_b), _congruence(outer, inner_B)
-        for part, value in zip(A, new_A, strict=True):
-            part[shift:] = value
-        for part, value in zip(b + B, new_b + new_B, strict=True):
-            part[shift:] += value
+        outer = A[shift:]
+        new_b = _matvec(outer, b[:-shift]) + b[shift:]
+        new_B = outer @ B[:-shift] @ _transpose(outer) + B[shift:]
+        A[shift:] = outer @ A[:-shift]
+        b[shift:], B[shift:] = new_b, new_B
         shift *= 2
     return A, b, B
 
@@ -418,7 +412,7 @@ class VelocityBlend:
         self.sigma2 = [noise.phins_velocity_mps**2] * 3   # m²/s², per NED axis, until the first fit
         self.q_tilt = [noise.phins_accel_white_mps2_rthz**2] * 2 + [0.0]  # m²/s³
         self.q_fit = [0.0] * 3  # m²/s³, until the first fit
-        self.drift = _Drift(options.accel_error_walk_mps3_rthz**2)
+        self.drift = _Drift(options.accel_error_walk_mps3_rthz**2, options.dv_error_correlation_s)
         self.held: list[tuple[object, np.ndarray, np.ndarray, np.ndarray]] = []
         """(result chunk, v_s, torsion variance, a_μ,w) of each chunk not yet emitted."""
         self.emitted_tail = (np.empty(0), np.empty((0, 3)))  # times, a_μ,w of the last emitted samples
@@ -462,8 +456,7 @@ class VelocityBlend:
             self.count += 1
             if self.count in FIT_AT or self.count % FIT_EVERY == 0:
                 self._fit(period, first + j + 1)
-            r = [s2 + v for s2, v in zip(self.sigma2, var, strict=True)]
-            self.drift.update(t, d, r, self._intensity(beta))
+            self.drift.update(t, d, self.sigma2, self._intensity(beta), var)
         self.held.append((result, v_s, self._torsion(inputs, result), a))
         return [] if self.exact else self._emit(float(inputs.t_s[-1]) - self.options.lag_s)
 

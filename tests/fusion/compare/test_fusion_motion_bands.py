@@ -211,12 +211,9 @@ def flex_worlds():
 
 
 NOT_YET_HONEST = {
-    "stdbin two-mode": "z 1.30 (v_mu; 1.53 before the band-limited strapdown integral): the 0.1–1 Hz tilt "
-                       "wander the flex prior allows is in no σ term yet",
-    "stdbin GX3 noise ×2": "z 1.37 (v_mu; 2.0 before the β-scaled floor): the flex-tilt error from gyro noise ×2 "
-                           "is in no σ term yet",
-    "stdbin clean PHINS velocity": "z 2.2 (v_mu): with the PHINS velocity's own error gone, what is left is the Δv "
-                                   "error, correlated over seconds, which the blend averages as if white",
+    "stdbin clean PHINS velocity": "z 1.36 (v_mu; 2.2 before the Δv error's Gauss–Markov state): the part of the "
+                                   "Δv error the strapdown shares (the flex tilt's through gravity), which d cannot "
+                                   "show, is in no σ term yet",
 }
 """Worlds where the blended σ is still over-confident beyond 1.3 (strict: the mark fails once it is honest)."""
 

@@ -77,7 +77,7 @@ def test_on_a_rigid_pole_with_a_clean_phins_velocity_every_band_is_within_target
     assert [m for m in misses if not m.startswith("total")] == []
 
 
-@pytest.mark.xfail(strict=True, reason="total 0.50 mm/s (600 s) against 0.6 × 0.44 of the rigid-body formula, which "
+@pytest.mark.xfail(strict=True, reason="total 0.54 mm/s (600 s) against 0.6 × 0.44 of the rigid-body formula, which "
                                        "a clean PHINS velocity on a rigid pole makes nearly exact (bench/RESULTS.md "
                                        "motion)")
 def test_on_a_rigid_pole_with_a_clean_phins_velocity_the_total_is_within_target(clean_velocity_dive):

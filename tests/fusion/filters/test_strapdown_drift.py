@@ -1,8 +1,8 @@
 """fusion.filters.strapdown: the velocity blend's drift filter is the textbook Kalman filter and RTS smoother.
 
-Truth: the filter and smoother written out with full matrices per axis (Φ, Q, H = [1, 0]) in the
-plain form of the textbooks (Bar-Shalom, Li & Kirubarajan §3.3, §8.6), on irregular steps with
-per-row measurement variances and intensities.
+Truth: the filter and smoother written out with full matrices per axis (Φ, Q, H = [1, 0, 1]: the drift,
+its rate and the Gauss–Markov Δv error) in the plain form of the textbooks (Bar-Shalom, Li &
+Kirubarajan §3.3, §8.6), on irregular steps with per-row measurement variances and intensities.
 """
 
 import numpy as np
@@ -10,21 +10,25 @@ import numpy as np
 from fusion.filters.strapdown import _Drift
 
 
-def _textbook(t, d, r, q_v, q_a):
+def _textbook(t, d, r, q_v, q_a, var_c, tau):
     """Smoothed e (M,) and its variance (M,) of one axis."""
-    H = np.array([[1.0, 0.0]])
+    H = np.array([[1.0, 0.0, 1.0]])
     xs, Ps, xps, Pps, Phis = [], [], [], [], []
     for k in range(len(t)):
         if k == 0:
-            xp, Pp, Phi = np.array([d[0], 0.0]), np.diag([r[0], 1e-4]), np.eye(2)
+            xp, Pp, Phi = np.array([d[0], 0.0, 0.0]), np.diag([r[0], 1e-4, var_c[0]]), np.eye(3)
         else:
             h = t[k] - t[k - 1]
-            Phi = np.array([[1.0, h], [0.0, 1.0]])
-            Q = q_v[k] * h * np.array([[1.0, 0.0], [0.0, 0.0]]) + q_a * np.array([[h**3 / 3, h**2 / 2], [h**2 / 2, h]])
+            phi = np.exp(-h / tau)
+            Phi = np.array([[1.0, h, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, phi]])
+            Q = np.zeros((3, 3))
+            Q[:2, :2] = q_v[k] * h * np.array([[1.0, 0.0], [0.0, 0.0]]) \
+                + q_a * np.array([[h**3 / 3, h**2 / 2], [h**2 / 2, h]])
+            Q[2, 2] = var_c[k] * (1.0 - phi**2)
             xp, Pp = Phi @ xs[-1], Phi @ Ps[-1] @ Phi.T + Q
         K = Pp @ H.T / (H @ Pp @ H.T + r[k])
         xs.append(xp + (K * (d[k] - H @ xp)).ravel())
-        Ps.append((np.eye(2) - K @ H) @ Pp)
+        Ps.append((np.eye(3) - K @ H) @ Pp)
         xps.append(xp)
         Pps.append(Pp)
         Phis.append(Phi)
@@ -46,14 +50,16 @@ def test_the_drift_filter_and_smoother_are_the_textbook_ones():
     d = np.cumsum(rng.normal(size=(m, 3)) * 1e-3, axis=0) + rng.normal(size=(m, 3)) * 3e-3
     r = rng.uniform(0.5, 2.0, (m, 3)) * 1e-5
     q_v = rng.uniform(0.5, 2.0, (m, 3)) * 1e-6
-    drift = _Drift(q_a)
+    var_c = rng.uniform(0.5, 2.0, (m, 3)) * 4e-6
+    tau = 1.0
+    drift = _Drift(q_a, tau)
     for k in range(m):
-        drift.update(float(t[k]), d[k].tolist(), r[k].tolist(), q_v[k].tolist())
+        drift.update(float(t[k]), d[k].tolist(), r[k].tolist(), q_v[k].tolist(), var_c[k].tolist())
     drift.drop_before(float(t[100]))
     times, e, var = drift.smoothed()
     np.testing.assert_array_equal(times, t[100:])
     for axis in range(3):
         # the backward pass down to the rows kept is the full one's
-        ex, ev = _textbook(t, d[:, axis], r[:, axis], q_v[:, axis], q_a)
+        ex, ev = _textbook(t, d[:, axis], r[:, axis], q_v[:, axis], q_a, var_c[:, axis], tau)
         np.testing.assert_allclose(e[:, axis], ex[100:], rtol=1e-9, atol=1e-15)
         np.testing.assert_allclose(var[:, axis], ev[100:], rtol=1e-9, atol=1e-18)
