@@ -300,7 +300,10 @@ class _Drift:
             g = (hp[0] / s, hp[1] / s, hp[2] / s)
             y = d[i] - xk[3 * i] - xk[3 * i + 2]
             x_new += (xk[3 * i] + g[0] * y, xk[3 * i + 1] + g[1] * y, xk[3 * i + 2] + g[2] * y)
-            P_new += tuple(k[3 * m + n] - g[m] * hp[n] for m in range(3) for n in range(3))
+            g0, g1, g2 = g
+            h0, h1, h2 = hp
+            P_new += (k[0] - g0 * h0, k[1] - g0 * h1, k[2] - g0 * h2, k[3] - g1 * h0, k[4] - g1 * h1,
+                      k[5] - g1 * h2, k[6] - g2 * h0, k[7] - g2 * h1, k[8] - g2 * h2)
         self.x.extend(x_new)
         self.P.extend(P_new)
         self.t.append(t)
@@ -325,12 +328,12 @@ class _Drift:
         Phi_T[..., 0, 0] = Phi_T[..., 1, 1] = 1.0
         Phi_T[:, 0, 1, 0] = h
         Phi_T[:, 0, 2, 2] = np.exp(-h / self.tau_c)
-        C = P[:-1] @ Phi_T @ np.linalg.inv(Pp[1:])                              # rows k = 0 … m−2
-        b = x[:-1] - _matvec(C, xp[1:])
-        B = P[:-1] - C @ Pp[1:] @ _transpose(C)
-        A, b, B = _affine_scan(C[::-1], b[::-1], B[::-1])  # from row m−2 down
-        e = np.concatenate([(_matvec(A, x[-1:]) + b)[::-1, :, 0], x[-1:, :, 0]])
-        var = np.concatenate([(A @ P[-1:] @ _transpose(A) + B)[::-1, :, 0, 0], P[-1:, :, 0, 0]])
+        C = _matrix(P[:-1] @ Phi_T @ np.linalg.inv(Pp[1:]))                     # rows k = 0 … m−2
+        b = _sub(_vector(x[:-1]), _matvec(C, _vector(xp[1:])))
+        B = _sub(_matrix(P[:-1]), _congruence(C, _matrix(Pp[1:])))
+        A, b, B = _affine_scan(*(tuple(part[::-1] for part in parts) for parts in (C, b, B)))  # from row m−2 down
+        e = np.concatenate([_add(_matvec(A, _vector(x[-1:])), b)[0][::-1], x[-1:, :, 0]])
+        var = np.concatenate([_add(_congruence(A, _matrix(P[-1:])), B)[0][::-1], P[-1:, :, 0, 0]])
         return np.array(self.t), e, var
 
     def drop_before(self, t: float) -> None:
@@ -341,28 +344,61 @@ class _Drift:
             del rows[:k * width]
 
 
-def _transpose(a: np.ndarray) -> np.ndarray:
-    return np.swapaxes(a, -1, -2)
+# 3 × 3 matrices and 3-vectors held as tuples of their components' arrays ((…) each, row-major), so that
+# the smoother's scan works on all rows and axes with plain array arithmetic (numpy's matmul on
+# (…, 3, 3) stacks costs ~8 × as much).
+N = 3
 
 
-def _matvec(a: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``a v`` over leading axes: (…, n, n) and (…, n)."""
-    return np.einsum("...ij,...j->...i", a, v)
+def _matrix(a: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Components of (…, 3, 3) matrices, row-major."""
+    return tuple(a[..., i, j] for i in range(N) for j in range(N))
 
 
-def _affine_scan(A: np.ndarray, b: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _vector(v: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Components of (…, 3) vectors."""
+    return tuple(v[..., i] for i in range(N))
+
+
+def _add(p: tuple, q: tuple) -> tuple:
+    return tuple(u + v for u, v in zip(p, q, strict=True))
+
+
+def _sub(p: tuple, q: tuple) -> tuple:
+    return tuple(u - v for u, v in zip(p, q, strict=True))
+
+
+def _matmul(a: tuple, c: tuple) -> tuple:
+    return tuple(a[N * i] * c[j] + a[N * i + 1] * c[N + j] + a[N * i + 2] * c[2 * N + j]
+                 for i in range(N) for j in range(N))
+
+
+def _matvec(a: tuple, v: tuple) -> tuple:
+    return tuple(a[N * i] * v[0] + a[N * i + 1] * v[1] + a[N * i + 2] * v[2] for i in range(N))
+
+
+def _congruence(a: tuple, x: tuple) -> tuple:
+    """A X Aᵀ."""
+    t = _matmul(a, x)
+    return tuple(t[N * i] * a[N * j] + t[N * i + 1] * a[N * j + 1] + t[N * i + 2] * a[N * j + 2]
+                 for i in range(N) for j in range(N))
+
+
+def _affine_scan(A: tuple, b: tuple, B: tuple) -> tuple[tuple, tuple, tuple]:
     """Inclusive Hillis–Steele scan of the maps g_j(y, X) = (A_j y + b_j, A_j X A_jᵀ + B_j), j = 0 … L−1
-    (A, B (L, …, n, n), b (L, …, n)): the composition g_j ∘ g_{j−1} ∘ … ∘ g_0 for every j, as (A, b, B) —
-    with (A, b, B) ∘ (A', b', B') = (A A', A b' + b, A B' Aᵀ + B), in ⌈log₂ L⌉ passes."""
-    A, b, B = A.copy(), b.copy(), B.copy()
-    n = len(A)
+    (components (L, …)): the composition g_j ∘ g_{j−1} ∘ … ∘ g_0 for every j, as (A, b, B) — with
+    (A, b, B) ∘ (A', b', B') = (A A', A b' + b, A B' Aᵀ + B), in ⌈log₂ L⌉ passes."""
+    A, b, B = ([np.ascontiguousarray(part) for part in parts] for parts in (A, b, B))
+    n = len(A[0])
     shift = 1
     while shift < n:
-        outer = A[shift:]
-        new_b = _matvec(outer, b[:-shift]) + b[shift:]
-        new_B = outer @ B[:-shift] @ _transpose(outer) + B[shift:]
-        A[shift:] = outer @ A[:-shift]
-        b[shift:], B[shift:] = new_b, new_B
+        outer = tuple(part[shift:] for part in A)
+        inner_A, inner_b, inner_B = (tuple(part[:-shift] for part in parts) for parts in (A, b, B))
+        new_A, new_b, new_B = _matmul(outer, inner_A), _matvec(outer, inner_b), _congruence(outer, inner_B)
+        for part, value in zip(A, new_A, strict=True):
+            part[shift:] = value
+        for part, value in zip(b + B, new_b + new_B, strict=True):
+            part[shift:] += value
         shift *= 2
     return A, b, B
 
