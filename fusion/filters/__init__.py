@@ -15,8 +15,8 @@ velocity, through the lever arm: report eq. 2.4), the GX3's gyros for the pole's
 (the Δv filter's measurement, §5.4) and its accelerometers for the translation above the
 crossover (the strapdown stage), the pole's flex in between (the displacement states, their
 prior's amplitude identified from the gyros and gravity). bench/RESULTS.md ``motion``: at least
-as good as every baseline in every band on the 13 simulated worlds, and under 0.6 × the best
-one's total on 12 (on a rigid pole with a clean PHINS velocity the rigid-body formula is nearly
+as good as every baseline in every band on the 14 simulated worlds, and under 0.6 × the best
+one's total on 13 (on a rigid pole with a clean PHINS velocity the rigid-body formula is nearly
 exact);
 * live: :func:`make_filter` → :class:`~fusion.filters.live.LiveFilter`, ``step(sample)`` per GX3 sample.
 
