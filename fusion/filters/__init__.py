@@ -116,7 +116,9 @@ def iter_offline(chunks: Iterable[FusionInputs], model: str = "full", geometry: 
         raise FusionError("the strapdown velocity blend is a smoother: it needs smooth=True")
     geometry = geometry or Geometry.from_config()
     noise = noise or ImuNoise.from_config()
-    blend = None if strapdown is None else VelocityBlend(geometry, noise, strapdown, exact=lag_s is None)
+    blend = None if strapdown is None else VelocityBlend(
+        geometry, noise, strapdown, exact=lag_s is None,
+        dv_error_correlation_s=(full_options or FullOptions()).flex_correlation_s)
     pending: list[FusionInputs] = []  # input blocks whose results the pipeline still holds
 
     def blended(results: Iterable[FusionResult]) -> Iterator[FusionResult]:

@@ -135,7 +135,7 @@ def identify_flex_tilt_rms(inputs: FusionInputs, geometry: Geometry, noise: ImuN
     dt = float(np.median(np.diff(t)))
     rel = (inputs.omega_mu_radps - geometry.gyro_bias_radps) @ geometry.R_mu_b.T - inputs.omega_b_radps
     axis = geometry.pole_m / np.linalg.norm(geometry.pole_m)
-    rel = rel - (rel @ axis)[:, None] * axis
+    rel = _across(rel, axis)
     tilt = np.cumsum(rel, axis=0) * dt
     b, a = butter(2, HIGHPASS_HZ * 2.0 * dt, btype="highpass")
     tilt = filtfilt(b, a, tilt, axis=0)
@@ -144,6 +144,16 @@ def identify_flex_tilt_rms(inputs: FusionInputs, geometry: Geometry, noise: ImuN
     var_noise = 2.0 * n2 / (4.0 * HIGHPASS_HZ)  # two axes across the pole
     var_sag = _sag_variance(inputs, geometry, axis, dt)
     return max(FLEX_PRIOR_MARGIN * math.sqrt(max(var - var_noise, 0.0) + var_sag), FLEX_PRIOR_FLOOR_RAD)
+
+
+def _across(x: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """The part of the rows of ``x`` (N, 3) across the unit vector ``axis`` (3,)."""
+    return x - (x @ axis)[:, None] * axis
+
+
+def _tip_specific_force(chunk: FusionInputs, geometry: Geometry) -> np.ndarray:
+    """The GX3's specific force (N, 3) m/s² in b through the unflexed mount, its configured bias removed."""
+    return (chunk.f_mu_mps2 - geometry.accel_bias_mps2) @ geometry.R_mu_b.T
 
 
 def rigid_specific_force(chunk: FusionInputs, lever_arm_m: np.ndarray) -> np.ndarray:
@@ -180,18 +190,13 @@ def _sag_variance(inputs: FusionInputs, geometry: Geometry, axis: np.ndarray, dt
         x = filtfilt(b, a, x, axis=0)
         return x - np.polynomial.polynomial.polyval(t, np.polynomial.polynomial.polyfit(t, x, 1)).T
 
-    def seen(x: np.ndarray) -> np.ndarray:  # the part across f and across the pole
-        x = cross(f_slow, x) / np.einsum("ij,ij->i", f_slow, f_slow)[:, None]
-        x = cross(x, f_slow)
-        return x - (x @ axis)[:, None] * axis
-
-    f_tip = (inputs.f_mu_mps2 - geometry.accel_bias_mps2) @ geometry.R_mu_b.T
+    f_tip = _tip_specific_force(inputs, geometry)
     f_slow = filtfilt(b, a, f_tip, axis=0)
+    f2 = np.einsum("ij,ij->i", f_slow, f_slow)[:, None]
     residual = slow(f_tip - rigid_specific_force(inputs, geometry.lever_arm_m))
-    tilt = cross(residual, f_slow) / np.einsum("ij,ij->i", f_slow, f_slow)[:, None]
-    tilt = tilt - (tilt @ axis)[:, None] * axis
+    tilt = _across(cross(residual, f_slow) / f2, axis)
     load = slow(_pole_load(inputs, geometry))
-    load_seen = seen(load)
+    load_seen = _across(load - f_slow * np.einsum("ij,ij->i", f_slow, load)[:, None] / f2, axis)  # ⟂ f, ⟂ pole
     den = float(np.sum(load_seen * load_seen))
     gain = max(float(np.sum(tilt * load_seen)) / den, 0.0) if den > 0.0 else 0.0
     return gain**2 * _mean_square(load, dt)
@@ -269,8 +274,8 @@ class FullModel:
         w = (chunk.omega_mu_radps - g.gyro_bias_radps) @ R.T
         if g.latitude_deg is not None:
             w = w - matvec_t(quat_matrix(chunk.q_b_to_w), g.earth_rate_ned_radps)
-        f_tip = (chunk.f_mu_mps2 - g.accel_bias_mps2) @ R.T
-        return {"w": w, "f_tip": f_tip, "rigid": rigid_specific_force(chunk, lever), "wb_r": w_b @ cross_matrix_t(r)}
+        return {"w": w, "f_tip": _tip_specific_force(chunk, g), "rigid": rigid_specific_force(chunk, lever),
+                "wb_r": w_b @ cross_matrix_t(r)}
 
     def inputs(self, chunk: FusionInputs, x_lin: np.ndarray | None = None,
                prepared: dict[str, np.ndarray] | None = None) -> tuple[np.ndarray, None, np.ndarray]:

@@ -97,6 +97,7 @@ from scipy.special import sici
 
 from calib.rates import GRAVITY_MPS2
 from fusion.errors import FusionError
+from fusion.filters.full import FullOptions
 from fusion.model.inputs import FusionInputs, Geometry
 from fusion.model.noise import ImuNoise
 from fusion.rowwise import matvec, quat_matrix, rotate_by
@@ -121,18 +122,14 @@ class StrapdownOptions:
         acceleration error may wander (left-over bias, gravity through tilt error), m/s³/√Hz.
     lag_s : fixed lag of the streaming smoother, s (its time constants are seconds: 60 s of later
         data make it exact to well under a µm/s).
-    dv_error_correlation_s : ``τ_c``, s, over which the Δv filter's error is correlated: its slow part
-        is what the displacement prior leaves free, whose correlation time this is
-        (:attr:`fusion.filters.full.FullOptions.flex_correlation_s`; module docstring).
     """
 
     phins_rate_hz: float = 20.0
     accel_error_walk_mps3_rthz: float = 2e-4
     lag_s: float = 60.0
-    dv_error_correlation_s: float = 1.0
 
     def __post_init__(self):
-        for name in ("phins_rate_hz", "accel_error_walk_mps3_rthz", "lag_s", "dv_error_correlation_s"):
+        for name in ("phins_rate_hz", "accel_error_walk_mps3_rthz", "lag_s"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
                 raise FusionError(f"strapdown option {name} must be positive, got {value!r}")
@@ -168,8 +165,7 @@ def strapdown_velocity(t_s: np.ndarray, accel: np.ndarray, history: tuple | None
         t_h, a_h, v0 = history
         t_all, a_all, first = np.concatenate([t_h, t_s]), np.concatenate([a_h, accel]), len(t_h)
     h = np.diff(t_all)
-    step = float(np.median(h)) if len(h) else 0.0
-    regular = np.abs(h - step) <= 0.25 * step
+    regular = ~_irregular(h)
     inc = 0.5 * h[:, None] * (a_all[1:] + a_all[:-1])
     am3 = np.zeros(len(h), dtype=bool)
     am3[1:] = regular[1:] & regular[:-1]
@@ -181,6 +177,14 @@ def strapdown_velocity(t_s: np.ndarray, accel: np.ndarray, history: tuple | None
         out = v0 + np.cumsum(inc[first - 1:], axis=0)
     keep = min(2, len(t_all))
     return out, (t_all[-keep:], a_all[-keep:], out[-1])
+
+
+def _irregular(h: np.ndarray) -> np.ndarray:
+    """Steps ``h`` (s) more than 25 % off their median: a gap or a late sample, where the fixed-step rules stop."""
+    if not len(h):
+        return np.zeros(0, dtype=bool)
+    step = float(np.median(h))
+    return np.abs(h - step) > 0.25 * step
 
 
 BANDLIMITED_HALF_WIDTH = 32
@@ -226,7 +230,7 @@ def bandlimited_correction(t_s: np.ndarray, accel: np.ndarray) -> np.ndarray:
         return out
     h = np.diff(t_s)
     step = float(np.median(h))
-    bad = np.concatenate([[1.0], (np.abs(h - step) > 0.25 * step).astype(float)])  # step into sample k
+    bad = np.concatenate([[1.0], _irregular(h).astype(float)])  # the step into sample k
     # window of sample k: samples k−M … k+M−1, steps into k−M+1 … k+M−1
     blocked = np.convolve(bad, np.ones(2 * half - 1), mode="full")[half - 1:half - 1 + n] > 0
     blocked[:half] = blocked[n - half:] = True
@@ -347,17 +351,17 @@ class _Drift:
 # 3 × 3 matrices and 3-vectors held as tuples of their components' arrays ((…) each, row-major), so that
 # the smoother's scan works on all rows and axes with plain array arithmetic (numpy's matmul on
 # (…, 3, 3) stacks costs ~8 × as much).
-N = 3
+_N = 3
 
 
 def _matrix(a: np.ndarray) -> tuple[np.ndarray, ...]:
     """Components of (…, 3, 3) matrices, row-major."""
-    return tuple(a[..., i, j] for i in range(N) for j in range(N))
+    return tuple(a[..., i, j] for i in range(_N) for j in range(_N))
 
 
 def _vector(v: np.ndarray) -> tuple[np.ndarray, ...]:
     """Components of (…, 3) vectors."""
-    return tuple(v[..., i] for i in range(N))
+    return tuple(v[..., i] for i in range(_N))
 
 
 def _add(p: tuple, q: tuple) -> tuple:
@@ -369,19 +373,19 @@ def _sub(p: tuple, q: tuple) -> tuple:
 
 
 def _matmul(a: tuple, c: tuple) -> tuple:
-    return tuple(a[N * i] * c[j] + a[N * i + 1] * c[N + j] + a[N * i + 2] * c[2 * N + j]
-                 for i in range(N) for j in range(N))
+    return tuple(a[_N * i] * c[j] + a[_N * i + 1] * c[_N + j] + a[_N * i + 2] * c[2 * _N + j]
+                 for i in range(_N) for j in range(_N))
 
 
 def _matvec(a: tuple, v: tuple) -> tuple:
-    return tuple(a[N * i] * v[0] + a[N * i + 1] * v[1] + a[N * i + 2] * v[2] for i in range(N))
+    return tuple(a[_N * i] * v[0] + a[_N * i + 1] * v[1] + a[_N * i + 2] * v[2] for i in range(_N))
 
 
 def _congruence(a: tuple, x: tuple) -> tuple:
     """A X Aᵀ."""
     t = _matmul(a, x)
-    return tuple(t[N * i] * a[N * j] + t[N * i + 1] * a[N * j + 1] + t[N * i + 2] * a[N * j + 2]
-                 for i in range(N) for j in range(N))
+    return tuple(t[_N * i] * a[_N * j] + t[_N * i + 1] * a[_N * j + 1] + t[_N * i + 2] * a[_N * j + 2]
+                 for i in range(_N) for j in range(_N))
 
 
 def _affine_scan(A: tuple, b: tuple, B: tuple) -> tuple[tuple, tuple, tuple]:
@@ -436,10 +440,12 @@ FIT_ROWS_MAX = 6000
 class VelocityBlend:
     """The complementary stage (module docstring) over result chunks as the Δv filter emits them:
     :meth:`push` each result chunk with its inputs, get back the blended chunks that are final
-    (``lag_s`` of later data seen; None: everything held to :meth:`flush`, exact RTS)."""
+    (``lag_s`` of later data seen; None: everything held to :meth:`flush`, exact RTS).
+    ``dv_error_correlation_s``: ``τ_c``, s, of the Δv filter's error — the full model's displacement
+    prior's ``T_c`` (:attr:`fusion.filters.full.FullOptions.flex_correlation_s`; module docstring)."""
 
     def __init__(self, geometry: Geometry, noise: ImuNoise, options: StrapdownOptions | None = None, *,
-                 exact: bool = False):
+                 exact: bool = False, dv_error_correlation_s: float = FullOptions().flex_correlation_s):
         self.geometry, self.noise = geometry, noise
         self.options = options = options or StrapdownOptions()
         self.exact = exact
@@ -448,7 +454,7 @@ class VelocityBlend:
         self.sigma2 = [noise.phins_velocity_mps**2] * 3   # m²/s², per NED axis, until the first fit
         self.q_tilt = [noise.phins_accel_white_mps2_rthz**2] * 2 + [0.0]  # m²/s³
         self.q_fit = [0.0] * 3  # m²/s³, until the first fit
-        self.drift = _Drift(options.accel_error_walk_mps3_rthz**2, options.dv_error_correlation_s)
+        self.drift = _Drift(options.accel_error_walk_mps3_rthz**2, dv_error_correlation_s)
         self.held: list[tuple[object, np.ndarray, np.ndarray, np.ndarray]] = []
         """(result chunk, v_s, torsion variance, a_μ,w) of each chunk not yet emitted."""
         self.emitted_tail = (np.empty(0), np.empty((0, 3)))  # times, a_μ,w of the last emitted samples
