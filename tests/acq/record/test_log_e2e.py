@@ -122,7 +122,8 @@ def test_disciplined_gx3_time_error_and_drift(dive_log):
     residual = err[late] - np.median(err[late])
     assert np.sqrt(np.mean(residual ** 2)) < 0.2e-3  # DESIGN.md §4 target: < 0.2 ms RMS after 60 s
     # the constant left is the unobservable minimum latency: 79 bytes at 115 200 baud (6.9 ms) + the pty pump
-    assert 0.0 <= np.median(err[late]) < 12e-3
+    # (a 2 ms period) + the reader's wake-up; 11.5–12.1 ms seen on a 2-core host with a second test worker busy
+    assert 0.0 <= np.median(err[late]) < 15e-3
     _, clock = mono_times(out, "/gx3/clock")
     # GX3 timer fast by 50 ppm → host ≈ (1 − 50 ppm) · device: skew −50 ppm. After 75 s the fit pins the
     # sign and size; the 1 ppm-after-10-minutes target is tests/acq/clock/test_clock.py's. On a loaded host the
