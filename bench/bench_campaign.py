@@ -1,7 +1,9 @@
 """A campaign of 4 logs on a local Dask cluster of 2 workers against the same 4 logs fused one by one.
 
-Input: 4 simulated ``dive`` logs (seeds 1–4, 100 Hz GX3, 20 Hz Std Bin PHINS, 16 Hz ADV; 20 min
-each, ``--quick``: 5 min) written by :func:`polecal.sim_log.write_sim_log`. Measured, wall
+Input: 4 simulated ``dive`` logs (seeds 1–4, 100 Hz GX3, 20 Hz Std Bin PHINS, 16 Hz ADV; 1 hour
+each, ``--quick``: 5 min) written by :func:`polecal.sim_log.write_sim_log`. (A cruise's dives are
+10–20 hours; with 20-minute logs the cluster's start, its workers' imports and its shutdown — 4.5 s
+here — were a quarter of the campaign.) Measured, wall
 clock from the command's start to its end (cluster start-up and shutdown included):
 ``polecal fuse LOG1 … LOG4 --out-dir DIR --workers 2`` (:mod:`polecal.campaign`: one task per
 log, each the streaming fusion in one worker process). Baselines, in the same process: the 4
@@ -15,7 +17,9 @@ logs fused one after the other
 All get the same number of tries (1), interleaved. Target (issue 17): the campaign ≥ 1.7 ×
 faster than one by one. On a machine whose cores are shared with other jobs the campaign cannot
 have its two cores to itself, and the scheduler gives the three processes of a one-by-one run a
-larger share than two workers: read the ratios with the load average printed beside them.
+larger share than two workers: read the ratios with the load average printed beside them. On
+this machine's two cores two fusions at once each take 1.0–1.6 × as long as one alone (two plain
+``fuse_log`` processes, no Dask), which bounds any campaign here.
 """
 
 from __future__ import annotations
@@ -48,7 +52,7 @@ def _quiet(argv: list[str]) -> int:
 
 
 def run(quick: bool = False) -> list[Result]:
-    duration = 300.0 if quick else 1200.0
+    duration = 300.0 if quick else 3600.0
     tries = 1
     with tempfile.TemporaryDirectory() as tmp:
         logs = _make_logs(Path(tmp), duration)

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import ctypes
 import io
 import math
 import os
@@ -53,8 +54,8 @@ from acq.errors import PolecalError
 from polecal.commands.options import positive_int
 from polecal.outputs import write_json
 
-__all__ = ["SUMMARY_COLUMNS", "TOPIC", "CampaignProgress", "Outcome", "extend_parser", "log_stem", "route",
-           "run_align_campaign", "run_fuse_campaign", "write_summary"]
+__all__ = ["SUMMARY_COLUMNS", "TOPIC", "CampaignProgress", "Outcome", "allocate_as_one_run", "extend_parser",
+           "log_stem", "route", "run_align_campaign", "run_fuse_campaign", "write_summary"]
 
 TOPIC = "polecal-campaign-progress"
 """Dask event topic of the per-log progress: messages ``{"index": i, "fraction": f}``."""
@@ -275,12 +276,42 @@ def _alignment_values(alignment) -> dict:
             "alignment": alignment.source}
 
 
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+"""glibc's ``mallopt`` parameters (malloc.h)."""
+MMAP_THRESHOLD_MAX = 32 << 20
+"""glibc's DEFAULT_MMAP_THRESHOLD_MAX on 64-bit systems, bytes: the highest its dynamic mmap
+threshold goes; the dynamic trim threshold is twice the mmap threshold."""
+
+
+def allocate_as_one_run() -> bool:
+    """Give this worker process the allocator of a one-log run, if Dask's environment changed it;
+    returns whether it did.
+
+    A Dask nanny starts its workers with ``MALLOC_TRIM_THRESHOLD_=65536`` (the
+    ``distributed.nanny.pre-spawn-environ`` default). Setting any such variable freezes glibc's
+    mmap threshold at 128 kB, so every array of a window above that is mapped, faulted in page by
+    page and unmapped again: a fuse task ran at half the speed of a one-log run (9.2 s against
+    4.6 s for a 20-minute log). The embedded cluster leaves the variable out (:func:`_client`);
+    on a cluster the user runs, this sets the thresholds where glibc's dynamic ones end
+    (:data:`MMAP_THRESHOLD_MAX`, twice that for the trim), so memory is still given back above
+    64 MiB. A ``MALLOC_MMAP_THRESHOLD_`` the user set, or a C library without ``mallopt``, is left as it is."""
+    if "MALLOC_TRIM_THRESHOLD_" not in os.environ or "MALLOC_MMAP_THRESHOLD_" in os.environ:
+        return False
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    mapped = mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_MAX)
+    return bool(mapped) and bool(mallopt(M_TRIM_THRESHOLD, 2 * MMAP_THRESHOLD_MAX))
+
+
 def fuse_task(index: int, plan: dict) -> Outcome:
     """One log of a fuse campaign, on a worker: what ``polecal fuse LOG --out …`` does (one
     process: the worker's), with the options of ``plan`` (:func:`run_fuse_campaign`)."""
     from fusion.offline.fuse_log import Alignment, fuse_log
     from fusion.offline.fused_log import CurrentExport
 
+    allocate_as_one_run()
     started = time.perf_counter()
     outcome = Outcome(plan["log"], output=plan["shown"])
     try:
@@ -316,6 +347,7 @@ def align_task(index: int, plan: dict) -> Outcome:
     from acq.log.arrays import load_log_arrays
     from polecal.fine_run import solve_fine_arrays
 
+    allocate_as_one_run()
     started = time.perf_counter()
     outcome = Outcome(plan["log"], output=plan["shown"])
     report = _Reporter(index)
@@ -471,8 +503,11 @@ def _client(scheduler: str | None, workers: int):
     try:
         # no statistical profiler in the workers: the campaign has no dashboard to show its profiles, and
         # it samples every task's stack (the framers no longer mind the frames it holds:
-        # tests/acq/test_framer_buffers.py)
-        with dask.config.set({"distributed.worker.profile.enabled": False}):
+        # tests/acq/test_framer_buffers.py). No MALLOC_TRIM_THRESHOLD_ in the workers' environment
+        # (Dask's default sets 65536; allocate_as_one_run says what it costs): glibc's own dynamic
+        # thresholds, as in a one-log run; a streaming task's memory is bounded anyway.
+        with dask.config.set({"distributed.worker.profile.enabled": False,
+                              "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                                    silence_logs=logging.ERROR)
     except (OSError, RuntimeError, TimeoutError) as exc:

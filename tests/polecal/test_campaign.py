@@ -212,3 +212,45 @@ def test_progress_on_a_terminal_shows_each_running_log_and_the_whole():
     assert "1/2 logs" in line and "d2 25 %" in line and "d1 " not in line.split("running:")[-1]
     assert progress.done([Outcome("a/d1.mcap"), Outcome("a/d2.mcap", "failed", "bad")], "t.csv") == 1
     assert "failed: a/d2.mcap: bad" in out.getvalue()
+
+
+PAGE_FAULTS_OF_ARRAYS = """
+import resource, sys
+import numpy as np
+from polecal.campaign import allocate_as_one_run
+
+def faults():  # 200 arrays of 1 MiB made and dropped, as a window's arrays are
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(200):
+        a = np.ones(1 << 17)
+        del a
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+
+print(faults(), allocate_as_one_run(), faults())
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's allocator")
+def test_a_dask_worker_environment_gets_the_allocator_of_a_one_log_run():
+    """Dask's nanny sets MALLOC_TRIM_THRESHOLD_=65536, which freezes glibc's mmap threshold: each
+    large array is then mapped and faulted in afresh (a fuse task ran at half speed). The task's
+    allocate_as_one_run puts the arrays back on the heap; without the variable it changes nothing."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    env.pop("MALLOC_MMAP_THRESHOLD_", None)
+    dask_env = subprocess.run([sys.executable, "-c", PAGE_FAULTS_OF_ARRAYS], check=True, capture_output=True,
+                              text=True, env={**env, "MALLOC_TRIM_THRESHOLD_": "65536"}).stdout.split()
+    frozen, changed, after = int(dask_env[0]), dask_env[1], int(dask_env[2])
+    assert frozen > 200 * 256 // 2  # about a fault per 4 kB page of every array
+    assert changed == "True" and after < frozen / 20
+    env.pop("MALLOC_TRIM_THRESHOLD_", None)
+    plain = subprocess.run([sys.executable, "-c", PAGE_FAULTS_OF_ARRAYS], check=True, capture_output=True,
+                           text=True, env=env).stdout.split()
+    assert int(plain[0]) < frozen / 20 and plain[1] == "False"
+
+
+def test_the_embedded_cluster_leaves_the_trim_threshold_out_of_its_workers():
+    from polecal.campaign import _client
+
+    with _client(None, 1) as client:
+        assert set(client.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_").values()) == {None}
+        assert set(client.run(os.environ.get, "OMP_NUM_THREADS").values()) == {"1"}  # Dask's other defaults stay
