@@ -54,6 +54,7 @@ import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import partial
+from typing import NamedTuple
 
 import numpy as np
 from mcap.exceptions import McapError
@@ -77,7 +78,7 @@ from acq.log.arrays import (
     phins_from_table,
     phins_table,
 )
-from acq.log.reader import LogInfo, iter_message_batches, open_log
+from acq.log.reader import LogInfo, iter_message_columns, open_log
 from acq.message import FramerStats
 from acq.mip.batch import _IMU_SPECS as _MIP_SPECS
 from acq.mip.batch import decode_capture as mip_decode_capture
@@ -192,11 +193,11 @@ class _Reader:
         self.buffers = {kind: _Clocked() for kind in self.topic}
         self.held: dict[str, tuple[list[float], list[bytes]]] = {kind: ([], []) for kind in self.decoders}
 
-    def hold(self, kind: str, host_s: float, data: bytes) -> None:
-        """Keep one read (host time s, bytes) of the ``kind`` device for the next :meth:`feed_held`."""
-        hosts, datas = self.held[kind]
-        hosts.append(host_s)
-        datas.append(data)
+    def hold_many(self, kind: str, hosts_s: list[float], datas: list[bytes]) -> None:
+        """Keep reads (host times s, bytes) of the ``kind`` device for the next :meth:`feed_held`."""
+        hosts, held = self.held[kind]
+        hosts.extend(hosts_s)
+        held.extend(datas)
 
     def feed_held(self) -> None:
         """The reads held since the last call to their decoders, a device at a time (its order kept)."""
@@ -671,32 +672,73 @@ class PhinsBatchDecoder:
 _VECTORS = ("rates_b_radps", "vel_ned_mps", "accel_b_mps2")
 
 
+class _ReadBatch(NamedTuple):
+    """A batch of raw reads in file order: each one's channel id (N,), host time ``t_s`` (N,) s and
+    bytes, and the device kind of each channel id among them."""
+
+    channel_ids: np.ndarray
+    t_s: np.ndarray
+    datas: list[bytes]
+    kinds: dict[int, str]
+
+    def hold(self, reader: _Reader, i: int, j: int) -> None:
+        """Reads ``i`` … ``j − 1`` into ``reader``'s held reads, a device at a time, in file order."""
+        ids, t_s = self.channel_ids[i:j], self.t_s[i:j]
+        by_kind: dict[str, list[int]] = {}
+        for channel_id, kind in self.kinds.items():
+            by_kind.setdefault(kind, []).append(channel_id)
+        for kind, channel_ids in by_kind.items():
+            if len(by_kind) == 1:
+                reader.hold_many(kind, t_s.tolist(), self.datas[i:j])
+                continue
+            rows = np.flatnonzero(np.isin(ids, channel_ids))
+            if rows.size:
+                datas = self.datas
+                reader.hold_many(kind, t_s[rows].tolist(), [datas[k] for k in (rows + i).tolist()])
+
+
 SEEK_BATCH = 4096
 """Messages a batch of :func:`_messages` holds when a span is read through the mcap index."""
 
 
-def _messages(info: LogInfo, topics: dict[str, str], lo_ns: int | None, hi_ns: int | None):
-    """Batches (lists) of (kind, log_time_ns, data) of the raw reads in file order, within [lo_ns, hi_ns)
-    if given: a chunk at a time from the whole file, :data:`SEEK_BATCH` at a time from the index."""
+def _messages(info: LogInfo, topics: dict[str, str], lo_ns: int | None, hi_ns: int | None) -> Iterator[_ReadBatch]:
+    """Batches of the raw reads in file order, within [lo_ns, hi_ns) if given: a chunk at a time from
+    the whole file (:func:`acq.log.reader.iter_message_columns`), :data:`SEEK_BATCH` at a time from
+    the index."""
     kind_of = {topic: kind for kind, topic in topics.items()}
     if lo_ns is None or not info.indexed:
         lo, hi = -1 if lo_ns is None else lo_ns, math.inf if hi_ns is None else hi_ns
-        for batch in iter_message_batches(info.path, topics=list(kind_of)):
-            yield [(kind_of[m.channel.topic], m.log_time, m.data) for m in batch if lo <= m.log_time < hi]
+        for columns in iter_message_columns(info.path, topics=list(kind_of)):
+            ids = np.array(columns.channel_ids)
+            t_ns = np.array(columns.log_times, dtype=np.int64)
+            datas = columns.datas
+            if lo_ns is not None or hi_ns is not None:
+                rows = np.flatnonzero((t_ns >= lo) & (t_ns < hi))
+                ids, t_ns, datas = ids[rows], t_ns[rows], [datas[k] for k in rows.tolist()]
+            if len(ids):
+                yield _ReadBatch(ids, t_ns * 1e-9, datas, {i: kind_of[t] for i, t in columns.topics.items()})
         return
     with open(info.path, "rb") as f:
         try:
-            batch = []
+            batch: list = []
+            kinds: dict[int, str] = {}
             for _, channel, message in SeekingReader(f).iter_messages(list(kind_of), log_time_order=False,
                                                                       starting_at=lo_ns, ending_before=hi_ns):
-                batch.append((kind_of[channel.topic], message.log_time, message.data))
+                kinds[channel.id] = kind_of[channel.topic]
+                batch.append((channel.id, message.log_time, message.data))
                 if len(batch) == SEEK_BATCH:
-                    yield batch
+                    yield _seek_reads(batch, kinds)
                     batch = []
-            yield batch
+            if batch:
+                yield _seek_reads(batch, kinds)
         except (McapError, ValueError, EOFError) as exc:
             raise LogFileError(f"log file {info.path} is damaged: {exc}; `polecal recover {info.path}` "
                                "rewrites it into a valid file") from None
+
+
+def _seek_reads(batch: list[tuple[int, int, bytes]], kinds: dict[int, str]) -> _ReadBatch:
+    ids, t_ns, datas = zip(*batch, strict=True)
+    return _ReadBatch(np.array(ids), np.array(t_ns, dtype=np.int64) * 1e-9, list(datas), dict(kinds))
 
 
 def iter_log_windows(path, *, window_s: float = WINDOW_S, margin_s: float = MARGIN_S, slack_s: float = SLACK_S,
@@ -739,22 +781,28 @@ def _windows(path, info: LogInfo, *, window_s: float, margin_s: float, slack_s: 
         hi_ns = int(min(span[1] + margin_s, 1e10) * 1e9)
     index, end, read_s = 0, None, math.nan
     close = math.inf  # read time past which the window ending at ``end`` is complete
-    for batch in _messages(info, reader.topic, lo_ns, hi_ns):
-        for kind, log_time, data in batch:
-            read_s = log_time * 1e-9
-            if end is None:
-                end = read_s + window_s
+    for reads in _messages(info, reader.topic, lo_ns, hi_ns):
+        t, n, i = reads.t_s, len(reads.t_s), 0
+        if end is None:
+            end = float(t[0]) + window_s
+            close = end + margin_s + slack_s
+        while i < n:  # hold the reads up to the first one past ``close``; it closes the window(s) first
+            past = np.flatnonzero(t[i:] > close)
+            j = i + int(past[0]) if past.size else n
+            reads.hold(reader, i, j)
+            if j == n:
+                break
+            read_s = float(t[j])
+            reader.feed_held()
+            while read_s > close:
+                window = reader.window(index, end - window_s, end, margin_s, False, read_s, span, orientation)
+                if window is not None:
+                    yield window
+                    index += 1
+                end += window_s
                 close = end + margin_s + slack_s
-            if read_s > close:
-                reader.feed_held()
-                while read_s > close:
-                    window = reader.window(index, end - window_s, end, margin_s, False, read_s, span, orientation)
-                    if window is not None:
-                        yield window
-                        index += 1
-                    end += window_s
-                    close = end + margin_s + slack_s
-            reader.hold(kind, read_s, data)
+            i = j
+        read_s = float(t[-1])
     if end is not None:
         reader.feed_held()
         window = reader.window(index, end - window_s, end, margin_s, True, read_s, span, orientation)
@@ -786,14 +834,17 @@ def read_channels(path, info: LogInfo, names: dict[str, str | None], *, batch: b
 
     total = max(1, sum(info.topics[topic].message_count for topic in reader.topic.values()))
     done = 0
-    for batch in _messages(info, reader.topic, None, None):
-        for kind, log_time, data in batch:
-            reader.hold(kind, log_time * 1e-9, data)
-            done += 1
+    for reads in _messages(info, reader.topic, None, None):
+        n, i = len(reads.t_s), 0
+        while i < n:  # up to the next multiple of decode_every reads, then decode
+            j = min(n, i + decode_every - done % decode_every)
+            reads.hold(reader, i, j)
+            if progress is not None and (done + j - i) // 256 > done // 256:
+                progress((done + j - i) / total)
+            done += j - i
             if done % decode_every == 0:
                 decode()
-            if progress is not None and done % 256 == 0:
-                progress(done / total)
+            i = j
     decode(final=True)
     out = {}
     for kind in reader.decoders:

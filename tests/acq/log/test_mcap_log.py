@@ -24,6 +24,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 import acq.log.writer
 from acq.errors import LogFileError
 from acq.log.reader import (
+    iter_message_columns,
     iter_messages,
     iter_raw,
     json_to_arrays,
@@ -433,6 +434,12 @@ def test_reads_what_the_mcap_writer_writes_with_other_options(tmp_path):
                 writer.add_message(imu, T0 + i, json.dumps({"i": i}).encode(), T0 + i, i)
             writer.finish()
         assert list(iter_raw(path, "gx3")) == [(T0 + i, d) for i, d in enumerate(reads)], option
+        with open(path, "rb") as f:  # the mcap library's own reader, in file order
+            stored = [(c.topic, m.log_time, m.data) for _, c, m in NonSeekingReader(f).iter_messages()]
+        for wanted in (None, ["/gx3/raw"]):
+            columns = [(batch.topics[i], t, data) for batch in iter_message_columns(path, wanted)
+                       for i, t, data in zip(batch.channel_ids, batch.log_times, batch.datas, strict=True)]
+            assert columns == [m for m in stored if wanted is None or m[0] in wanted], option
         np.testing.assert_array_equal(json_to_arrays(path, "/gx3/imu", ["i"])["i"], np.arange(300))
         info = open_log(path)
         assert info.profile == "x" and info.message_count == 600
