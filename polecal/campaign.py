@@ -299,7 +299,7 @@ def allocate_as_one_run() -> bool:
         return False
     try:
         mallopt = ctypes.CDLL(None).mallopt
-    except (OSError, AttributeError):
+    except (OSError, AttributeError, TypeError):  # no such C library (TypeError: Windows has no CDLL(None))
         return False
     mapped = mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_MAX)
     return bool(mapped) and bool(mallopt(M_TRIM_THRESHOLD, 2 * MMAP_THRESHOLD_MAX))

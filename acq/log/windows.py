@@ -687,10 +687,10 @@ class _ReadBatch(NamedTuple):
         by_kind: dict[str, list[int]] = {}
         for channel_id, kind in self.kinds.items():
             by_kind.setdefault(kind, []).append(channel_id)
+        if len(by_kind) == 1:
+            reader.hold_many(next(iter(by_kind)), t_s.tolist(), self.datas[i:j])
+            return
         for kind, channel_ids in by_kind.items():
-            if len(by_kind) == 1:
-                reader.hold_many(kind, t_s.tolist(), self.datas[i:j])
-                continue
             rows = np.flatnonzero(np.isin(ids, channel_ids))
             if rows.size:
                 datas = self.datas
@@ -707,13 +707,17 @@ def _messages(info: LogInfo, topics: dict[str, str], lo_ns: int | None, hi_ns: i
     the index."""
     kind_of = {topic: kind for kind, topic in topics.items()}
     if lo_ns is None or not info.indexed:
-        lo, hi = -1 if lo_ns is None else lo_ns, math.inf if hi_ns is None else hi_ns
         for columns in iter_message_columns(info.path, topics=list(kind_of)):
             ids = np.array(columns.channel_ids)
-            t_ns = np.array(columns.log_times, dtype=np.int64)
+            t_ns = np.array(columns.log_times, dtype=np.uint64)  # MCAP's uint64, whatever a log holds
             datas = columns.datas
             if lo_ns is not None or hi_ns is not None:
-                rows = np.flatnonzero((t_ns >= lo) & (t_ns < hi))
+                inside = np.ones(len(t_ns), dtype=bool)
+                if lo_ns is not None:
+                    inside &= t_ns >= lo_ns
+                if hi_ns is not None:
+                    inside &= t_ns < hi_ns
+                rows = np.flatnonzero(inside)
                 ids, t_ns, datas = ids[rows], t_ns[rows], [datas[k] for k in rows.tolist()]
             if len(ids):
                 yield _ReadBatch(ids, t_ns * 1e-9, datas, {i: kind_of[t] for i, t in columns.topics.items()})
@@ -738,7 +742,7 @@ def _messages(info: LogInfo, topics: dict[str, str], lo_ns: int | None, hi_ns: i
 
 def _seek_reads(batch: list[tuple[int, int, bytes]], kinds: dict[int, str]) -> _ReadBatch:
     ids, t_ns, datas = zip(*batch, strict=True)
-    return _ReadBatch(np.array(ids), np.array(t_ns, dtype=np.int64) * 1e-9, list(datas), dict(kinds))
+    return _ReadBatch(np.array(ids), np.array(t_ns, dtype=np.uint64) * 1e-9, list(datas), dict(kinds))
 
 
 def iter_log_windows(path, *, window_s: float = WINDOW_S, margin_s: float = MARGIN_S, slack_s: float = SLACK_S,

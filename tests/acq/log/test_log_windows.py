@@ -13,7 +13,7 @@ from acq.errors import LogFileError
 from acq.gx3.batch import encode_frames
 from acq.link.faults import FaultInjector, FaultPlan
 from acq.log.arrays import load_log_arrays
-from acq.log.reader import iter_messages, topics
+from acq.log.reader import iter_messages, open_log, topics
 from acq.log.windows import (
     Gx3BatchDecoder,
     PhinsBatchDecoder,
@@ -147,6 +147,38 @@ def test_a_span_starts_reading_from_the_index(dive):
     assert t[0] >= span[0] and t[-1] <= span[1]
     n = min(len(t), len(inside))
     assert np.max(np.abs(t[:n] - inside[:n])) < 2e-4 or np.max(np.abs(t[-n:] - inside[-n:])) < 2e-4
+
+
+def test_a_span_of_a_log_without_statistics_is_read_by_scanning_the_same(dive, tmp_path):
+    """A log another tool wrote without summary statistics has no usable index: a span is then
+    read by scanning every chunk (acq.log.reader.iter_message_columns), with the same result."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    _, path, arrays = dive
+    bare = tmp_path / "no_statistics.mcap"
+    with open(path, "rb") as src, open(bare, "wb") as dst:
+        writer = Writer(dst, use_statistics=False)
+        writer.start(profile="polecal", library="another tool")
+        ids = {}
+        for schema, channel, message in make_reader(src).iter_messages(log_time_order=False):
+            if channel.id not in ids:
+                schema_id = writer.register_schema(schema.name, schema.encoding, schema.data) if schema else 0
+                ids[channel.id] = writer.register_channel(channel.topic, channel.message_encoding, schema_id,
+                                                          channel.metadata)
+            writer.add_message(ids[channel.id], message.log_time, message.data, message.publish_time,
+                               message.sequence)
+        writer.finish()
+    assert not open_log(bare).indexed and open_log(path).indexed
+    t0 = arrays.gx3.t_s[0]
+    span = (t0 + 40.0, t0 + 70.0)
+    scanned = list(iter_log_windows(bare, window_s=20.0, span=span))
+    seeked = list(iter_log_windows(path, window_s=20.0, span=span))
+    assert len(scanned) == len(seeked) >= 2
+    for a, b in zip(scanned, seeked, strict=True):
+        np.testing.assert_array_equal(a.gx3.t_s, b.gx3.t_s)
+        np.testing.assert_array_equal(a.gx3.accel_mps2, b.gx3.accel_mps2)
+        np.testing.assert_array_equal(a.phins.vel_ned_mps, b.phins.vel_ned_mps)
 
 
 def test_windows_read_in_a_child_process_are_the_same(dive):
