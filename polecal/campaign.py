@@ -278,9 +278,12 @@ def _alignment_values(alignment) -> dict:
 
 M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
 """glibc's ``mallopt`` parameters (malloc.h)."""
-MMAP_THRESHOLD_MAX = 32 << 20
-"""glibc's DEFAULT_MMAP_THRESHOLD_MAX on 64-bit systems, bytes: the highest its dynamic mmap
-threshold goes; the dynamic trim threshold is twice the mmap threshold."""
+MMAP_THRESHOLD_MAX = 4 * 1024 * 1024 * ctypes.sizeof(ctypes.c_long) if ctypes.sizeof(ctypes.c_void_p) == 8 \
+    else 512 * 1024
+"""glibc's DEFAULT_MMAP_THRESHOLD_MAX, bytes (32 MiB on 64-bit systems, 512 kB on 32-bit ones): the
+highest its dynamic mmap threshold goes; the dynamic trim threshold is twice the mmap threshold."""
+_ALLOCATOR_VARIABLES = ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TOP_PAD_", "MALLOC_MMAP_MAX_", "GLIBC_TUNABLES")
+"""Environment variables of glibc's allocator besides the trim threshold: one set is the user's choice."""
 
 
 def allocate_as_one_run() -> bool:
@@ -294,8 +297,16 @@ def allocate_as_one_run() -> bool:
     4.6 s for a 20-minute log). The embedded cluster leaves the variable out (:func:`_client`);
     on a cluster the user runs, this sets the thresholds where glibc's dynamic ones end
     (:data:`MMAP_THRESHOLD_MAX`, twice that for the trim), so memory is still given back above
-    64 MiB. A ``MALLOC_MMAP_THRESHOLD_`` the user set, or a C library without ``mallopt``, is left as it is."""
-    if "MALLOC_TRIM_THRESHOLD_" not in os.environ or "MALLOC_MMAP_THRESHOLD_" in os.environ:
+    that. Only when the variable holds the value of Dask's configuration: a value of the user's
+    own, another of :data:`_ALLOCATOR_VARIABLES` set, or a C library without ``mallopt`` (musl,
+    macOS, Windows) leaves the allocator as it is."""
+    trim = os.environ.get("MALLOC_TRIM_THRESHOLD_")
+    if trim is None or any(name in os.environ for name in _ALLOCATOR_VARIABLES):
+        return False
+    import dask
+    import distributed  # noqa: F401 - its configuration's defaults (a worker has it imported already)
+
+    if trim != str(dask.config.get("distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_", None)):
         return False
     try:
         mallopt = ctypes.CDLL(None).mallopt

@@ -38,7 +38,7 @@ from mcap.well_known import MessageEncoding
 from acq.errors import LogFileError
 from acq.log.writer import MAGIC, part_path
 
-__all__ = ["LogInfo", "McapScanner", "MessageColumns", "ScannedMessage", "TopicInfo", "iter_json",
+__all__ = ["DECODE_ERRORS", "LogInfo", "McapScanner", "MessageColumns", "ScannedMessage", "TopicInfo", "iter_json",
            "iter_message_batches", "iter_message_columns", "iter_messages", "iter_raw", "json_to_arrays",
            "log_parts", "open_log", "read_json", "topics"]
 
@@ -75,13 +75,14 @@ class _Undecodable(ValueError):
     """A record that breaks the MCAP format (internal: the scanner turns it into ``problem``)."""
 
 
-# What decoding a damaged record can raise: struct (short bodies), ValueError (bad UTF-8, our own
-# checks), McapError (mcap's record readers), RuntimeError (lz4), zstandard.ZstdError.
-_DECODE_ERRORS: tuple[type[BaseException], ...] = (struct.error, ValueError, McapError, RuntimeError)
+# What decoding a damaged record can raise (here or in the mcap library's readers): struct (short
+# bodies), ValueError (bad UTF-8, our own checks), McapError (mcap's record readers), RuntimeError
+# (lz4), zstandard.ZstdError.
+DECODE_ERRORS: tuple[type[BaseException], ...] = (struct.error, ValueError, McapError, RuntimeError)
 try:
     import zstandard
 
-    _DECODE_ERRORS += (zstandard.ZstdError,)
+    DECODE_ERRORS += (zstandard.ZstdError,)
 except ImportError:  # pragma: no cover - mcap depends on zstandard
     zstandard = None
 
@@ -147,7 +148,7 @@ class McapScanner:
                 return
             try:
                 batch = self._record(opcode, body)
-            except _DECODE_ERRORS as exc:
+            except DECODE_ERRORS as exc:
                 self.problem = f"the {name} record at byte {offset} is undecodable: {exc}"
                 return
             offset += _HEAD.size + length

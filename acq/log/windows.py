@@ -57,7 +57,6 @@ from functools import partial
 from typing import NamedTuple
 
 import numpy as np
-from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 
 from acq.clock.tick_unwrap import TickUnwrapper
@@ -78,7 +77,7 @@ from acq.log.arrays import (
     phins_from_table,
     phins_table,
 )
-from acq.log.reader import LogInfo, iter_message_columns, open_log
+from acq.log.reader import DECODE_ERRORS, LogInfo, iter_message_columns, open_log
 from acq.message import FramerStats
 from acq.mip.batch import _IMU_SPECS as _MIP_SPECS
 from acq.mip.batch import decode_capture as mip_decode_capture
@@ -735,7 +734,7 @@ def _messages(info: LogInfo, topics: dict[str, str], lo_ns: int | None, hi_ns: i
                     batch = []
             if batch:
                 yield _seek_reads(batch, kinds)
-        except (McapError, ValueError, EOFError) as exc:
+        except (*DECODE_ERRORS, EOFError) as exc:
             raise LogFileError(f"log file {info.path} is damaged: {exc}; `polecal recover {info.path}` "
                                "rewrites it into a valid file") from None
 
@@ -840,14 +839,16 @@ def read_channels(path, info: LogInfo, names: dict[str, str | None], *, batch: b
     done = 0
     for reads in _messages(info, reader.topic, None, None):
         n, i = len(reads.t_s), 0
-        while i < n:  # up to the next multiple of decode_every reads, then decode
+        while i < n:  # up to the next multiple of decode_every (and of 256, with progress) reads
             j = min(n, i + decode_every - done % decode_every)
+            if progress is not None:
+                j = min(j, i + 256 - done % 256)
             reads.hold(reader, i, j)
-            if progress is not None and (done + j - i) // 256 > done // 256:
-                progress((done + j - i) / total)
             done += j - i
             if done % decode_every == 0:
                 decode()
+            if progress is not None and done % 256 == 0:
+                progress(done / total)
             i = j
     decode(final=True)
     out = {}

@@ -235,17 +235,21 @@ def test_a_dask_worker_environment_gets_the_allocator_of_a_one_log_run():
     """Dask's nanny sets MALLOC_TRIM_THRESHOLD_=65536, which freezes glibc's mmap threshold: each
     large array is then mapped and faulted in afresh (a fuse task ran at half speed). The task's
     allocate_as_one_run puts the arrays back on the heap; without the variable it changes nothing."""
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
-    env.pop("MALLOC_MMAP_THRESHOLD_", None)
-    dask_env = subprocess.run([sys.executable, "-c", PAGE_FAULTS_OF_ARRAYS], check=True, capture_output=True,
-                              text=True, env={**env, "MALLOC_TRIM_THRESHOLD_": "65536"}).stdout.split()
-    frozen, changed, after = int(dask_env[0]), dask_env[1], int(dask_env[2])
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("MALLOC_", "GLIBC_TUNABLES", "DASK_"))}
+    env["PYTHONPATH"] = os.pathsep.join(sys.path)
+
+    def run(**variables):
+        out = subprocess.run([sys.executable, "-c", PAGE_FAULTS_OF_ARRAYS], check=True, capture_output=True,
+                             text=True, env={**env, **variables}).stdout.split()
+        return int(out[0]), out[1], int(out[2])
+
+    frozen, changed, after = run(MALLOC_TRIM_THRESHOLD_="65536")  # Dask's default pre-spawn environment
     assert frozen > 200 * 256 // 2  # about a fault per 4 kB page of every array
     assert changed == "True" and after < frozen / 20
-    env.pop("MALLOC_TRIM_THRESHOLD_", None)
-    plain = subprocess.run([sys.executable, "-c", PAGE_FAULTS_OF_ARRAYS], check=True, capture_output=True,
-                           text=True, env=env).stdout.split()
-    assert int(plain[0]) < frozen / 20 and plain[1] == "False"
+    plain, changed, _ = run()
+    assert plain < frozen / 20 and changed == "False"
+    _, changed, _ = run(MALLOC_TRIM_THRESHOLD_="1048576")  # the user's own value stays theirs
+    assert changed == "False"
 
 
 def test_the_embedded_cluster_leaves_the_trim_threshold_out_of_its_workers():

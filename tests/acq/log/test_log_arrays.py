@@ -72,6 +72,15 @@ def test_how_often_the_reads_are_decoded_changes_nothing(logs):
                 np.testing.assert_array_equal(column, often[kind][2][key], err_msg=f"{kind}.{key}")
 
 
+def test_progress_is_told_every_256_reads(logs):
+    _, both, _, _ = logs
+    info = open_log(both)
+    reads = sum(info.topics[f"/{name}/raw"].message_count for name in ("gx3", "phins", "adv"))
+    told: list[float] = []
+    read_channels(both, info, {"gx3": "gx3", "phins": "phins", "adv": "adv"}, progress=told.append)
+    assert told == [256 * k / reads for k in range(1, reads // 256 + 1)]
+
+
 def test_channels_and_columns_left_out_are_not_read(logs):
     _, _, stdbin, _ = logs
     full = load_log_arrays(stdbin)
