@@ -278,8 +278,7 @@ def _alignment_values(alignment) -> dict:
 
 M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
 """glibc's ``mallopt`` parameters (malloc.h)."""
-MMAP_THRESHOLD_MAX = 4 * 1024 * 1024 * ctypes.sizeof(ctypes.c_long) if ctypes.sizeof(ctypes.c_void_p) == 8 \
-    else 512 * 1024
+MMAP_THRESHOLD_MAX = 32 << 20 if ctypes.sizeof(ctypes.c_void_p) == 8 else 512 << 10
 """glibc's DEFAULT_MMAP_THRESHOLD_MAX, bytes (32 MiB on 64-bit systems, 512 kB on 32-bit ones): the
 highest its dynamic mmap threshold goes; the dynamic trim threshold is twice the mmap threshold."""
 _ALLOCATOR_VARIABLES = ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TOP_PAD_", "MALLOC_MMAP_MAX_", "GLIBC_TUNABLES")

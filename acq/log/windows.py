@@ -673,23 +673,20 @@ _VECTORS = ("rates_b_radps", "vel_ned_mps", "accel_b_mps2")
 
 class _ReadBatch(NamedTuple):
     """A batch of raw reads in file order: each one's channel id (N,), host time ``t_s`` (N,) s and
-    bytes, and the device kind of each channel id among them."""
+    bytes, and the channel ids of each device kind among them."""
 
     channel_ids: np.ndarray
     t_s: np.ndarray
     datas: list[bytes]
-    kinds: dict[int, str]
+    kinds: dict[str, list[int]]
 
     def hold(self, reader: _Reader, i: int, j: int) -> None:
         """Reads ``i`` … ``j − 1`` into ``reader``'s held reads, a device at a time, in file order."""
         ids, t_s = self.channel_ids[i:j], self.t_s[i:j]
-        by_kind: dict[str, list[int]] = {}
-        for channel_id, kind in self.kinds.items():
-            by_kind.setdefault(kind, []).append(channel_id)
-        if len(by_kind) == 1:
-            reader.hold_many(next(iter(by_kind)), t_s.tolist(), self.datas[i:j])
+        if len(self.kinds) == 1:
+            reader.hold_many(next(iter(self.kinds)), t_s.tolist(), self.datas[i:j])
             return
-        for kind, channel_ids in by_kind.items():
+        for kind, channel_ids in self.kinds.items():
             rows = np.flatnonzero(np.isin(ids, channel_ids))
             if rows.size:
                 datas = self.datas
@@ -719,29 +716,37 @@ def _messages(info: LogInfo, topics: dict[str, str], lo_ns: int | None, hi_ns: i
                 rows = np.flatnonzero(inside)
                 ids, t_ns, datas = ids[rows], t_ns[rows], [datas[k] for k in rows.tolist()]
             if len(ids):
-                yield _ReadBatch(ids, t_ns * 1e-9, datas, {i: kind_of[t] for i, t in columns.topics.items()})
+                yield _ReadBatch(ids, t_ns * 1e-9, datas, _by_kind(columns.topics, kind_of))
         return
     with open(info.path, "rb") as f:
         try:
             batch: list = []
-            kinds: dict[int, str] = {}
+            topics_of: dict[int, str] = {}
             for _, channel, message in SeekingReader(f).iter_messages(list(kind_of), log_time_order=False,
                                                                       starting_at=lo_ns, ending_before=hi_ns):
-                kinds[channel.id] = kind_of[channel.topic]
+                topics_of[channel.id] = channel.topic
                 batch.append((channel.id, message.log_time, message.data))
                 if len(batch) == SEEK_BATCH:
-                    yield _seek_reads(batch, kinds)
+                    yield _seek_reads(batch, _by_kind(topics_of, kind_of))
                     batch = []
             if batch:
-                yield _seek_reads(batch, kinds)
+                yield _seek_reads(batch, _by_kind(topics_of, kind_of))
         except (*DECODE_ERRORS, EOFError) as exc:
             raise LogFileError(f"log file {info.path} is damaged: {exc}; `polecal recover {info.path}` "
                                "rewrites it into a valid file") from None
 
 
-def _seek_reads(batch: list[tuple[int, int, bytes]], kinds: dict[int, str]) -> _ReadBatch:
+def _by_kind(topics_of: dict[int, str], kind_of: dict[str, str]) -> dict[str, list[int]]:
+    """Device kind → its channel ids, from channel id → topic and topic → kind."""
+    kinds: dict[str, list[int]] = {}
+    for channel_id, topic in topics_of.items():
+        kinds.setdefault(kind_of[topic], []).append(channel_id)
+    return kinds
+
+
+def _seek_reads(batch: list[tuple[int, int, bytes]], kinds: dict[str, list[int]]) -> _ReadBatch:
     ids, t_ns, datas = zip(*batch, strict=True)
-    return _ReadBatch(np.array(ids), np.array(t_ns, dtype=np.uint64) * 1e-9, list(datas), dict(kinds))
+    return _ReadBatch(np.array(ids), np.array(t_ns, dtype=np.uint64) * 1e-9, list(datas), kinds)
 
 
 def iter_log_windows(path, *, window_s: float = WINDOW_S, margin_s: float = MARGIN_S, slack_s: float = SLACK_S,

@@ -212,9 +212,8 @@ def _pole_load(inputs: FusionInputs, geometry: Geometry) -> np.ndarray:
     along = r / math.sqrt(r2)
     w, alpha = inputs.omega_b_radps, inputs.alpha_b_radps2
     f_p = rigid_specific_force(inputs, geometry.pivot_m)
-    alpha_perp = alpha - (alpha @ along)[:, None] * along
     r_rows = np.broadcast_to(r, w.shape)
-    return -cross(r_rows, f_p) / r2 - alpha_perp - (w @ r)[:, None] * cross(r_rows, w) / r2
+    return -cross(r_rows, f_p) / r2 - _across(alpha, along) - (w @ r)[:, None] * cross(r_rows, w) / r2
 
 
 def _mean_square(tilt: np.ndarray, dt: float) -> float:

@@ -542,13 +542,13 @@ class VelocityBlend:
         after = self.held[count:]
         t_after = np.concatenate([np.empty(0)] + [res.t_s for res, *_ in after])[:half]
         a_after = np.concatenate([np.empty((0, 3))] + [a for *_, a in after])[:half]
-        t_mid = np.concatenate([res.t_s for res, *_ in self.held[:count]])
-        a_mid = np.concatenate([a for *_, a in self.held[:count]])
-        delta = bandlimited_correction(np.concatenate([t_before, t_mid, t_after]),
-                                       np.concatenate([a_before, a_mid, a_after]))
-        delta = delta[len(t_before):len(t_before) + len(t_mid)]
-        self.emitted_tail = (np.concatenate([t_before, t_mid])[-half:], np.concatenate([a_before, a_mid])[-half:])
-        return np.split(delta, np.cumsum([len(res) for res, *_ in self.held[:count]])[:-1])
+        sizes = [len(res) for res, *_ in self.held[:count]]
+        t_all = np.concatenate([t_before] + [res.t_s for res, *_ in self.held[:count]] + [t_after])
+        a_all = np.concatenate([a_before] + [a for *_, a in self.held[:count]] + [a_after])
+        end = len(t_before) + sum(sizes)  # the emitted samples are t_all[len(t_before):end]
+        delta = bandlimited_correction(t_all, a_all)[len(t_before):end]
+        self.emitted_tail = (t_all[:end][-half:], a_all[:end][-half:])
+        return np.split(delta, np.cumsum(sizes)[:-1])
 
     def flush(self) -> list:
         """Everything still held, blended."""

@@ -149,6 +149,13 @@ def test_a_span_starts_reading_from_the_index(dive):
     assert np.max(np.abs(t[:n] - inside[:n])) < 2e-4 or np.max(np.abs(t[-n:] - inside[-n:])) < 2e-4
 
 
+def _assert_same_windows(windows, others, *fields: tuple[str, str]) -> None:
+    """Each (device, field) of the windows equal, window by window."""
+    for a, b in zip(windows, others, strict=True):
+        for device, name in fields:
+            np.testing.assert_array_equal(getattr(getattr(a, device), name), getattr(getattr(b, device), name))
+
+
 def test_a_span_of_a_log_without_statistics_is_read_by_scanning_the_same(dive, tmp_path):
     """A log another tool wrote without summary statistics has no usable index: a span is then
     read by scanning every chunk (acq.log.reader.iter_message_columns), with the same result."""
@@ -175,10 +182,7 @@ def test_a_span_of_a_log_without_statistics_is_read_by_scanning_the_same(dive, t
     scanned = list(iter_log_windows(bare, window_s=20.0, span=span))
     seeked = list(iter_log_windows(path, window_s=20.0, span=span))
     assert len(scanned) == len(seeked) >= 2
-    for a, b in zip(scanned, seeked, strict=True):
-        np.testing.assert_array_equal(a.gx3.t_s, b.gx3.t_s)
-        np.testing.assert_array_equal(a.gx3.accel_mps2, b.gx3.accel_mps2)
-        np.testing.assert_array_equal(a.phins.vel_ned_mps, b.phins.vel_ned_mps)
+    _assert_same_windows(scanned, seeked, ("gx3", "t_s"), ("gx3", "accel_mps2"), ("phins", "vel_ned_mps"))
 
 
 def test_windows_read_in_a_child_process_are_the_same(dive):
@@ -186,10 +190,7 @@ def test_windows_read_in_a_child_process_are_the_same(dive):
     here = list(iter_log_windows(path, window_s=40.0))
     there = list(iter_log_windows(path, window_s=40.0, background=True))
     assert len(here) == len(there) >= 3
-    for a, b in zip(here, there, strict=True):
-        np.testing.assert_array_equal(a.gx3.t_s, b.gx3.t_s)
-        np.testing.assert_array_equal(a.phins.accel_b_mps2, b.phins.accel_b_mps2)
-        np.testing.assert_array_equal(a.adv.vel_xyz_mps, b.adv.vel_xyz_mps)
+    _assert_same_windows(here, there, ("gx3", "t_s"), ("phins", "accel_b_mps2"), ("adv", "vel_xyz_mps"))
     early = iter_log_windows(path, window_s=40.0, background=True)
     assert next(early).index == 0
     early.close()  # a consumer that stops early ends the reader
