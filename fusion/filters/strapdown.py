@@ -242,76 +242,92 @@ def bandlimited_correction(t_s: np.ndarray, accel: np.ndarray) -> np.ndarray:
 
 class _Drift:
     """Per-axis Kalman filter over ``d`` at the measurement rows, kept for the fixed-lag RTS pass:
-    per row ``t``, filtered ``x`` and ``P``, predicted ``xp``, ``Pp``, and the step ``h`` into it.
+    per row ``t``, the step ``h`` into it, and per axis the predicted ``xp``, ``Pp`` and filtered
+    ``x``, ``P``.
 
     States per axis ``[e, a, c]``: the strapdown's drift ``e`` and its rate ``a`` (white
     intensities ``q_v`` (3,), per row, and ``q_a``, scalar), and the Δv filter's error ``c``, first-
     order Gauss–Markov of variance ``var_c`` (3,), per row, and correlation time ``tau_c`` s
-    (module docstring); ``d = e + c`` plus white noise of variance ``r`` (3,).
+    (module docstring); ``d = e + c`` plus white noise of variance ``r`` (3,), per row.
 
-    The three axes are independent three-state filters, so each row is held as plain floats — ``x``
-    and ``xp`` (x₀, x₁, x₂) per axis, ``P`` and ``Pp`` (row-major 3 × 3) per axis, end to end in
-    ``array('d')`` buffers that numpy copies at once — and updated with scalar arithmetic: a row
-    costs a few µs, where numpy's (3, 3, 3) arrays spent ~30 µs on call overhead (72 000 rows an
-    hour at 20 Hz)."""
+    The three axes are independent three-state filters, so :meth:`update` runs one axis at a time
+    through a call's rows with the state and the covariance's six distinct entries (it is symmetric)
+    as local floats, the steps' Φ and Q terms computed for all rows at once in numpy: about 2 µs a
+    row and axis, where a row held as lists cost 20 µs (72 000 rows an hour at 20 Hz) and numpy's
+    (3, 3, 3) arrays per row ~30 µs of call overhead. Each row of an axis is kept as
+    :data:`ROW` floats — ``xp`` (3), ``Pp`` (6), ``x`` (3), ``P`` (6), the covariances as
+    (00, 01, 02, 11, 12, 22) — in one ``array('d')``, which numpy reads at once."""
 
-    X, PP = 9, 27  # floats a row holds in x (xp) and in P (Pp)
+    ROW = 18
+    """Floats an axis keeps per row."""
+    _FULL = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])
+    """The symmetric 3 × 3 matrix's entries from its six distinct ones (00, 01, 02, 11, 12, 22)."""
 
     def __init__(self, q_a: float, tau_c: float):
         self.q_a, self.tau_c = q_a, tau_c
-        self.t: list[float] = []
+        self.t = array("d")
         self.h = array("d")
-        self.x, self.P, self.xp, self.Pp = array("d"), array("d"), array("d"), array("d")
-        self._last: tuple[list[float], list[float]] | None = None  # x, P of the last row
+        self.rows = [array("d") for _ in range(3)]  # per axis, ROW floats a row
+        self._last: list[tuple[float, ...]] | None = None  # per axis, x and P (6) of the last row
 
-    def update(self, t: float, d: list[float], r: list[float], q_v: list[float], var_c: list[float]) -> None:
-        """Row at ``t``: ``d`` (3,) m/s, white measurement variances ``r`` (3,) m²/s², white intensities
-        ``q_v`` (3,) m²/s³, Δv-error variances ``var_c`` (3,) m²/s² (floats).
+    def update(self, t: np.ndarray, d: np.ndarray, r: np.ndarray, q_v: np.ndarray, var_c: np.ndarray) -> None:
+        """Rows at ``t`` (M,) s, in order after those held: ``d`` (M, 3) m/s, white measurement
+        variances ``r`` (M, 3) m²/s², white intensities ``q_v`` (M, 3) m²/s³, Δv-error variances
+        ``var_c`` (M, 3) m²/s².
 
-        Predict with Φ = [[1, h, 0], [0, 1, 0], [0, 0, φ]], φ = exp(−h/τ_c), and
+        Per row, predict with Φ = [[1, h, 0], [0, 1, 0], [0, 0, φ]], φ = exp(−h/τ_c), and
         Q = q_v h E₀₀ + q_a [[h³/3, h²/2], [h²/2, h]] (e, a) + var_c (1 − φ²) E₂₂, then update with
-        the measurement ``d`` of x₀ + x₂ (variance ``r``)."""
-        if self._last is None:
-            h = 0.0
-            xk, Pk = [], []
-            for i in range(3):
-                xk += (d[i], 0.0, 0.0)
-                Pk += (r[i], 0.0, 0.0, 0.0, 1e-4, 0.0, 0.0, 0.0, var_c[i])
-        else:
-            h = t - self.t[-1]
-            q_a = self.q_a
-            phi = math.exp(-h / self.tau_c)
-            q01, q11, q00_a = q_a * h * h / 2.0, q_a * h, q_a * h**3 / 3.0
-            x, P = self._last
-            xk, Pk = [], []
-            for i in range(3):
-                p00, p01, p02, p10, p11, p12, p20, p21, p22 = P[9 * i:9 * i + 9]
-                # Φ P: row 0 += h row 1, row 2 ×= φ; then (Φ P) Φᵀ: column 0 += h column 1, column 2 ×= φ
-                a00, a01, a02 = p00 + h * p10, p01 + h * p11, p02 + h * p12
-                a20, a21, a22 = phi * p20, phi * p21, phi * p22
-                xk += (x[3 * i] + h * x[3 * i + 1], x[3 * i + 1], phi * x[3 * i + 2])
-                Pk += (a00 + h * a01 + q_v[i] * h + q00_a, a01 + q01, phi * a02,
-                       p10 + h * p11 + q01, p11 + q11, phi * p12,
-                       a20 + h * a21, a21, phi * a22 + var_c[i] * (1.0 - phi * phi))
-        self.xp.extend(xk)
-        self.Pp.extend(Pk)
-        self.h.append(h)
-        x_new, P_new = [], []
+        the measurement ``d`` of x₀ + x₂ (variance ``r``); the first row ever starts the filter at
+        x = (d, 0, 0), P = diag(r, 1e-4, var_c)."""
+        t = np.asarray(t, dtype=float)
+        if len(t) == 0:
+            return
+        h = np.diff(t, prepend=self.t[-1] if self.t else t[0])
+        phi = np.exp(-h / self.tau_c)
+        q_a = self.q_a
+        steps = [h.tolist(), phi.tolist(), (q_a * h * h / 2.0).tolist(), (q_a * h).tolist(),
+                 (q_a * h**3 / 3.0).tolist(), (1.0 - phi * phi).tolist()]
+        last = []
         for i in range(3):
-            k = Pk[9 * i:9 * i + 9]
-            hp = (k[0] + k[6], k[1] + k[7], k[2] + k[8])  # H P (H = [1, 0, 1]); P H = the same, P symmetric
-            s = hp[0] + hp[2] + r[i]
-            g = (hp[0] / s, hp[1] / s, hp[2] / s)
-            y = d[i] - xk[3 * i] - xk[3 * i + 2]
-            x_new += (xk[3 * i] + g[0] * y, xk[3 * i + 1] + g[1] * y, xk[3 * i + 2] + g[2] * y)
-            g0, g1, g2 = g
-            h0, h1, h2 = hp
-            P_new += (k[0] - g0 * h0, k[1] - g0 * h1, k[2] - g0 * h2, k[3] - g1 * h0, k[4] - g1 * h1,
-                      k[5] - g1 * h2, k[6] - g2 * h0, k[7] - g2 * h1, k[8] - g2 * h2)
-        self.x.extend(x_new)
-        self.P.extend(P_new)
-        self.t.append(t)
-        self._last = x_new, P_new
+            if self._last is None:  # a start: the prediction into row 0 is the prior itself
+                x0, x1, x2, p00, p01, p02, p11, p12, p22 = (0.0, 0.0, 0.0, float(r[0, i]), 0.0, 0.0, 1e-4, 0.0,
+                                                            float(var_c[0, i]))
+                first = (float(d[0, i]), 0.0, 0.0, p00, p01, p02, p11, p12, p22)
+            else:
+                x0, x1, x2, p00, p01, p02, p11, p12, p22 = self._last[i]
+                first = None
+            rows: list[float] = []
+            for k, (hk, fk, q01, q11, q00, decay, dk, rk, qk, ck) in enumerate(zip(
+                    *steps, d[:, i].tolist(), r[:, i].tolist(), q_v[:, i].tolist(), var_c[:, i].tolist(), strict=True)):
+                if k == 0 and first is not None:
+                    e, a, c, a00, a01, a02, a11, a12, a22 = first
+                else:
+                    # Φ P Φᵀ + Q on the six distinct entries
+                    t01 = p01 + hk * p11
+                    a00 = p00 + hk * p01 + hk * t01 + qk * hk + q00
+                    a01 = t01 + q01
+                    a02 = fk * (p02 + hk * p12)
+                    a11 = p11 + q11
+                    a12 = fk * p12
+                    a22 = fk * fk * p22 + ck * decay
+                    e, a, c = x0 + hk * x1, x1, fk * x2
+                hp0, hp1, hp2 = a00 + a02, a01 + a12, a02 + a22  # P Hᵀ, H = [1, 0, 1]
+                s = hp0 + hp2 + rk
+                g0, g1, g2 = hp0 / s, hp1 / s, hp2 / s
+                y = dk - e - c
+                x0, x1, x2 = e + g0 * y, a + g1 * y, c + g2 * y
+                p00, p01, p02 = a00 - g0 * hp0, a01 - g0 * hp1, a02 - g0 * hp2
+                p11, p12, p22 = a11 - g1 * hp1, a12 - g1 * hp2, a22 - g2 * hp2
+                rows += (e, a, c, a00, a01, a02, a11, a12, a22, x0, x1, x2, p00, p01, p02, p11, p12, p22)
+            self.rows[i].extend(rows)
+            last.append((x0, x1, x2, p00, p01, p02, p11, p12, p22))
+        self._last = last
+        self.t.extend(t.tolist())
+        self.h.extend(h.tolist())
+
+    def _held(self) -> np.ndarray:
+        """The rows held, (M, 3, ROW): row, axis, floats."""
+        return np.stack([np.array(rows).reshape(-1, self.ROW) for rows in self.rows], axis=1)
 
     def smoothed(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Times (M,), smoothed drift ``e`` (M, 3) and its variance (M, 3) at the rows held.
@@ -320,11 +336,10 @@ class _Drift:
         P̂_k = C_k P̂_{k+1} C_kᵀ + (P_k − C_k Pp_{k+1} C_kᵀ): affine maps of the row after, composed
         backwards from the last row by a parallel prefix scan (:func:`_affine_scan`) over all rows
         and axes at once, in numpy."""
-        m = len(self.t)
-        x = np.array(self.x).reshape(m, 3, 3)
-        xp = np.array(self.xp).reshape(m, 3, 3)
-        P = np.array(self.P).reshape(m, 3, 3, 3)
-        Pp = np.array(self.Pp).reshape(m, 3, 3, 3)
+        held = self._held()
+        m = len(held)
+        xp, x = held[..., 0:3], held[..., 9:12]
+        Pp, P = held[..., 3:9][..., self._FULL], held[..., 12:18][..., self._FULL]
         if m == 1:
             return np.array(self.t), x[:, :, 0], P[:, :, 0, 0]
         h = np.array(self.h[1:])
@@ -343,8 +358,7 @@ class _Drift:
     def drop_before(self, t: float) -> None:
         """Forget the rows before the last one at or before ``t`` (that one stays, for interpolation)."""
         k = max(0, int(np.searchsorted(self.t, t, side="right")) - 1)
-        for rows, width in ((self.t, 1), (self.h, 1), (self.x, self.X), (self.xp, self.X), (self.P, self.PP),
-                            (self.Pp, self.PP)):
+        for rows, width in ((self.t, 1), (self.h, 1), *((axis, self.ROW) for axis in self.rows)):
             del rows[:k * width]
 
 
@@ -451,9 +465,9 @@ class VelocityBlend:
         self.exact = exact
         self.q_accel = noise.accel_white_mps2_rthz**2
         self.q_attitude = (GRAVITY_MPS2 * noise.phins_attitude_rad) ** 2 / options.phins_rate_hz
-        self.sigma2 = [noise.phins_velocity_mps**2] * 3   # m²/s², per NED axis, until the first fit
-        self.q_tilt = [noise.phins_accel_white_mps2_rthz**2] * 2 + [0.0]  # m²/s³
-        self.q_fit = [0.0] * 3  # m²/s³, until the first fit
+        self.sigma2 = np.full(3, noise.phins_velocity_mps**2)  # m²/s², per NED axis, until the first fit
+        self.q_tilt = np.array([noise.phins_accel_white_mps2_rthz**2] * 2 + [0.0])  # m²/s³
+        self.q_fit = np.zeros(3)  # m²/s³, until the first fit
         self.drift = _Drift(options.accel_error_walk_mps3_rthz**2, dv_error_correlation_s)
         self.held: list[tuple[object, np.ndarray, np.ndarray, np.ndarray]] = []
         """(result chunk, v_s, torsion variance, a_μ,w) of each chunk not yet emitted."""
@@ -490,15 +504,21 @@ class VelocityBlend:
                 next_t = t + period * (1.0 - 1e-6)
         self.next_row_t = next_t
         picked = candidates[rows]
-        self.rows_d = np.concatenate([self.rows_d[-FIT_ROWS_MAX:], d_all[picked]])
+        t_rows, d_rows, var_dv, beta = (inputs.t_s[picked], d_all[picked], result.sigma_dv_b_mps[picked] ** 2,
+                                        result.beta[picked])
+        self.rows_d = np.concatenate([self.rows_d[-FIT_ROWS_MAX:], d_rows])
         first = len(self.rows_d) - len(picked)  # where this chunk's rows start in rows_d
-        var_dv = (result.sigma_dv_b_mps[picked] ** 2).tolist()
-        for j, (t, d, var, beta) in enumerate(zip(inputs.t_s[picked].tolist(), d_all[picked].tolist(), var_dv,
-                                                  result.beta[picked].tolist(), strict=True)):
-            self.count += 1
-            if self.count in FIT_AT or self.count % FIT_EVERY == 0:
-                self._fit(period, first + j + 1)
-            self.drift.update(t, d, self.sigma2, self._intensity(beta), var)
+        counts = self.count + 1 + np.arange(len(picked))  # each row's count: a fit comes before its row
+        fits = np.flatnonzero(np.isin(counts, list(FIT_AT)) | (counts % FIT_EVERY == 0)).tolist()
+        start = 0
+        for stop in fits + [len(picked)]:  # the rows up to the next fit, then that fit
+            span = slice(start, stop)
+            self.drift.update(t_rows[span], d_rows[span], np.broadcast_to(self.sigma2, (stop - start, 3)),
+                              self._intensity(beta[span]), var_dv[span])
+            if stop < len(picked):
+                self._fit(period, first + stop + 1)
+            start = stop
+        self.count += len(picked)
         self.held.append((result, v_s, self._torsion(inputs, result), a))
         return [] if self.exact else self._emit(float(inputs.t_s[-1]) - self.options.lag_s)
 
@@ -507,15 +527,15 @@ class VelocityBlend:
         (:func:`structure_fit`), at fixed row counts (so the result does not depend on how the run
         is cut into chunks)."""
         sigma2, q_v = structure_fit(self.rows_d[max(0, upto - FIT_ROWS_MAX):upto], period)
-        self.sigma2 = np.maximum(sigma2, 1e-10).tolist()
-        self.q_fit = q_v.tolist()
+        self.sigma2 = np.maximum(sigma2, 1e-10)
+        self.q_fit = q_v
 
-    def _intensity(self, beta: float) -> list[float]:
-        """q_v (3,) m²/s³ of a row: the fit, floored by the GX3's accelerometer white noise (scaled by
-        the Δv filter's measured white-noise scale ``beta`` ≥ 1) and the PHINS attitude noise through
-        gravity, plus the flex-tilt term the fit cannot see (module docstring)."""
-        floor = max(beta, 1.0) * self.q_accel + self.q_attitude
-        return [max(q, floor) + tilt for q, tilt in zip(self.q_fit, self.q_tilt, strict=True)]
+    def _intensity(self, beta: np.ndarray) -> np.ndarray:
+        """q_v (M, 3) m²/s³ of rows with the Δv filter's measured white-noise scales ``beta`` (M,): the
+        fit, floored by the GX3's accelerometer white noise (scaled by ``beta`` ≥ 1) and the PHINS
+        attitude noise through gravity, plus the flex-tilt term the fit cannot see (module docstring)."""
+        floor = np.maximum(beta, 1.0) * self.q_accel + self.q_attitude
+        return np.maximum(self.q_fit[None, :], floor[:, None]) + self.q_tilt[None, :]
 
     def _torsion(self, inputs: FusionInputs, result) -> np.ndarray:
         """Variance (N, 3) m²/s², NED, the pole's torsion adds to the head velocity (module docstring):

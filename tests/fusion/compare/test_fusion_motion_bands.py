@@ -164,7 +164,7 @@ class _FitOnlyBlend:
 
         class FitOnly(VelocityBlend):
             def _intensity(self, beta):
-                return [max(q, self.q_accel + self.q_attitude) for q in self.q_fit]
+                return np.broadcast_to(np.maximum(self.q_fit, self.q_accel + self.q_attitude), (len(beta), 3))
 
             def _torsion(self, inputs, result):
                 return np.zeros((len(result), 3))

@@ -53,8 +53,12 @@ def test_the_drift_filter_and_smoother_are_the_textbook_ones():
     var_c = rng.uniform(0.5, 2.0, (m, 3)) * 4e-6
     tau = 1.0
     drift = _Drift(q_a, tau)
-    for k in range(m):
-        drift.update(float(t[k]), d[k].tolist(), r[k].tolist(), q_v[k].tolist(), var_c[k].tolist())
+    for rows in np.split(np.arange(m), [1, 37, 38, 250]):  # the rows in calls of 1, 36, 1, 212 and 350
+        drift.update(t[rows], d[rows], r[rows], q_v[rows], var_c[rows])
+    whole = _Drift(q_a, tau)  # one call: the same rows, bit for bit
+    whole.update(t, d, r, q_v, var_c)
+    for a, b in zip(whole.smoothed(), drift.smoothed(), strict=True):
+        np.testing.assert_array_equal(a, b)
     drift.drop_before(float(t[100]))
     times, e, var = drift.smoothed()
     np.testing.assert_array_equal(times, t[100:])
