@@ -21,7 +21,7 @@ Topics (the log contract):
 
 Each message's ``sequence`` counts the messages of its topic (from 0, across split parts).
 
-Durability: zstd chunks with every index — chunk, message (per channel, per chunk: 9–14 % of
+Durability: zstd chunks (level :data:`ZSTD_LEVEL`) with every index — chunk, message (per channel, per chunk: 9–14 % of
 the file, what the TypeScript reader of Foxglove and Lichtblick, ``@mcap/core``, needs to
 read a chunk at all), attachment, metadata — and a full summary; profile ``polecal``.
 The directory is fsync'ed when a part is created (unless ``fsync=False``), so the new file's
@@ -58,8 +58,10 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
+import mcap.writer
 import numpy as np
 import orjson
+import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.records import DataEnd, Footer
 from mcap.well_known import MessageEncoding, SchemaEncoding
@@ -93,9 +95,31 @@ _RAW_METADATA = {"content": "serial bytes exactly as read",
 _JSON_METADATA = {"log_time": "disciplined sample time, ns since the Unix epoch"}
 
 
+ZSTD_LEVEL = 1
+"""zstd level of the chunks. On a fused log's JSON, level 1 compresses twice as fast as the
+``zstandard.compress`` default (3) that the mcap Writer calls, and 10 % smaller (225 MB of an hour's
+chunks: 0.69 s and 55.7 MB against 1.41 s and 61.8 MB); any level reads back the same."""
+
+
+class _ChunkCompressor:
+    """What :mod:`mcap.writer` calls as its ``zstandard`` module to compress a chunk: ``compress`` at
+    :data:`ZSTD_LEVEL`, a compressor per chunk (one is not safe to share between threads)."""
+
+    @staticmethod
+    def compress(data: bytes) -> bytes:
+        return zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress(data)
+
+
 def new_mcap_writer(stream) -> Writer:
-    """An mcap Writer with polecal's options over ``stream``: zstd chunks, every index (chunk,
-    message, attachment, metadata) and a summary with statistics, schemas and channels."""
+    """An mcap Writer with polecal's options over ``stream``: zstd chunks at :data:`ZSTD_LEVEL`,
+    every index (chunk, message, attachment, metadata) and a summary with statistics, schemas and
+    channels.
+
+    The Writer takes no level: it calls its module's ``zstandard.compress`` (mcap 1.x), which is
+    pointed at :class:`_ChunkCompressor` here — for every mcap Writer of the process, which only
+    makes their chunks compress faster; a release without that name is left alone (level 3)."""
+    if getattr(mcap.writer, "zstandard", None) is zstandard:
+        mcap.writer.zstandard = _ChunkCompressor
     return Writer(stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD, index_types=IndexType.ALL,
                   repeat_channels=True, repeat_schemas=True, use_statistics=True, use_summary_offsets=True)
 

@@ -16,9 +16,12 @@ import threading
 
 import numpy as np
 import pytest
+import zstandard
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.reader import NonSeekingReader, make_reader
+from mcap.records import Chunk
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 
 import acq.log.writer
@@ -83,6 +86,22 @@ def test_raw_bytes_round_trip_exactly(tmp_path):
     assert mcap_messages(path) == expected
     assert nonseeking_messages(path) == [e[:3] for e in expected]
     assert list(iter_raw(path, "gx3")) == [(t, d) for _, t, d, _ in expected]
+
+
+def test_chunks_are_zstd_at_polecal_s_level_and_read_back(tmp_path):
+    path = tmp_path / "dive.mcap"
+    reads = [json.dumps({"t": i * 0.01, "v": [i * 1e-3, -i * 2e-3, 0.5]}).encode() for i in range(20_000)]
+    with LogWriter(path) as log:
+        for i, data in enumerate(reads):
+            log.write_raw("gx3", data, T0 + i * 10_000_000)
+    with open(path, "rb") as f:
+        chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert len(chunks) > 1 and all(c.compression == "zstd" for c in chunks)
+    for chunk in chunks:
+        data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+        assert chunk.data == zstandard.ZstdCompressor(level=acq.log.writer.ZSTD_LEVEL).compress(data)
+        assert chunk.data != zstandard.compress(data)  # not the library's default level
+    assert [d for _, d in iter_raw(path, "gx3")] == reads == [d for _, _, d in nonseeking_messages(path)]
 
 
 def test_raw_channel_is_schemaless_octet_stream_with_profile(tmp_path):
