@@ -260,8 +260,6 @@ class _Drift:
 
     ROW = 18
     """Floats an axis keeps per row."""
-    _FULL = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])
-    """The symmetric 3 × 3 matrix's entries from its six distinct ones (00, 01, 02, 11, 12, 22)."""
 
     def __init__(self, q_a: float, tau_c: float):
         self.q_a, self.tau_c = q_a, tau_c
@@ -338,21 +336,23 @@ class _Drift:
         and axes at once, in numpy."""
         held = self._held()
         m = len(held)
-        xp, x = held[..., 0:3], held[..., 9:12]
-        Pp, P = held[..., 3:9][..., self._FULL], held[..., 12:18][..., self._FULL]
+        xp, x = _vector(held[..., 0:3]), _vector(held[..., 9:12])
+        Pp, P = _symmetric(held[..., 3:9]), _symmetric(held[..., 12:18])
         if m == 1:
-            return np.array(self.t), x[:, :, 0], P[:, :, 0, 0]
-        h = np.array(self.h[1:])
-        Phi_T = np.zeros((m - 1, 1, 3, 3))  # Φᵀ of each step k → k+1
-        Phi_T[..., 0, 0] = Phi_T[..., 1, 1] = 1.0
-        Phi_T[:, 0, 1, 0] = h
-        Phi_T[:, 0, 2, 2] = np.exp(-h / self.tau_c)
-        C = _matrix(P[:-1] @ Phi_T @ np.linalg.inv(Pp[1:]))                     # rows k = 0 … m−2
-        b = _sub(_vector(x[:-1]), _matvec(C, _vector(xp[1:])))
-        B = _sub(_matrix(P[:-1]), _congruence(C, _matrix(Pp[1:])))
+            return np.array(self.t), x[0], P[0]
+        h = np.array(self.h[1:])[:, None]
+        phi = np.exp(-h / self.tau_c)
+        q = tuple(part[:-1] for part in P)  # rows k = 0 … m−2, and the predictions into k + 1:
+        after_xp, after_Pp = tuple(part[1:] for part in xp), tuple(part[1:] for part in Pp)
+        P_PhiT = (q[0] + h * q[1], q[1], phi * q[2], q[3] + h * q[4], q[4], phi * q[5], q[6] + h * q[7], q[7],
+                  phi * q[8])  # P_k Φᵀ, Φ = [[1, h, 0], [0, 1, 0], [0, 0, φ]]
+        C = _matmul(P_PhiT, _inverse(after_Pp))
+        b = _sub(tuple(part[:-1] for part in x), _matvec(C, after_xp))
+        B = _sub(q, _congruence(C, after_Pp))
         A, b, B = _affine_scan(*(tuple(part[::-1] for part in parts) for parts in (C, b, B)))  # from row m−2 down
-        e = np.concatenate([_add(_matvec(A, _vector(x[-1:])), b)[0][::-1], x[-1:, :, 0]])
-        var = np.concatenate([_add(_congruence(A, _matrix(P[-1:])), B)[0][::-1], P[-1:, :, 0, 0]])
+        last_x, last_P = tuple(part[-1:] for part in x), tuple(part[-1:] for part in P)
+        e = np.concatenate([_add(_matvec(A, last_x), b)[0][::-1], last_x[0]])
+        var = np.concatenate([_add(_congruence(A, last_P), B)[0][::-1], last_P[0]])
         return np.array(self.t), e, var
 
     def drop_before(self, t: float) -> None:
@@ -376,6 +376,24 @@ def _matrix(a: np.ndarray) -> tuple[np.ndarray, ...]:
 def _vector(v: np.ndarray) -> tuple[np.ndarray, ...]:
     """Components of (…, 3) vectors."""
     return tuple(v[..., i] for i in range(_N))
+
+
+def _symmetric(s: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Components, row-major, of symmetric 3 × 3 matrices held as (…, 6): (00, 01, 02, 11, 12, 22)."""
+    return tuple(s[..., k] for k in (0, 1, 2, 1, 3, 4, 2, 4, 5))
+
+
+def _inverse(a: tuple) -> tuple:
+    """Inverses of symmetric positive-definite 3 × 3 matrices: the adjugate over the determinant, the
+    matrices first scaled to a unit diagonal (S = D M D, M⁻¹ = D S⁻¹ D with D = diag(M)^−½), so that
+    the covariances' very different units (m/s, m/s², the Δv error) do not meet in one product."""
+    d = [1.0 / np.sqrt(a[4 * i]) for i in range(_N)]
+    s01, s02, s12 = a[1] * d[0] * d[1], a[2] * d[0] * d[2], a[5] * d[1] * d[2]
+    c00, c11, c22 = 1.0 - s12 * s12, 1.0 - s02 * s02, 1.0 - s01 * s01
+    c01, c02, c12 = s02 * s12 - s01, s01 * s12 - s02, s01 * s02 - s12
+    det = c00 + s01 * c01 + s02 * c02
+    inv = (c00, c01, c02, c01, c11, c12, c02, c12, c22)
+    return tuple(inv[_N * i + j] * (d[i] * d[j] / det) for i in range(_N) for j in range(_N))
 
 
 def _add(p: tuple, q: tuple) -> tuple:
@@ -403,22 +421,36 @@ def _congruence(a: tuple, x: tuple) -> tuple:
 
 
 def _affine_scan(A: tuple, b: tuple, B: tuple) -> tuple[tuple, tuple, tuple]:
-    """Inclusive Hillis–Steele scan of the maps g_j(y, X) = (A_j y + b_j, A_j X A_jᵀ + B_j), j = 0 … L−1
-    (components (L, …)): the composition g_j ∘ g_{j−1} ∘ … ∘ g_0 for every j, as (A, b, B) — with
-    (A, b, B) ∘ (A', b', B') = (A A', A b' + b, A B' Aᵀ + B), in ⌈log₂ L⌉ passes."""
-    A, b, B = ([np.ascontiguousarray(part) for part in parts] for parts in (A, b, B))
+    """Inclusive scan of the maps g_j(y, X) = (A_j y + b_j, A_j X A_jᵀ + B_j), j = 0 … L−1 (components
+    (L, …)): the composition g_j ∘ g_{j−1} ∘ … ∘ g_0 for every j, as (A, b, B) — with
+    (A, b, B) ∘ (A', b', B') = (A A', A b' + b, A B' Aᵀ + B). Work-efficient (Blelloch's odd–even
+    form): compose neighbours pairwise, scan the L/2 pairs, then put each even map on the prefix
+    before it — about 2L compositions in 2⌈log₂ L⌉ levels, where the doubling scan took L log₂ L."""
     n = len(A[0])
-    shift = 1
-    while shift < n:
-        outer = tuple(part[shift:] for part in A)
-        inner_A, inner_b, inner_B = (tuple(part[:-shift] for part in parts) for parts in (A, b, B))
-        new_A, new_b, new_B = _matmul(outer, inner_A), _matvec(outer, inner_b), _congruence(outer, inner_B)
-        for part, value in zip(A, new_A, strict=True):
-            part[shift:] = value
-        for part, value in zip(b + B, new_b + new_B, strict=True):
-            part[shift:] += value
-        shift *= 2
-    return A, b, B
+    if n == 1:
+        return A, b, B
+    half = n // 2
+    evens, odds = (tuple(tuple(np.ascontiguousarray(part[start:2 * half:2]) for part in parts) for parts in (A, b, B))
+                   for start in (0, 1))
+    pairs = _affine_scan(*_compose(odds, evens))  # the prefixes ending at 1, 3, 5, …
+    rest = len(range(2, n, 2))
+    later = _compose(tuple(tuple(np.ascontiguousarray(part[2::2]) for part in parts) for parts in (A, b, B)),
+                     tuple(tuple(part[:rest] for part in parts) for parts in pairs))  # at 2, 4, …
+    out = []
+    for firsts, odd, even in zip((A, b, B), pairs, later, strict=True):
+        parts = []
+        for first, o, e in zip(firsts, odd, even, strict=True):
+            part = np.empty_like(first)
+            part[0], part[1::2], part[2::2] = first[0], o, e
+            parts.append(part)
+        out.append(tuple(parts))
+    return tuple(out)
+
+
+def _compose(outer: tuple, inner: tuple) -> tuple[tuple, tuple, tuple]:
+    """outer ∘ inner of affine maps (A, b, B), componentwise (:func:`_affine_scan`)."""
+    (A, b, B), (A2, b2, B2) = outer, inner
+    return _matmul(A, A2), _add(_matvec(A, b2), b), _add(_congruence(A, B2), B)
 
 
 def structure_fit(d: np.ndarray, period_s: float, max_lag_s: float = FIT_LAG_S) -> tuple[np.ndarray, np.ndarray]:

@@ -7,7 +7,7 @@ Kirubarajan §3.3, §8.6), on irregular steps with per-row measurement variances
 
 import numpy as np
 
-from fusion.filters.strapdown import _Drift
+from fusion.filters.strapdown import _affine_scan, _Drift
 
 
 def _textbook(t, d, r, q_v, q_a, var_c, tau):
@@ -67,3 +67,19 @@ def test_the_drift_filter_and_smoother_are_the_textbook_ones():
         ex, ev = _textbook(t, d[:, axis], r[:, axis], q_v[:, axis], q_a, var_c[:, axis], tau)
         np.testing.assert_allclose(e[:, axis], ex[100:], rtol=1e-9, atol=1e-15)
         np.testing.assert_allclose(var[:, axis], ev[100:], rtol=1e-9, atol=1e-18)
+
+
+def test_the_scan_composes_every_prefix():
+    """_affine_scan against the maps composed one by one, for lengths that split oddly and evenly."""
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 3, 4, 5, 7, 8, 33, 100):
+        A, b, B = rng.normal(size=(n, 2, 3, 3)) * 0.5, rng.normal(size=(n, 2, 3)), rng.normal(size=(n, 2, 3, 3))
+        comp = [tuple(a[..., i, j] for i in range(3) for j in range(3)) for a in (A, B)]
+        sA, sb, sB = _affine_scan(comp[0], tuple(b[..., i] for i in range(3)), comp[1])
+        acc_A, acc_b, acc_B = np.broadcast_to(np.eye(3), (2, 3, 3)), np.zeros((2, 3)), np.zeros((2, 3, 3))
+        for j in range(n):  # g_j ∘ (the prefix before it)
+            acc_A, acc_b = A[j] @ acc_A, np.einsum("aij,aj->ai", A[j], acc_b) + b[j]
+            acc_B = A[j] @ acc_B @ np.swapaxes(A[j], -1, -2) + B[j]
+            np.testing.assert_allclose(np.stack(sA, -1).reshape(n, 2, 3, 3)[j], acc_A, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(np.stack(sb, -1)[j], acc_b, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(np.stack(sB, -1).reshape(n, 2, 3, 3)[j], acc_B, rtol=1e-12, atol=1e-12)
