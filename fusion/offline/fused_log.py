@@ -285,9 +285,11 @@ def _serve(conn, path: str) -> None:
             pass
 
 
-SINK_DEPTH = 4
+SINK_DEPTH = 12
 """Batches a :class:`_ProcessSink` holds for its child (the fusion runs on while the writer formats and
-compresses: with one batch in flight the fusing process waited 6 of the 25 s of a 1-hour dive on it)."""
+compresses: with one batch in flight the fusing process waited 6 of the 25 s of a 1-hour dive on it;
+with four, 1.0 of 8.7 s, in the bursts where a window's blended chunks come at once; with twelve it
+does not wait, and the peak RSS of ``polecal fuse`` on that dive stays 370 MiB)."""
 
 
 class _ProcessSink:
