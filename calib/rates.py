@@ -19,7 +19,6 @@ to ``w`` in body coordinates.
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import savgol_filter
 from scipy.spatial.transform import Rotation
 
 from calib.errors import CalibrationError
@@ -334,4 +333,6 @@ def smoothed_rate_derivative(t_s, omega, window_s: float, *, deriv: int = 1, pol
         return out
     step = float(np.median(np.diff(t)))
     length = min(max(shortest, int(round(window_s / step)) | 1), t.size if t.size % 2 else t.size - 1)
+    from scipy.signal import savgol_filter  # at first use (fusion.filters.kalman: start-up)
+
     return savgol_filter(w, length, polyorder=polyorder, deriv=deriv, delta=step, axis=0, mode="interp")

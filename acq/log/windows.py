@@ -887,9 +887,11 @@ def _serve_windows(conn, path, info: LogInfo, options: dict) -> None:
         conn.close()
 
 
-READ_AHEAD = 2
+READ_AHEAD = 6
 """Windows the background reader may have decoded before the consumer takes them (memory: this many
-windows and the one in use)."""
+windows and the one in use, ~2.3 MB each for 180 s of a 100 Hz GX3, a 20 Hz PHINS and a 16 Hz ADV).
+Six let it decode on through the consumer's start-up — the fusion's first blocks import scipy.signal,
+0.7–1 s — where two had it wait after 0.5 s."""
 
 
 def _windows_from_child(path, info: LogInfo, options: dict) -> Iterator[LogWindow]:

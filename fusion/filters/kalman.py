@@ -10,6 +10,11 @@ time-invariant case; with its constant gain the filter is the linear recursion
 whole arrays at C speed: in the eigenbasis of ``A`` every mode is a first-order recursion
 (:func:`scipy.signal.lfilter`); when ``A``'s eigenvectors are ill-conditioned it falls back
 to a log-depth doubling scan.
+
+Start-up: :mod:`scipy.signal` — with the :mod:`scipy.stats` it imports, 0.7–1 s, most of what
+``polecal fuse`` takes before it reads — is imported where it is first called, here and in the
+other fusion modules, so that a command's log reader (a child process) decodes its first windows
+meanwhile.
 """
 
 from __future__ import annotations
@@ -18,7 +23,6 @@ from typing import NamedTuple
 
 import numpy as np
 from scipy.linalg import solve_discrete_are
-from scipy.signal import lfilter
 
 from fusion.errors import FusionError
 
@@ -172,6 +176,8 @@ class LinearRecursion:
         return out
 
     def _run_block(self, c: np.ndarray, z0: np.ndarray):
+        from scipy.signal import lfilter  # at first use (module docstring: start-up)
+
         m = len(self.lam)
         g = self.W2 @ np.ascontiguousarray(c.T)             # (2 modes, L): real parts, then imaginary
         out = np.empty_like(g)

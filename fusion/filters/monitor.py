@@ -36,8 +36,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter
-from scipy.stats import chi2
+from scipy.special import chdtri
 
 from fusion.errors import FusionError
 from fusion.filters.kalman import nis as nis_of
@@ -106,7 +105,7 @@ class InnovationMonitor:
         self.options, self.m, self.dt = options, m, dt
         self.a = math.exp(-dt / options.lowpass_s)
         self.c = (1.0 - self.a) / (1.0 + self.a)
-        self.threshold = float(chi2.isf(options.alarm_probability, m))
+        self.threshold = float(chdtri(m, options.alarm_probability))  # χ²_m's upper quantile
         self.hold = max(1, int(round(options.alarm_hold_s / dt)))
         self.holdoff_n = int(round(options.holdoff_s / dt))
         self.ia_max = options.rung(options.alpha_max, options.alpha_min)
@@ -171,6 +170,8 @@ class InnovationMonitor:
             nis = nis_of(nu, S_inv)
         else:
             nis = np.einsum("ij,ijk,ik->i", nu, S_inv, nu)
+        from scipy.signal import lfilter  # at first use (fusion.filters.kalman: start-up)
+
         lp, _ = lfilter([1.0 - self.a], [1.0, -self.a], nu, axis=0, zi=(self.a * self.lp)[None, :])
         T = (nis_of(lp, S_inv) if S_inv.ndim == 2 else np.einsum("ij,ijk,ik->i", lp, S_inv, lp)) / self.c
         alarm = self._alarm(T)

@@ -92,7 +92,6 @@ from array import array
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter
 from scipy.special import sici
 
 from calib.rates import GRAVITY_MPS2
@@ -581,6 +580,8 @@ class VelocityBlend:
             + self.noise.phins_gyro_white_radps_rthz**2 * self.options.phins_rate_hz
         a = math.exp(-dt / TORSION_WINDOW_S)
         prev = float(noise[0]) if self.torsion_power is None else self.torsion_power
+        from scipy.signal import lfilter  # at first use (fusion.filters.kalman: start-up)
+
         power, _ = lfilter([1.0 - a], [1.0, -a], x, zi=[a * prev])
         self.torsion_power = float(power[-1])
         arm = matvec(quat_matrix(inputs.q_b_to_w), np.broadcast_to(self.torsion_arm, (len(t), 3)))

@@ -41,7 +41,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.interpolate import CubicSpline
-from scipy.signal import savgol_coeffs
 
 from acq.samples import NavSamples
 from calib import frames
@@ -197,6 +196,8 @@ def _gain(coeffs: np.ndarray) -> float:
 def _sg(window_s: float, step_s: float, polyorder: int, deriv: int) -> np.ndarray:
     """Coefficients of :func:`calib.rates.smoothed_rate_derivative`'s centred fit (same length rule)."""
     length = max(polyorder + 3 | 1, int(round(window_s / step_s)) | 1)
+    from scipy.signal import savgol_coeffs  # at first use (fusion.filters.kalman: start-up)
+
     return savgol_coeffs(length, polyorder, deriv=deriv, delta=step_s, use="dot")
 
 

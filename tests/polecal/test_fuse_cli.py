@@ -463,3 +463,16 @@ def test_logs_the_fusion_cannot_use(tmp_path, capsys):
             writer.write_raw("phins", data, t)
     code, err = _run(capsys, "fuse", no_gx3, "--out", tmp_path / "o.mcap")
     assert code == 1 and "no /gx3/raw" in err
+
+
+def test_the_fuse_command_starts_without_scipy_signal(tmp_path):
+    """scipy.signal and the scipy.stats it imports (0.7–1 s) load where the fusion first calls them,
+    while the log reader decodes its first windows (fusion.filters.kalman), not with the command."""
+    import subprocess
+    import sys
+
+    code = ("import sys; import polecal.cli, polecal.commands.fuse, calib.config, fusion.offline.fuse_log, "
+            "fusion.offline.fused_log, fusion.filters; "
+            "print(sorted(m for m in ('scipy.signal', 'scipy.stats') if m in sys.modules))")
+    run = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, check=True)
+    assert run.stdout.strip() == "[]"

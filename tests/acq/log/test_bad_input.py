@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shlex
 import shutil
 import subprocess
@@ -183,8 +184,9 @@ CASES = [
     ("fuse-keeps-the-old-output", "fuse {dive} --out afile --window 19.99:30", "nothing fused"),
     ("align-coarse-keeps-the-old-json", "align coarse {dive} --json afile --window 25:", "starts after the end"),
     ("fuse-netcdf-without-adv", "fuse {noadv} --out F.mcap --netcdf c.nc", "no /adv/raw channel"),
-    ("fuse-disk-full", "fuse {dive} --out small/F.mcap", "cannot write log file small/F.mcap while closing: "
-     "No space left on device"),
+    # the tmpfs fills on a timed flush or at the close, whichever comes first on a loaded machine
+    ("fuse-disk-full", "fuse {dive} --out small/F.mcap",
+     re.compile(r"cannot write log file small/F\.mcap while (flushing|closing): No space left on device")),
     ("fuse-calib-binary", "fuse {dive} --out F.mcap --calib {binary}", "not a text (JSON) file"),
     ("fuse-calib-not-json", "fuse {dive} --out F.mcap --calib {notjson}", "is not valid JSON"),
     ("fuse-calib-missing-key", "fuse {dive} --out F.mcap --calib {nokey}", "'gyro_bias_radps' is missing"),
@@ -258,7 +260,7 @@ def test_bad_input_gives_one_line_and_writes_nothing(outcomes, request, argv, ph
     lines = [line for line in err.splitlines() if line.strip()]
     assert len(lines) == 1, f"expected one line on stderr, got:\n{err}"
     assert lines[0].startswith("polecal "), lines[0]
-    assert phrase in lines[0], lines[0]
+    assert (phrase.search(lines[0]) if isinstance(phrase, re.Pattern) else phrase in lines[0]), lines[0]
     assert result.returncode == (2 if case in USAGE else 1), (result.returncode, err)
     assert after == before, "the folder changed"
 
