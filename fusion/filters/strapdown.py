@@ -251,8 +251,8 @@ class _Drift:
 
     The three axes are independent three-state filters, so :meth:`update` runs one axis at a time
     through a call's rows with the state and the covariance's six distinct entries (it is symmetric)
-    as local floats, the steps' Φ and Q terms computed for all rows at once in numpy: about 2 µs a
-    row and axis, where a row held as lists cost 20 µs (72 000 rows an hour at 20 Hz) and numpy's
+    as local floats, the steps' Φ and Q terms computed for all rows at once in numpy: 7–10 µs a row
+    (three axes), where a row held as lists cost 14–20 µs (72 000 rows an hour at 20 Hz) and numpy's
     (3, 3, 3) arrays per row ~30 µs of call overhead. Each row of an axis is kept as
     :data:`ROW` floats — ``xp`` (3), ``Pp`` (6), ``x`` (3), ``P`` (6), the covariances as
     (00, 01, 02, 11, 12, 22) — in one ``array('d')``, which numpy reads at once."""
@@ -367,11 +367,6 @@ class _Drift:
 _N = 3
 
 
-def _matrix(a: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Components of (…, 3, 3) matrices, row-major."""
-    return tuple(a[..., i, j] for i in range(_N) for j in range(_N))
-
-
 def _vector(v: np.ndarray) -> tuple[np.ndarray, ...]:
     """Components of (…, 3) vectors."""
     return tuple(v[..., i] for i in range(_N))
@@ -385,14 +380,28 @@ def _symmetric(s: np.ndarray) -> tuple[np.ndarray, ...]:
 def _inverse(a: tuple) -> tuple:
     """Inverses of symmetric positive-definite 3 × 3 matrices: the adjugate over the determinant, the
     matrices first scaled to a unit diagonal (S = D M D, M⁻¹ = D S⁻¹ D with D = diag(M)^−½), so that
-    the covariances' very different units (m/s, m/s², the Δv error) do not meet in one product."""
+    the covariances' very different units (m/s, m/s², the Δv error) do not meet in one product. The
+    adjugate loses accuracy as the condition number grows (5e-7 at 1e6, where LAPACK keeps 5e-11):
+    rows whose scaled determinant is below :data:`_ADJUGATE_DET_MIN` are inverted by
+    :func:`numpy.linalg.inv` instead (a dive's scaled Pp has condition numbers ≤ 24)."""
     d = [1.0 / np.sqrt(a[4 * i]) for i in range(_N)]
     s01, s02, s12 = a[1] * d[0] * d[1], a[2] * d[0] * d[2], a[5] * d[1] * d[2]
     c00, c11, c22 = 1.0 - s12 * s12, 1.0 - s02 * s02, 1.0 - s01 * s01
     c01, c02, c12 = s02 * s12 - s01, s01 * s12 - s02, s01 * s02 - s12
     det = c00 + s01 * c01 + s02 * c02
     inv = (c00, c01, c02, c01, c11, c12, c02, c12, c22)
-    return tuple(inv[_N * i + j] * (d[i] * d[j] / det) for i in range(_N) for j in range(_N))
+    out = tuple(inv[_N * i + j] * (d[i] * d[j] / det) for i in range(_N) for j in range(_N))
+    poor = det < _ADJUGATE_DET_MIN
+    if poor.any():
+        exact = np.linalg.inv(np.stack([part[poor] for part in a], axis=-1).reshape(-1, _N, _N))
+        for k, part in enumerate(out):
+            part[poor] = exact[:, k // _N, k % _N]
+    return out
+
+
+_ADJUGATE_DET_MIN = 1e-6
+"""Smallest determinant of a unit-diagonal matrix that :func:`_inverse` inverts by its adjugate (below,
+condition numbers reach ~1e6)."""
 
 
 def _add(p: tuple, q: tuple) -> tuple:
@@ -425,9 +434,9 @@ def _affine_scan(A: tuple, b: tuple, B: tuple) -> tuple[tuple, tuple, tuple]:
     (A, b, B) ∘ (A', b', B') = (A A', A b' + b, A B' Aᵀ + B). Work-efficient (the odd–even recursion
     of Brent and Kung): compose neighbours pairwise, scan the L/2 pairs, then put each even map on the
     prefix before it — about 2L compositions in 2⌈log₂ L⌉ levels, where the doubling (Hillis–Steele)
-    scan took L log₂ L: 48 → 17 ms for the 4200 rows of a window and its lag."""
+    scan took L log₂ L: 22 → 10 ms for the 4200 rows of a window and its lag."""
     n = len(A[0])
-    if n == 1:
+    if n <= 1:
         return A, b, B
     half = n // 2
     evens, odds = (tuple(tuple(np.ascontiguousarray(part[start:2 * half:2]) for part in parts) for parts in (A, b, B))

@@ -7,7 +7,7 @@ Kirubarajan §3.3, §8.6), on irregular steps with per-row measurement variances
 
 import numpy as np
 
-from fusion.filters.strapdown import _affine_scan, _Drift
+from fusion.filters.strapdown import _affine_scan, _Drift, _inverse
 
 
 def _textbook(t, d, r, q_v, q_a, var_c, tau):
@@ -83,3 +83,19 @@ def test_the_scan_composes_every_prefix():
             np.testing.assert_allclose(np.stack(sA, -1).reshape(n, 2, 3, 3)[j], acc_A, rtol=1e-12, atol=1e-12)
             np.testing.assert_allclose(np.stack(sb, -1)[j], acc_b, rtol=1e-12, atol=1e-12)
             np.testing.assert_allclose(np.stack(sB, -1).reshape(n, 2, 3, 3)[j], acc_B, rtol=1e-12, atol=1e-12)
+
+
+def test_the_inverses_hold_from_well_to_ill_conditioned_covariances():
+    """_inverse against LAPACK on symmetric positive-definite matrices in mixed units (m/s, m/s², the Δv
+    error), from condition number 10 to 1e12 (the ill-conditioned ones go through LAPACK itself)."""
+    rng = np.random.default_rng(11)
+    for condition in (1e1, 1e4, 1e6, 1e8, 1e10, 1e12):
+        q, _ = np.linalg.qr(rng.normal(size=(500, 3, 3)))
+        eig = np.stack([np.ones(500), np.sqrt(condition) * np.ones(500), condition * np.ones(500)], axis=-1)
+        units = np.diag([1e-3, 1e-5, 2e-3])
+        m = units @ (q * eig[:, None, :]) @ np.swapaxes(q, -1, -2) @ units
+        m = 0.5 * (m + np.swapaxes(m, -1, -2))
+        got = np.stack(_inverse(tuple(m[:, i, j] for i in range(3) for j in range(3))), axis=-1).reshape(-1, 3, 3)
+        want = np.linalg.inv(m)
+        scale = np.linalg.norm(want, axis=(1, 2))[:, None, None]
+        assert np.max(np.abs(got - want) / scale) < max(1e-9, condition * 1e-15), condition

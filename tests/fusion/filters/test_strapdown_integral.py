@@ -72,3 +72,48 @@ def test_the_blend_takes_the_tip_motion_of_a_5_hz_pole_above_10_hz():
     motion = band_errors(case.inputs.t_s[k], case.truth["v_mu_ned_mps"][k] - case.truth["v_mu_ned_mps"][k].mean(0))
     assert motion["10-50 Hz"] > 10e-3
     assert err["10-50 Hz"] < 0.5e-3
+
+
+def _pushed(blend, inputs, result, cuts) -> tuple[np.ndarray, np.ndarray]:
+    """Blended v_mu and its σ (N, 3) with the rows pushed in the pieces between ``cuts``."""
+    from fusion.filters.result import FusionResult
+
+    edges = [0, *cuts, len(result)]
+    out = [part for lo, hi in zip(edges[:-1], edges[1:], strict=True)
+           for part in blend.push(inputs.slice(lo, hi), result.slice(lo, hi))]
+    both = FusionResult.concatenate(out + blend.flush())
+    return both.v_mu_ned_mps, both.sigma_v_mu_ned_mps
+
+
+def test_the_blend_does_not_depend_on_how_its_rows_are_cut():
+    """One push against pushes of one row, of three (most with no PHINS row in them), of random sizes, and
+    cuts on the rows where the noise is fitted (the first, then every FIT_EVERY rows): in exact mode the
+    same velocity and σ to rounding; with the fixed lag a chunk is smoothed once at least ``lag_s`` of
+    later rows are in, so where the cuts fall moves it by what lies beyond the lag (< 1e-9 m/s)."""
+    from fusion.filters.strapdown import FIT_AT, FIT_EVERY, VelocityBlend
+
+    case = make_case("dive", 150.0, 4, flex_rms_deg=0.2, flex_hz=3.0, phins_rate_hz=20.0, **TURN)
+    inputs, geo, noise = case.inputs, case.geometry, case.noise
+    result = run_offline(inputs, "full", geo, noise)
+    options = StrapdownOptions(phins_rate_hz=20.0)
+    probe = VelocityBlend(geo, noise, options, exact=True)
+    probe.push(inputs, result)
+    rows_t = np.asarray(probe.drift.t)  # the blend's rows, one per PHINS period
+    fit_rows = [n - 1 for n in sorted(FIT_AT) + [FIT_EVERY] if n <= len(rows_t)]
+    at_fits = np.searchsorted(inputs.t_s, rows_t[fit_rows]).tolist()
+    rng = np.random.default_rng(2)
+    n = len(result)
+    cuttings = {
+        "ones": list(range(1, 400)) + [2000, 2001, 2002],
+        "threes": list(range(3, 1500, 3)),
+        "random": np.unique(np.cumsum(rng.integers(1, 400, 200))).tolist(),
+        "at the fits": sorted(set(at_fits + [c + 1 for c in at_fits])),
+    }
+    for exact in (True, False):
+        whole = _pushed(VelocityBlend(geo, noise, options, exact=exact), inputs, result, [])
+        for name, cuts in cuttings.items():
+            cuts = [c for c in cuts if 0 < c < n]
+            got = _pushed(VelocityBlend(geo, noise, options, exact=exact), inputs, result, cuts)
+            for a, b in zip(got, whole, strict=True):
+                np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 if exact else 1e-9,
+                                           err_msg=f"{name}, exact={exact}")
