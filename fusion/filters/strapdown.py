@@ -284,30 +284,24 @@ class _Drift:
         q_a = self.q_a
         steps = [h.tolist(), phi.tolist(), (q_a * h * h / 2.0).tolist(), (q_a * h).tolist(),
                  (q_a * h**3 / 3.0).tolist(), (1.0 - phi * phi).tolist()]
+        if self._last is None:  # a start: the prior, which the first row's prediction (h = 0: Φ = I, Q = 0) keeps
+            self._last = [(float(d[0, i]), 0.0, 0.0, float(r[0, i]), 0.0, 0.0, 1e-4, 0.0, float(var_c[0, i]))
+                          for i in range(3)]
         last = []
         for i in range(3):
-            if self._last is None:  # a start: the prediction into row 0 is the prior itself
-                x0, x1, x2, p00, p01, p02, p11, p12, p22 = (0.0, 0.0, 0.0, float(r[0, i]), 0.0, 0.0, 1e-4, 0.0,
-                                                            float(var_c[0, i]))
-                first = (float(d[0, i]), 0.0, 0.0, p00, p01, p02, p11, p12, p22)
-            else:
-                x0, x1, x2, p00, p01, p02, p11, p12, p22 = self._last[i]
-                first = None
+            x0, x1, x2, p00, p01, p02, p11, p12, p22 = self._last[i]
             rows: list[float] = []
-            for k, (hk, fk, q01, q11, q00, decay, dk, rk, qk, ck) in enumerate(zip(
-                    *steps, d[:, i].tolist(), r[:, i].tolist(), q_v[:, i].tolist(), var_c[:, i].tolist(), strict=True)):
-                if k == 0 and first is not None:
-                    e, a, c, a00, a01, a02, a11, a12, a22 = first
-                else:
-                    # Φ P Φᵀ + Q on the six distinct entries
-                    t01 = p01 + hk * p11
-                    a00 = p00 + hk * p01 + hk * t01 + qk * hk + q00
-                    a01 = t01 + q01
-                    a02 = fk * (p02 + hk * p12)
-                    a11 = p11 + q11
-                    a12 = fk * p12
-                    a22 = fk * fk * p22 + ck * decay
-                    e, a, c = x0 + hk * x1, x1, fk * x2
+            for hk, fk, q01, q11, q00, decay, dk, rk, qk, ck in zip(
+                    *steps, d[:, i].tolist(), r[:, i].tolist(), q_v[:, i].tolist(), var_c[:, i].tolist(), strict=True):
+                # Φ P Φᵀ + Q on the six distinct entries
+                t01 = p01 + hk * p11
+                a00 = p00 + hk * p01 + hk * t01 + qk * hk + q00
+                a01 = t01 + q01
+                a02 = fk * (p02 + hk * p12)
+                a11 = p11 + q11
+                a12 = fk * p12
+                a22 = fk * fk * p22 + ck * decay
+                e, a, c = x0 + hk * x1, x1, fk * x2
                 hp0, hp1, hp2 = a00 + a02, a01 + a12, a02 + a22  # P Hᵀ, H = [1, 0, 1]
                 s = hp0 + hp2 + rk
                 g0, g1, g2 = hp0 / s, hp1 / s, hp2 / s
