@@ -90,7 +90,7 @@ from __future__ import annotations
 
 import math
 import time
-from bisect import bisect_right
+from bisect import bisect_left, bisect_right
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from typing import NamedTuple
@@ -99,7 +99,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 __all__ = ["ClockDiscipline", "ClockEvent", "ClockModel", "HostClock", "OfflineResult",
-           "OfflineSegment", "arrival_bounds", "discipline_offline", "host_clock"]
+           "OfflineDiscipline", "OfflineSegment", "arrival_bounds", "discipline_offline", "host_clock"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -302,6 +302,37 @@ class _LowerHull:
                 j -= 1
             return xs[j], ys[j], hi
         return xs[j], ys[j], s
+
+
+class _BlockHulls:
+    """Lower hulls of consecutive blocks of points sorted by x (``px``, ``py`` lists; block ``b`` is
+    points ``edges[b]`` … ``edges[b+1] − 1``), each built once: the hull of a run of points is then
+    built from the hull vertices of the blocks it covers whole (the lower hull of a union is that of
+    its parts' hulls) and the points of the blocks it covers in part — the offline fit's knots,
+    each ``window_s`` wide every ``window_s/4``, take four blocks' vertices (a few each) instead of
+    four blocks' points (:func:`_fit_segment`)."""
+
+    def __init__(self, px: list[float], py: list[float], edges: list[int]) -> None:
+        self.px, self.py, self.edges = px, py, edges
+        self.vertices = []
+        for a, b in zip(edges[:-1], edges[1:], strict=True):
+            block = _LowerHull()
+            block.add_points(px[a:b], py[a:b])
+            self.vertices.append((block.xs, block.ys))
+
+    def hull(self, i0: int, i1: int) -> _LowerHull:
+        """The lower hull of points ``i0`` … ``i1 − 1``."""
+        edges, px, py = self.edges, self.px, self.py
+        b0, b1 = bisect_left(edges, i0), bisect_right(edges, i1) - 1  # the blocks b0 … b1 − 1 lie inside
+        out = _LowerHull()
+        if b1 <= b0:
+            out.add_points(px[i0:i1], py[i0:i1])
+            return out
+        out.add_points(px[i0:edges[b0]], py[i0:edges[b0]])
+        for xs, ys in self.vertices[b0:b1]:
+            out.add_points(xs, ys)
+        out.add_points(px[edges[b1]:i1], py[edges[b1]:i1])
+        return out
 
 
 def _lp_line(x: np.ndarray, y: np.ndarray, x_bal: float, lo: float, hi: float,
@@ -767,45 +798,81 @@ def discipline_offline(t_dev_s: ArrayLike, t_host_s: ArrayLike, *, window_s: flo
     interpolating their neighbours' times in sample order; the output is strictly increasing
     (by ≥ ``min_step_s``). Returns :class:`OfflineResult` ``(t_s, segments)``.
     """
-    d = np.asarray(t_dev_s, dtype=float)
-    h = np.asarray(t_host_s, dtype=float)
-    if d.ndim != 1 or d.shape != h.shape or len(d) == 0:
-        raise ValueError(f"discipline_offline: t_dev_s and t_host_s must be 1-D, equal length and "
-                         f"non-empty, got shapes {d.shape} and {h.shape}")
-    if not 0 < bin_s < window_s:
-        raise ValueError(f"discipline_offline: need 0 < bin_s < window_s, got {bin_s!r}, {window_s!r}")
-    cd = ClockDiscipline(**online, events_only=True)
-    cd.update_many(d, h)
-    n = len(d)
-    good = np.ones(n, bool)
-    if cd._pending.kind in ("early", "backwards"):           # unresolved at the end: untrusted
-        good[cd._pending.idx] = False
-    bounds, reasons = [0], ["start"]
-    for e in cd.events:
-        if e.kind == "glitch":
-            good[e.index:e.index + e.n_samples] = False
-        else:
-            bounds.append(e.index)
-            reasons.append(e.kind)
-    bounds.append(n)
-    lo, hi, prior = cd._lo, cd._hi, cd._prior
-    t = np.full(n, np.nan)
-    segments = []
-    for a, b, why in zip(bounds[:-1], bounds[1:], reasons, strict=True):
-        sel = np.flatnonzero(good[a:b]) + a
-        ds = d[sel]
-        sel = sel[ds > np.maximum.accumulate(np.concatenate(([-np.inf], ds[:-1])))]  # increasing only
-        seg, t[sel] = _fit_segment(d[sel], h[sel], window_s, bin_s, lo, hi, prior, cd.resolution_s)
-        k = len(segments)
-        state = "locked" if seg[0].span_s >= cd.lock_s else "acquiring" if k == 0 else "reanchored"
-        segments.append(OfflineSegment(a, b, why, replace(seg[0], segment=k, state=state), *seg[1:],
-                                       n_glitch=int(np.count_nonzero(~good[a:b]))))
-    known = np.flatnonzero(np.isfinite(t))
-    missing = np.flatnonzero(~np.isfinite(t))
-    t[missing] = np.interp(missing, known, t[known])
-    idx = np.arange(n) * cd.min_step_s
-    t = np.maximum.accumulate(t - idx) + idx
-    return OfflineResult(t, segments)
+    return OfflineDiscipline(window_s=window_s, bin_s=bin_s, **online).fit(t_dev_s, t_host_s)
+
+
+class OfflineDiscipline:
+    """:func:`discipline_offline` of a record read a piece at a time (a long log's windows).
+
+    :meth:`fit` disciplines the samples held now — indices ``first`` … ``first + N − 1`` of the
+    record, each call's ``first`` no smaller than the last's, and no sample between two calls left
+    out — with the segmentation pass (the online :class:`ClockDiscipline`) fed only the samples it
+    has not seen yet and kept from call to call. So overlapping pieces (a window and its margins)
+    are segmented as one pass over the whole record segments them, the pass acquires once, at the
+    record's start, and each sample goes through it once; the LP fits then use the samples held
+    (module docstring: ±``window_s/2`` about each knot).
+    """
+
+    def __init__(self, *, window_s: float = 60.0, bin_s: float = 0.25, **online: float) -> None:
+        if not 0 < bin_s < window_s:
+            raise ValueError(f"discipline_offline: need 0 < bin_s < window_s, got {bin_s!r}, {window_s!r}")
+        self.window_s, self.bin_s = window_s, bin_s
+        self.segmenter = ClockDiscipline(**online, events_only=True)
+        self.fed = 0  # samples of the record the segmentation pass has seen
+
+    def fit(self, t_dev_s: ArrayLike, t_host_s: ArrayLike, first: int = 0) -> OfflineResult:
+        """Disciplined times of samples ``first`` … ``first + N − 1`` of the record (class docstring);
+        the segments' sample indices count from ``first``."""
+        d = np.asarray(t_dev_s, dtype=float)
+        h = np.asarray(t_host_s, dtype=float)
+        if d.ndim != 1 or d.shape != h.shape or len(d) == 0:
+            raise ValueError(f"discipline_offline: t_dev_s and t_host_s must be 1-D, equal length and "
+                             f"non-empty, got shapes {d.shape} and {h.shape}")
+        if not 0 <= first <= self.fed:
+            raise ValueError(f"OfflineDiscipline.fit: the samples start at {first}, after the {self.fed} "
+                             "the segmentation pass has seen (a piece of the record was left out)")
+        cd = self.segmenter
+        n = len(d)
+        if first + n > self.fed:
+            cd.update_many(d[self.fed - first:], h[self.fed - first:])
+            self.fed = first + n
+        good = np.ones(n, bool)
+        if cd._pending.kind in ("early", "backwards"):           # unresolved at the end: untrusted
+            pending = np.asarray(cd._pending.idx, dtype=np.int64) - first
+            good[pending[(pending >= 0) & (pending < n)]] = False
+        bounds, reasons = [0], ["start"]
+        for e in cd.events:
+            i = e.index - first
+            if e.kind == "glitch":
+                good[max(i, 0):max(i + e.n_samples, 0)] = False
+            elif i <= 0:
+                reasons[0] = e.kind                              # the held samples' segment began there
+            elif i < n:
+                bounds.append(i)
+                reasons.append(e.kind)
+        bounds.append(n)
+        t = np.full(n, np.nan)
+        segments = []
+        for a, b, why in zip(bounds[:-1], bounds[1:], reasons, strict=True):
+            sel = np.flatnonzero(good[a:b]) + a
+            ds = d[sel]
+            sel = sel[ds > np.maximum.accumulate(np.concatenate(([-np.inf], ds[:-1])))]  # increasing only
+            if not len(sel):  # a piece of a segment whose held samples are all glitches
+                continue
+            seg, t[sel] = _fit_segment(d[sel], h[sel], self.window_s, self.bin_s, cd._lo, cd._hi, cd._prior,
+                                       cd.resolution_s)
+            k = len(segments)
+            state = "locked" if seg[0].span_s >= cd.lock_s else "acquiring" if k == 0 else "reanchored"
+            segments.append(OfflineSegment(a, b, why, replace(seg[0], segment=k, state=state), *seg[1:],
+                                           n_glitch=int(np.count_nonzero(~good[a:b]))))
+        known = np.flatnonzero(np.isfinite(t))
+        if not len(known):
+            t = h.copy()  # no sample to fit: host time is all there is
+        missing = np.flatnonzero(~np.isfinite(t))
+        t[missing] = np.interp(missing, known, t[known])
+        idx = np.arange(n) * cd.min_step_s
+        t = np.maximum.accumulate(t - idx) + idx
+        return OfflineResult(t, segments)
 
 
 def _fit_segment(d: np.ndarray, h: np.ndarray, window_s: float, bin_s: float, lo: float, hi: float,
@@ -824,28 +891,30 @@ def _fit_segment(d: np.ndarray, h: np.ndarray, window_s: float, bin_s: float, lo
         first = np.flatnonzero(np.repeat(rmin, counts) == r)
         return first[np.searchsorted(first, starts)]
 
-    def fit(i0: int, i1: int, pick: np.ndarray) -> tuple[float, float, float]:
-        """LP over bins [i0, i1), each bin represented by its sample ``pick``."""
-        bal = float(sum_x[i0:i1].sum() / counts[i0:i1].sum())
-        return _lp_line(x[pick[i0:i1]], y[pick[i0:i1]], bal, lo, hi, prior)
+    def balance(i0: int, i1: int) -> float:
+        """Mean x of the samples of bins [i0, i1)."""
+        return float(sum_x[i0:i1].sum() / counts[i0:i1].sum())
 
     nb = len(starts)
-    line = fit(0, nb, candidates(prior))
+    first = candidates(prior)
+    line = _lp_line(x[first], y[first], balance(0, nb), lo, hi, prior)
     pick = candidates(line[2])                       # de-skewed by the first pass
-    line = fit(0, nb, pick)
     span = float(x[-1])
+    step = 0.25 * window_s
+    bx = x[starts]
+    edges = np.unique(np.append(np.searchsorted(bx, step * np.arange(math.ceil(span / step) + 1)), nb))
+    hulls = _BlockHulls(x[pick].tolist(), y[pick].tolist(), edges.tolist())
+    line = hulls.hull(0, nb).fit_at(balance(0, nb), lo, hi, prior)
     if span <= window_s:
         knots_x = np.array([0.5 * span])
         lines = [line]
     else:
-        step = 0.25 * window_s
         knots_x = np.arange(0.5 * window_s, span - 0.5 * window_s + step, step)
         knots_x = np.unique(np.minimum(knots_x, span - 0.5 * window_s))
-        bx = x[starts]
         lines = []
-        for kx in knots_x:
-            i0, i1 = np.searchsorted(bx, [kx - 0.5 * window_s, kx + 0.5 * window_s])
-            lines.append(fit(int(i0), int(i1), pick) if i1 - i0 >= 2 else line)   # gap: whole segment
+        for i0, i1 in np.searchsorted(bx, np.stack([knots_x - 0.5 * window_s, knots_x + 0.5 * window_s], 1)).tolist():
+            lines.append(hulls.hull(i0, i1).fit_at(balance(i0, i1), lo, hi, prior) if i1 - i0 >= 2
+                         else line)   # gap: whole segment
     xp, yp, sk = (np.array(v) for v in zip(*lines, strict=True))
     # Offset of every knot line at every sample, blended linearly between knots.
     pos = np.clip(np.interp(x, knots_x, np.arange(len(knots_x))), 0, len(knots_x) - 1)

@@ -20,12 +20,14 @@ decided at the end of a window wait for the next one; at the end of the log they
 as the live stream (never flushed) drops them.
 
 Clock discipline without seams: a window's samples are disciplined
-(:func:`acq.log.arrays.disciplined`, the two-sided offline discipline) together with
-``margin_s`` of samples before and after them, read ahead. The offline fit of a sample uses
-only the samples within about ±45 s of it (60 s LP windows, knots every 15 s), so with the
-default 60 s margins each window's stamps are those of a whole-record fit up to the fit's own
-noise (tens of µs); the window boundary is decided once, by sample index, so no sample is
-lost or repeated, and stamps stay increasing across it. Memory: one window plus two margins of
+(:class:`acq.clock.discipline.OfflineDiscipline`, the two-sided offline discipline) together with
+``margin_s`` of samples before and after them, read ahead. The segmentation pass (the online
+discipline that finds resets, steps and glitches) is one pass over the whole log, carried from
+window to window and fed each sample once, so the segments are the whole record's. The offline
+fit of a sample uses only the samples within about ±45 s of it (60 s LP windows, knots every
+15 s), so with the default 60 s margins each window's stamps are those of a whole-record fit up
+to the fit's own noise (tens of µs); the window boundary is decided once, by sample index, so no
+sample is lost or repeated, and stamps stay increasing across it. Memory: one window plus two margins of
 decoded samples per device (180 + 120 s by default).
 
 A window is handed out once the reads have passed its end by ``margin_s + slack_s`` (reads
@@ -59,6 +61,7 @@ from typing import NamedTuple
 import numpy as np
 from mcap.reader import SeekingReader
 
+from acq.clock.discipline import OfflineDiscipline
 from acq.clock.tick_unwrap import TickUnwrapper
 from acq.device.streams import SECONDS_PER_DAY, make_stream
 from acq.errors import LogFileError
@@ -69,7 +72,6 @@ from acq.gx3.table import FLAG_LITTLE_ENDIAN
 from acq.log.arrays import (
     PHINS_KEYS,
     adv_samples,
-    disciplined,
     gx3_from_table,
     gx3_table,
     is_gx3_sample,
@@ -135,6 +137,8 @@ class _Clocked:
         self._parts: list[tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]] = []
         self.emitted = 0          # leading entries already handed out (kept as left context)
         self.last_t = -math.inf
+        self.dropped = 0          # samples of the device before the first entry (handed out, no longer context)
+        self.clock = OfflineDiscipline()  # one segmentation pass over the whole log (module docstring)
 
     def add(self, host: np.ndarray, dev: np.ndarray, table: dict[str, np.ndarray]) -> None:
         """Samples (N,) received at ``host`` with device times ``dev`` (NaN: none) and their columns."""
@@ -160,7 +164,7 @@ class _Clocked:
         m = n if final else int(np.searchsorted(host, end_s + margin_s, side="right"))
         if m <= self.emitted:
             return np.empty(0), {}
-        t = disciplined(self.host[:m], self.dev[:m])
+        t = self._disciplined(m)
         a = self.emitted
         j = m if final else a + int(np.searchsorted(t[a:m], end_s, side="left"))
         first = a + int(np.searchsorted(t[a:j], self.last_t, side="right"))  # a seam never steps back
@@ -168,10 +172,21 @@ class _Clocked:
         if len(times):
             self.last_t = float(times[-1])
         keep_from = min(j, int(np.searchsorted(host[:j], end_s - margin_s, side="left")))
+        self.dropped += keep_from
         self.host, self.dev = self.host[keep_from:], self.dev[keep_from:]
         self.table = {k: v[keep_from:] for k, v in self.table.items()}
         self.emitted = j - keep_from
         return times, rows
+
+    def _disciplined(self, m: int) -> np.ndarray:
+        """Disciplined times of the first ``m`` entries (:func:`acq.log.arrays.disciplined`, with the
+        segmentation pass carried from window to window); host times where a sample has no device time."""
+        host, dev = self.host[:m], self.dev[:m]
+        if np.isnan(dev).any():
+            self.clock = OfflineDiscipline()  # the device clock starts again after these samples
+            self.clock.fed = self.dropped + m
+            return host
+        return self.clock.fit(dev, host, self.dropped).t_s
 
 
 class _Reader:
@@ -761,8 +776,9 @@ def iter_log_windows(path, *, window_s: float = WINDOW_S, margin_s: float = MARG
     :func:`acq.log.reader.open_log` description, if already read. batch : decode the GX3 and
     PHINS reads a window at a time with the vectorised decoders (:class:`Gx3BatchDecoder`,
     :class:`PhinsBatchDecoder`: the same samples and stamps) instead of one read at a time
-    through the live streams. background : read and decode in a child process, a window ahead
-    of the consumer (the same windows; an error there is raised here). adv_settings : the
+    through the live streams. background : read and decode in a child process, started at once
+    (before the first window is asked for) and a window ahead of the consumer (the same windows;
+    an error there is raised here). adv_settings : the
     Vector's ``fs_hz`` and ``coord_system`` until its own configuration is seen
     (:class:`acq.nortek.adv_decode.AdvDecoder`). orientation : give the GX3's own orientation
     (``q_mu_to_w``, from its matrices) when it sends one; False: leave it out (the fusion does not
@@ -895,7 +911,8 @@ Six let it decode on through the consumer's start-up — the fusion's first bloc
 
 
 def _windows_from_child(path, info: LogInfo, options: dict) -> Iterator[LogWindow]:
-    """The windows of :func:`_windows`, computed by a child process; a receiving thread holds up to
+    """The windows of :func:`_windows`, computed by a child process that starts now (before the
+    first window is asked for: the consumer may prepare meanwhile); a receiving thread holds up to
     :data:`READ_AHEAD` of them, so the child decodes on while the consumer works."""
     ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
     receive, send = ctx.Pipe(duplex=False)
@@ -923,6 +940,13 @@ def _windows_from_child(path, info: LogInfo, options: dict) -> Iterator[LogWindo
 
     puller = threading.Thread(target=pull, name="polecal-log-receiver", daemon=True)
     puller.start()
+    return _received(path, process, ready, stop, lambda: (puller.join(), receive.close()))
+
+
+def _received(path, process, ready: queue.Queue, stop: threading.Event, close) -> Iterator[LogWindow]:
+    """The windows the receiving thread of :func:`_windows_from_child` puts in ``ready``; the child
+    stopped and ``close()`` called at the end (a daemon child that is never asked for a window ends
+    with its parent)."""
     try:
         while True:
             kind, value = ready.get()
@@ -939,5 +963,4 @@ def _windows_from_child(path, info: LogInfo, options: dict) -> Iterator[LogWindo
         if process.is_alive():
             process.terminate()
         process.join()
-        puller.join()
-        receive.close()
+        close()

@@ -13,8 +13,9 @@ to a log-depth doubling scan.
 
 Start-up: :mod:`scipy.signal` — with the :mod:`scipy.stats` it imports, 0.7–1 s, most of what
 ``polecal fuse`` takes before it reads — is imported where it is first called, here and in the
-other fusion modules, so that a command's log reader (a child process) decodes its first windows
-meanwhile.
+other fusion modules, so that a command that has no use for it does not pay for it, and
+:func:`fusion.offline.fuse_log.fuse_log` imports it while its log reader (a child process) decodes
+the first window.
 """
 
 from __future__ import annotations

@@ -321,6 +321,9 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
     adv_settings = {"fs_hz": config.adv.sample_rate_hz, "coord_system": config.adv.coord_system}
     windows = iter_log_windows(log, window_s=window_s, span=absolute, info=info, background=background,
                                adv_settings=adv_settings, orientation=False)  # the fusion does not use it
+    if background:
+        import scipy.signal  # noqa: F401 — the fusion's first block needs it (fusion.filters.kalman: start-up);
+        # imported while the reader's child decodes the first window, which would otherwise be waited for
     first = next(windows, None)
     strapdown = None
     if first is not None and first.phins is not None and len(first.phins) > 1 and smooth:

@@ -21,7 +21,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from acq.clock.discipline import ClockDiscipline, ClockModel, HostClock, arrival_bounds, discipline_offline, host_clock
+from acq.clock.discipline import (
+    ClockDiscipline,
+    ClockModel,
+    HostClock,
+    OfflineDiscipline,
+    arrival_bounds,
+    discipline_offline,
+    host_clock,
+)
 from acq.clock.tick_unwrap import TickUnwrapper
 
 TARGET_RMS_S = 0.2e-3
@@ -486,6 +494,28 @@ def test_offline_segments_and_glitch():
     assert np.all(np.diff(res.t_s) > 0)
     assert rms(res.t_s - ref) < TARGET_RMS_S
     assert abs(res.t_s[3000] - ref[3000]) < 1e-3             # interpolated between neighbours
+
+
+def test_a_record_disciplined_in_overlapping_pieces_is_segmented_as_a_whole():
+    """acq.log.windows disciplines a long log a window at a time, with margins either side
+    (OfflineDiscipline): the segmentation pass sees each sample once, and every piece's segments
+    and stamps are the whole record's — on every anomaly of _anomalous_streams."""
+    for name, d, h, options in _anomalous_streams():
+        whole = discipline_offline(d, h, **options)
+        pieces = OfflineDiscipline(**options)
+        n, step, margin = len(d), 3000, 2000  # 30 s pieces with 20 s margins at 100 Hz
+        worst = 0.0
+        for start in range(0, n, step):
+            first, stop = max(0, start - margin), min(n, start + step + margin)
+            res = pieces.fit(d[first:stop], h[first:stop], first)
+            inner = slice(start - first, min(step, n - start) + start - first)
+            assert [(s.start + first, s.reason) for s in res.segments][1:] == \
+                [(s.start, s.reason) for s in whole.segments if first < s.start < stop], name
+            worst = max(worst, float(np.max(np.abs(res.t_s[inner] - whole.t_s[start:start + step]))))
+        assert pieces.segmenter.n_updates == n, name  # each sample through the pass once
+        assert worst < 100e-6, (name, worst)  # the fit's own noise: tens of µs
+    with pytest.raises(ValueError, match="left out"):
+        OfflineDiscipline().fit([1.0, 2.0], [1.0, 2.0], first=5)
 
 
 # -- model and bad input -----------------------------------------------------------------------

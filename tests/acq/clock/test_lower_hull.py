@@ -7,7 +7,7 @@ slopes increase, and no point lies below it — and scipy's Qhull for the vertex
 import numpy as np
 from scipy.spatial import ConvexHull
 
-from acq.clock.discipline import _LowerHull
+from acq.clock.discipline import _BlockHulls, _LowerHull
 
 
 def _lower_vertices_qhull(x: np.ndarray, y: np.ndarray) -> set[int]:
@@ -43,3 +43,22 @@ def test_one_point_at_a_time_is_the_same_hull():
         one.add_point(xi, yi)
     block.add_points(x.tolist(), y.tolist())
     assert (one.xs, one.ys, one.x_first, one.x_last) == (block.xs, block.ys, block.x_first, block.x_last)
+
+
+def test_the_hull_of_any_run_built_from_block_hulls_is_the_runs_own():
+    """The offline fit's knots build their hull from the hulls of the blocks they cover whole
+    (acq.clock.discipline._BlockHulls): for runs starting and ending anywhere — inside a block, on a
+    block edge, within one block — its vertices are Qhull's lower vertices of that run."""
+    rng = np.random.default_rng(5)
+    x = np.cumsum(rng.uniform(0.2, 0.3, 1200))
+    y = -3e-5 * x + rng.exponential(1e-3, x.size)
+    edges = sorted({0, x.size, *rng.choice(np.arange(1, x.size), 15, replace=False).tolist()})
+    blocks = _BlockHulls(x.tolist(), y.tolist(), edges)
+    index = {v: i for i, v in enumerate(x.tolist())}
+    runs = [(0, x.size), (edges[3], edges[7]), (edges[3] + 1, edges[7] - 1), (edges[5] + 1, edges[6] - 1),
+            *(sorted(rng.choice(x.size + 1, 2, replace=False).tolist()) for _ in range(20))]
+    for i0, i1 in runs:
+        if i1 - i0 < 3:
+            continue
+        hull = blocks.hull(i0, i1)
+        assert {index[v] for v in hull.xs} == {i0 + i for i in _lower_vertices_qhull(x[i0:i1], y[i0:i1])}, (i0, i1)

@@ -6,6 +6,8 @@ earliest possible arrival, i.e. its true time + the host's base latency (DESIGN.
 ``host_base_latency_s`` = 2 ms, jitter on top); the ADV clock of the simulator is true time.
 """
 
+import multiprocessing
+
 import numpy as np
 import pytest
 
@@ -192,8 +194,11 @@ def test_windows_read_in_a_child_process_are_the_same(dive):
     assert len(here) == len(there) >= 3
     _assert_same_windows(here, there, ("gx3", "t_s"), ("phins", "accel_b_mps2"), ("adv", "vel_xyz_mps"))
     early = iter_log_windows(path, window_s=40.0, background=True)
+    readers = [p for p in multiprocessing.active_children() if p.name == "polecal-log-reader"]
+    assert readers and readers[0].is_alive()  # reading before the first window is asked for
     assert next(early).index == 0
     early.close()  # a consumer that stops early ends the reader
+    assert not readers[0].is_alive()
 
 
 def test_windows_without_the_gx3_orientation_are_otherwise_the_same(dive):
