@@ -25,7 +25,6 @@ dropped — which :func:`accel_delta_v` uses to integrate exactly.
 from __future__ import annotations
 
 import numpy as np
-from scipy.integrate import cumulative_trapezoid
 
 from fusion.model.inputs import FusionInputs, Geometry
 from fusion.rowwise import cross, matvec, matvec_t, quat_matrix, rotate_by, rotvec_matrix
@@ -92,6 +91,8 @@ def accel_delta_v(inputs: FusionInputs, geometry: Geometry, *, accel_bias: np.nd
     R_bw = quat_matrix(inputs.q_b_to_w)
     rate = accel_delta_v_rate(inputs.f_mu_mps2, inputs.f_b_mps2, inputs.omega_b_radps, inputs.alpha_b_radps2,
                               geometry, accel_bias=accel_bias, tilt=tilt)
+    from scipy.integrate import cumulative_trapezoid  # here: the fusion never calls it (0.3 s of import)
+
     dv_w = cumulative_trapezoid(matvec(R_bw, rate), inputs.t_s, axis=0, initial=0.0)
     if dv0_b is not None:
         dv_w += R_bw[0] @ np.asarray(dv0_b, dtype=float)

@@ -467,12 +467,13 @@ def test_logs_the_fusion_cannot_use(tmp_path, capsys):
 
 def test_the_fuse_command_starts_without_scipy_signal(tmp_path):
     """scipy.signal and the scipy.stats it imports (0.7–1 s) load where the fusion first calls them,
-    while the log reader decodes its first windows (fusion.filters.kalman), not with the command."""
+    while the log reader decodes its first window (fusion.filters.kalman), not with the command;
+    scipy.integrate (0.3 s), which the fusion never calls, not at all."""
     import subprocess
     import sys
 
     code = ("import sys; import polecal.cli, polecal.commands.fuse, calib.config, fusion.offline.fuse_log, "
             "fusion.offline.fused_log, fusion.filters; "
-            "print(sorted(m for m in ('scipy.signal', 'scipy.stats') if m in sys.modules))")
+            "print(sorted(m for m in ('scipy.signal', 'scipy.stats', 'scipy.integrate') if m in sys.modules))")
     run = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, check=True)
     assert run.stdout.strip() == "[]"
