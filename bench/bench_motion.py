@@ -17,7 +17,10 @@ composed with the rigid-body formula), ``seed`` (the report's model, smoothed), 
 (:func:`fusion.compare.baselines.gyro_only`, composed). Error of ``v_mu_ned_mps`` and ``v_adv_ned_mps``
 against the truth by band (:mod:`fusion.compare.bands`, after a 60 s start-up), mm/s. Target per band:
 polecal ≤ 1.25 × the best baseline + 0.25 mm/s; total ≤ 0.6 × the best baseline's total.
-Honesty: polecal's RMS z (error / reported 1σ, per axis) in total and per band.
+Honesty: polecal's RMS z (error / reported 1σ, per axis) in total and per band. ``oracle``: the total
+of the best blend of every method above, weights of their own in each of 40 frequency bands fitted to
+the truth itself (:func:`fusion.compare.bands.oracle_error`) — no method a user has, but a bound on
+what blending these estimates by frequency reaches: a total target below it is near out of reach.
 
 ``python -m bench motion`` prints the tables; bench.common writes them into the ``motion`` section
 of bench/RESULTS.md (``--quick``: the first two scenarios, 300 s).
@@ -32,7 +35,7 @@ import numpy as np
 
 from bench.common import Report, Result
 from fusion.compare import baselines
-from fusion.compare.bands import BAND_NAMES, band_errors, band_z
+from fusion.compare.bands import BAND_NAMES, band_errors, band_z, oracle_error
 from fusion.filters import StrapdownOptions, run_offline
 from fusion.model.deltas import head_delta_v
 from fusion.model.inputs import FusionInputs, Geometry, align_inputs
@@ -150,13 +153,15 @@ def run_scenario(name: str, duration_s: float, seed: int = 1) -> dict:
                    for m in METHODS} for key in KEYS}
     z = {key: band_z(t, (getattr(polecal, key) - case.truth[key])[keep], getattr(polecal, "sigma_" + key)[keep])
          for key in KEYS}
+    oracle = {key: oracle_error(t, [(est[m][key] - case.truth[key])[keep] for m in METHODS if est[m] is not None])
+              for key in KEYS}
     err = (polecal.dv_b_mps - case.dv_true)[keep]
     nees = float(np.mean(np.einsum("ni,nij,nj->n", err, np.linalg.inv(polecal.cov_dv_b[keep]), err)))
     nis = polecal.nis[keep]
     nis = nis[np.isfinite(nis)]
     honesty = {"nees": nees, "nis mean": float(np.mean(nis)), "nis median": float(np.median(nis)),
                "alpha": float(np.median(polecal.alpha[keep])), "beta": float(np.median(polecal.beta[keep]))}
-    return {"bands": bands, "z": z, "wall": wall, "honesty": honesty}
+    return {"bands": bands, "z": z, "oracle": oracle, "wall": wall, "honesty": honesty}
 
 
 def verdict(bands: dict[str, dict | None]) -> tuple[bool, list[str]]:
@@ -191,7 +196,8 @@ def markdown(rows: dict[str, dict], duration_s: float, wall: float, mhkit_missin
                 out.append(f"| {m} | {cells} |")
             z = r["z"][key]
             out.append("| polecal z | " + " | ".join("—" if n not in z else f"{z[n]:.2f}" for n in BAND_NAMES) + " |")
-            out += ["", "targets met" if ok else "targets missed: " + "; ".join(misses), ""]
+            out += ["", f"oracle blend of every method: total {MM * r['oracle'][key]:.3f}", "",
+                    "targets met" if ok else "targets missed: " + "; ".join(misses), ""]
         h = r["honesty"]
         out += [f"Δv_b (smoothed): NEES {h['nees']:.2f} (3 when consistent); forward NIS of the 2 monitored gyro "
                 f"components mean {h['nis mean']:.2f} / median {h['nis median']:.2f} (χ²₂: 2 / 1.39); "
@@ -221,7 +227,7 @@ def run(quick: bool = False) -> Report:
             results.append(Result(f"{name}: {key} total", MM * b["polecal"]["total"], "mm/s RMS", baseline=MM * best,
                                   target="≤ 0.6 × best baseline; bands ≤ 1.25 × best + 0.25",
                                   note=("met" if ok else "missed: " + "; ".join(misses))
-                                  + f"; z {r['z'][key]['total']:.2f}"))
+                                  + f"; z {r['z'][key]['total']:.2f}; oracle {MM * r['oracle'][key]:.2f}"))
     return Report(results, text)
 
 

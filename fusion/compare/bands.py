@@ -8,7 +8,8 @@ band's error is its 3-D RMS ``sqrt(mean |e_band|²)``; the bands' squares add up
 total's (Parseval). ``minute`` is the 3-D RMS of the 60-s block means (what a 1-minute mean
 current inherits from the head velocity). :func:`band_z` is the same split of a normalised
 error (error over the reported 1σ per axis): its total RMS is 1 when the reported σ is honest, and
-its split shows in which band the error the σ covers sits.
+its split shows in which band the error the σ covers sits. :func:`oracle_error` bounds what blending
+several estimates by frequency could reach: the best weights per narrow band, fitted to the truth.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 
 from fusion.errors import FusionError
 
-__all__ = ["BANDS", "BAND_NAMES", "band_errors", "band_z", "block_means"]
+__all__ = ["BANDS", "BAND_NAMES", "band_errors", "band_z", "block_means", "oracle_error"]
 
 BANDS = ((0.0, 0.1), (0.1, 1.0), (1.0, 10.0), (10.0, 50.0))
 """Frequency bands, Hz (DESIGN.md §5.10)."""
@@ -89,3 +90,39 @@ def band_z(t_s: np.ndarray, error: np.ndarray, sigma: np.ndarray) -> dict[str, f
     out = {name: _rms3(p) / np.sqrt(3.0) for name, p in zip(BAND_NAMES, _split(z, dt), strict=False)}
     out["total"] = _rms3(z) / np.sqrt(3.0)
     return out
+
+
+ORACLE_BANDS = 40
+"""Geometric sub-bands of :func:`oracle_error`, from the record's lowest frequency to Nyquist (~4 a decade)."""
+
+
+def oracle_error(t_s: np.ndarray, errors: list[np.ndarray], sub_bands: int = ORACLE_BANDS) -> float:
+    """3-D RMS (m/s) of the best blend of estimates whose errors are ``errors`` (each (N, 3) m/s, at
+    uniform ``t_s`` (N,) s): ``Σ w_i e_i`` with ``Σ w_i = 1`` and real weights of their own in each of
+    ``sub_bands`` geometric frequency bands (the DC bin in the lowest), shared by the three axes and
+    chosen by least squares against the error itself — i.e. with the truth known. No complementary
+    filter of these estimates (weights that vary with frequency, fixed in time) does much better; a
+    target below it is out of their reach. Parseval over the rfft bins (DC and Nyquist once, the
+    others twice)."""
+    dt = _uniform_step(t_s)
+    n = len(t_s)
+    spectra = [np.fft.rfft(np.asarray(e, dtype=float), axis=0) for e in errors]  # (F, 3) each
+    freq = np.fft.rfftfreq(n, dt)
+    weight = np.full(len(freq), 2.0)
+    weight[0] = 1.0
+    if n % 2 == 0:
+        weight[-1] = 1.0
+    edges = np.concatenate([[0.0], np.geomspace(freq[1], freq[-1], sub_bands)[1:-1], [np.inf]])
+    power = 0.0
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        sel = (freq >= lo) & (freq < hi)
+        if not sel.any():
+            continue
+        root = np.sqrt(weight[sel])[:, None]
+        base = (spectra[0][sel] * root).ravel()
+        if len(spectra) > 1:
+            D = np.stack([((s[sel] - spectra[0][sel]) * root).ravel() for s in spectra[1:]], axis=1)
+            w, *_ = np.linalg.lstsq(np.vstack([D.real, D.imag]), -np.concatenate([base.real, base.imag]), rcond=None)
+            base = base + D @ w
+        power += float(np.sum(np.abs(base) ** 2))
+    return float(np.sqrt(power)) / n

@@ -20,12 +20,15 @@ gravity through tilt and mount errors). Modelling the drift per NED axis as
 and ``d`` as ``e + c`` plus white noise of variance ``σ²`` per PHINS epoch, where ``c`` is the Δv
 filter's error: not white — its slow part is the pole tilt the displacement prior leaves free,
 correlated over that prior's ``T_c`` — so a first-order Gauss–Markov state of variance ``σ_Δv²``
-(the Δv smoother's, per row) and correlation time ``τ_c = T_c`` (DESIGN.md §5.9: errors that follow
+(the Δv smoother's covariance per row, turned from b into NED: ``diag(R_bw P_Δv R_bwᵀ)``, DESIGN.md §3)
+and correlation time ``τ_c = T_c`` (DESIGN.md §5.9: errors that follow
 the pole's tilt are not white, and a white model overstates what averaging buys). Taken as white
 (as before), it was averaged down over the many PHINS epochs below the crossover, and the blend's σ
 came out 1.3–2.3 × too small on Std Bin dives (RMS z 1.27 on 0.2° at 3 Hz, 1.54 with a GX3 twice as
-noisy as configured, 2.34 with a clean PHINS velocity; now 1.10, 1.28, 1.38; bench/RESULTS.md
-``motion``). A Kalman filter and RTS smoother over ``d`` (sampled once per PHINS epoch, DESIGN.md
+noisy as configured, 2.34 with a clean PHINS velocity; now 1.06, 1.20, 1.07; bench/RESULTS.md
+``motion``). Taken axis for axis from b (as before the rotation), a vehicle heading east gave N the
+pole's along-axis Δv variance and E its cross-axis one: with a clean PHINS velocity z was 2.0 on N,
+1.1 on E (1.38 over the three). A Kalman filter and RTS smoother over ``d`` (sampled once per PHINS epoch, DESIGN.md
 §5.8; streaming with a fixed lag, :class:`VelocityBlend`) estimate ``e``; the output ``v_s + ê`` is
 the complementary filter of the two: PHINS below the crossover ``f_c ≈ (q_v f_p / σ²)^{1/2} / 2π``
 (≈ 0.1 Hz at 5 Hz NMEA, 0.2 Hz at 20 Hz Std Bin), the GX3 above, with the weights the noise levels
@@ -75,13 +78,13 @@ makes ``v_s`` the integral of the samples' band-limited interpolant (10–50 Hz 
 mm/s on 0.1° at 5 Hz, and RMS z 1.53 → 1.31 there and in the two-mode world; bench/RESULTS.md
 ``motion``). It has no gain at DC, so ``d`` and the drift filter go without it.
 
-Known limits (tests/fusion/compare/test_fusion_motion_bands.py, strict xfails): on a flexing pole the
-Δv filter's tilt wanders at 0.1–1 Hz (150–230 µrad on 0.1° at 5 Hz, against 36 on a rigid pole: the
-displacement prior's low-frequency room, :mod:`fusion.filters.full`); the part of it that enters
-``v_c`` and ``v_s`` alike cancels from ``d`` and is in no σ term, which shows once the PHINS
-velocity's own error is gone (a clean PHINS velocity on a flexing Std Bin dive: z 1.38). With an
-NMEA PHINS the Δv smoother's σ follows the configured, widened input noise: on a rigid pole with
-a clean PHINS velocity it is 2 × the Δv error, and the blend's σ with it (z 0.57).
+Known limit (tests/fusion/filters/test_flex_prior.py, a strict xfail): with an NMEA PHINS the Δv
+smoother's σ follows the configured, widened input noise; on a rigid pole with a clean PHINS
+velocity (0.1 mm/s, configured 3) it is 2 × the Δv error, and the blend's σ with it (z 0.56:
+conservative). There the rigid-body formula is nearly exact, and the total target (0.6 × its
+0.44 mm/s, 0.26) is what the best blend of every method in the run reaches with weights per
+frequency band fitted to the truth itself (:func:`fusion.compare.bands.oracle_error`: 0.24 mm/s for
+``v_mu``; 0.29 for ``v_adv`` against a target of 0.27; bench/RESULTS.md ``motion``); polecal, 0.54.
 """
 
 from __future__ import annotations
@@ -539,8 +542,9 @@ class VelocityBlend:
                 next_t = t + period * (1.0 - 1e-6)
         self.next_row_t = next_t
         picked = candidates[rows]
-        t_rows, d_rows, var_dv, beta = (inputs.t_s[picked], d_all[picked], result.sigma_dv_b_mps[picked] ** 2,
-                                        result.beta[picked])
+        t_rows, d_rows, beta = inputs.t_s[picked], d_all[picked], result.beta[picked]
+        R = quat_matrix(inputs.q_b_to_w[picked])  # Δv's covariance is in b; d, and the drift's axes, in NED
+        var_dv = np.einsum("nij,njk,nik->ni", R, result.cov_dv_b[picked], R)
         self.rows_d = np.concatenate([self.rows_d[-FIT_ROWS_MAX:], d_rows])
         first = len(self.rows_d) - len(picked)  # where this chunk's rows start in rows_d
         counts = self.count + 1 + np.arange(len(picked))  # each row's count: a fit comes before its row

@@ -9,7 +9,7 @@ import pytest
 
 from bench.bench_motion import BASELINES, TURN, compose, verdict
 from fusion.compare import baselines
-from fusion.compare.bands import BAND_NAMES, band_errors, band_z
+from fusion.compare.bands import BAND_NAMES, band_errors, band_z, oracle_error
 from fusion.filters import StrapdownOptions, run_offline
 from fusion.model.inputs import align_inputs
 from fusion.model.nav_derived import derived_noise
@@ -39,6 +39,20 @@ def test_band_z_of_white_noise_at_its_sigma_is_one_in_total_and_split_by_bandwid
     z = band_z(t, rng.standard_normal((len(t), 3)) * sigma, sigma)
     assert z["total"] == pytest.approx(1.0, abs=0.01)
     assert z["10-50 Hz"] == pytest.approx(np.sqrt(40.0 / 50.0), abs=0.01)
+
+
+def test_the_oracle_blend_is_the_total_alone_and_the_inverse_variance_blend_of_two():
+    """fusion.compare.bands.oracle_error: one estimate's is its total RMS (Parseval); two with
+    independent white errors reach the inverse-variance blend, √(1/(1/σ₁² + 1/σ₂²)) per axis; two whose errors
+    lie in different bands reach almost nothing."""
+    rng = np.random.default_rng(11)
+    t = np.arange(0.0, 300.0, 0.01)
+    a, b = 2e-3 * rng.standard_normal((len(t), 3)), 1e-3 * rng.standard_normal((len(t), 3))
+    assert oracle_error(t, [a]) == pytest.approx(band_errors(t, a)["total"], rel=1e-12)
+    assert oracle_error(t, [a, b]) == pytest.approx(np.sqrt(3.0 / (1 / 2e-3**2 + 1 / 1e-3**2)), rel=0.03)
+    phase = rng.uniform(0.0, 2.0 * np.pi, 3)
+    low, high = (1e-3 * np.sin(2.0 * np.pi * f * t[:, None] + phase) for f in (0.02, 7.0))  # whole periods
+    assert oracle_error(t, [low, high]) < 1e-6 * band_errors(t, low)["total"]
 
 
 @pytest.fixture(scope="module")
@@ -210,26 +224,23 @@ def flex_worlds():
     return out
 
 
-NOT_YET_HONEST = {
-    "stdbin clean PHINS velocity": "z 1.36 (v_mu; 2.2 before the Δv error's Gauss–Markov state): the part of the "
-                                   "Δv error the strapdown shares (the flex tilt's through gravity), which d cannot "
-                                   "show, is in no σ term yet",
-}
-"""Worlds where the blended σ is still over-confident beyond 1.3 (strict: the mark fails once it is honest)."""
-
-
-@pytest.mark.parametrize("world", [pytest.param(w, marks=pytest.mark.xfail(w in NOT_YET_HONEST, strict=True,
-                                                                           reason=NOT_YET_HONEST.get(w, "")))
-                                   for w in FLEX_CASES])
+@pytest.mark.parametrize("world", list(FLEX_CASES))
 def test_the_blended_sigma_is_honest_in_worlds_the_filter_does_not_assume(flex_worlds, world):
     """Issue 15 "1σ honest": RMS z of v_mu and v_adv (error against the simulator's truth over the
-    reported 1σ, per axis) within 0.7–1.3 in total, and no band over-confident beyond 1.3."""
+    reported 1σ) within 0.7–1.3 in total, no band and no NED axis over-confident beyond 1.3. Per axis,
+    because the Δv filter's covariance is in the body frame and the blend's in NED: taken axis for
+    axis (before), a vehicle heading east gave N the pole's along-axis Δv variance and E its
+    cross-axis one — z 2.0 on N, 1.1 on E with a clean PHINS velocity (1.38 over the three)."""
     case, inputs, honest, _ = flex_worlds[world]
     k = case.keep
     for key in KEYS:
-        z = band_z(inputs.t_s[k], (getattr(honest, key) - case.truth[key])[k], getattr(honest, "sigma_" + key)[k])
+        err, sigma = (getattr(honest, key) - case.truth[key])[k], getattr(honest, "sigma_" + key)[k]
+        z = band_z(inputs.t_s[k], err, sigma)
         assert 0.7 <= z["total"] <= 1.3, (key, z)
         assert max(z[b] for b in BAND_NAMES[:4]) <= 1.3, (key, z)
+        for axis in range(3):
+            z_axis = band_z(inputs.t_s[k], err[:, axis:axis + 1], sigma[:, axis:axis + 1])["total"]
+            assert z_axis <= 1.3, (key, "NED"[axis], z_axis)
 
 
 @pytest.mark.parametrize("world", list(FLEX_CASES))
