@@ -20,7 +20,7 @@ polecal ≤ 1.25 × the best baseline + 0.25 mm/s; total ≤ 0.6 × the best bas
 Honesty: polecal's RMS z (error / reported 1σ, per axis) in total and per band. ``oracle``: the total
 of the best blend of every method above, weights of their own in each of 40 frequency bands fitted to
 the truth itself (:func:`fusion.compare.bands.oracle_error`) — no method a user has, but a bound on
-what blending these estimates by frequency reaches: a total target below it is near out of reach.
+what blending these estimates by frequency reaches: a total target below it is out of reach of any such blend.
 
 ``python -m bench motion`` prints the tables; bench.common writes them into the ``motion`` section
 of bench/RESULTS.md (``--quick``: the first two scenarios, 300 s).

@@ -810,15 +810,17 @@ class OfflineDiscipline:
     has not seen yet and kept from call to call. So overlapping pieces (a window and its margins)
     are segmented as one pass over the whole record segments them, the pass acquires once, at the
     record's start, and each sample goes through it once; the LP fits then use the samples held
-    (module docstring: ±``window_s/2`` about each knot).
+    (module docstring: ±``window_s/2`` about each knot). ``start``: the record's first sample the
+    pass is to see (a pass started afresh part way through a record).
     """
 
-    def __init__(self, *, window_s: float = 60.0, bin_s: float = 0.25, **online: float) -> None:
+    def __init__(self, *, window_s: float = 60.0, bin_s: float = 0.25, start: int = 0, **online: float) -> None:
         if not 0 < bin_s < window_s:
             raise ValueError(f"discipline_offline: need 0 < bin_s < window_s, got {bin_s!r}, {window_s!r}")
         self.window_s, self.bin_s = window_s, bin_s
         self.segmenter = ClockDiscipline(**online, events_only=True)
-        self.fed = 0  # samples of the record the segmentation pass has seen
+        self.start = start  # the record's index of the pass's first sample (its events count from it)
+        self.fed = start  # the record's samples before this one the pass has seen (or skipped)
 
     def fit(self, t_dev_s: ArrayLike, t_host_s: ArrayLike, first: int = 0) -> OfflineResult:
         """Disciplined times of samples ``first`` … ``first + N − 1`` of the record (class docstring);
@@ -828,9 +830,9 @@ class OfflineDiscipline:
         if d.ndim != 1 or d.shape != h.shape or len(d) == 0:
             raise ValueError(f"discipline_offline: t_dev_s and t_host_s must be 1-D, equal length and "
                              f"non-empty, got shapes {d.shape} and {h.shape}")
-        if not 0 <= first <= self.fed:
-            raise ValueError(f"OfflineDiscipline.fit: the samples start at {first}, after the {self.fed} "
-                             "the segmentation pass has seen (a piece of the record was left out)")
+        if not self.start <= first <= self.fed:
+            raise ValueError(f"OfflineDiscipline.fit: the samples start at {first}, outside the {self.start} … "
+                             f"{self.fed} the segmentation pass has seen (a piece of the record was left out)")
         cd = self.segmenter
         n = len(d)
         if first + n > self.fed:
@@ -838,11 +840,11 @@ class OfflineDiscipline:
             self.fed = first + n
         good = np.ones(n, bool)
         if cd._pending.kind in ("early", "backwards"):           # unresolved at the end: untrusted
-            pending = np.asarray(cd._pending.idx, dtype=np.int64) - first
+            pending = np.asarray(cd._pending.idx, dtype=np.int64) + (self.start - first)
             good[pending[(pending >= 0) & (pending < n)]] = False
         bounds, reasons = [0], ["start"]
         for e in cd.events:
-            i = e.index - first
+            i = e.index + self.start - first
             if e.kind == "glitch":
                 good[max(i, 0):max(i + e.n_samples, 0)] = False
             elif i <= 0:
@@ -896,8 +898,8 @@ def _fit_segment(d: np.ndarray, h: np.ndarray, window_s: float, bin_s: float, lo
         return float(sum_x[i0:i1].sum() / counts[i0:i1].sum())
 
     nb = len(starts)
-    first = candidates(prior)
-    line = _lp_line(x[first], y[first], balance(0, nb), lo, hi, prior)
+    rough = candidates(prior)                        # bins' lowest samples, de-skewed by the prior
+    line = _lp_line(x[rough], y[rough], balance(0, nb), lo, hi, prior)
     pick = candidates(line[2])                       # de-skewed by the first pass
     span = float(x[-1])
     step = 0.25 * window_s

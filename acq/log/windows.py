@@ -183,8 +183,7 @@ class _Clocked:
         segmentation pass carried from window to window); host times where a sample has no device time."""
         host, dev = self.host[:m], self.dev[:m]
         if np.isnan(dev).any():
-            self.clock = OfflineDiscipline()  # the device clock starts again after these samples
-            self.clock.fed = self.dropped + m
+            self.clock = OfflineDiscipline(start=self.dropped + m)  # a pass afresh after these samples
             return host
         return self.clock.fit(dev, host, self.dropped).t_s
 

@@ -93,16 +93,18 @@ def band_z(t_s: np.ndarray, error: np.ndarray, sigma: np.ndarray) -> dict[str, f
 
 
 ORACLE_BANDS = 40
-"""Geometric sub-bands of :func:`oracle_error`, from the record's lowest frequency to Nyquist (~4 a decade)."""
+"""Geometric sub-bands of :func:`oracle_error`, from the record's lowest frequency to Nyquist (about ten a
+decade over a 10-minute record at 100 Hz)."""
 
 
 def oracle_error(t_s: np.ndarray, errors: list[np.ndarray], sub_bands: int = ORACLE_BANDS) -> float:
     """3-D RMS (m/s) of the best blend of estimates whose errors are ``errors`` (each (N, 3) m/s, at
     uniform ``t_s`` (N,) s): ``Σ w_i e_i`` with ``Σ w_i = 1`` and real weights of their own in each of
     ``sub_bands`` geometric frequency bands (the DC bin in the lowest), shared by the three axes and
-    chosen by least squares against the error itself — i.e. with the truth known. No complementary
-    filter of these estimates (weights that vary with frequency, fixed in time) does much better; a
-    target below it is out of their reach. Parseval over the rfft bins (DC and Nyquist once, the
+    chosen by least squares against the error itself — i.e. with the truth known. A complementary
+    filter of these estimates (weights that vary with frequency, fixed in time, chosen without the
+    truth) does no better, up to how far its best weights vary within one band: a target below this
+    is out of reach of any blend of them. Parseval over the rfft bins (DC and Nyquist once, the
     others twice)."""
     dt = _uniform_step(t_s)
     n = len(t_s)

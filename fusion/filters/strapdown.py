@@ -28,8 +28,8 @@ came out 1.3–2.3 × too small on Std Bin dives (RMS z 1.27 on 0.2° at 3 Hz, 1
 noisy as configured, 2.34 with a clean PHINS velocity; now 1.06, 1.20, 1.07; bench/RESULTS.md
 ``motion``). Taken axis for axis from b (as before the rotation), a vehicle heading east gave N the
 pole's along-axis Δv variance and E its cross-axis one: with a clean PHINS velocity z was 2.0 on N,
-1.1 on E (1.38 over the three). A Kalman filter and RTS smoother over ``d`` (sampled once per PHINS epoch, DESIGN.md
-§5.8; streaming with a fixed lag, :class:`VelocityBlend`) estimate ``e``; the output ``v_s + ê`` is
+1.1 on E (1.38 over the three). A Kalman filter and RTS smoother over ``d`` (sampled once per PHINS
+epoch, DESIGN.md §5.8; streaming with a fixed lag, :class:`VelocityBlend`) estimate ``e``; the output ``v_s + ê`` is
 the complementary filter of the two: PHINS below the crossover ``f_c ≈ (q_v f_p / σ²)^{1/2} / 2π``
 (≈ 0.1 Hz at 5 Hz NMEA, 0.2 Hz at 20 Hz Std Bin), the GX3 above, with the weights the noise levels
 set. ``σ²`` and ``q_v`` are measured per axis from ``d`` itself (:func:`structure_fit`, at fixed

@@ -516,6 +516,12 @@ def test_a_record_disciplined_in_overlapping_pieces_is_segmented_as_a_whole():
         assert worst < 100e-6, (name, worst)  # the fit's own noise: tens of µs
     with pytest.raises(ValueError, match="left out"):
         OfflineDiscipline().fit([1.0, 2.0], [1.0, 2.0], first=5)
+    _, d, h, _ = next(_anomalous_streams())  # a pass started part way (after samples without device time)
+    tail = discipline_offline(d[1000:], h[1000:])
+    late = OfflineDiscipline(start=1000).fit(d[1000:], h[1000:], 1000)
+    np.testing.assert_array_equal(late.t_s, tail.t_s)
+    assert [(g.start, g.reason) for g in late.segments] == [(g.start, g.reason) for g in tail.segments]
+    assert len(tail.segments) == 2  # the reset is found, at the same sample
 
 
 # -- model and bad input -----------------------------------------------------------------------
