@@ -811,7 +811,10 @@ class OfflineDiscipline:
     are segmented as one pass over the whole record segments them, the pass acquires once, at the
     record's start, and each sample goes through it once; the LP fits then use the samples held
     (module docstring: ±``window_s/2`` about each knot). ``start``: the record's first sample the
-    pass is to see (a pass started afresh part way through a record).
+    pass is to see (a pass started afresh part way through a record). A piece's segments are the
+    record's as far as the pass has confirmed them, so the pieces' right margins must outlast the
+    confirmation of a step (``persist_s``, 2 s by default; acq.log.windows uses 60 s); their
+    numbering and ``state`` count from the piece's start.
     """
 
     def __init__(self, *, window_s: float = 60.0, bin_s: float = 0.25, start: int = 0, **online: float) -> None:

@@ -138,7 +138,7 @@ class _Clocked:
         self.emitted = 0          # leading entries already handed out (kept as left context)
         self.last_t = -math.inf
         self.dropped = 0          # samples of the device before the first entry (handed out, no longer context)
-        self.clock = OfflineDiscipline()  # one segmentation pass over the whole log (module docstring)
+        self.clock: OfflineDiscipline | None = None  # one segmentation pass over the whole log (module docstring)
 
     def add(self, host: np.ndarray, dev: np.ndarray, table: dict[str, np.ndarray]) -> None:
         """Samples (N,) received at ``host`` with device times ``dev`` (NaN: none) and their columns."""
@@ -183,8 +183,10 @@ class _Clocked:
         segmentation pass carried from window to window); host times where a sample has no device time."""
         host, dev = self.host[:m], self.dev[:m]
         if np.isnan(dev).any():
-            self.clock = OfflineDiscipline(start=self.dropped + m)  # a pass afresh after these samples
+            self.clock = None  # a pass afresh from the first window without such a sample
             return host
+        if self.clock is None:
+            self.clock = OfflineDiscipline(start=self.dropped)
         return self.clock.fit(dev, host, self.dropped).t_s
 
 
@@ -939,27 +941,43 @@ def _windows_from_child(path, info: LogInfo, options: dict) -> Iterator[LogWindo
 
     puller = threading.Thread(target=pull, name="polecal-log-receiver", daemon=True)
     puller.start()
-    return _received(path, process, ready, stop, lambda: (puller.join(), receive.close()))
+    return _ChildWindows(path, process, ready, stop, lambda: (puller.join(), receive.close()))
 
 
-def _received(path, process, ready: queue.Queue, stop: threading.Event, close) -> Iterator[LogWindow]:
-    """The windows the receiving thread of :func:`_windows_from_child` puts in ``ready``; the child
-    stopped and ``close()`` called at the end (a daemon child that is never asked for a window ends
-    with its parent)."""
-    try:
-        while True:
-            kind, value = ready.get()
-            if kind == "window":
-                yield value
-            elif kind == "error":
-                raise value
-            elif kind == "lost":
-                raise LogFileError(f"{path}: the log reader process ended unexpectedly")
-            else:
-                return
-    finally:
-        stop.set()
-        if process.is_alive():
-            process.terminate()
-        process.join()
-        close()
+class _ChildWindows:
+    """The windows the receiving thread of :func:`_windows_from_child` puts in ``ready``, as an
+    iterator; :meth:`close` — at the end, on the child's error, or when the consumer closes or drops
+    it, even before its first window — stops the child and calls ``release()``."""
+
+    def __init__(self, path, process, ready: queue.Queue, stop: threading.Event, release) -> None:
+        self.path, self.process, self.ready, self.stop, self.release = path, process, ready, stop, release
+        self.closed = False
+
+    def __iter__(self) -> _ChildWindows:
+        return self
+
+    def __next__(self) -> LogWindow:
+        if self.closed:
+            raise StopIteration
+        kind, value = self.ready.get()
+        if kind == "window":
+            return value
+        self.close()
+        if kind == "error":
+            raise value
+        if kind == "lost":
+            raise LogFileError(f"{self.path}: the log reader process ended unexpectedly")
+        raise StopIteration
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        self.stop.set()
+        if self.process.is_alive():
+            self.process.terminate()
+        self.process.join()
+        self.release()
+
+    def __del__(self) -> None:
+        self.close()

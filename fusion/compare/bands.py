@@ -101,11 +101,11 @@ def oracle_error(t_s: np.ndarray, errors: list[np.ndarray], sub_bands: int = ORA
     """3-D RMS (m/s) of the best blend of estimates whose errors are ``errors`` (each (N, 3) m/s, at
     uniform ``t_s`` (N,) s): ``Σ w_i e_i`` with ``Σ w_i = 1`` and real weights of their own in each of
     ``sub_bands`` geometric frequency bands (the DC bin in the lowest), shared by the three axes and
-    chosen by least squares against the error itself — i.e. with the truth known. A complementary
-    filter of these estimates (weights that vary with frequency, fixed in time, chosen without the
-    truth) does no better, up to how far its best weights vary within one band: a target below this
-    is out of reach of any blend of them. Parseval over the rfft bins (DC and Nyquist once, the
-    others twice)."""
+    chosen by least squares against the error itself — i.e. with the truth known (in the lowest
+    bands, a handful of bins, the fit is optimistic). A zero-phase complementary filter of these
+    estimates (real weights that vary with frequency, chosen without the truth) does no better, up
+    to how far its best weights vary within one band; a filter with phase is not bounded by it.
+    Parseval over the rfft bins (DC and Nyquist once, the others twice)."""
     dt = _uniform_step(t_s)
     n = len(t_s)
     spectra = [np.fft.rfft(np.asarray(e, dtype=float), axis=0) for e in errors]  # (F, 3) each
@@ -114,7 +114,7 @@ def oracle_error(t_s: np.ndarray, errors: list[np.ndarray], sub_bands: int = ORA
     weight[0] = 1.0
     if n % 2 == 0:
         weight[-1] = 1.0
-    edges = np.concatenate([[0.0], np.geomspace(freq[1], freq[-1], sub_bands)[1:-1], [np.inf]])
+    edges = np.concatenate([[0.0], np.geomspace(freq[1], freq[-1], sub_bands + 1)[1:-1], [np.inf]])
     power = 0.0
     for lo, hi in zip(edges[:-1], edges[1:], strict=True):
         sel = (freq >= lo) & (freq < hi)

@@ -83,8 +83,8 @@ smoother's σ follows the configured, widened input noise; on a rigid pole with 
 velocity (0.1 mm/s, configured 3) it is 2 × the Δv error, and the blend's σ with it (z 0.56:
 conservative). There the rigid-body formula is nearly exact, and the total target (0.6 × its
 0.44 mm/s, 0.26) is what the best blend of every method in the run reaches with weights per
-frequency band fitted to the truth itself (:func:`fusion.compare.bands.oracle_error`: 0.24 mm/s for
-``v_mu``; 0.29 for ``v_adv`` against a target of 0.27; bench/RESULTS.md ``motion``); polecal, 0.54.
+frequency band fitted to the truth itself (:func:`fusion.compare.bands.oracle_error`: 0.23 mm/s for
+``v_mu``; 0.28 for ``v_adv`` against a target of 0.27; bench/RESULTS.md ``motion``); polecal, 0.54.
 """
 
 from __future__ import annotations

@@ -19,6 +19,7 @@ from acq.log.reader import iter_messages, open_log, topics
 from acq.log.windows import (
     Gx3BatchDecoder,
     PhinsBatchDecoder,
+    _Clocked,
     _Gx3StreamDecoder,
     _PhinsStreamDecoder,
     iter_log_windows,
@@ -199,6 +200,43 @@ def test_windows_read_in_a_child_process_are_the_same(dive):
     assert next(early).index == 0
     early.close()  # a consumer that stops early ends the reader
     assert not readers[0].is_alive()
+    never = iter_log_windows(path, window_s=40.0, background=True)
+    reader = [p for p in multiprocessing.active_children() if p.name == "polecal-log-reader"][0]
+    never.close()  # even before its first window
+    assert not reader.is_alive()
+
+
+def test_a_sample_without_device_time_host_stamps_its_windows_and_the_clock_resumes_after_it():
+    """A device sample without a device time (an NMEA epoch that lost its time sentence) makes the
+    windows whose buffer holds it host-stamped, as the whole-record reader does; once it has left
+    the buffer the segmentation pass starts afresh there (acq.clock.discipline.OfflineDiscipline
+    ``start``) and the stamps are disciplined again: every sample once, in order."""
+    from acq.clock.discipline import discipline_offline
+
+    rng = np.random.default_rng(0)
+    n = 100 * 900
+    true = np.arange(n) * 0.01
+    host = 1000.0 + true + 2e-3 + rng.exponential(3e-4, n)
+    dev = true * (1 + 20e-6)
+    dev[500] = np.nan
+    clocked = _Clocked()
+    clocked.add(host, dev, {"row": np.arange(n)})
+    rows, stamps, end = [], [], 1000.0 + 180.0
+    while True:
+        final = end > host[-1]
+        t, table = clocked.take(end, 60.0, final)
+        rows.append(table["row"] if len(t) else np.empty(0, int))
+        stamps.append(t)
+        if final:
+            break
+        end += 180.0
+    np.testing.assert_array_equal(np.concatenate(rows), np.arange(n))
+    t = np.concatenate(stamps)
+    assert np.all(np.diff(t) > 0)
+    later = slice(100 * 300, n)  # windows whose buffers no longer hold the sample: disciplined
+    clean = discipline_offline(dev[501:], host[501:]).t_s[later.start - 501:]
+    assert np.max(np.abs(t[later] - clean)) < 50e-6
+    assert np.max(np.abs(t[later] - host[later])) > 1e-4  # not the host times
 
 
 def test_windows_without_the_gx3_orientation_are_otherwise_the_same(dive):

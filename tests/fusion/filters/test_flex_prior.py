@@ -79,7 +79,7 @@ def test_on_a_rigid_pole_with_a_clean_phins_velocity_every_band_is_within_target
 
 @pytest.mark.xfail(strict=True, reason="total 0.54 mm/s (600 s) against 0.6 × 0.44 of the rigid-body formula, which "
                                        "a clean PHINS velocity on a rigid pole makes nearly exact: the target is what "
-                                       "a blend of every method with weights fitted to the truth reaches (0.24; "
+                                       "a blend of every method with weights fitted to the truth reaches (0.23; "
                                        "bench/RESULTS.md motion, oracle)")
 def test_on_a_rigid_pole_with_a_clean_phins_velocity_the_total_is_within_target(clean_velocity_dive):
     ok, misses = verdict(clean_velocity_dive["v_mu_ned_mps"])
