@@ -11,8 +11,8 @@ import numpy as np
 
 from calib import frames
 
-__all__ = ["cross", "cross_matrix_t", "matvec", "matvec_t", "quat_matrix", "quat_product", "rotate_by",
-           "rotvec_matrix", "rotvec_quat", "slerp", "tilt_from_displacement"]
+__all__ = ["cross", "cross_matrix_t", "diag_congruence", "matvec", "matvec_t", "quat_matrix", "quat_product",
+           "rotate_by", "rotvec_matrix", "rotvec_quat", "slerp", "tilt_from_displacement"]
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -56,6 +56,12 @@ def matvec(r: np.ndarray, v: np.ndarray) -> np.ndarray:
 def matvec_t(r: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``Rᵀ v`` (N, 3)."""
     return np.einsum("nji,nj->ni", r, np.broadcast_to(v, (len(r), 3)))
+
+
+def diag_congruence(A: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """diag(A P Aᵀ) (L, 3) for A (L, 3, 3) and P (3, 3) or (L, 3, 3): a covariance's variances in
+    another frame."""
+    return np.sum(np.matmul(A, P) * A, axis=2)
 
 
 def quat_matrix(q: np.ndarray) -> np.ndarray:

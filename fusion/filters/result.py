@@ -34,7 +34,7 @@ import numpy as np
 
 from fusion.model.deltas import head_delta_v, mu_world_velocity
 from fusion.model.inputs import FusionInputs
-from fusion.rowwise import cross, matvec, quat_matrix
+from fusion.rowwise import cross, diag_congruence, matvec, quat_matrix
 
 __all__ = ["RECORD_KEYS", "FusionEvent", "FusionResult", "compute_outputs"]
 
@@ -122,11 +122,6 @@ class FusionResult:
         return cls(**out)
 
 
-def _diag_congruence(A: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """diag(A P Aᵀ) (L, 3) for A (L, 3, 3) and P (3, 3) or (L, 3, 3)."""
-    return np.sum(np.matmul(A, P) * A, axis=2)
-
-
 def compute_outputs(model, chunk: FusionInputs, x: np.ndarray, cov_dv: np.ndarray, var_bg: np.ndarray,
                     var_ba: np.ndarray) -> dict[str, np.ndarray]:
     """Output columns (module docstring) of states ``x`` (L, n) of ``model`` at the samples ``chunk``.
@@ -148,9 +143,9 @@ def compute_outputs(model, chunk: FusionInputs, x: np.ndarray, cov_dv: np.ndarra
     sig_dv = np.sqrt(np.broadcast_to(np.diagonal(cov, axis1=-2, axis2=-1), (L, 3)))
     return {
         "dv_b_mps": dv, "sigma_dv_b_mps": np.array(sig_dv), "cov_dv_b": np.array(np.broadcast_to(cov, (L, 3, 3))),
-        "v_mu_ned_mps": v_mu, "sigma_v_mu_ned_mps": np.sqrt(_diag_congruence(R_bw, cov) + var_v),
+        "v_mu_ned_mps": v_mu, "sigma_v_mu_ned_mps": np.sqrt(diag_congruence(R_bw, cov) + var_v),
         "v_adv_ned_mps": v_adv,
-        "sigma_v_adv_ned_mps": np.sqrt(_diag_congruence(R_bw @ M, cov) + var_v),
+        "sigma_v_adv_ned_mps": np.sqrt(diag_congruence(R_bw @ M, cov) + var_v),
         "gyro_bias_radps": parts["gyro_bias"], "sigma_gyro_bias_radps": np.sqrt(np.broadcast_to(var_bg, (L, 3))),
         "accel_bias_mps2": parts["accel_bias"],
         "sigma_accel_bias_mps2": np.sqrt(np.broadcast_to(var_ba, (L, 3))),

@@ -102,7 +102,7 @@ from fusion.errors import FusionError
 from fusion.filters.full import FullOptions
 from fusion.model.inputs import FusionInputs, Geometry
 from fusion.model.noise import ImuNoise
-from fusion.rowwise import matvec, quat_matrix, rotate_by
+from fusion.rowwise import diag_congruence, matvec, quat_matrix, rotate_by
 
 FIT_LAG_S = 5.0
 """Longest lag of :func:`structure_fit`, s: the acceleration error of the strapdown (the flex tilt's
@@ -137,14 +137,14 @@ class StrapdownOptions:
                 raise FusionError(f"strapdown option {name} must be positive, got {value!r}")
 
 
-def world_acceleration(inputs: FusionInputs, geometry: Geometry, tilt: np.ndarray, accel_bias: np.ndarray
-                       ) -> np.ndarray:
+def world_acceleration(inputs: FusionInputs, geometry: Geometry, tilt: np.ndarray, accel_bias: np.ndarray,
+                       R_bw: np.ndarray) -> np.ndarray:
     """``a_μ,w`` (N, 3) m/s², NED: the GX3 specific force (bias ``accel_bias`` (N, 3) m/s², μ, removed)
-    turned into NED through the flex tilt ``tilt`` (N, 3) rad, b, the mount and the PHINS attitude,
-    gravity added (module docstring)."""
+    turned into NED through the flex tilt ``tilt`` (N, 3) rad, b, the mount and the PHINS attitude
+    ``R_bw`` (N, 3, 3, b → NED), gravity added (module docstring)."""
     f_b = (inputs.f_mu_mps2 - accel_bias) @ geometry.R_mu_b.T
     (f_tip,) = rotate_by(tilt, f_b)
-    a = matvec(quat_matrix(inputs.q_b_to_w), f_tip)
+    a = matvec(R_bw, f_tip)
     a[:, 2] += GRAVITY_MPS2
     return a
 
@@ -530,7 +530,8 @@ class VelocityBlend:
             return []
         if not np.array_equal(inputs.t_s, result.t_s):
             raise FusionError("velocity blend: the result rows are not the inputs' rows")
-        a = world_acceleration(inputs, self.geometry, result.flex_tilt_rad, result.accel_bias_mps2)
+        R_bw = quat_matrix(inputs.q_b_to_w)  # the PHINS attitude, b → NED, of every row
+        a = world_acceleration(inputs, self.geometry, result.flex_tilt_rad, result.accel_bias_mps2, R_bw)
         v_s = self._velocity(inputs.t_s, a)
         d_all = result.v_mu_ned_mps - v_s
         period = 1.0 / self.options.phins_rate_hz
@@ -543,8 +544,7 @@ class VelocityBlend:
         self.next_row_t = next_t
         picked = candidates[rows]
         t_rows, d_rows, beta = inputs.t_s[picked], d_all[picked], result.beta[picked]
-        R = quat_matrix(inputs.q_b_to_w[picked])  # Δv's covariance is in b; d, and the drift's axes, in NED
-        var_dv = np.einsum("nij,njk,nik->ni", R, result.cov_dv_b[picked], R)
+        var_dv = diag_congruence(R_bw[picked], result.cov_dv_b[picked])  # Δv's covariance is in b; d in NED
         self.rows_d = np.concatenate([self.rows_d[-FIT_ROWS_MAX:], d_rows])
         first = len(self.rows_d) - len(picked)  # where this chunk's rows start in rows_d
         counts = self.count + 1 + np.arange(len(picked))  # each row's count: a fit comes before its row
@@ -558,7 +558,7 @@ class VelocityBlend:
                 self._fit(period, first + stop + 1)
             start = stop
         self.count += len(picked)
-        self.held.append((result, v_s, self._torsion(inputs, result), a))
+        self.held.append((result, v_s, self._torsion(inputs, result, R_bw), a))
         return [] if self.exact else self._emit(float(inputs.t_s[-1]) - self.options.lag_s)
 
     def _fit(self, period: float, upto: int) -> None:
@@ -576,9 +576,10 @@ class VelocityBlend:
         floor = np.maximum(beta, 1.0) * self.q_accel + self.q_attitude
         return np.maximum(self.q_fit[None, :], floor[:, None]) + self.q_tilt[None, :]
 
-    def _torsion(self, inputs: FusionInputs, result) -> np.ndarray:
+    def _torsion(self, inputs: FusionInputs, result, R_bw: np.ndarray) -> np.ndarray:
         """Variance (N, 3) m²/s², NED, the pole's torsion adds to the head velocity (module docstring):
-        ``|R_bw (ê × r_a⊥)|²`` per axis times the axial rate's variance above its noise."""
+        ``|R_bw (ê × r_a⊥)|²`` per axis (``R_bw`` (N, 3, 3) the PHINS attitude) times the axial rate's
+        variance above its noise."""
         w = (inputs.omega_mu_radps - result.gyro_bias_radps) @ self.geometry.R_mu_b.T - inputs.omega_b_radps
         x = (w @ self.pole_axis) ** 2
         t = inputs.t_s
@@ -592,7 +593,7 @@ class VelocityBlend:
 
         power, _ = lfilter([1.0 - a], [1.0, -a], x, zi=[a * prev])
         self.torsion_power = float(power[-1])
-        arm = matvec(quat_matrix(inputs.q_b_to_w), np.broadcast_to(self.torsion_arm, (len(t), 3)))
+        arm = matvec(R_bw, np.broadcast_to(self.torsion_arm, (len(t), 3)))
         return arm**2 * np.maximum(power - noise, 0.0)[:, None]
 
     def _bandlimited(self, count: int) -> list[np.ndarray]:

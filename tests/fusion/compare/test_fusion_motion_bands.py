@@ -180,7 +180,7 @@ class _FitOnlyBlend:
             def _intensity(self, beta):
                 return np.broadcast_to(np.maximum(self.q_fit, self.q_accel + self.q_attitude), (len(beta), 3))
 
-            def _torsion(self, inputs, result):
+            def _torsion(self, inputs, result, R_bw):
                 return np.zeros((len(result), 3))
 
         return FitOnly(geo, noise, options, exact=True)

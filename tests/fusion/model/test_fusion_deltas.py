@@ -13,7 +13,14 @@ import pytest
 from calib import frames
 from fusion.model import deltas
 from fusion.model.inputs import Geometry
-from fusion.rowwise import cross_matrix_t, quat_matrix, rotate_by, rotvec_matrix, tilt_from_displacement
+from fusion.rowwise import (
+    cross_matrix_t,
+    diag_congruence,
+    quat_matrix,
+    rotate_by,
+    rotvec_matrix,
+    tilt_from_displacement,
+)
 from fusion.sim import simulate
 from fusion.sim.world import World
 
@@ -139,6 +146,11 @@ def test_rowwise_helpers_match_scipy():
     e = rotate_by(tilt, pole)[0]
     np.testing.assert_allclose(np.cross(e, pole + s), 0.0, atol=1e-15)  # along pole + s …
     assert np.allclose(tilt @ pole, 0.0, atol=1e-15)                     # … without torsion
+    M = rng.normal(size=(50, 3, 3))
+    P = M @ np.transpose(M, (0, 2, 1))  # covariances, one per row
+    R = quat_matrix(q)
+    explicit = np.array([np.diag(r @ p @ r.T) for r, p in zip(R, P, strict=True)])
+    np.testing.assert_allclose(diag_congruence(R, P), explicit, atol=1e-13)
 
 
 def test_rowwise_slerp_and_product_match_scipy():
