@@ -154,11 +154,13 @@ class LinearRecursion:
         if not np.allclose(V @ np.diag(lam) @ W, self.A, atol=1e-10 * max(1.0, np.abs(self.A).max())):
             return False
         keep = np.array(keep)
-        self.lam = lam[keep]
-        self.real = real[keep]
-        weight = np.where(self.real, 1.0, 2.0)
-        self.W2 = np.vstack([W[keep].real, W[keep].imag])                      # (2 modes, n): Re, Im rows
-        self.V2 = np.hstack([V[:, keep].real * weight, -V[:, keep].imag * weight])  # (n, 2 modes)
+        real_keep = keep[real[keep]]
+        pair_keep = keep[~real[keep]]
+        self.lam_real = lam[real_keep].real
+        self.lam_pair = lam[pair_keep]
+        # Mode coordinates, n of them: the real modes, then the pairs' real parts, then their imaginary parts.
+        self.W2 = np.vstack([W[real_keep].real, W[pair_keep].real, W[pair_keep].imag])                  # (n, n)
+        self.V2 = np.hstack([V[:, real_keep].real, 2.0 * V[:, pair_keep].real, -2.0 * V[:, pair_keep].imag])  # (n, n)
         return True
 
     def run(self, c: np.ndarray, x0: np.ndarray, block: int = 16384) -> np.ndarray:
@@ -179,18 +181,15 @@ class LinearRecursion:
     def _run_block(self, c: np.ndarray, z0: np.ndarray):
         from scipy.signal import lfilter  # at first use (module docstring: start-up)
 
-        m = len(self.lam)
-        g = self.W2 @ np.ascontiguousarray(c.T)             # (2 modes, L): real parts, then imaginary
-        out = np.empty_like(g)
-        for i, lam in enumerate(self.lam):
-            if self.real[i]:
-                lr = lam.real
-                out[i] = lfilter([1.0], [1.0, -lr], g[i], zi=[lr * z0[i]])[0]
-                out[m + i] = 0.0
-            else:
-                zc = lfilter([1.0], [1.0, -lam], g[i] + 1j * g[m + i], zi=[lam * (z0[i] + 1j * z0[m + i])])[0]
-                out[i], out[m + i] = zc.real, zc.imag
-        return (self.V2 @ out).T, out[:, -1].copy()
+        r, p = len(self.lam_real), len(self.lam_pair)
+        g = self.W2 @ c.T  # (n, L) in mode coordinates (_modes); BLAS reads c transposed, no copy
+        for i, lam in enumerate(self.lam_real):
+            g[i] = lfilter([1.0], [1.0, -lam], g[i], zi=[lam * z0[i]])[0]
+        for i, lam in enumerate(self.lam_pair):
+            re, im = r + i, r + p + i
+            zc = lfilter([1.0], [1.0, -lam], g[re] + 1j * g[im], zi=[lam * (z0[re] + 1j * z0[im])])[0]
+            g[re], g[im] = zc.real, zc.imag
+        return g.T @ self.V2.T, g[:, -1].copy()  # (L, n) C-ordered: a transposed copy costs more than the product
 
     def _doubling(self, c: np.ndarray, x0: np.ndarray) -> np.ndarray:
         """Hillis–Steele scan: after pass j, row k holds Σ_{i=k−2^j+1..k} A^{k−i} c_i."""

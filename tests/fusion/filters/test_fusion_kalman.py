@@ -77,6 +77,8 @@ def test_linear_recursion_equals_the_plain_loop(kind):
     np.testing.assert_allclose(got, ref, atol=1e-8 * max(1.0, np.abs(ref).max()))
     if kind == "jordan":
         assert not rec.eigen
+    if kind == "random":  # real modes and a complex pair, both in their mode coordinates
+        assert rec.eigen and len(rec.lam_real) == 4 and len(rec.lam_pair) == 1
 
 
 def test_rts_smoother_equals_the_batch_least_squares_solution():
