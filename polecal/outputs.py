@@ -91,15 +91,14 @@ def write_json(path: str | os.PathLike, obj) -> None:
 
 class StagedOutputs:
     """A command's output files (module docstring). A context manager: on a normal exit every
-    staged file is renamed into place; on an exception every temporary file is removed, except on
-    Ctrl-C with ``keep_on_interrupt`` (a writer that leaves a valid file up to the interruption,
-    such as ``polecal fuse``): then the files are put in place and :attr:`kept` names them."""
+    staged file is renamed into place and :attr:`written` names them; on an exception (Ctrl-C
+    included) every temporary file is removed. A command that stops cleanly on Ctrl-C
+    (:mod:`polecal.stop`) ends normally with valid files, which are then put in place."""
 
-    def __init__(self, inputs=(), *, keep_on_interrupt: bool = False):
+    def __init__(self, inputs=()):
         self._inputs = {Path(p).resolve(): str(p) for p in inputs if p is not None}
         self._staged: list[tuple[Path, Path, str]] = []  # (temporary, target, option)
-        self.keep_on_interrupt = keep_on_interrupt
-        self.kept: list[Path] = []
+        self.written: list[Path] = []
         self.unwritten: list[str] = []  # "OPTION TARGET" of the outputs the command had nothing to write into
 
     def add(self, path: str | os.PathLike | None, option: str, *, plot: bool = False) -> Path | None:
@@ -157,9 +156,7 @@ class StagedOutputs:
 
     def __exit__(self, kind, exc, tb) -> None:
         if kind is None:
-            self.commit()
-        elif kind is KeyboardInterrupt and self.keep_on_interrupt:
-            self.kept = self.commit()
+            self.written = self.commit()
         else:
             written = [str(target) for temp, target, _ in self._staged if temp.exists()]
             removed = f" [partial {', '.join(written)} removed: a failed run writes nothing]" if written else ""

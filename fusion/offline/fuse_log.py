@@ -52,7 +52,7 @@ from acq.errors import LogFileError
 from acq.log.reader import open_log
 from acq.log.windows import LogWindow, iter_log_windows
 from acq.samples import NavSamples
-from calib.config import Config, to_dict
+from calib.config import CalibrationConfig, Config, to_dict
 from calib.errors import ConfigError
 from fusion.errors import FusionError
 from fusion.filters import StrapdownOptions, iter_offline
@@ -152,8 +152,19 @@ def load_alignment(path: str | Path) -> Alignment:
         raise ConfigError(f"{path}: alignment key 'q_b_to_mu' = {q.tolist()} is not a unit quaternion")
     ref = doc.get("reference_epoch_s")
     return Alignment(q / np.linalg.norm(q), _numbers(doc, "gyro_bias_radps", 3, path),
-                     _numbers(doc, "time_offset_s", None, path), _numbers(doc, "clock_skew_ppm", None, path),
+                     _in_range(_numbers(doc, "time_offset_s", None, path), "time_offset_s", path),
+                     _in_range(_numbers(doc, "clock_skew_ppm", None, path), "clock_skew_ppm", path),
                      _numbers(doc, "reference_epoch_s", None, path) if ref is not None else None, str(path))
+
+
+def _in_range(value: float, key: str, path) -> float:
+    """``value`` of alignment key ``key``, within the range the config's ``[calibration]`` section
+    allows for the same key (:class:`calib.config.CalibrationConfig`)."""
+    meta = {f.name: f.metadata for f in dataclasses.fields(CalibrationConfig)}[key]
+    if not meta["low"] <= value <= meta["high"]:
+        raise ConfigError(f"{path}: alignment key {key!r} = {value:g} is outside [{meta['low']:g}, {meta['high']:g}] "
+                          "(the range the config's [calibration] allows; was the file edited by hand?)")
+    return value
 
 
 @dataclass
@@ -191,8 +202,9 @@ class _Inputs:
     """Windows → fusion input chunks (one window behind, for the PHINS epochs after it)."""
 
     def __init__(self, windows: Iterator[LogWindow], alignment: Alignment, current: CurrentStream | None,
-                 summary: FuseSummary, path, on_window: Callable[[float], None]):
+                 summary: FuseSummary, path, on_window: Callable[[float], None], stop=None):
         self.windows = windows
+        self.stop = stop
         self.on_window = on_window
         self.alignment = alignment
         self.current = current
@@ -207,6 +219,9 @@ class _Inputs:
         prev_tail: NavSamples | None = None
         held: LogWindow | None = None
         for window in self.windows:
+            if self.stop is not None and self.stop.is_set():  # the input ends here, as a log would
+                self.summary.interrupted = True
+                break
             self._check(window)
             self.read_s = window.read_s
             self.on_window(window.read_s)
@@ -272,7 +287,7 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
              smooth: bool = True, span: tuple[float, float] | None = None, csv=None,
              export: CurrentExport | None = None, progress: Callable[[float, FuseSummary], None] | None = None,
              window_s: float = 180.0, lag_s: float = LAG_S, run_config: dict | None = None,
-             background: bool = True) -> FuseSummary:
+             background: bool = True, stop=None) -> FuseSummary:
     """Fuse the log at ``log`` into the MCAP log ``out`` (module docstring); returns a summary.
 
     span : (t0, t1) s from the log's first message, or None. csv : motion CSV path or None.
@@ -283,8 +298,12 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
     background : read and decode the log, and write ``out``, in two child processes
     (:func:`~acq.log.windows.iter_log_windows`, :class:`~fusion.offline.fused_log.FusedLogWriter`),
     overlapping the fusion on a second core; the outputs are the same.
-    A Ctrl-C (KeyboardInterrupt) closes the outputs — valid up to the last result — and
-    propagates.
+    stop : a :class:`threading.Event` (or anything with ``is_set()``), e.g. set by Ctrl-C
+    (:mod:`polecal.stop`): once it is set, the input ends at the next window, as if the log ended
+    there — the filter and smoother give out what they hold, and every output closes at the same
+    fused sample (the motion, its CSV, the current and its exports alike); ``summary.interrupted``
+    says so (with ``gx3_samples`` 0 when it came before anything was fused: ``out`` holds no fusion).
+    A KeyboardInterrupt raised inside (no ``stop``) closes the outputs where each was and propagates.
     """
     started = time.perf_counter()
     info = open_log(log)
@@ -319,8 +338,8 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
     has_adv = "/adv/raw" in info.topics
     current = CurrentStream(geometry.q_b_to_adv) if has_adv else None
     adv_settings = {"fs_hz": config.adv.sample_rate_hz, "coord_system": config.adv.coord_system}
-    windows = iter_log_windows(log, window_s=window_s, span=absolute, info=info, background=background,
-                               adv_settings=adv_settings, orientation=False)  # the fusion does not use it
+    reader = windows = iter_log_windows(log, window_s=window_s, span=absolute, info=info, background=background,
+                                        adv_settings=adv_settings, orientation=False)  # the fusion does not use it
     if background:
         import scipy.signal  # noqa: F401 — the fusion's first block needs it (fusion.filters.kalman: start-up);
         # imported while the reader's child decodes the first window, which would otherwise be waited for
@@ -345,7 +364,7 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
     def on_window(read_s: float) -> None:
         report()
 
-    inputs = _Inputs(windows, alignment, current, summary, log, on_window)
+    inputs = _Inputs(windows, alignment, current, summary, log, on_window, stop)
     motion_csv = MotionCsv(csv) if csv is not None else None
     try:
         with FusedLogWriter(out, background=background, geometry=geometry) as writer:
@@ -384,13 +403,14 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
         summary.interrupted = True
         raise
     finally:
+        reader.close()  # the reading child, if the input ended early
         if motion_csv is not None:
             motion_csv.close()
         if export is not None:
             export.close()
         summary.wall_s = time.perf_counter() - started
         summary.log_span_s = 0.0 if first_t is None else float(last_t - first_t)
-    if summary.gx3_samples == 0:
+    if summary.gx3_samples == 0 and not summary.interrupted:
         raise FusionError(f"{log}: no GX3 sample overlaps the PHINS data"
                           + (" in the window" if span is not None else "") + ": nothing fused")
     if has_adv and summary.adv_samples == 0:

@@ -118,8 +118,9 @@ def _log_live(args, out: Path):
     from acq.log.reader import topics
     from acq.record.logger import DeviceSpec, run_logger
     from calib.config import load_config, to_dict
-    from polecal.commands.log import StatusPrinter, install_stop_signals
+    from polecal.commands.log import StatusPrinter
     from polecal.mock_devices import MockDevices
+    from polecal.stop import install_stop_signals
 
     config = load_config()
     if out.exists():

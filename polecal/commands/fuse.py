@@ -18,23 +18,27 @@ motion per GX3 sample. --current-csv and --netcdf write the current product of f
 unlimited time dimension and the 1 s and 1 min averages). --window T0:T1 is in seconds from
 the log's first message. Every output is checked before the work starts and written under a
 temporary name beside it, renamed into place when the fusion has succeeded: a failure leaves
-the files as they were. Ctrl-C keeps a valid FUSED.mcap (and the other outputs) holding what
-was fused so far, and names them. A run whose filter never converged, or whose every current
-sample carries a quality flag, still exits 0 — its files are complete and each sample says what
-it is worth — but the summary line and WARNING lines say so; a non-zero exit always means that
-nothing was written. A PHINS without body rates and specific force (NMEA only)
-has them derived from its attitude and velocity.
+the files as they were. Ctrl-C (or SIGTERM) ends the input where the fusion is, as if the log
+ended there: every file is closed at the same fused sample, valid, put in place and named, and the
+exit status is 130; a second Ctrl-C stops at once and writes nothing, as does a Ctrl-C before
+anything was fused. A run whose filter never converged, or whose every current sample carries a
+quality flag, still exits 0 — its files are complete and each sample says what it is worth — but
+the summary line and WARNING lines say so; an error (exit 1) always means that nothing was
+written. A PHINS without body rates and specific force (NMEA only) has them derived from its
+attitude and velocity.
 """
 
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from pathlib import Path
 
 from polecal.commands.logwindow import add_log_arguments
 from polecal.outputs import OutputError, StagedOutputs
 from polecal.progress import Progress as ProgressLine
+from polecal.stop import install_stop_signals
 
 HELP = "fuse a log: pole motion (Δv) and ocean current, written to MCAP / CSV"
 
@@ -91,7 +95,7 @@ def run(args) -> int:
         return status
     if args.netcdf is not None and Path(args.netcdf).suffix != ".nc":
         raise OutputError(f"--netcdf {args.netcdf}: the file name must end in .nc")
-    outputs = StagedOutputs(inputs=[args.log, args.config, args.calib], keep_on_interrupt=True)
+    outputs = StagedOutputs(inputs=[args.log, args.config, args.calib])
     out = outputs.add(args.out, "--out")
     csv = outputs.add(args.csv, "--csv")
     current_csv = outputs.add(args.current_csv, "--current-csv")
@@ -111,20 +115,35 @@ def run(args) -> int:
         export = CurrentExport(current_csv, netcdf,
                                attrs={"source": f"polecal fuse {args.log}", "fusion_model": args.model})
     command = {"log": str(args.log), "calib": args.calib, "window": args.window}
+    stop = threading.Event()
+    restore_signals = install_stop_signals(stop, again_interrupts=True)  # polecal.stop; until the files are in place
+    nothing_fused = False
     try:
         with outputs:
             summary = fuse_log(args.log, out, config=config, alignment=alignment, model=args.model,
                                smooth=not args.no_smooth, span=args.window, csv=csv, export=export,
-                               progress=progress, run_config={"command": command})
+                               progress=progress, run_config={"command": command}, stop=stop)
+            nothing_fused = summary.interrupted and summary.gx3_samples == 0
+            if nothing_fused:
+                raise KeyboardInterrupt  # no file is worth putting in place of what may be there
     except KeyboardInterrupt:
         progress.line.close()
-        if outputs.kept:
-            print(f"polecal fuse: interrupted; kept what was fused so far, each file valid: "
-                  f"{', '.join(map(str, outputs.kept))}", file=sys.stderr)
-        raise
+        print(f"polecal fuse: interrupted {'before anything was fused' if nothing_fused else 'again'}; "
+              "no file written, existing ones left as they were", file=sys.stderr)
+        return 130
     finally:
+        restore_signals()
         progress.line.close()  # an error message starts on a clean line
     progress.done(summary, args.out)
     for output in outputs.unwritten:
-        print(f"note: {output} not written: nothing to put in it (see the notes above)", file=sys.stderr)
+        earlier = Path(output.split(" ", 1)[1])
+        print(f"note: {output} not written: nothing to put in it"
+              + (f" ({earlier} is left as it was, from an earlier run)" if earlier.exists() else "")
+              + (" before the interruption" if summary.interrupted else " (see the notes above)"), file=sys.stderr)
+    if summary.interrupted:
+        print(f"polecal fuse: interrupted; every file holds the same {summary.log_span_s:.1f} s of "
+              f"fused log, each valid: {', '.join(map(str, outputs.written))}", file=sys.stderr)
+        return 130
+    if stop.is_set():
+        print("note: Ctrl-C came after the whole log was read: the files are complete", file=sys.stderr)
     return 0

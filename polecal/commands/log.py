@@ -18,13 +18,12 @@ from __future__ import annotations
 
 import argparse
 import shlex
-import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
 
 from polecal.commands.options import add_device_arguments, positive_float
+from polecal.stop import install_stop_signals
 
 HELP = "record the devices into an MCAP log (runs until Ctrl-C)"
 EXIT_NO_VALID_FRAME = 3
@@ -75,18 +74,6 @@ def start_live_view(address: tuple[str, int] | None, specs=(), *, fusion: bool =
     print(f"Foxglove live view: {server.url} (Foxglove or Lichtblick: Open connection → Foxglove WebSocket)",
           file=sys.stderr, flush=True)
     return server
-
-
-def install_stop_signals(stop: threading.Event) -> Callable[[], None]:
-    """SIGINT and SIGTERM set ``stop`` (the log is then finalised, not cut); returns a function
-    that puts the previous handlers back."""
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-
-    def restore() -> None:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-
-    return restore
 
 
 class StatusPrinter:

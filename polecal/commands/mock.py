@@ -65,9 +65,9 @@ def log_command(paths: dict[str, str], bauds: dict[str, int], phins_protocol: st
 
 def run(args) -> int:
     from calib.config import load_config
-    from polecal.commands.log import install_stop_signals
     from polecal.mock_devices import MockDevices
     from polecal.outputs import check_folder
+    from polecal.stop import install_stop_signals
 
     faults = parse_faults(args.faults)
     config = load_config(args.config)

@@ -35,8 +35,8 @@ def run(args) -> int:
     from acq.link.pty_device import PtyDevice
     from acq.log.reader import open_log
     from acq.log.replay import ReplayEmulator, load_raw_reads, raw_devices
-    from polecal.commands.log import install_stop_signals
     from polecal.outputs import check_folder
+    from polecal.stop import install_stop_signals
 
     if args.link_dir is not None:
         check_folder(args.link_dir, "--link-dir")

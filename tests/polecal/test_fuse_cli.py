@@ -254,15 +254,106 @@ def test_ctrl_c_leaves_a_valid_partial_log(dive, tmp_path, monkeypatch):
     assert info.topics["/fusion/motion"].message_count == 4096 and "/polecal/config" in info.topics
 
 
-def test_ctrl_c_keeps_every_output_valid_and_names_them(dive, tmp_path, monkeypatch, capsys):
-    _, log, calib, _, _ = dive
-    interrupt_on_second_block(monkeypatch)
-    out, csv = tmp_path / "partial.mcap", tmp_path / "motion.csv"
-    code = main([str(a) for a in ("fuse", log, "--calib", calib, "--no-smooth", "--out", out, "--csv", csv)])
+@pytest.fixture(scope="module")
+def long_dive(tmp_path_factory):
+    """A 600-s dive: four windows of the reader (180 s each), so a Ctrl-C can come in the middle."""
+    tmp = tmp_path_factory.mktemp("long")
+    return write_sim_log(simulate("dive", 600.0, 4), tmp / "long.mcap", phins_protocol="stdbin")
+
+
+def ctrl_c_at_progress(monkeypatch, *calls: int) -> None:
+    """A real SIGINT to this process at the given calls of the fuse command's progress line (one
+    after each window read, then one per fused block), as a user's Ctrl-C at that point."""
+    from polecal.commands import fuse as fuse_command
+
+    update = fuse_command.Progress.__call__
+    seen = []
+
+    def update_then_interrupt(self, fraction, summary):
+        seen.append(fraction)
+        if len(seen) in calls:
+            os.kill(os.getpid(), signal.SIGINT)  # the handler runs at once, in this thread
+        update(self, fraction, summary)
+
+    monkeypatch.setattr(fuse_command.Progress, "__call__", update_then_interrupt)
+
+
+def fused_rows(path) -> dict:
+    """Rows of the fuse outputs in ``path``'s folder: MCAP topics, motion CSV, current CSV, NetCDF."""
+    import xarray as xr
+
+    info = open_log(path)
+    folder = path.parent
+    with open(folder / "current.csv") as f:
+        current_rows = sum(1 for line in f if line[0].isdigit())
+    with xr.open_dataset(folder / "current.nc") as ds:
+        nc_rows = ds.sizes["time"]
+    motion = np.loadtxt(folder / "motion.csv", delimiter=",", skiprows=1, usecols=0, ndmin=1)
+    return {"motion": info.topics["/fusion/motion"].message_count, "motion_csv": len(motion),
+            "current": info.topics["/fusion/current"].message_count, "current_csv": current_rows,
+            "current_nc": nc_rows, "span_s": float(motion[-1] - motion[0])}
+
+
+def fuse_args(log, folder):
+    return [str(a) for a in ("fuse", log, "--out", folder / "fused.mcap", "--csv", folder / "motion.csv",
+                             "--current-csv", folder / "current.csv", "--netcdf", folder / "current.nc")]
+
+
+def test_ctrl_c_ends_the_input_there_and_every_file_holds_the_same_samples(long_dive, tmp_path, monkeypatch,
+                                                                           capsys):
+    whole = tmp_path / "whole"
+    whole.mkdir()
+    assert main(fuse_args(long_dive, whole)) == 0
+    capsys.readouterr()
+    ctrl_c_at_progress(monkeypatch, 2)  # after the second window is read
+    cut = tmp_path / "cut"
+    cut.mkdir()
+    code = main(fuse_args(long_dive, cut))
     err = capsys.readouterr().err
-    assert code == 130 and "kept what was fused so far" in err and str(out) in err and str(csv) in err
-    assert open_log(out).topics["/fusion/motion"].message_count == 4096
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["motion.csv", "partial.mcap"]
+    assert code == 130, err
+    assert "interrupted; every file holds the same" in err and "current.nc" in err and "motion.csv" in err
+    got, full = fused_rows(cut / "fused.mcap"), fused_rows(whole / "fused.mcap")
+    assert got["motion"] == got["motion_csv"] > 0  # the motion, and its CSV, end at the same sample
+    assert got["current_csv"] == got["current_nc"] >= got["current"] > 0  # (ADV samples without fusion: NaN)
+    assert full["current_csv"] == full["current_nc"] >= full["current"]
+    assert 2 * 180.0 - 10.0 < got["span_s"] < 3 * 180.0 + 10.0 < full["span_s"]  # the input ended at a window
+    assert not [p for p in cut.iterdir() if p.name.startswith(".")]  # no temporary file left
+
+
+def test_the_command_puts_the_ctrl_c_handler_back(dive, tmp_path):
+    _, log, calib, _, _ = dive
+    before = signal.getsignal(signal.SIGINT)
+    assert main([str(a) for a in ("fuse", log, "--calib", calib, "--out", tmp_path / "f.mcap")]) == 0
+    assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_a_second_ctrl_c_stops_at_once_and_leaves_the_files_as_they_were(long_dive, tmp_path, monkeypatch,
+                                                                         capsys):
+    earlier = tmp_path / "fused.mcap"
+    earlier.write_bytes(b"an earlier run's file")
+    ctrl_c_at_progress(monkeypatch, 1, 2)
+    code = main(fuse_args(long_dive, tmp_path))
+    err = capsys.readouterr().err
+    assert code == 130 and "interrupted again; no file written, existing ones left as they were" in err
+    assert earlier.read_bytes() == b"an earlier run's file"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fused.mcap"]  # nothing else, no temporary file
+
+
+def test_ctrl_c_before_anything_is_fused_writes_nothing(long_dive, tmp_path, monkeypatch, capsys):
+    import fusion.offline.fuse_log as fuse_module
+
+    open_windows = fuse_module.iter_log_windows
+
+    def interrupted_while_opening(*args, **kwargs):
+        windows = open_windows(*args, **kwargs)
+        os.kill(os.getpid(), signal.SIGINT)
+        return windows
+
+    monkeypatch.setattr(fuse_module, "iter_log_windows", interrupted_while_opening)
+    code = main(fuse_args(long_dive, tmp_path))
+    err = capsys.readouterr().err
+    assert code == 130 and "interrupted before anything was fused; no file written" in err
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_the_turbulence_screen_alone_raises_no_unusable_warning(dive):
@@ -391,6 +482,11 @@ def test_errors_name_the_problem(dive, tmp_path, capsys):
     bad.write_text(json.dumps({"q_b_to_mu": [1, 0, 0, 0], "gyro_bias_radps": [0, 0, 0], "clock_skew_ppm": 0}))
     code, err = _run(capsys, "fuse", log, "--calib", bad, "--out", out)
     assert code == 1 and "'time_offset_s' is missing" in err
+    for key, value, limits in (("time_offset_s", 1e9, "[-10, 10]"), ("clock_skew_ppm", 1e6, "[-1000, 1000]")):
+        bad.write_text(json.dumps({"q_b_to_mu": [1, 0, 0, 0], "gyro_bias_radps": [0, 0, 0], "time_offset_s": 0,
+                                   "clock_skew_ppm": 0, key: value}))
+        code, err = _run(capsys, "fuse", log, "--calib", bad, "--out", out)
+        assert code == 1 and f"'{key}' = {value:g} is outside {limits}" in err and "bad.json" in err, err
     code, err = _run(capsys, "fuse", log, "--out", tmp_path / "no" / "such" / "dir.mcap")
     assert code == 1 and "does not exist" in err and "dir.mcap" in err
     code, err = _run(capsys, "fuse", log, "--out", log)
