@@ -41,22 +41,27 @@ import ctypes
 import io
 import math
 import os
+import signal
 import sys
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from glob import escape as glob_escape
 from pathlib import Path
 
 import numpy as np
 
+from acq.atomic_file import discard
 from acq.errors import PolecalError
 from polecal.commands.options import positive_int
-from polecal.outputs import write_json
+from polecal.outputs import StagedOutputs, check_output, write_json
 
 __all__ = ["SUMMARY_COLUMNS", "TOPIC", "CampaignProgress", "Outcome", "allocate_as_one_run", "extend_parser",
            "log_stem", "route", "run_align_campaign", "run_fuse_campaign", "write_summary"]
 
+STOP_POLL_S = 0.2
+"""Least time between two questions of a task to the scheduler whether the campaign was stopped, s."""
 TOPIC = "polecal-campaign-progress"
 """Dask event topic of the per-log progress: messages ``{"index": i, "fraction": f}``."""
 PROGRESS_INTERVAL_S = 0.5
@@ -172,8 +177,8 @@ class Outcome:
     def row(self) -> dict:
         row = {c: "" for c in SUMMARY_COLUMNS}
         row.update({k: _cell(v) for k, v in self.values.items()})
-        row.update(log=self.log, status=self.status, reason=self.reason, output=self.output,
-                   wall_s=_cell(self.wall_s))
+        row.update(log=self.log, status=self.status, reason=self.reason, output=self.output if self.ok else "",
+                   wall_s=_cell(self.wall_s))  # a log that failed or was interrupted has no file written
         return row
 
 
@@ -220,6 +225,31 @@ class _Reporter:
             return
         self._last = now
         self._worker.log_event(TOPIC, {"index": self.index, "fraction": float(fraction)})
+
+
+class _CampaignStop:
+    """The campaign's Ctrl-C as seen by a task: :meth:`is_set` asks the Dask event the client sets
+    (:func:`_execute`), at most every :data:`STOP_POLL_S`; never set outside a Dask worker."""
+
+    def __init__(self, name: str | None):
+        self.name, self._event, self._asked, self._set = name, None, -math.inf, False
+
+    def is_set(self) -> bool:
+        if self.name is None or self._set or time.monotonic() - self._asked < STOP_POLL_S:
+            return self._set
+        self._asked = time.monotonic()
+        try:
+            from distributed import Event
+
+            self._event = self._event or Event(self.name)
+            self._set = bool(self._event.is_set())
+        except (ValueError, OSError, TimeoutError):  # not on a worker, or the scheduler gone
+            self._set = False
+        return self._set
+
+
+class _Stopped(Exception):
+    """A task that ended its log early on the campaign's Ctrl-C: its staged files are removed."""
 
 
 class _CurrentStatistics:
@@ -324,25 +354,35 @@ def fuse_task(index: int, plan: dict) -> Outcome:
     allocate_as_one_run()
     started = time.perf_counter()
     outcome = Outcome(plan["log"], output=plan["shown"])
+    stop = _CampaignStop(plan.get("stop"))
     try:
+        if stop.is_set():
+            raise _Stopped
         config, args = plan["config"], plan["args"]
         alignment = plan["alignment"]
+        outputs = StagedOutputs(inputs=[plan["path"]])  # as a one-log run: in place only when it succeeded
+        temp = {name: outputs.add(plan[name], "--out-dir") for name in ("out", "csv", "current_csv", "netcdf")}
         export = None
         if plan["current_csv"] or plan["netcdf"]:
-            export = CurrentExport(plan["current_csv"], plan["netcdf"],
+            export = CurrentExport(temp["current_csv"], temp["netcdf"],
                                    attrs={"source": f"polecal fuse {plan['log']}", "fusion_model": args["model"]})
         stats = _CurrentStatistics(export)
         command = {"log": plan["log"], "calib": plan["calib"], "window": args["window"]}
-        with contextlib.redirect_stderr(io.StringIO()):
-            summary = fuse_log(plan["path"], plan["out"], config=config, alignment=alignment, model=args["model"],
-                               smooth=not args["no_smooth"], span=args["window"], csv=plan["csv"], export=stats,
-                               progress=_Reporter(index), run_config={"command": command}, background=False)
+        with contextlib.redirect_stderr(io.StringIO()), outputs:
+            summary = fuse_log(plan["path"], temp["out"], config=config, alignment=alignment, model=args["model"],
+                               smooth=not args["no_smooth"], span=args["window"], csv=temp["csv"], export=stats,
+                               progress=_Reporter(index), run_config={"command": command}, background=False,
+                               stop=stop)
+            if summary.interrupted:
+                raise _Stopped  # a campaign keeps whole logs only: this one is fused again by a new run
         used = alignment or Alignment.from_config(config)
         events = [f"{kind} {n}" for kind, n in sorted(summary.events.items())]
         flags = [f"{kind} {n}" for kind, n in sorted(stats.flags.items())]
         outcome.values = {"span_s": summary.log_span_s, "samples": summary.gx3_samples,
                           "adv_samples": summary.adv_samples, **_alignment_values(used), **stats.values(),
                           "flags": "; ".join(events + flags + [f"note: {n}" for n in summary.notes])}
+    except _Stopped:
+        outcome.status, outcome.reason = "interrupted", INTERRUPTED
     except PolecalError as exc:
         outcome.status, outcome.reason = "failed", str(exc)
     except Exception as exc:  # noqa: BLE001 - a campaign reports any failure of one log and goes on
@@ -362,29 +402,33 @@ def align_task(index: int, plan: dict) -> Outcome:
     outcome = Outcome(plan["log"], output=plan["shown"])
     report = _Reporter(index)
     try:
+        if _CampaignStop(plan.get("stop")).is_set():
+            raise _Stopped
         args = plan["args"]
         report(0.0)
         arrays = load_log_arrays(plan["path"], adv=None, orientation=False)  # as polecal align fine reads it
         report(0.5)
         result = solve_fine_arrays(arrays, plan["config"], args["window"], estimate_time=not args["no_time"])
         doc = result.to_json_dict()
-        try:
-            write_json(plan["out"], doc)  # as polecal align fine --json writes it
-        except OSError as exc:
-            raise PolecalError(f"cannot write {plan['out']}: {exc.strerror or exc}") from None
-        if plan["plot"]:
-            from calib import frames
-            from calib.report_plots import plot_fine_align
+        outputs = StagedOutputs(inputs=[plan["path"]])  # as a one-log run: in place only when it succeeded
+        json_path, plot_path = outputs.add(plan["out"], "--json-dir"), outputs.add(plan["plot"], "--plot", plot=True)
+        with outputs:
+            outputs.write(json_path, write_json, doc)  # as polecal align fine --json writes it
+            if plot_path is not None:
+                from calib import frames
+                from calib.report_plots import plot_fine_align
 
-            nav = arrays.phins
-            q_b_to_w = frames.quat_from_rph(nav.roll_rad, nav.pitch_rad, nav.heading_rad)
-            plot_fine_align(result, arrays.gx3.t_s, arrays.gx3.gyro_radps, nav.t_s, q_b_to_w, plan["plot"])
+                nav = arrays.phins
+                q_b_to_w = frames.quat_from_rph(nav.roll_rad, nav.pitch_rad, nav.heading_rad)
+                plot_fine_align(result, arrays.gx3.t_s, arrays.gx3.gyro_radps, nav.t_s, q_b_to_w, plot_path)
         outcome.values = {"span_s": float(doc["window_s"][1] - doc["window_s"][0]), "samples": doc["samples_used"],
                           "q_b_to_mu": doc["q_b_to_mu"], "gyro_bias_radps": doc["gyro_bias_radps"],
                           "time_offset_ms": doc["time_offset_s"] * 1e3, "clock_skew_ppm": doc["clock_skew_ppm"],
                           "alignment": doc["message"], "flags": "; ".join(doc["notes"])}
         if not doc["success"]:
             outcome.status, outcome.reason = "failed", doc["message"]
+    except _Stopped:
+        outcome.status, outcome.reason = "interrupted", INTERRUPTED
     except PolecalError as exc:
         outcome.status, outcome.reason = "failed", str(exc)
     except Exception as exc:  # noqa: BLE001 - a campaign reports any failure of one log and goes on
@@ -403,7 +447,7 @@ def _plans(args, out_dir_option: str, outputs: Callable[[str, Path], dict]) -> t
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise PolecalError(f"{out_dir_option} {out_dir}: cannot create it: {exc.strerror or exc}") from None
-    summary = Path(args.summary) if args.summary else out_dir / "campaign.csv"
+    summary = check_output(args.summary, "--summary") if args.summary else out_dir / "campaign.csv"
     seen: dict[Path, str] = {summary.resolve(): "the campaign table"}
     plans = []
     for log in args.log:
@@ -447,6 +491,9 @@ def run_fuse_campaign(args) -> int:
         raise UsageError("several logs need --out-dir DIR (one fused log per input, named after it)")
     if args.calib and args.calib_dir:
         raise UsageError("--calib and --calib-dir: give one (the same alignment for every log, or one per log)")
+    if args.calib_dir and not Path(args.calib_dir).is_dir():
+        raise UsageError(f"--calib-dir {args.calib_dir}: no such folder (it holds STEM.json of each log, "
+                         "from polecal align fine LOG … --json-dir)")
     config = load_config(args.config)
     common = load_alignment(args.calib) if args.calib else None
 
@@ -516,10 +563,16 @@ def _client(scheduler: str | None, workers: int):
         # tests/acq/test_framer_buffers.py). No MALLOC_TRIM_THRESHOLD_ in the workers' environment
         # (Dask's default sets 65536; allocate_as_one_run says what it costs): glibc's own dynamic
         # thresholds, as in a one-log run; a streaming task's memory is bounded anyway.
-        with dask.config.set({"distributed.worker.profile.enabled": False,
-                              "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                                   silence_logs=logging.ERROR)
+        # Ctrl-C is the client's to handle (_execute): the worker processes, which share the terminal's
+        # process group, start with SIGINT ignored (inherited; Python keeps an ignored SIGINT ignored).
+        interrupt = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            with dask.config.set({"distributed.worker.profile.enabled": False,
+                                  "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                       dashboard_address=None, silence_logs=logging.ERROR)
+        finally:
+            signal.signal(signal.SIGINT, interrupt)
     except (OSError, RuntimeError, TimeoutError) as exc:
         raise PolecalError(f"cannot start a local Dask cluster of {workers} workers: {exc}") from None
     with cluster, Client(cluster) as client:
@@ -535,13 +588,18 @@ def _execute(command: str, task, plans: list[dict], early: dict[int, Outcome], a
     progress = CampaignProgress(command, [p["log"] for p in plans])
     for i in early:
         progress.finished(i, outcomes[i])
+    interrupted = False
     if todo:
         with _client(args.scheduler, workers) as client:
             client.subscribe_topic(TOPIC, progress.event)
+            stop_name = f"polecal-stop-{os.getpid()}-{time.time_ns()}"
+            for i in todo:
+                plans[i]["stop"] = stop_name
             futures = {client.submit(task, i, plans[i], key=f"polecal-{task.__name__}-{i}-{os.getpid()}-"
                                      f"{time.time_ns()}", pure=False, retries=0): i for i in todo}
-            try:
-                for future in as_completed(futures):
+
+            def collect(pending) -> None:
+                for future in as_completed(pending):
                     i = futures[future]
                     try:
                         outcome = future.result()
@@ -550,14 +608,45 @@ def _execute(command: str, task, plans: list[dict], early: dict[int, Outcome], a
                                           plans[i]["shown"])
                     outcomes[i] = outcome
                     progress.finished(i, outcome)
-            except KeyboardInterrupt:
-                client.cancel(list(futures))
-                raise
+
+            try:
+                collect(futures)
+            except KeyboardInterrupt:  # each running log ends at its next window; the logs done are kept
+                interrupted = True
+                progress.stopping()
+                try:
+                    from distributed import Event
+
+                    Event(stop_name, client=client).set()
+                    collect([f for f, i in futures.items() if i not in outcomes])
+                except KeyboardInterrupt:  # again: stop now
+                    client.cancel(list(futures))
             finally:
                 client.unsubscribe_topic(TOPIC)
-    ordered = [outcomes[i] for i in range(len(plans))]
+    ordered = [outcomes.get(i) or Outcome(plans[i]["log"], "interrupted", INTERRUPTED, plans[i]["shown"])
+               for i in range(len(plans))]
     write_summary(summary, ordered)
+    if interrupted:  # the local workers are stopped now: remove what any was still writing
+        _discard_partial([p for p, o in zip(plans, ordered, strict=True) if o.status == "interrupted"])
+        return progress.interrupted(ordered, summary)
     return progress.done(ordered, summary)
+
+
+INTERRUPTED = "Ctrl-C before it finished: nothing written for it (a new campaign of it writes it whole)"
+"""Reason of an unfinished log in the table of an interrupted campaign."""
+OUTPUT_NAMES = ("out", "csv", "current_csv", "netcdf", "plot")
+"""The plan entries that name a log's output files."""
+
+
+def _discard_partial(plans: list[dict]) -> None:
+    """Remove the temporary files (:func:`acq.atomic_file.temp_name`) that the stopped workers left
+    beside the outputs of ``plans``; no output itself is touched."""
+    for plan in plans:
+        for name in OUTPUT_NAMES:
+            if plan.get(name):
+                target = Path(plan[name])
+                for temp in target.parent.glob(f".{glob_escape(target.name)}.*.part{glob_escape(target.suffix)}"):
+                    discard(temp)
 
 
 class CampaignProgress:
@@ -593,6 +682,8 @@ class CampaignProgress:
             self.stream.write("\r\x1b[2K")
         if outcome.ok:
             line = f"ok      {outcome.log} -> {outcome.output} ({outcome.wall_s:.1f} s)"
+        elif outcome.status == "interrupted":
+            line = f"stopped {outcome.log}: {outcome.reason}"
         else:
             line = f"FAILED  {outcome.log}: {outcome.reason}"
         self.stream.write(line + "\n")
@@ -609,6 +700,26 @@ class CampaignProgress:
                 + (f"; running: {', '.join(running)}" if running else ""))
         self.stream.write("\r\x1b[2K" + line[:200])
         self.stream.flush()
+
+    def stopping(self) -> None:
+        """The first Ctrl-C: say what happens next."""
+        with self._lock:
+            if self.tty:
+                self.stream.write("\r\x1b[2K")
+            what = "stop at their next window" if self.command == "fuse" else "finish, and no other starts"
+            self.stream.write(f"{self.command}: Ctrl-C: the running logs {what} (Ctrl-C again: at once)\n")
+            self.stream.flush()
+
+    def interrupted(self, outcomes: list[Outcome], summary: Path) -> int:
+        """The end of a campaign stopped by Ctrl-C: the logs finished are kept; exit status 130."""
+        if self.tty:
+            self.stream.write("\r\x1b[2K")
+        done = [o for o in outcomes if o.ok]
+        left = [o for o in outcomes if o.status == "interrupted"]
+        self.stream.write(f"{self.command}: interrupted; {len(done)} of {len(outcomes)} logs done and kept, "
+                          f"{len(left)} not finished, nothing written for them; table: {summary}\n")
+        self.stream.flush()
+        return 130
 
     def done(self, outcomes: list[Outcome], summary: Path) -> int:
         if self.tty:

@@ -258,3 +258,45 @@ def test_the_embedded_cluster_leaves_the_trim_threshold_out_of_its_workers():
     with _client(None, 1) as client:
         assert set(client.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_").values()) == {None}
         assert set(client.run(os.environ.get, "OMP_NUM_THREADS").values()) == {"1"}  # Dask's other defaults stay
+
+
+def test_ctrl_c_keeps_the_logs_done_writes_the_table_and_shows_no_traceback(logs, tmp_path):
+    """A terminal's Ctrl-C reaches the whole foreground process group — the command and the Dask
+    workers it started — when the first log is done: that log is kept, as the one-by-one run's; the
+    rest stop at their next window and leave no file; the table says which is which; exit 130."""
+    _, (a, b), _, ref = logs
+    extra = [tmp_path / f"dive_{c}.mcap" for c in "cd"]  # more logs than can finish after the Ctrl-C
+    for log in extra:
+        log.write_bytes(b.read_bytes())
+    out = tmp_path / "fused"
+    proc = subprocess.Popen([sys.executable, "-m", "polecal", "fuse", str(a), str(b), *map(str, extra),
+                             "--out-dir", str(out), "--csv", "--workers", "1"], stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}, start_new_session=True)
+    lines = []
+    for line in proc.stderr:
+        lines.append(line)
+        if line.startswith("ok "):
+            os.killpg(proc.pid, signal.SIGINT)
+            break
+    err = "".join(lines) + proc.stderr.read()
+    assert proc.wait(timeout=120) == 130, err
+    assert "Traceback" not in err and "interrupted;" in err
+    rows = table(out / "campaign.csv")
+    assert rows[str(a)]["status"] == "ok"
+    assert_same_as_one_by_one(ref, out, [a], exports=(".csv",))
+    stopped = [log for log in (b, *extra) if rows[str(log)]["status"] == "interrupted"]
+    assert stopped and {rows[str(log)]["status"] for log in (b, *extra)} <= {"ok", "interrupted"}
+    for log in stopped:
+        assert rows[str(log)]["output"] == "" and not list(out.glob(f"*{log.name[:-5]}*"))
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary file left
+
+
+def test_a_table_or_calibration_folder_that_cannot_be_used_is_refused_before_any_work(logs, tmp_path, capsys):
+    _, good, _, _ = logs
+    for extra, message in ((["--summary", str(tmp_path / "nodir" / "t.csv")], "folder"),
+                           (["--calib-dir", str(tmp_path / "nocal")], "--calib-dir")):
+        out = tmp_path / "out"
+        code = main(["fuse", *map(str, good), "--out-dir", str(out), "--workers", "1", *extra])
+        err = capsys.readouterr().err
+        assert code != 0 and message in err and str(tmp_path) in err, err
+        assert not out.exists() or not list(out.iterdir())  # nothing fused, no table
