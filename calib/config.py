@@ -220,7 +220,8 @@ def _read_toml(path: Path) -> dict:
         with open(path, "rb") as fh:
             return tomllib.load(fh)
     except FileNotFoundError:
-        raise ConfigError(f"{path}: config file not found") from None
+        raise ConfigError(f"{path}: config file not found (`polecal config init {path}` writes a starter one; "
+                          "without --config the built-in defaults are used)") from None
     except IsADirectoryError:
         raise ConfigError(f"{path}: is a directory, not a config file") from None
     except OSError as exc:
@@ -317,7 +318,11 @@ def _check_value(meta, value, source: str, key: str):
     else:  # pragma: no cover - a declaration error, not a user error
         raise AssertionError(kind)
     if meta["low"] is not None and out < meta["low"] or meta["high"] is not None and out > meta["high"]:
-        raise ConfigError(f"{source}: {key} = {value!r} is outside [{meta['low']}, {meta['high']}]")
+        low, high = meta["low"], meta["high"]
+        allowed = f"[{low}, {high}]" if low is not None and high is not None else \
+            f"≥ {low}" if low is not None else f"≤ {high}"
+        raise ConfigError(f"{source}: {key} = {value!r} is outside {allowed}" if "[" in allowed else
+                          f"{source}: {key} = {value!r} must be {allowed}")
     return out
 
 

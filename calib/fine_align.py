@@ -367,8 +367,11 @@ def _usable(phins: PhinsIntervals, gyro: GyroRun, window, tau: float, margin: fl
         flex_u = flex_term(pole, t_mid, phins.gravity_b, phins.omega_b, phins.run, options.flex_window_s)[mask]
     data = _Intervals(phins.t_start[mask], phins.t_end[mask], phins.omega_b[mask], phins.alpha_b[mask], flex_u)
     low, high = gyro.integral.span
-    context = (f": PHINS data span [{phins.t_start[0]:.3f}, {phins.t_end[-1]:.3f}] s, GX3 run [{low:.3f}, "
-               f"{high:.3f}] s" + (f", window {tuple(window)}" if window is not None else ""))
+    t0 = float(phins.t_start[0])  # times in the message: s from the PHINS data's start, not epoch seconds
+    context = (f": too little data where the PHINS and GX3 overlap (PHINS data 0–{phins.t_end[-1] - t0:.3f} s, "
+               f"GX3 run {low - t0:.3f}–{high - t0:.3f} s"
+               + (f", window {float(window[0]) - t0:.3f}–{float(window[1]) - t0:.3f} s" if window is not None else "")
+               + ", from the PHINS data's start)")
     _usable_count(data, options, context)
     return data
 

@@ -25,12 +25,19 @@ both               ``--summary CSV``                the campaign table (default 
 =================  ===============================  =======================================
 
 Each output equals the one a one-log run of the same command writes (same messages, same
-payload bytes): the configuration and alignment files are read once by the client, with the
-paths as given, and sent to the workers. A log that fails (unreadable, no PHINS, nothing to
-fuse, a worker lost) is reported with its reason; the others complete, and the command exits 1
-at the end. The summary table (:data:`SUMMARY_COLUMNS`) has one row per log, in the order given.
-Progress: one line per finished log; on a terminal also a line with the overall fraction and
-each running log's fraction (the workers publish it as Dask events, topic :data:`TOPIC`).
+payload bytes; ``align fine``'s JSON to the last digits, which BLAS's thread count moves: a
+worker runs one): the configuration and alignment files are read once by the client, with the
+paths as given, and sent to the workers. Each task stages its files as a one-log run does (in
+place only when it succeeded). A log that fails (unreadable, no PHINS, nothing to fuse, a worker
+lost) is reported with its reason; the others complete, and the command exits 1 at the end.
+Ctrl-C: the client sets a Dask event that every fuse task reads at its next window (it then ends
+there and removes its files; an align task not yet started does not start), writes the table
+with the logs done as ``ok`` and the others as ``interrupted``, and exits 130; a second Ctrl-C
+cancels at once. The embedded cluster's workers ignore SIGINT, which a terminal sends to the
+whole process group: the client decides. The summary table (:data:`SUMMARY_COLUMNS`) has one
+row per log, in the order given. Progress: one line per finished log; on a terminal also a line
+with the overall fraction and each running log's fraction (the workers publish it as Dask
+events, topic :data:`TOPIC`).
 """
 
 from __future__ import annotations

@@ -77,7 +77,8 @@ def build_model(model: str, geometry: Geometry, noise: ImuNoise, dt: float, *, f
 def nominal_step(t_s: np.ndarray) -> float:
     """Nominal GX3 step (s): the median sample interval of ``t_s`` (N,)."""
     if len(t_s) < 3:
-        raise FusionError(f"need at least 3 samples to find the sample interval, got {len(t_s)}")
+        raise FusionError(f"need at least 3 GX3 samples to find their sample interval, got {len(t_s)}"
+                          + (f" ({t_s[-1] - t_s[0]:.3f} s)" if len(t_s) > 1 else ""))
     return float(np.median(np.diff(t_s)))
 
 

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from calib.config import Config, load_config
+from calib.errors import ConfigError
 from calib.fine_align_wander import GM_ALLAN_PEAK
 from fusion.errors import FusionError
 
@@ -105,7 +106,15 @@ class ImuNoise:
         unknown = sorted(set(overrides) - {f.name for f in dataclasses.fields(cls)})
         if unknown:
             raise FusionError(f"unknown noise parameter {unknown[0]!r}")
-        return cls(**{**base, **overrides})
+        try:
+            return cls(**{**base, **overrides})
+        except FusionError as exc:  # a config value its own range let through (e.g. a white noise of 0)
+            bad = next((n for n in base if n in str(exc).split() and n not in overrides), None)
+            if bad is None:
+                raise
+            section, key = (("phins", bad.removeprefix("phins_")) if bad.startswith("phins_") else
+                            ("microstrain", "gyro_bias_instability_tau_s" if bad == "bias_instability_tau_s" else bad))
+            raise ConfigError(f"{config.source}: [{section}.noise] {key} = {base[bad]!r}: {exc}") from None
 
     def replace(self, **changes) -> ImuNoise:
         """A copy with fields changed."""

@@ -402,6 +402,10 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
     except KeyboardInterrupt:
         summary.interrupted = True
         raise
+    except FusionError as exc:
+        if span is None:
+            raise
+        raise FusionError(f"{log}, --window {span[0]:g}:{span[1]:g}: {exc}") from None
     finally:
         reader.close()  # the reading child, if the input ended early
         if motion_csv is not None:

@@ -14,7 +14,9 @@ def window(text: str) -> tuple[float, float]:
         t1 = float(end) if end else math.inf
     except ValueError:
         raise argparse.ArgumentTypeError(f"window must be T0:T1 in seconds, got {text!r}") from None
-    if not sep or math.isnan(t0) or math.isnan(t1) or t1 <= t0:
+    if not sep:
+        raise argparse.ArgumentTypeError(f"window must be T0:T1 in seconds (a colon between them), got {text!r}")
+    if math.isnan(t0) or math.isnan(t1) or t1 <= t0:
         raise argparse.ArgumentTypeError(f"window must be T0:T1 with T1 > T0, got {text!r}")
     if t0 < 0.0 or math.isinf(t0):
         raise argparse.ArgumentTypeError(f"window T0 must be a finite number of seconds ≥ 0 (from the start of "

@@ -30,7 +30,10 @@ def non_negative_float(text: str) -> float:
 
 def positive_int(text: str) -> int:
     """argparse type: an integer ≥ 1."""
-    value = non_negative_int(text)
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be ≥ 1, got {text!r}")
     return value

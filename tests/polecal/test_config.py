@@ -72,6 +72,8 @@ def test_dump_round_trip(tmp_path):
         ("[microstrain]\nbaud = 115200.5\n", ["microstrain.baud", "integer"]),
         ("[microstrain]\nlever_arm_m = \"1,2,3\"\n", ["microstrain.lever_arm_m"]),
         ("[microstrain\n", ["not valid TOML"]),
+        ("[microstrain.noise]\ngyro_white_radps_rthz = -1\n", ["microstrain.noise.gyro_white_radps_rthz = -1",
+                                                               "must be ≥ 0.0"]),
     ],
 )
 def test_bad_files_name_file_key_and_value(tmp_path, text, fragments):
@@ -85,8 +87,18 @@ def test_bad_files_name_file_key_and_value(tmp_path, text, fragments):
 
 
 def test_missing_file(tmp_path):
-    with pytest.raises(ConfigError, match="not found"):
+    with pytest.raises(ConfigError, match="not found.*polecal config init"):
         load_config(tmp_path / "nope.toml")
+
+
+def test_a_white_noise_of_zero_is_refused_naming_file_section_and_key(tmp_path):
+    from fusion.model.noise import ImuNoise
+
+    path = write(tmp_path, "[phins.noise]\nvelocity_mps = 0.004\n[microstrain.noise]\naccel_white_mps2_rthz = 0\n")
+    with pytest.raises(ConfigError) as info:
+        ImuNoise.from_config(load_config(path))  # the config's range is ≥ 0; the filter needs > 0
+    assert f"{path}: [microstrain.noise] accel_white_mps2_rthz = 0" in str(info.value)
+    assert "must be positive" in str(info.value)
 
 
 def test_replace_validates():

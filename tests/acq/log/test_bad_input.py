@@ -199,6 +199,9 @@ CASES = [
     ("window-nan", "axis-check {dive} --window nan:5", "window must be T0:T1"),
     ("window-negative", "allan {dive} --window=-5:3", "must be a finite number of seconds ≥ 0"),
     ("window-reversed", "align coarse {dive} --window 5:2", "T1 > T0"),
+    ("window-no-colon", "align coarse {dive} --window 10", "a colon between them"),
+    ("campaign-workers-negative", "fuse {dive} {dive} --out-dir d --workers -1", "--workers: must be ≥ 1"),
+    ("decode-unknown-device", "decode {dive} --device foo", "no raw channel /foo/raw (it has: /"),
     ("window-after-end-axis-check", "axis-check {dive} --window 100:200", "starts after the end"),
     ("window-after-end-align-coarse", "align coarse {dive} --window 100:", "starts after the end"),
     ("window-after-end-align-fine", "align fine {dive} --json f.json --window 30:60", "starts after the end"),
@@ -213,7 +216,8 @@ CASES = [
     ("log-no-devices", "axis-check {cfgonly}", "neither /gx3/raw nor /phins/raw"),
     ("log-no-phins", "fuse {cfgonly} --out F.mcap", "fusion needs the GX3 and the PHINS"),
 ]
-USAGE = {"window-nan", "window-negative", "window-reversed", "replay-start-delay-nan"}
+USAGE = {"window-nan", "window-negative", "window-reversed", "window-no-colon", "campaign-workers-negative",
+         "replay-start-delay-nan"}
 
 
 TABLE_TEST = "test_bad_input_gives_one_line_and_writes_nothing"
