@@ -49,7 +49,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from acq.errors import LogFileError
-from acq.log.reader import open_log
+from acq.log.reader import iter_messages, open_log
 from acq.log.windows import LogWindow, iter_log_windows
 from acq.samples import NavSamples
 from calib.config import CalibrationConfig, Config, to_dict
@@ -187,6 +187,15 @@ class FuseSummary:
     warnings: list[str] = field(default_factory=list)
 
 
+def _first_sample_s(log, default_s: float) -> float:
+    """Host time (s) of the log's first GX3 or PHINS read: the origin of ``--window``, as the other
+    commands' first sample (:func:`polecal.commands.logwindow.log_start`; a sample's disciplined
+    time precedes its read by the serial latency, milliseconds), not the first message of any kind
+    (a logger writes its configuration first)."""
+    first = next(iter_messages(log, ["/gx3/raw", "/phins/raw"]), None)
+    return default_s if first is None else first.log_time * 1e-9
+
+
 def _nav_cat(parts: list[NavSamples]) -> NavSamples:
     if len(parts) == 1:
         return parts[0]
@@ -290,7 +299,8 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
              background: bool = True, stop=None) -> FuseSummary:
     """Fuse the log at ``log`` into the MCAP log ``out`` (module docstring); returns a summary.
 
-    span : (t0, t1) s from the log's first message, or None. csv : motion CSV path or None.
+    span : (t0, t1) s from the log's first GX3 or PHINS read (:func:`_first_sample_s`), or None.
+    csv : motion CSV path or None.
     export : the current's CSV / NetCDF product (:class:`~fusion.offline.fused_log.CurrentExport`),
     closed here. progress : called with (fraction of the log time fused, summary) after each
     window read and each batch of fused samples. run_config : extra entries for
@@ -320,15 +330,22 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
     noise = ImuNoise.from_config(config)
     start_s = info.start_ns * 1e-9 if info.start_ns is not None else 0.0
     end_s = info.end_ns * 1e-9 if info.end_ns is not None else start_s
-    if span is not None and start_s + span[0] >= end_s:
+    origin_s = _first_sample_s(log, start_s) if span is not None else start_s
+    if span is not None and origin_s + span[0] >= end_s:
         raise LogFileError(f"--window {span[0]:g}:{span[1]:g} starts after the end of {log}, which is "
-                           f"{end_s - start_s:.1f} s long (the window is in seconds from its first message)")
+                           f"{end_s - origin_s:.1f} s long (the window is in seconds from its first GX3 or PHINS "
+                           "sample, as in every command)")
     if export is not None and "/adv/raw" not in info.topics:
         raise LogFileError(f"{log}: no /adv/raw channel, so no current to write "
                            "(--current-csv/--netcdf need the ADV)")
-    absolute = None if span is None else (start_s + span[0], start_s + min(span[1], 1e10))
+    absolute = None if span is None else (origin_s + span[0], origin_s + min(span[1], 1e10))
+    if absolute is not None and absolute[1] > end_s and math.isfinite(span[1]):
+        summary_notes = [f"--window {span[0]:g}:{span[1]:g} ends after the log, which holds "
+                         f"{end_s - origin_s:.1f} s: fused up to its end"]
+    else:
+        summary_notes = []
     lo, hi = absolute or (start_s, end_s)
-    summary = FuseSummary()
+    summary = FuseSummary(notes=summary_notes)
     ref = alignment.reference_epoch_s
     if ref is not None and not start_s - OTHER_LOG_MARGIN_S <= ref <= end_s + OTHER_LOG_MARGIN_S:
         alignment = alignment.elsewhere()

@@ -11,21 +11,21 @@ fixed-lag RTS smoother (300 s; --no-smooth: forward filter only).
 
 FUSED.mcap holds /fusion/motion (one message per GX3 sample: dv_b_mps, v_mu_ned_mps,
 v_adv_ned_mps, sigma_dv_b_mps, gyro_bias_radps, accel_bias_mps2, …), /fusion/current (one per
-ADV sample), /fusion/current_1s and /fusion/current_1min (averages with their uncertainty,
-bins aligned to whole seconds/minutes), /fusion/events and /polecal/config. --csv writes the
-motion per GX3 sample. --current-csv and --netcdf write the current product of fusion.product.export
+ADV sample), /fusion/current_1s and /fusion/current_1min (averages with their uncertainty, bins
+aligned to whole seconds/minutes), /fusion/events and /polecal/config. --csv writes the motion
+per GX3 sample. --current-csv and --netcdf write the current product of fusion.product.export
 (east/north/up with quality flags; NetCDF: one NetCDF-4 file holding the samples along an
-unlimited time dimension and the 1 s and 1 min averages). --window T0:T1 is in seconds from
-the log's first message. Every output is checked before the work starts and written under a
-temporary name beside it, renamed into place when the fusion has succeeded: a failure leaves
-the files as they were. Ctrl-C (or SIGTERM) ends the input where the fusion is, as if the log
-ended there: every file is closed at the same fused sample, valid, put in place and named, and the
-exit status is 130; a second Ctrl-C stops at once and writes nothing, as does a Ctrl-C before
-anything was fused. A run whose filter never converged, or whose every current sample carries a
-quality flag, still exits 0 — its files are complete and each sample says what it is worth — but
-the summary line and WARNING lines say so; an error (exit 1) always means that nothing was
-written. A PHINS without body rates and specific force (NMEA only) has them derived from its
-attitude and velocity.
+unlimited time dimension and the 1 s and 1 min averages). --window T0:T1 is in seconds from the
+log's first GX3 or PHINS sample, as in every command. Every output is checked before the work
+starts and written under a temporary name beside it, renamed into place when the fusion has
+succeeded: a failure leaves the files as they were. Ctrl-C (or SIGTERM) ends the input where the
+fusion is, as if the log ended there: every file is closed at the same fused sample, valid, put
+in place and named, and the exit status is 130; a second Ctrl-C stops at once and writes
+nothing, as does a Ctrl-C before anything was fused. A run whose filter never converged, or
+whose every current sample carries a quality flag, still exits 0 — its files are complete and
+each sample says what it is worth — but the summary line and WARNING lines say so; an error
+(exit 1) always means that nothing was written. A PHINS without body rates and specific force
+(NMEA only) has them derived from its attitude and velocity.
 """
 
 from __future__ import annotations

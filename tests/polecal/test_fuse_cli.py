@@ -458,10 +458,45 @@ def test_seed_model_forward_only_in_a_window(dive, tmp_path, capsys):
                  "--out", str(out)]) == 0
     assert "fused" in capsys.readouterr().err  # the one-line summary (stderr is not a terminal)
     t, rows = read_topic(out, "/fusion/motion")
-    start = open_log(log).start_ns
-    assert 9.9 < (t[0] - start) * 1e-9 and (t[-1] - start) * 1e-9 < 50.1
+    from polecal.commands.logwindow import log_start
+
+    start = log_start(load_log_arrays(log, adv=None))  # the first GX3 or PHINS sample: every command's origin
+    assert 9.9 < t[0] * 1e-9 - start and t[-1] * 1e-9 - start < 50.1
     _, config = read_topic(out, "/polecal/config")
     assert config[0]["fusion"] == {"model": "seed", "smooth": False, "window_s": 180.0}  # lag_s: none (missing)
+
+
+def test_the_window_counts_from_the_first_sample_as_in_every_command(dive, tmp_path, capsys):
+    """A log whose first message (a note) is 30 s before the devices' first reads: --window 0:20
+    is the first 20 s of samples, as for align fine, not 20 s from that message."""
+    from mcap.writer import Writer
+
+    _, log, calib, _, _ = dive
+    early = tmp_path / "early.mcap"
+    with open(log, "rb") as src, open(early, "wb") as dst:
+        reader, writer = make_reader(src), Writer(dst)
+        writer.start()
+        summary, ids = reader.get_summary(), {}
+        for schema in summary.schemas.values():
+            ids[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+        channels = {c.id: writer.register_channel(c.topic, c.message_encoding, ids.get(c.schema_id, 0), c.metadata)
+                    for c in summary.channels.values()}
+        note = writer.register_channel("/operator/note", "json", 0)
+        first = summary.statistics.message_start_time
+        writer.add_message(note, first - 30_000_000_000, b'{"text": "logger started"}', first - 30_000_000_000)
+        for _, channel, m in reader.iter_messages(log_time_order=True):
+            writer.add_message(channels[channel.id], m.log_time, m.data, m.publish_time, m.sequence)
+        writer.finish()
+    out = tmp_path / "w.mcap"
+    code = main([str(a) for a in ("fuse", early, "--calib", calib, "--no-smooth", "--window", "0:20", "--out", out)])
+    assert code == 0
+    capsys.readouterr()
+    t, _ = read_topic(out, "/fusion/motion")
+    from polecal.commands.logwindow import log_start
+
+    start = log_start(load_log_arrays(early, adv=None))
+    assert open_log(early).start_ns * 1e-9 < start - 29.0  # the note, 30 s before
+    assert t[0] * 1e-9 - start < 1.0 and 19.9 < t[-1] * 1e-9 - start < 20.1  # the first 20 s of samples
 
 
 def _run(capsys, *args):
