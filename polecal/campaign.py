@@ -387,7 +387,8 @@ def fuse_task(index: int, plan: dict) -> Outcome:
         flags = [f"{kind} {n}" for kind, n in sorted(stats.flags.items())]
         outcome.values = {"span_s": summary.log_span_s, "samples": summary.gx3_samples,
                           "adv_samples": summary.adv_samples, **_alignment_values(used), **stats.values(),
-                          "flags": "; ".join(events + flags + [f"note: {n}" for n in summary.notes])}
+                          "flags": "; ".join(events + flags + [f"note: {n}" for n in summary.notes]
+                                             + [f"WARNING: {w}" for w in summary.warnings])}
     except _Stopped:
         outcome.status, outcome.reason = "interrupted", INTERRUPTED
     except PolecalError as exc:

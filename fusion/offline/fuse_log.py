@@ -345,6 +345,7 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
     else:
         summary_notes = []
     lo, hi = absolute or (start_s, end_s)
+    hi = min(hi, end_s)  # an open or too long --window: the log's end
     summary = FuseSummary(notes=summary_notes)
     ref = alignment.reference_epoch_s
     if ref is not None and not start_s - OTHER_LOG_MARGIN_S <= ref <= end_s + OTHER_LOG_MARGIN_S:
@@ -436,15 +437,27 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
                           + (" in the window" if span is not None else "") + ": nothing fused")
     if has_adv and summary.adv_samples == 0:
         summary.notes.append("the log has /adv/raw but no ADV sample in probe XYZ overlaps the fusion: no current")
-    _warn_unusable(summary, export)
+    _warn_unusable(summary, export, hi - lo)
     if progress is not None:
         progress(1.0, summary)
     return summary
 
 
-def _warn_unusable(summary: FuseSummary, export: CurrentExport | None) -> None:
-    """Warnings for a run whose outputs are complete but unusable: a filter that never converged
-    (every sample is its start-up), a current product whose every sample carries a flag against the current itself."""
+COVERAGE_MIN = 0.9
+"""Least fraction of the span asked for (the log, or its --window) that a run fuses without a warning."""
+
+
+def _warn_unusable(summary: FuseSummary, export: CurrentExport | None, wanted_s: float) -> None:
+    """Warnings for a run whose outputs are complete but unusable, or partly: a filter that never
+    converged (every sample is its start-up), a fusion that covers less than :data:`COVERAGE_MIN` of
+    the ``wanted_s`` s asked for (a device that stopped early or started late: the rest has no
+    motion, and its ADV samples no current), a current product whose every sample carries a flag
+    against the current itself."""
+    if not summary.interrupted and summary.log_span_s < COVERAGE_MIN * wanted_s - 10.0:
+        summary.warnings.append(f"the fusion covers {summary.log_span_s:.1f} s of the {wanted_s:.1f} s asked for: "
+                                "the GX3 and the PHINS overlap only there (one stopped early, started late or has "
+                                "gaps); the rest has no motion, and its ADV samples no current (flag "
+                                "fusion_missing)")
     if not summary.events.get("converged"):
         summary.warnings.append(f"the filter never converged over the {summary.log_span_s:.1f} s fused: the motion "
                                 "is its start-up transient and the current is flagged fusion_filter_unsettled; "

@@ -11,6 +11,7 @@ import contextlib
 import io
 import json
 import os
+import re
 import signal
 import time
 
@@ -497,6 +498,28 @@ def test_the_window_counts_from_the_first_sample_as_in_every_command(dive, tmp_p
     start = log_start(load_log_arrays(early, adv=None))
     assert open_log(early).start_ns * 1e-9 < start - 29.0  # the note, 30 s before
     assert t[0] * 1e-9 - start < 1.0 and 19.9 < t[-1] * 1e-9 - start < 20.1  # the first 20 s of samples
+
+
+def test_a_gx3_that_stops_early_is_fused_with_a_coverage_warning(dive, tmp_path, capsys):
+    from mcap.writer import Writer
+
+    _, log, calib, _, tmp = dive
+    assert "the fusion covers" not in (tmp / "fuse.stderr").read_text()  # the whole dive: no such warning
+    cut = tmp_path / "gx3_stops.mcap"
+    with open(log, "rb") as src, open(cut, "wb") as dst:
+        reader, writer = make_reader(src), Writer(dst)
+        writer.start()
+        summary = reader.get_summary()
+        ids = {s.id: writer.register_schema(s.name, s.encoding, s.data) for s in summary.schemas.values()}
+        channels = {c.id: writer.register_channel(c.topic, c.message_encoding, ids.get(c.schema_id, 0), c.metadata)
+                    for c in summary.channels.values()}
+        stop = summary.statistics.message_start_time + 40_000_000_000
+        for _, channel, m in reader.iter_messages(log_time_order=True):
+            if channel.topic != "/gx3/raw" or m.log_time < stop:  # the GX3's cable pulled at 40 s
+                writer.add_message(channels[channel.id], m.log_time, m.data, m.publish_time, m.sequence)
+        writer.finish()
+    code, err = _run(capsys, "fuse", cut, "--calib", calib, "--out", tmp_path / "f.mcap")
+    assert code == 0 and re.search(r"WARNING: the fusion covers 39\.\d s of the 1[12]\d\.\d s asked for", err), err
 
 
 def _run(capsys, *args):
