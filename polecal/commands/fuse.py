@@ -73,14 +73,14 @@ class Progress:
         self.line.update(fraction, f"{summary.gx3_samples:,} GX3 samples fused ({summary.gx3_read:,} read), "
                                    f"{rate:,.0f} samples/s")
 
-    def done(self, summary, out) -> None:
+    def done(self, summary, written) -> None:
         self.line.close()
         rate = summary.gx3_samples / max(summary.wall_s, 1e-9)
         events = ", ".join(f"{k} {v}" for k, v in sorted(summary.events.items())) or "none"
         warned = f"; {len(summary.warnings)} WARNING(S) below" if summary.warnings else ""
         self.stream.write(f"fused {summary.gx3_samples:,} GX3 samples ({summary.log_span_s:.1f} s of log), "
                           f"{summary.adv_samples:,} ADV samples, in {summary.wall_s:.1f} s "
-                          f"({rate:,.0f} samples/s); events: {events}{warned} -> {out}\n")
+                          f"({rate:,.0f} samples/s); events: {events}{warned} -> {', '.join(map(str, written))}\n")
         for note in summary.notes:
             self.stream.write(f"note: {note}\n")
         for warning in summary.warnings:
@@ -134,7 +134,7 @@ def run(args) -> int:
     finally:
         restore_signals()
         progress.line.close()  # an error message starts on a clean line
-    progress.done(summary, args.out)
+    progress.done(summary, outputs.written)
     for output in outputs.unwritten:
         earlier = Path(output.split(" ", 1)[1])
         print(f"note: {output} not written: nothing to put in it"
