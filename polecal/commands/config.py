@@ -46,7 +46,8 @@ def starter_text(version: str) -> str:
     defaults = default_config_path().read_text(encoding="utf-8")
     header = (f"# Starter polecal configuration, made by `polecal config init` (polecal {version}).\n"
               "#\n"
-              "# Every key below is commented out and shows its built-in default. Uncomment and change\n"
+              "# Every key below is commented out and shows its built-in default (an optional key, marked\n"
+              "# so, shows an example: left out, it is unset). Uncomment and change\n"
               "# only the keys that differ for your vehicle: a key left out keeps its default, so this\n"
               "# file holds just what you changed. Any command given --config FILE names a wrong key.\n"
               "#\n")
