@@ -176,6 +176,8 @@ class Outcome:
     output: str = ""
     values: dict = field(default_factory=dict)
     wall_s: float = math.nan
+    wrote: bool = False
+    """Whether its files were put in place (an ``align fine`` that refused the log writes its JSON)."""
 
     @property
     def ok(self) -> bool:
@@ -184,8 +186,8 @@ class Outcome:
     def row(self) -> dict:
         row = {c: "" for c in SUMMARY_COLUMNS}
         row.update({k: _cell(v) for k, v in self.values.items()})
-        row.update(log=self.log, status=self.status, reason=self.reason, output=self.output if self.ok else "",
-                   wall_s=_cell(self.wall_s))  # a log that failed or was interrupted has no file written
+        row.update(log=self.log, status=self.status, reason=self.reason, output=self.output if self.wrote else "",
+                   wall_s=_cell(self.wall_s))
         return row
 
 
@@ -235,14 +237,15 @@ class _Reporter:
 
 
 class _CampaignStop:
-    """The campaign's Ctrl-C as seen by a task: :meth:`is_set` asks the Dask event the client sets
-    (:func:`_execute`), at most every :data:`STOP_POLL_S`; never set outside a Dask worker."""
+    """The campaign's Ctrl-C as seen by a task: :meth:`is_set` asks the Dask event ``name`` the
+    client sets (:func:`_execute`), at most every :data:`STOP_POLL_S` unless ``fresh``; never set
+    outside a Dask worker."""
 
     def __init__(self, name: str | None):
         self.name, self._event, self._asked, self._set = name, None, -math.inf, False
 
-    def is_set(self) -> bool:
-        if self.name is None or self._set or time.monotonic() - self._asked < STOP_POLL_S:
+    def is_set(self, fresh: bool = False) -> bool:
+        if self.name is None or self._set or (not fresh and time.monotonic() - self._asked < STOP_POLL_S):
             return self._set
         self._asked = time.monotonic()
         try:
@@ -250,9 +253,14 @@ class _CampaignStop:
 
             self._event = self._event or Event(self.name)
             self._set = bool(self._event.is_set())
-        except (ValueError, OSError, TimeoutError):  # not on a worker, or the scheduler gone
+        except (ValueError, OSError, TimeoutError, RuntimeError):  # not on a worker, or the scheduler gone
             self._set = False
         return self._set
+
+
+def _abort_name(stop_name: str | None) -> str | None:
+    """The event of a second Ctrl-C: no task puts its files in place any more."""
+    return None if stop_name is None else f"{stop_name}-abort"
 
 
 class _Stopped(Exception):
@@ -380,8 +388,9 @@ def fuse_task(index: int, plan: dict) -> Outcome:
                                smooth=not args["no_smooth"], span=args["window"], csv=temp["csv"], export=stats,
                                progress=_Reporter(index), run_config={"command": command}, background=False,
                                stop=stop)
-            if summary.interrupted:
+            if summary.interrupted or _CampaignStop(_abort_name(plan.get("stop"))).is_set(fresh=True):
                 raise _Stopped  # a campaign keeps whole logs only: this one is fused again by a new run
+        outcome.wrote = True
         used = alignment or Alignment.from_config(config)
         events = [f"{kind} {n}" for kind, n in sorted(summary.events.items())]
         flags = [f"{kind} {n}" for kind, n in sorted(stats.flags.items())]
@@ -429,6 +438,9 @@ def align_task(index: int, plan: dict) -> Outcome:
                 nav = arrays.phins
                 q_b_to_w = frames.quat_from_rph(nav.roll_rad, nav.pitch_rad, nav.heading_rad)
                 plot_fine_align(result, arrays.gx3.t_s, arrays.gx3.gyro_radps, nav.t_s, q_b_to_w, plot_path)
+            if _CampaignStop(_abort_name(plan.get("stop"))).is_set(fresh=True):
+                raise _Stopped
+        outcome.wrote = True  # (a refused alignment writes its JSON too, as a one-log run does)
         outcome.values = {"span_s": float(doc["window_s"][1] - doc["window_s"][0]), "samples": doc["samples_used"],
                           "q_b_to_mu": doc["q_b_to_mu"], "gyro_bias_radps": doc["gyro_bias_radps"],
                           "time_offset_ms": doc["time_offset_s"] * 1e3, "clock_skew_ppm": doc["clock_skew_ppm"],
@@ -572,24 +584,30 @@ def _client(scheduler: str | None, workers: int):
         # (Dask's default sets 65536; allocate_as_one_run says what it costs): glibc's own dynamic
         # thresholds, as in a one-log run; a streaming task's memory is bounded anyway.
         # Ctrl-C is the client's to handle (_execute): the worker processes, which share the terminal's
-        # process group, start with SIGINT ignored (inherited; Python keeps an ignored SIGINT ignored).
+        # process group, start with SIGINT ignored and blocked (both inherited; Python keeps an ignored
+        # SIGINT ignored), as does the cluster's event-loop thread, which spawns them. Blocked here too,
+        # a Ctrl-C during the start stays pending (Linux discards no blocked signal) and comes once the
+        # cluster is up, below.
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         interrupt = signal.signal(signal.SIGINT, signal.SIG_IGN)
         try:
             with dask.config.set({"distributed.worker.profile.enabled": False,
                                   "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
                 cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                        dashboard_address=None, silence_logs=logging.ERROR)
+        except BaseException:
+            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+            raise
         finally:
             signal.signal(signal.SIGINT, interrupt)
     except (OSError, RuntimeError, TimeoutError) as exc:
         raise PolecalError(f"cannot start a local Dask cluster of {workers} workers: {exc}") from None
     with cluster, Client(cluster) as client:
+        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)  # a Ctrl-C during the start is raised now
         yield client
 
 
 def _execute(command: str, task, plans: list[dict], early: dict[int, Outcome], args, summary: Path) -> int:
-    from distributed import as_completed
-
     outcomes: dict[int, Outcome] = dict(early)
     todo = [i for i in range(len(plans)) if i not in early]
     workers = args.workers or max(1, min(os.cpu_count() or 1, len(todo)))
@@ -597,47 +615,72 @@ def _execute(command: str, task, plans: list[dict], early: dict[int, Outcome], a
     for i in early:
         progress.finished(i, outcomes[i])
     interrupted = False
-    if todo:
-        with _client(args.scheduler, workers) as client:
-            client.subscribe_topic(TOPIC, progress.event)
-            stop_name = f"polecal-stop-{os.getpid()}-{time.time_ns()}"
-            for i in todo:
-                plans[i]["stop"] = stop_name
-            futures = {client.submit(task, i, plans[i], key=f"polecal-{task.__name__}-{i}-{os.getpid()}-"
-                                     f"{time.time_ns()}", pure=False, retries=0): i for i in todo}
-
-            def collect(pending) -> None:
-                for future in as_completed(pending):
-                    i = futures[future]
-                    try:
-                        outcome = future.result()
-                    except Exception as exc:  # noqa: BLE001 - a worker lost, a task not run
-                        outcome = Outcome(plans[i]["log"], "failed", f"{type(exc).__name__}: {exc}",
-                                          plans[i]["shown"])
-                    outcomes[i] = outcome
-                    progress.finished(i, outcome)
-
-            try:
-                collect(futures)
-            except KeyboardInterrupt:  # each running log ends at its next window; the logs done are kept
-                interrupted = True
-                progress.stopping()
-                try:
-                    from distributed import Event
-
-                    Event(stop_name, client=client).set()
-                    collect([f for f, i in futures.items() if i not in outcomes])
-                except KeyboardInterrupt:  # again: stop now
-                    client.cancel(list(futures))
-            finally:
-                client.unsubscribe_topic(TOPIC)
+    previous_term = signal.signal(signal.SIGTERM, _raise_interrupt)  # SIGTERM (timeout, systemd) as Ctrl-C
+    try:
+        if todo:
+            interrupted = _run_tasks(args, workers, task, plans, todo, outcomes, progress)
+    except KeyboardInterrupt:  # while the cluster started or closed
+        interrupted = True
+    finally:
+        signal.signal(signal.SIGTERM, previous_term)
     ordered = [outcomes.get(i) or Outcome(plans[i]["log"], "interrupted", INTERRUPTED, plans[i]["shown"])
                for i in range(len(plans))]
     write_summary(summary, ordered)
-    if interrupted:  # the local workers are stopped now: remove what any was still writing
-        _discard_partial([p for p, o in zip(plans, ordered, strict=True) if o.status == "interrupted"])
+    if args.scheduler is None:  # the local workers are stopped now: remove what a stopped or lost one left
+        _discard_partial([p for p, o in zip(plans, ordered, strict=True) if not o.wrote])
+    if interrupted:
         return progress.interrupted(ordered, summary)
     return progress.done(ordered, summary)
+
+
+def _raise_interrupt(_signum, _frame) -> None:
+    raise KeyboardInterrupt
+
+
+def _run_tasks(args, workers: int, task, plans: list[dict], todo: list[int], outcomes: dict[int, Outcome],
+               progress) -> bool:
+    """Run the ``todo`` plans as Dask tasks, filling ``outcomes``; whether a Ctrl-C stopped them."""
+    from distributed import Event, as_completed
+
+    interrupted = False
+    with _client(args.scheduler, workers) as client:
+        client.subscribe_topic(TOPIC, progress.event)
+        stop_name = f"polecal-stop-{os.getpid()}-{time.time_ns()}"
+        for i in todo:
+            plans[i]["stop"] = stop_name
+        futures = {client.submit(task, i, plans[i], key=f"polecal-{task.__name__}-{i}-{os.getpid()}-"
+                                 f"{time.time_ns()}", pure=False, retries=0): i for i in todo}
+
+        def collect(pending) -> None:
+            for future in as_completed(pending):
+                i = futures[future]
+                try:
+                    outcome = future.result()
+                except Exception as exc:  # noqa: BLE001 - a worker lost, a task not run
+                    outcome = Outcome(plans[i]["log"], "failed", f"{type(exc).__name__}: {exc}", plans[i]["shown"])
+                outcomes[i] = outcome
+                progress.finished(i, outcome)
+
+        events = [Event(name, client=client) for name in (stop_name, _abort_name(stop_name))]
+        aborted = False
+        try:
+            collect(futures)
+        except KeyboardInterrupt:  # each running log ends at its next window; the logs done are kept
+            interrupted = True
+            progress.stopping()
+            try:
+                events[0].set()
+                collect([f for f, i in futures.items() if i not in outcomes])
+            except KeyboardInterrupt:  # again: stop now, and no task puts its files in place any more
+                aborted = True
+                events[1].set()
+                client.cancel(list(futures))
+        finally:
+            client.unsubscribe_topic(TOPIC)
+            for event in events if not aborted else ():  # (aborted: tasks may still run, and read them)
+                with contextlib.suppress(Exception):  # a scheduler gone: nothing to tidy then
+                    event.clear()  # the scheduler keeps no trace of this campaign
+    return interrupted
 
 
 INTERRUPTED = "Ctrl-C before it finished: nothing written for it (a new campaign of it writes it whole)"

@@ -886,9 +886,11 @@ def read_channels(path, info: LogInfo, names: dict[str, str | None], *, batch: b
 
 def _serve_windows(conn, path, info: LogInfo, options: dict) -> None:
     """The child of :func:`_windows_from_child`: send ("window", w) for each window, then ("end", None)
-    or ("error", exception). Ctrl-C is the parent's to handle; a gone parent ends it."""
+    or ("error", exception). Ctrl-C and SIGTERM are the parent's to handle (a terminal, timeout or
+    systemd signals the whole process group; polecal.stop): ignored here; a gone parent ends it, and
+    the parent's close() kills it."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # the parent's terminate() must end it, whatever it installed
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     try:
         for window in _windows(path, info, **options):
             conn.send(("window", window))
@@ -975,7 +977,7 @@ class _ChildWindows:
         self.closed = True
         self.stop.set()
         if self.process.is_alive():
-            self.process.terminate()
+            self.process.kill()  # it ignores SIGTERM (_serve_windows)
         self.process.join()
         self.release()
 

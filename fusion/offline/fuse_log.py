@@ -330,7 +330,7 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
     noise = ImuNoise.from_config(config)
     start_s = info.start_ns * 1e-9 if info.start_ns is not None else 0.0
     end_s = info.end_ns * 1e-9 if info.end_ns is not None else start_s
-    origin_s = _first_sample_s(log, start_s) if span is not None else start_s
+    origin_s = _first_sample_s(log, start_s)
     if span is not None and origin_s + span[0] >= end_s:
         raise LogFileError(f"--window {span[0]:g}:{span[1]:g} starts after the end of {log}, which is "
                            f"{end_s - origin_s:.1f} s long (the window is in seconds from its first GX3 or PHINS "
@@ -344,7 +344,7 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
                          f"{end_s - origin_s:.1f} s: fused up to its end"]
     else:
         summary_notes = []
-    lo, hi = absolute or (start_s, end_s)
+    lo, hi = absolute or (origin_s, end_s)
     hi = min(hi, end_s)  # an open or too long --window: the log's end
     summary = FuseSummary(notes=summary_notes)
     ref = alignment.reference_epoch_s

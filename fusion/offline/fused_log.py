@@ -251,9 +251,10 @@ class _LocalSink:
 
 def _serve(conn, path: str) -> None:
     """The child of :class:`_ProcessSink`: open the log, write what comes, close it at the end of
-    the input (or when the parent is gone), report the first error. Ctrl-C is the parent's to handle."""
+    the input (or when the parent is gone), report the first error. Ctrl-C and SIGTERM are the
+    parent's to handle (sent to the whole process group, they reach this child too: ignored)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # the parent's terminate() must end it, whatever it installed
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     try:
         log = LogWriter(path, overwrite=True, fsync=False, flush_interval_s=2.0)
     except Exception as exc:

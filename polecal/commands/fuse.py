@@ -21,11 +21,12 @@ starts and written under a temporary name beside it, renamed into place when the
 succeeded: a failure leaves the files as they were. Ctrl-C (or SIGTERM) ends the input where the
 fusion is, as if the log ended there: every file is closed at the same fused sample, valid, put
 in place and named, and the exit status is 130; a second Ctrl-C stops at once and writes
-nothing, as does a Ctrl-C before anything was fused. A run whose filter never converged, or
-whose every current sample carries a quality flag, still exits 0 — its files are complete and
-each sample says what it is worth — but the summary line and WARNING lines say so; an error
-(exit 1) always means that nothing was written. A PHINS without body rates and specific force
-(NMEA only) has them derived from its attitude and velocity.
+nothing, as does a Ctrl-C before anything was fused; one after the whole log was read lets the
+run finish its files (the filter holds its last minutes), exit 0. A run whose filter never
+converged, or whose every current sample carries a quality flag, still exits 0 — its files are
+complete and each sample says what it is worth — but the summary line and WARNING lines say so;
+an error (exit 1) always means that nothing was written. A PHINS without body rates and specific
+force (NMEA only) has them derived from its attitude and velocity.
 """
 
 from __future__ import annotations
@@ -118,6 +119,7 @@ def run(args) -> int:
     stop = threading.Event()
     restore_signals = install_stop_signals(stop, again_interrupts=True)  # polecal.stop; until the files are in place
     nothing_fused = False
+    restore_calm = None
     try:
         with outputs:
             summary = fuse_log(args.log, out, config=config, alignment=alignment, model=args.model,
@@ -126,12 +128,15 @@ def run(args) -> int:
             nothing_fused = summary.interrupted and summary.gx3_samples == 0
             if nothing_fused:
                 raise KeyboardInterrupt  # no file is worth putting in place of what may be there
+            restore_calm = install_stop_signals(stop)  # renaming the files into place: no Ctrl-C cuts it
     except KeyboardInterrupt:
         progress.line.close()
         print(f"polecal fuse: interrupted {'before anything was fused' if nothing_fused else 'again'}; "
               "no file written, existing ones left as they were", file=sys.stderr)
         return 130
     finally:
+        if restore_calm is not None:
+            restore_calm()
         restore_signals()
         progress.line.close()  # an error message starts on a clean line
     progress.done(summary, outputs.written)

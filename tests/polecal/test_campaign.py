@@ -178,6 +178,8 @@ def test_external_scheduler_campaigns_equal_one_by_one(logs, loopback_cluster, t
     doc = json.loads((tmp_path / "deck_one.json").read_text())
     assert float(rows[str(deck)]["time_offset_ms"]) == pytest.approx(doc["time_offset_s"] * 1e3, rel=1e-8)
     assert rows[str(good[0])]["status"] == "failed" and "refused" in rows[str(good[0])]["reason"]
+    refused = tmp_path / "cal" / f"{good[0].name[:-5]}.json"
+    assert not refused.exists() and rows[str(good[0])]["output"] == ""  # the table names no file not written
     assert "1 of 2 logs done, 1 failed" in err
 
 

@@ -340,6 +340,30 @@ def test_a_second_ctrl_c_stops_at_once_and_leaves_the_files_as_they_were(long_di
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fused.mcap"]  # nothing else, no temporary file
 
 
+def test_sigterm_to_the_process_group_stops_as_ctrl_c_does(long_dive, tmp_path):
+    """timeout, systemd and `kill -- -PGID` signal the command and its reader and writer children
+    at once: the children leave it to the command, which stops cleanly (they used to die with it:
+    'the fused-log writer process ended unexpectedly', exit 1, nothing written)."""
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "polecal", *fuse_args(long_dive, tmp_path)],
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    time.sleep(3.0)  # (wherever it is then: before anything is fused, in the middle, or done)
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGTERM)
+    err = proc.stderr.read()
+    code = proc.wait(timeout=120)
+    assert code in (0, 130) and "unexpectedly" not in err and "Traceback" not in err, (code, err)
+    if (tmp_path / "fused.mcap").exists():
+        got = fused_rows(tmp_path / "fused.mcap")
+        assert got["motion"] == got["motion_csv"] > 0 and got["current_csv"] == got["current_nc"]
+    else:
+        assert code == 130 and "before anything was fused" in err
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
 def test_ctrl_c_before_anything_is_fused_writes_nothing(long_dive, tmp_path, monkeypatch, capsys):
     import fusion.offline.fuse_log as fuse_module
 
