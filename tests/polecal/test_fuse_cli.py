@@ -491,27 +491,37 @@ def test_seed_model_forward_only_in_a_window(dive, tmp_path, capsys):
     assert config[0]["fusion"] == {"model": "seed", "smooth": False, "window_s": 180.0}  # lag_s: none (missing)
 
 
+def rewritten(log, out, *, keep=lambda topic, t_ns: True, before=None):
+    """``log`` copied to ``out`` with the plain mcap Writer: the messages ``keep(topic, log_time_ns)``
+    accepts, after what ``before(writer, summary)`` writes."""
+    from mcap.writer import Writer
+
+    with open(log, "rb") as src, open(out, "wb") as dst:
+        reader, writer = make_reader(src), Writer(dst)
+        writer.start()
+        summary = reader.get_summary()
+        ids = {s.id: writer.register_schema(s.name, s.encoding, s.data) for s in summary.schemas.values()}
+        channels = {c.id: writer.register_channel(c.topic, c.message_encoding, ids.get(c.schema_id, 0), c.metadata)
+                    for c in summary.channels.values()}
+        if before is not None:
+            before(writer, summary)
+        for _, channel, m in reader.iter_messages(log_time_order=True):
+            if keep(channel.topic, m.log_time):
+                writer.add_message(channels[channel.id], m.log_time, m.data, m.publish_time, m.sequence)
+        writer.finish()
+    return out
+
+
 def test_the_window_counts_from_the_first_sample_as_in_every_command(dive, tmp_path, capsys):
     """A log whose first message (a note) is 30 s before the devices' first reads: --window 0:20
     is the first 20 s of samples, as for align fine, not 20 s from that message."""
-    from mcap.writer import Writer
-
     _, log, calib, _, _ = dive
-    early = tmp_path / "early.mcap"
-    with open(log, "rb") as src, open(early, "wb") as dst:
-        reader, writer = make_reader(src), Writer(dst)
-        writer.start()
-        summary, ids = reader.get_summary(), {}
-        for schema in summary.schemas.values():
-            ids[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
-        channels = {c.id: writer.register_channel(c.topic, c.message_encoding, ids.get(c.schema_id, 0), c.metadata)
-                    for c in summary.channels.values()}
-        note = writer.register_channel("/operator/note", "json", 0)
-        first = summary.statistics.message_start_time
+
+    def note_first(writer, summary):
+        note, first = writer.register_channel("/operator/note", "json", 0), summary.statistics.message_start_time
         writer.add_message(note, first - 30_000_000_000, b'{"text": "logger started"}', first - 30_000_000_000)
-        for _, channel, m in reader.iter_messages(log_time_order=True):
-            writer.add_message(channels[channel.id], m.log_time, m.data, m.publish_time, m.sequence)
-        writer.finish()
+
+    early = rewritten(log, tmp_path / "early.mcap", before=note_first)
     out = tmp_path / "w.mcap"
     code = main([str(a) for a in ("fuse", early, "--calib", calib, "--no-smooth", "--window", "0:20", "--out", out)])
     assert code == 0
@@ -525,23 +535,11 @@ def test_the_window_counts_from_the_first_sample_as_in_every_command(dive, tmp_p
 
 
 def test_a_gx3_that_stops_early_is_fused_with_a_coverage_warning(dive, tmp_path, capsys):
-    from mcap.writer import Writer
-
     _, log, calib, _, tmp = dive
     assert "the fusion covers" not in (tmp / "fuse.stderr").read_text()  # the whole dive: no such warning
-    cut = tmp_path / "gx3_stops.mcap"
-    with open(log, "rb") as src, open(cut, "wb") as dst:
-        reader, writer = make_reader(src), Writer(dst)
-        writer.start()
-        summary = reader.get_summary()
-        ids = {s.id: writer.register_schema(s.name, s.encoding, s.data) for s in summary.schemas.values()}
-        channels = {c.id: writer.register_channel(c.topic, c.message_encoding, ids.get(c.schema_id, 0), c.metadata)
-                    for c in summary.channels.values()}
-        stop = summary.statistics.message_start_time + 40_000_000_000
-        for _, channel, m in reader.iter_messages(log_time_order=True):
-            if channel.topic != "/gx3/raw" or m.log_time < stop:  # the GX3's cable pulled at 40 s
-                writer.add_message(channels[channel.id], m.log_time, m.data, m.publish_time, m.sequence)
-        writer.finish()
+    start = open_log(log).start_ns
+    cut = rewritten(log, tmp_path / "gx3_stops.mcap",  # the GX3's cable pulled at 40 s
+                    keep=lambda topic, t_ns: topic != "/gx3/raw" or t_ns < start + 40_000_000_000)
     code, err = _run(capsys, "fuse", cut, "--calib", calib, "--out", tmp_path / "f.mcap")
     assert code == 0 and re.search(r"WARNING: the fusion covers 39\.\d s of the 1[12]\d\.\d s asked for", err), err
 
