@@ -17,7 +17,7 @@ from pathlib import Path
 from acq.errors import PolecalError
 
 __all__ = ["OutputError", "atomic_write_bytes", "atomic_write_text", "discard", "fsync_dir", "publish",
-           "temp_beside", "temp_name"]
+           "temp_beside", "temp_name", "temps_of"]
 
 
 class OutputError(PolecalError):
@@ -43,6 +43,15 @@ def temp_name(target: str | os.PathLike) -> Path:
     """A fresh temporary name in ``target``'s folder (module docstring); the file is not created."""
     target = Path(target)
     return target.with_name(f".{target.name}.{secrets.token_hex(4)}.part{target.suffix}")
+
+
+def temps_of(target: str | os.PathLike) -> list[Path]:
+    """The temporary files (:func:`temp_name`, :func:`temp_beside`) beside ``target`` now: a writer's
+    that was stopped before it renamed them."""
+    from glob import escape
+
+    target = Path(target)
+    return sorted(target.parent.glob(f".{escape(target.name)}.*.part{escape(target.suffix)}"))
 
 
 def temp_beside(target: str | os.PathLike) -> Path:

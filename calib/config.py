@@ -319,10 +319,9 @@ def _check_value(meta, value, source: str, key: str):
         raise AssertionError(kind)
     if meta["low"] is not None and out < meta["low"] or meta["high"] is not None and out > meta["high"]:
         low, high = meta["low"], meta["high"]
-        allowed = f"[{low}, {high}]" if low is not None and high is not None else \
-            f"≥ {low}" if low is not None else f"≤ {high}"
-        raise ConfigError(f"{source}: {key} = {value!r} is outside {allowed}" if "[" in allowed else
-                          f"{source}: {key} = {value!r} must be {allowed}")
+        if low is not None and high is not None:
+            raise ConfigError(f"{source}: {key} = {value!r} is outside [{low}, {high}]")
+        raise ConfigError(f"{source}: {key} = {value!r} must be " + (f"≥ {low}" if low is not None else f"≤ {high}"))
     return out
 
 

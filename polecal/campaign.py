@@ -54,12 +54,11 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from glob import escape as glob_escape
 from pathlib import Path
 
 import numpy as np
 
-from acq.atomic_file import discard
+from acq.atomic_file import discard, temps_of
 from acq.errors import PolecalError
 from polecal.commands.options import positive_int
 from polecal.outputs import StagedOutputs, check_output, write_json
@@ -238,14 +237,14 @@ class _Reporter:
 
 class _CampaignStop:
     """The campaign's Ctrl-C as seen by a task: :meth:`is_set` asks the Dask event ``name`` the
-    client sets (:func:`_execute`), at most every :data:`STOP_POLL_S` unless ``fresh``; never set
-    outside a Dask worker."""
+    client sets (:func:`_execute`), at once the first time, then at most every :data:`STOP_POLL_S`;
+    never set outside a Dask worker."""
 
     def __init__(self, name: str | None):
         self.name, self._event, self._asked, self._set = name, None, -math.inf, False
 
-    def is_set(self, fresh: bool = False) -> bool:
-        if self.name is None or self._set or (not fresh and time.monotonic() - self._asked < STOP_POLL_S):
+    def is_set(self) -> bool:
+        if self.name is None or self._set or time.monotonic() - self._asked < STOP_POLL_S:
             return self._set
         self._asked = time.monotonic()
         try:
@@ -261,6 +260,11 @@ class _CampaignStop:
 def _abort_name(stop_name: str | None) -> str | None:
     """The event of a second Ctrl-C: no task puts its files in place any more."""
     return None if stop_name is None else f"{stop_name}-abort"
+
+
+def _aborted(plan: dict) -> bool:
+    """Whether the campaign of ``plan`` was stopped by a second Ctrl-C (asked now)."""
+    return _CampaignStop(_abort_name(plan.get("stop"))).is_set()
 
 
 class _Stopped(Exception):
@@ -388,7 +392,7 @@ def fuse_task(index: int, plan: dict) -> Outcome:
                                smooth=not args["no_smooth"], span=args["window"], csv=temp["csv"], export=stats,
                                progress=_Reporter(index), run_config={"command": command}, background=False,
                                stop=stop)
-            if summary.interrupted or _CampaignStop(_abort_name(plan.get("stop"))).is_set(fresh=True):
+            if summary.interrupted or _aborted(plan):
                 raise _Stopped  # a campaign keeps whole logs only: this one is fused again by a new run
         outcome.wrote = True
         used = alignment or Alignment.from_config(config)
@@ -438,7 +442,7 @@ def align_task(index: int, plan: dict) -> Outcome:
                 nav = arrays.phins
                 q_b_to_w = frames.quat_from_rph(nav.roll_rad, nav.pitch_rad, nav.heading_rad)
                 plot_fine_align(result, arrays.gx3.t_s, arrays.gx3.gyro_radps, nav.t_s, q_b_to_w, plot_path)
-            if _CampaignStop(_abort_name(plan.get("stop"))).is_set(fresh=True):
+            if _aborted(plan):
                 raise _Stopped
         outcome.wrote = True  # (a refused alignment writes its JSON too, as a one-log run does)
         outcome.values = {"span_s": float(doc["window_s"][1] - doc["window_s"][0]), "samples": doc["samples_used"],
@@ -695,8 +699,7 @@ def _discard_partial(plans: list[dict]) -> None:
     for plan in plans:
         for name in OUTPUT_NAMES:
             if plan.get(name):
-                target = Path(plan[name])
-                for temp in target.parent.glob(f".{glob_escape(target.name)}.*.part{glob_escape(target.suffix)}"):
+                for temp in temps_of(plan[name]):
                     discard(temp)
 
 

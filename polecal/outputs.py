@@ -99,7 +99,7 @@ class StagedOutputs:
         self._inputs = {Path(p).resolve(): str(p) for p in inputs if p is not None}
         self._staged: list[tuple[Path, Path, str]] = []  # (temporary, target, option)
         self.written: list[Path] = []
-        self.unwritten: list[str] = []  # "OPTION TARGET" of the outputs the command had nothing to write into
+        self.unwritten: list[tuple[str, Path]] = []  # (option, target) of the outputs the command had nothing for
 
     def add(self, path: str | os.PathLike | None, option: str, *, plot: bool = False) -> Path | None:
         """Check ``path`` (None: no such output) and return the temporary path to write it to (not
@@ -134,7 +134,7 @@ class StagedOutputs:
         try:
             for temp, target, option in self._staged:
                 if not temp.exists():
-                    self.unwritten.append(f"{option} {target}")
+                    self.unwritten.append((option, target))
                     continue
                 publish(temp, target)
                 done.append(target)

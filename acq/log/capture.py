@@ -98,14 +98,14 @@ class Capture:
     def _log_frames(self) -> Iterator[tuple[str, Frame]]:
         from acq.log.reader import iter_messages, topics
 
-        every_raw = [t for t in topics(self.path) if t.endswith("/raw")]
+        counts = topics(self.path)
+        every_raw = [t for t in counts if t.endswith("/raw")]
         raw_topics = every_raw if self.device is None else [t for t in every_raw if t == f"/{self.device}/raw"]
         if not raw_topics:
             raise LogFileError(f"{self.path}: no raw channel" + (f" /{self.device}/raw" if self.device else "")
                                + f" (it has: {', '.join(every_raw) or 'none'})")
         framers: dict[str, object] = {}
         pending: dict[str, bytes] = {}
-        counts = topics(self.path)
         total = max(sum(counts[t] for t in raw_topics), 1)
         for done, message in enumerate(iter_messages(self.path, topics=raw_topics), 1):
             self.fraction = done / total

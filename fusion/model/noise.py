@@ -54,6 +54,10 @@ def white_variance(density, dt: float):
     return np.square(density) / dt
 
 
+_POSITIVE = frozenset(("gyro_white_radps_rthz", "accel_white_mps2_rthz", "bias_instability_tau_s"))
+"""Noise fields that must be above zero (the filter divides by them); the others may be 0."""
+
+
 @dataclass(frozen=True)
 class ImuNoise:
     """GX3 and PHINS noise levels (spectral densities unless stated).
@@ -82,13 +86,18 @@ class ImuNoise:
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-                    or value < 0.0:
-                raise FusionError(f"noise parameter {f.name} must be a number ≥ 0, got {value!r}")
-        for name in ("gyro_white_radps_rthz", "accel_white_mps2_rthz", "bias_instability_tau_s"):
-            if getattr(self, name) <= 0.0:
-                raise FusionError(f"noise parameter {name} must be positive, got {getattr(self, name)!r}")
+            problem = self._problem(f.name, getattr(self, f.name))
+            if problem:
+                raise FusionError(f"noise parameter {f.name} {problem}")
+
+    @staticmethod
+    def _problem(name: str, value) -> str | None:
+        """What is wrong with ``value`` for field ``name`` (None: nothing)."""
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0.0:
+            return f"must be a number ≥ 0, got {value!r}"
+        if name in _POSITIVE and value <= 0.0:
+            return f"must be positive, got {value!r}"
+        return None
 
     @classmethod
     def from_config(cls, config: Config | None = None, **overrides) -> ImuNoise:
@@ -106,15 +115,14 @@ class ImuNoise:
         unknown = sorted(set(overrides) - {f.name for f in dataclasses.fields(cls)})
         if unknown:
             raise FusionError(f"unknown noise parameter {unknown[0]!r}")
-        try:
-            return cls(**{**base, **overrides})
-        except FusionError as exc:  # a config value its own range let through (e.g. a white noise of 0)
-            bad = next((n for n in base if n in str(exc).split() and n not in overrides), None)
-            if bad is None:
-                raise
-            section, key = (("phins", bad.removeprefix("phins_")) if bad.startswith("phins_") else
-                            ("microstrain", "gyro_bias_instability_tau_s" if bad == "bias_instability_tau_s" else bad))
-            raise ConfigError(f"{config.source}: [{section}.noise] {key} = {base[bad]!r}: {exc}") from None
+        for name, value in base.items():  # a config value its own range lets through (e.g. a white noise of 0)
+            problem = None if name in overrides else cls._problem(name, value)
+            if problem:
+                section, key = (("phins", name.removeprefix("phins_")) if name.startswith("phins_") else
+                                ("microstrain", "gyro_" + name if name == "bias_instability_tau_s" else name))
+                raise ConfigError(f"{config.source}: [{section}.noise] {key} = {value!r}: noise parameter {name} "
+                                  f"{problem}")
+        return cls(**{**base, **overrides})
 
     def replace(self, **changes) -> ImuNoise:
         """A copy with fields changed."""

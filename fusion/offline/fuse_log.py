@@ -338,15 +338,13 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
     if export is not None and "/adv/raw" not in info.topics:
         raise LogFileError(f"{log}: no /adv/raw channel, so no current to write "
                            "(--current-csv/--netcdf need the ADV)")
+    summary = FuseSummary()
     absolute = None if span is None else (origin_s + span[0], origin_s + min(span[1], 1e10))
     if absolute is not None and absolute[1] > end_s and math.isfinite(span[1]):
-        summary_notes = [f"--window {span[0]:g}:{span[1]:g} ends after the log, which holds "
-                         f"{end_s - origin_s:.1f} s: fused up to its end"]
-    else:
-        summary_notes = []
+        summary.notes.append(f"--window {span[0]:g}:{span[1]:g} ends after the log, which holds "
+                             f"{end_s - origin_s:.1f} s: fused up to its end")
     lo, hi = absolute or (origin_s, end_s)
     hi = min(hi, end_s)  # an open or too long --window: the log's end
-    summary = FuseSummary(notes=summary_notes)
     ref = alignment.reference_epoch_s
     if ref is not None and not start_s - OTHER_LOG_MARGIN_S <= ref <= end_s + OTHER_LOG_MARGIN_S:
         alignment = alignment.elsewhere()

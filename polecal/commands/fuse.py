@@ -140,10 +140,9 @@ def run(args) -> int:
         restore_signals()
         progress.line.close()  # an error message starts on a clean line
     progress.done(summary, outputs.written)
-    for output in outputs.unwritten:
-        earlier = Path(output.split(" ", 1)[1])
-        print(f"note: {output} not written: nothing to put in it"
-              + (f" ({earlier} is left as it was, from an earlier run)" if earlier.exists() else "")
+    for option, target in outputs.unwritten:
+        print(f"note: {option} {target} not written: nothing to put in it"
+              + (f" ({target} is left as it was, from an earlier run)" if target.exists() else "")
               + (" before the interruption" if summary.interrupted else " (see the notes above)"), file=sys.stderr)
     if summary.interrupted:
         print(f"polecal fuse: interrupted; every file holds the same {summary.log_span_s:.1f} s of "
