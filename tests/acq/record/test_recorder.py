@@ -161,8 +161,9 @@ def test_ports_streaming_20s_before_the_logger_opens_them(tmp_path):
     (4 KiB, acq.link.pty_device) and — a serial device server's socket buffer — 256 KiB. No sample
     is stamped after the read that brought it; samples the buffers held are flagged backlog,
     stamped by their device clock: within 20 ms of when they were sent, although they arrived up to
-    17 s later. (Through the 4 KiB FIFO nothing is held by the time the recorder reads: the
-    logger's first opening and pyserial's flush at the second discard it, as a bridge's reset does.)"""
+    17 s later. (Through the 4 KiB FIFO little or nothing is held by the time the recorder reads:
+    the logger's first opening and pyserial's flush at the second discard it, as a bridge's reset
+    does; what the FIFO and the pty refilled with in between is at most their sizes' worth, ≈ 1.5 s.)"""
     from acq.gx3.emulator import Gx3Emulator
     from acq.phins.nmea_emulator import PhinsNmeaEmulator
     from acq.record.logger import DeviceSpec, run_logger
@@ -203,6 +204,7 @@ def test_ports_streaming_20s_before_the_logger_opens_them(tmp_path):
         held[name] = [(s * 1e-9, a * 1e-9, d) for s, a, d in rows if d.get("backlog")]
     # What the buffers held at open: ≤ 4 KiB (≈ 0.5 s of GX3, ≈ 0.3 s of PHINS), ≈ 17 s behind 256 KiB.
     assert len(held["gx3big"]) > 10 * 100
+    held_for = {}  # s, the longest a held frame waited in its buffer
     for name in ("gx3", "gx3big"):
         dev = devs[name]
         offsets = np.array([o for o, _ in dev.sent_times])
@@ -218,4 +220,9 @@ def test_ports_streaming_20s_before_the_logger_opens_them(tmp_path):
         assert np.all(sent < t_open), name                                   # held indeed
         # By the device clock (skew still unknown: ε·15 s, and the anchor's own error), not by arrival:
         assert np.all(np.abs(stamps - sent) < 0.02), name
-        assert len(held[name]) == 0 or np.max(arrivals - sent) > 10.0, name
+        # A FIFO keeps its newest bytes: what it held is at most its size's worth of stream old, and
+        # the pty's own buffer's (≈ 20 KiB on Linux, raw mode).
+        bytes_per_s = len(dev.sent) / (sent_at[-1] - sent_at[0])
+        held_for[name] = np.max(arrivals - sent) if len(held[name]) else 0.0
+        assert held_for[name] < 2.0 * (fifos[name] + 32 * 1024) / bytes_per_s + 0.5, (name, held_for[name])
+    assert held_for["gx3big"] > 10.0  # the 256 KiB one held the stream's first seconds
