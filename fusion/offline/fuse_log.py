@@ -398,7 +398,11 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
                 if export is not None:
                     export(batch, events, inputs.utc_offset_s)
 
-            for result in iter_offline(inputs, model, geometry, noise, smooth=smooth, lag_s=lag_s,
+            def fed():
+                yield from inputs
+                writer.finishing()  # the fusion's last results come at once now
+
+            for result in iter_offline(fed(), model, geometry, noise, smooth=smooth, lag_s=lag_s,
                                        strapdown=strapdown):
                 writer.write_motion(result, inputs.attitude.take(result.t_s))
                 if motion_csv is not None:

@@ -129,6 +129,13 @@ class FusedLogWriter:
                                             "start_s": t - 0.5 * avg.width_s}, _ns_of(stamp), _CURRENT_SCHEMA))
         self._sink.write(ops)
 
+    def finishing(self) -> None:
+        """Say that the input has ended: what the fusion still holds (the smoother's lag, the last
+        window) comes at once now, and a child writer would format it after the fusion is done.
+        From here on a batch is formatted in this process whenever the child has one waiting
+        (:class:`_ProcessSink`); the messages are the same."""
+        self._sink.finishing()
+
     def close(self) -> None:
         self._sink.close()
 
@@ -218,17 +225,30 @@ def _event_ops(events: list[FusionEvent]) -> list[tuple]:
     return ops
 
 
-def _apply(log: LogWriter, ops: list[tuple]) -> None:
-    """Write ``ops`` to ``log``: ("config", obj, t_ns), ("json", topic, obj, t_ns, schema),
-    ("rows", topic, schema, names, columns, t_s) — one message per row, :func:`json_rows` — or
-    ("tf", t_s, q_b_to_w, flex_tilt_rad, geometry) — ``/tf`` of those rows, :func:`pole_transforms`."""
+def _encoded(ops: list[tuple]) -> list[tuple]:
+    """``ops`` with each "rows" and "tf" op formatted: ("encoded", topic, schema, messages, t_ns)."""
+    out = []
     for op in ops:
         if op[0] == "rows":
             _, topic, schema, names, columns, t_s = op
-            log.write_encoded_many(topic, json_rows(names, columns), _ns(t_s), schema)
+            out.append(("encoded", topic, schema, json_rows(names, columns), _ns(t_s)))
         elif op[0] == "tf":
             t_ns, messages = pole_transforms_json(*op[1:])
-            log.write_encoded_many("/tf", messages, t_ns)
+            out.append(("encoded", "/tf", None, messages, t_ns))
+        else:
+            out.append(op)
+    return out
+
+
+def _apply(log: LogWriter, ops: list[tuple]) -> None:
+    """Write ``ops`` to ``log``: ("config", obj, t_ns), ("json", topic, obj, t_ns, schema),
+    ("rows", topic, schema, names, columns, t_s) — one message per row, :func:`json_rows` — or
+    ("tf", t_s, q_b_to_w, flex_tilt_rad, geometry) — ``/tf`` of those rows, :func:`pole_transforms` —
+    or either formatted already (:func:`_encoded`)."""
+    for op in _encoded(ops):
+        if op[0] == "encoded":
+            _, topic, schema, messages, t_ns = op
+            log.write_encoded_many(topic, messages, t_ns, schema)
         elif op[0] == "json":
             _, topic, obj, t_ns, schema = op
             log.write_json(topic, obj, t_ns, schema_name=schema)
@@ -244,6 +264,9 @@ class _LocalSink:
 
     def write(self, ops: list[tuple]) -> None:
         _apply(self._log, ops)
+
+    def finishing(self) -> None:
+        pass
 
     def close(self) -> None:
         self._log.close()
@@ -305,6 +328,7 @@ class _ProcessSink:
         child.close()
         self._closed = False
         self._failed = False
+        self._finishing = False
         error = self._receive()
         if error is not None:
             self._closed = True
@@ -344,7 +368,16 @@ class _ProcessSink:
         if self._failed:
             self.close()
             raise LogFileError("the fused-log writer process ended unexpectedly")
+        if self._finishing and self._queue.qsize():
+            ops = _encoded(ops)  # the child is behind, and this process would soon wait for it
         self._queue.put(ops)
+
+    def finishing(self) -> None:
+        """From now on, format a batch here whenever one is still waiting for the child
+        (:meth:`FusedLogWriter.finishing`): at the end of the input the fusion's last results come at
+        once, and the child would format them alone while this process waits (0.45 s of a 1-hour
+        dive's 6.7 s)."""
+        self._finishing = True
 
     def close(self) -> None:
         if self._closed:

@@ -442,6 +442,31 @@ def test_the_background_writer_writes_the_same_log(in_memory, tmp_path):
     assert fg == bg and len(fg) > len(result) + len(current.t_s)
 
 
+def test_the_background_writer_writes_the_same_log_when_the_fusing_process_helps(in_memory, tmp_path, monkeypatch):
+    """After finishing() (the input has ended), a batch written while the child is behind is formatted
+    in the fusing process (fused_log._ProcessSink.write): the log holds the same messages, /tf too."""
+    import fusion.offline.fused_log as fused_log
+
+    _, _, geometry, inputs, result, current = in_memory
+    formatted_here = []
+    encoded = fused_log._encoded
+    monkeypatch.setattr(fused_log, "_encoded", lambda ops: formatted_here.append(len(ops)) or encoded(ops))
+    cuts = np.linspace(0, len(result), 41).astype(int)
+    for background in (False, True):
+        with FusedLogWriter(tmp_path / f"{background}.mcap", background=background, geometry=geometry) as writer:
+            writer.write_config({"x": 1}, 1.0)
+            writer.write_motion(result.slice(0, cuts[1]), inputs.q_b_to_w[:cuts[1]])
+            writer.finishing()
+            writer.write_current(current)
+            for a, b in zip(cuts[1:-1], cuts[2:], strict=True):  # far faster than the child formats them
+                writer.write_motion(result.slice(a, b), inputs.q_b_to_w[a:b])
+        if not background:
+            formatted_here.clear()  # the local writer formats everything itself, through _apply
+    fg, bg = _messages(tmp_path / "False.mcap"), _messages(tmp_path / "True.mcap")
+    assert formatted_here  # some batches were formatted by the fusing process
+    assert fg == bg and {topic for topic, _, _ in fg} >= {"/fusion/motion", "/tf", "/fusion/current"}
+
+
 def test_the_background_writer_names_a_file_it_cannot_write(tmp_path):
     with pytest.raises(LogFileError, match="missing"):
         FusedLogWriter(tmp_path / "missing" / "fused.mcap", background=True)
