@@ -19,7 +19,9 @@ faster than one by one. On a machine whose cores are shared with other jobs the 
 have its two cores to itself, and the scheduler gives the three processes of a one-by-one run a
 larger share than two workers: read the ratios with the load average printed beside them. On
 this machine's two cores two fusions at once each take 1.0–1.6 × as long as one alone (two plain
-``fuse_log`` processes, no Dask), which bounds any campaign here.
+``fuse_log`` processes, no Dask), which bounds any campaign here. The last line prints that bound:
+with every core busy at the CPU a worker spends on a log (the in-process run's CPU seconds), a
+campaign fuses ``cores / CPU per log`` logs a second, against one by one's ``1 / wall per log``.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import contextlib
 import io
 import os
 import tempfile
+import time
 from pathlib import Path
 
 from bench.common import Result, best_times
@@ -62,12 +65,16 @@ def run(quick: bool = False) -> list[Result]:
                 if _quiet(["fuse", log, "--out", str(Path(tmp) / "single.mcap")]) != 0:
                     raise RuntimeError(f"polecal fuse {log} failed")
 
+        single_cpu = []
+
         def single_process() -> None:
             from calib.config import load_config
             from fusion.offline.fuse_log import fuse_log
 
+            cpu = time.process_time()
             for log in logs:
                 fuse_log(log, Path(tmp) / "single.mcap", config=load_config(), background=False)
+            single_cpu.append(time.process_time() - cpu)
 
         def campaign() -> None:
             if _quiet(["fuse", *logs, "--out-dir", str(Path(tmp) / "campaign"), "--workers", str(WORKERS)]) != 0:
@@ -75,6 +82,7 @@ def run(quick: bool = False) -> list[Result]:
 
         t = best_times({"one_by_one": one_by_one, "single_process": single_process, "campaign": campaign}, tries)
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     note = f"{LOGS} logs of {duration / 60:g} min; load average {load} at the end"
     rate = LOGS * duration
     return [
@@ -84,4 +92,10 @@ def run(quick: bool = False) -> list[Result]:
         Result(f"campaign, {LOGS} logs, {WORKERS} workers, vs one by one in one process", rate / t["campaign"],
                "s of log per s", baseline=rate / t["single_process"], target="",
                note=f"baseline: one by one in one process, {t['single_process']:.1f} s; {note}", tries=tries),
+        Result(f"campaign bound: {cores} cores busy, a worker's CPU per log", cores * rate / min(single_cpu),
+               "s of log per s", baseline=rate / t["one_by_one"], target="",
+               note=f"no campaign here can beat one by one by more than this ratio: {cores} cores × "
+                    f"{t['one_by_one'] / LOGS:.2f} s a log one by one (its reader and writer children already use "
+                    f"a second core) / {min(single_cpu) / LOGS:.2f} CPU s a log in one process (a worker's task; "
+                    f"cluster start and shutdown not counted); {note}", tries=tries),
     ]
