@@ -1,4 +1,5 @@
-"""fusion.filters.strapdown: the velocity blend's drift filter is the textbook Kalman filter and RTS smoother.
+"""fusion.filters.strapdown: the velocity blend's drift filter is the textbook Kalman filter and RTS smoother,
+and its noise fit's median is numpy's.
 
 Truth: the filter and smoother written out with full matrices per axis (Φ, Q, H = [1, 0, 1]: the drift,
 its rate and the Gauss–Markov Δv error) in the plain form of the textbooks (Bar-Shalom, Li &
@@ -6,8 +7,11 @@ Kirubarajan §3.3, §8.6), on irregular steps with per-row measurement variances
 """
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
-from fusion.filters.strapdown import _affine_scan, _Drift, _inverse
+from fusion.filters.strapdown import _affine_scan, _Drift, _inverse, _median_abs
 
 
 def _textbook(t, d, r, q_v, q_a, var_c, tau):
@@ -99,3 +103,15 @@ def test_the_inverses_hold_from_well_to_ill_conditioned_covariances():
         want = np.linalg.inv(m)
         scale = np.linalg.norm(want, axis=(1, 2))[:, None, None]
         assert np.max(np.abs(got - want) / scale) < max(1e-9, condition * 1e-15), condition
+
+
+@settings(max_examples=200, deadline=None)
+@given(arrays(np.float64, st.tuples(st.integers(1, 3), st.integers(1, 60)),
+              elements=st.floats(-1e6, 1e6, allow_nan=False) | st.sampled_from([0.0, -0.0, 1.0, -1.0])))
+def test_the_fit_s_median_is_numpy_s_to_the_last_bit(x):
+    """structure_fit's median of |differences| (one partition per row) against np.median, odd and even
+    lengths, ties and signed zeros included; a row with a NaN keeps np.median's rule."""
+    np.testing.assert_array_equal(_median_abs(x.copy()), np.median(np.abs(x), axis=1), strict=True)
+    x = x.copy()
+    x[0, -1] = np.nan
+    np.testing.assert_array_equal(_median_abs(x.copy()), np.median(np.abs(x), axis=1))
