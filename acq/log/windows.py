@@ -53,7 +53,7 @@ import multiprocessing
 import queue
 import signal
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from functools import partial
 from typing import NamedTuple
@@ -769,7 +769,8 @@ def iter_log_windows(path, *, window_s: float = WINDOW_S, margin_s: float = MARG
                      span: tuple[float, float] | None = None, gx3: str = "gx3", phins: str = "phins",
                      adv: str = "adv", info: LogInfo | None = None, batch: bool = True,
                      background: bool = False, adv_settings: dict | None = None,
-                     orientation: bool = True) -> Iterator[LogWindow]:
+                     orientation: bool = True, then: Callable[[Iterator[LogWindow]], Iterator] | None = None
+                     ) -> Iterator:
     """Windows of the log at ``path`` (module docstring).
 
     window_s, margin_s, slack_s : s. span : (t0, t1) host times (s since the Unix epoch) to
@@ -784,6 +785,9 @@ def iter_log_windows(path, *, window_s: float = WINDOW_S, margin_s: float = MARG
     (:class:`acq.nortek.adv_decode.AdvDecoder`). orientation : give the GX3's own orientation
     (``q_mu_to_w``, from its matrices) when it sends one; False: leave it out (the fusion does not
     use it, and turning a window's matrices into quaternions costs more than decoding them).
+    then : a function of the windows' iterator whose items are given instead of the windows, run
+    where the windows are made — in the child with ``background``, so that the consumer's first
+    step on each window overlaps with its own work too (with ``spawn``, it must pickle).
     """
     if not (window_s > 0 and margin_s > 0 and slack_s >= 0):
         raise ValueError(f"need window_s > 0, margin_s > 0, slack_s ≥ 0, got {window_s}, {margin_s}, {slack_s}")
@@ -793,7 +797,10 @@ def iter_log_windows(path, *, window_s: float = WINDOW_S, margin_s: float = MARG
         raise LogFileError(f"{path}: none of /{gx3}/raw, /{phins}/raw, /{adv}/raw is in this log")
     options = {"window_s": window_s, "margin_s": margin_s, "slack_s": slack_s, "span": span, "names": names,
                "batch": batch, "adv_settings": adv_settings, "orientation": orientation}
-    return _windows_from_child(path, info, options) if background else _windows(path, info, **options)
+    if background:
+        return _windows_from_child(path, info, options, then)
+    windows = _windows(path, info, **options)
+    return windows if then is None else then(windows)
 
 
 def _windows(path, info: LogInfo, *, window_s: float, margin_s: float, slack_s: float,
@@ -884,15 +891,16 @@ def read_channels(path, info: LogInfo, names: dict[str, str | None], *, batch: b
     return out
 
 
-def _serve_windows(conn, path, info: LogInfo, options: dict) -> None:
-    """The child of :func:`_windows_from_child`: send ("window", w) for each window, then ("end", None)
-    or ("error", exception). Ctrl-C and SIGTERM are the parent's to handle (a terminal, timeout or
-    systemd signals the whole process group; polecal.stop): ignored here; a gone parent ends it, and
-    the parent's close() kills it."""
+def _serve_windows(conn, path, info: LogInfo, options: dict, then=None) -> None:
+    """The child of :func:`_windows_from_child`: send ("window", w) for each window (or each item of
+    ``then`` of them), then ("end", None) or ("error", exception). Ctrl-C and SIGTERM are the
+    parent's to handle (a terminal, timeout or systemd signals the whole process group;
+    polecal.stop): ignored here; a gone parent ends it, and the parent's close() kills it."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     try:
-        for window in _windows(path, info, **options):
+        windows = _windows(path, info, **options)
+        for window in windows if then is None else then(windows):
             conn.send(("window", window))
         conn.send(("end", None))
     except OSError:
@@ -913,13 +921,14 @@ Six let it decode on through the consumer's start-up — the fusion's first bloc
 0.7–1 s — where two had it wait after 0.5 s."""
 
 
-def _windows_from_child(path, info: LogInfo, options: dict) -> Iterator[LogWindow]:
-    """The windows of :func:`_windows`, computed by a child process that starts now (before the
-    first window is asked for: the consumer may prepare meanwhile); a receiving thread holds up to
-    :data:`READ_AHEAD` of them, so the child decodes on while the consumer works."""
+def _windows_from_child(path, info: LogInfo, options: dict, then=None) -> Iterator:
+    """The windows of :func:`_windows` (or the items of ``then`` of them), computed by a child process
+    that starts now (before the first window is asked for: the consumer may prepare meanwhile); a
+    receiving thread holds up to :data:`READ_AHEAD` of them, so the child decodes on while the
+    consumer works."""
     ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
     receive, send = ctx.Pipe(duplex=False)
-    process = ctx.Process(target=_serve_windows, args=(send, path, info, options), name="polecal-log-reader",
+    process = ctx.Process(target=_serve_windows, args=(send, path, info, options, then), name="polecal-log-reader",
                           daemon=True)
     process.start()
     send.close()

@@ -7,9 +7,9 @@ either side of the window so that the interpolating splines never end inside it 
 :func:`fusion.filters.iter_offline` (forward filter and fixed-lag RTS smoother, lag 300 s; smoothed,
 the Microstrain and head velocities blended with the GX3's strapdown velocity, :mod:`fusion.filters.strapdown`) →
 :class:`fusion.offline.fused_log.CurrentStream` and the writers of :mod:`fusion.offline.fused_log`, as results
-come. By default the reading and the writing run in child processes, overlapping the fusion
-on a second core. Memory: a window of samples and the smoother's lag, whatever the log's
-length (per process).
+come. By default the reading with the alignment (:class:`_Aligner`) and the writing run in child
+processes, overlapping the fusion on a second core. Memory: a window of samples and the smoother's
+lag, whatever the log's length (per process).
 
 Alignment (:class:`Alignment`): the fine alignment's JSON (``polecal align fine --json``) —
 ``q_b_to_mu``, ``gyro_bias_radps``, ``time_offset_s``, ``clock_skew_ppm`` and, if present,
@@ -207,53 +207,47 @@ def _nav_rows(nav: NavSamples, rows: np.ndarray) -> NavSamples:
     return NavSamples(**{n: getattr(nav, n)[rows] for n in NavSamples.__dataclass_fields__})
 
 
-class _Inputs:
-    """Windows → fusion input chunks (one window behind, for the PHINS epochs after it)."""
+@dataclass
+class _Aligned:
+    """One window as the fusing process takes it (:class:`_Aligner`): the window, its GX3 samples
+    dropped (``gx3_read`` says how many it had); the fusion inputs of the window before it (None:
+    none, or ``skipped``: its GX3 samples had no PHINS); the UTC offset of the output timeline
+    once a PHINS window has set it (``fusion.product.export.utc_offset``). The last item of a log
+    has no window: it carries the last window's inputs."""
 
-    def __init__(self, windows: Iterator[LogWindow], alignment: Alignment, current: CurrentStream | None,
-                 summary: FuseSummary, path, on_window: Callable[[float], None], stop=None):
-        self.windows = windows
-        self.stop = stop
-        self.on_window = on_window
+    window: LogWindow | None
+    gx3_read: int
+    chunk: FusionInputs | None
+    skipped: bool
+    utc_offset_s: float | None
+
+
+class _Aligner:
+    """Windows → :class:`_Aligned` items, one window behind (a window's inputs take the PHINS epochs
+    of the next one): :func:`fusion.model.inputs.align_inputs` per window, the PHINS times moved
+    onto the GX3 timeline (module docstring). Run where the log is read — in the reading child by
+    default (:func:`acq.log.windows.iter_log_windows`, ``then``), off the fusing process's path."""
+
+    def __init__(self, alignment: Alignment):
         self.alignment = alignment
-        self.current = current
-        self.summary = summary
-        self.path = path
-        self.to_gx3_time = None
-        self.utc_offset_s = 0.0
-        self.read_s = math.nan
-        self.attitude = AttitudeQueue()
 
-    def __iter__(self) -> Iterator[FusionInputs]:
+    def __call__(self, windows: Iterator[LogWindow]) -> Iterator[_Aligned]:
+        to_gx3_time, utc_offset_s = None, None
         prev_tail: NavSamples | None = None
         held: LogWindow | None = None
-        for window in self.windows:
-            if self.stop is not None and self.stop.is_set():  # the input ends here, as a log would
-                self.summary.interrupted = True
-                break
-            self._check(window)
-            self.read_s = window.read_s
-            self.on_window(window.read_s)
+        for window in windows:
+            if window.phins is not None and to_gx3_time is None:
+                to_gx3_time = self.alignment.inverse_time_map(float(window.phins.t_s[0]))
+                utc_offset_s = float(np.median(window.phins.utc_s - to_gx3_time(window.phins.t_s)))
+            chunk, skipped = (None, False) if held is None else self._align(held, prev_tail, window.phins, to_gx3_time)
             if held is not None:
-                chunk = self._align(held, prev_tail, window.phins)
                 prev_tail = self._tail(held.phins)
-                if chunk is not None:
-                    yield chunk
+            yield _Aligned(dataclasses.replace(window, gx3=None), 0 if window.gx3 is None else len(window.gx3),
+                           chunk, skipped, utc_offset_s)
             held = window
         if held is not None:
-            chunk = self._align(held, prev_tail, None)
-            if chunk is not None:
-                yield chunk
-
-    def _check(self, window: LogWindow) -> None:
-        self.summary.windows += 1
-        self.summary.gx3_read += 0 if window.gx3 is None else len(window.gx3)
-        if window.phins is not None and self.to_gx3_time is None:
-            self.to_gx3_time = self.alignment.inverse_time_map(float(window.phins.t_s[0]))
-            # fusion.product.export.utc_offset, of the output (GX3) timeline
-            self.utc_offset_s = float(np.median(window.phins.utc_s - self.to_gx3_time(window.phins.t_s)))
-        if window.adv is not None and self.current is not None:
-            self.current.add_adv(window.adv)  # host timeline, as the GX3 (module docstring)
+            chunk, skipped = self._align(held, prev_tail, None, to_gx3_time)
+            yield _Aligned(None, 0, chunk, skipped, utc_offset_s)
 
     @staticmethod
     def _tail(phins: NavSamples | None) -> NavSamples | None:
@@ -261,28 +255,66 @@ class _Inputs:
             return None
         return _nav_rows(phins, phins.t_s >= phins.t_s[-1] - PAD_S)
 
-    def _align(self, window: LogWindow, before: NavSamples | None, after: NavSamples | None) -> FusionInputs | None:
+    @staticmethod
+    def _align(window: LogWindow, before: NavSamples | None, after: NavSamples | None,
+               to_gx3_time) -> tuple[FusionInputs | None, bool]:
+        """The fusion inputs of ``window`` and whether its GX3 samples were skipped (no PHINS)."""
         if window.gx3 is None:
-            return None
-        if window.phins is None or self.to_gx3_time is None:  # GX3 samples without PHINS: a gap
-            self.summary.skipped_windows += 1
-            return None
+            return None, False
+        if window.phins is None or to_gx3_time is None:  # GX3 samples without PHINS: a gap
+            return None, True
         parts = [p for p in (before, window.phins) if p is not None]
         if after is not None:
             parts.append(_nav_rows(after, after.t_s <= after.t_s[0] + PAD_S))
         nav = _nav_cat(parts)
         keep = np.concatenate([[True], np.diff(nav.t_s) > 0])
         nav = _nav_rows(nav, keep)
-        nav = dataclasses.replace(nav, t_s=self.to_gx3_time(nav.t_s))
+        nav = dataclasses.replace(nav, t_s=to_gx3_time(nav.t_s))
         try:
-            chunk = align_inputs(window.gx3, nav)
+            return align_inputs(window.gx3, nav), False
         except FusionError:
-            self.summary.skipped_windows += 1
-            return None
-        if self.current is not None:
-            self.current.add_attitude(chunk.t_s, chunk.q_b_to_w)
-        self.attitude.add(chunk.t_s, chunk.q_b_to_w)  # for the pole's frames on /tf
-        return chunk
+            return None, True
+
+
+class _Inputs:
+    """:class:`_Aligned` items → fusion input chunks, with the run's bookkeeping: the summary's
+    counts, progress, the ADV samples and attitudes for the current and ``/tf``, Ctrl-C."""
+
+    def __init__(self, items: Iterator[_Aligned], current: CurrentStream | None, summary: FuseSummary,
+                 on_window: Callable[[float], None], stop=None):
+        self.items = items
+        self.stop = stop
+        self.on_window = on_window
+        self.current = current
+        self.summary = summary
+        self.utc_offset_s = 0.0
+        self.attitude = AttitudeQueue()
+
+    def __iter__(self) -> Iterator[FusionInputs]:
+        for item in self.items:
+            stopping = item.window is not None and self.stop is not None and self.stop.is_set()
+            if stopping:  # the input ends with the window before this one, as a log would
+                self.summary.interrupted = True
+            elif item.window is not None:
+                self._check(item)
+            if item.utc_offset_s is not None:
+                self.utc_offset_s = item.utc_offset_s
+            self.summary.skipped_windows += item.skipped
+            if item.chunk is not None:
+                if self.current is not None:
+                    self.current.add_attitude(item.chunk.t_s, item.chunk.q_b_to_w)
+                self.attitude.add(item.chunk.t_s, item.chunk.q_b_to_w)  # for the pole's frames on /tf
+                yield item.chunk
+            if stopping:
+                break
+
+    def _check(self, item: _Aligned) -> None:
+        window = item.window
+        self.summary.windows += 1
+        self.summary.gx3_read += item.gx3_read
+        self.on_window(window.read_s)
+        if window.adv is not None and self.current is not None:
+            self.current.add_adv(window.adv)  # host timeline, as the GX3 (module docstring)
 
 
 BLAS_THREADS = 1
@@ -354,12 +386,14 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
     has_adv = "/adv/raw" in info.topics
     current = CurrentStream(geometry.q_b_to_adv) if has_adv else None
     adv_settings = {"fs_hz": config.adv.sample_rate_hz, "coord_system": config.adv.coord_system}
-    reader = windows = iter_log_windows(log, window_s=window_s, span=absolute, info=info, background=background,
-                                        adv_settings=adv_settings, orientation=False)  # the fusion does not use it
+    reader = items = iter_log_windows(log, window_s=window_s, span=absolute, info=info, background=background,
+                                      adv_settings=adv_settings, orientation=False,  # the fusion does not use it
+                                      then=_Aligner(alignment))
     if background:
         import scipy.signal  # noqa: F401 — the fusion's first block needs it (fusion.filters.kalman: start-up);
         # imported while the reader's child decodes the first window, which would otherwise be waited for
-    first = next(windows, None)
+    first_item = next(items, None)
+    first = None if first_item is None else first_item.window
     strapdown = None
     if first is not None and first.phins is not None and len(first.phins) > 1 and smooth:
         strapdown = StrapdownOptions(phins_rate_hz=1.0 / float(np.median(np.diff(first.phins.t_s))))
@@ -370,7 +404,7 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
                               force=not np.isfinite(ph.accel_b_mps2).all())
         summary.notes.append("the PHINS sends no body rates / specific force (NMEA): derived from its attitude "
                              "and velocity (fusion.model.nav_derived), with the noise that implies")
-    windows = chain([] if first is None else [first], windows)
+    items = chain([] if first_item is None else [first_item], items)
     first_t = last_t = None
 
     def report() -> None:  # progress follows the fused samples, not the (earlier) reading
@@ -380,7 +414,7 @@ def fuse_log(log, out, *, config: Config, alignment: Alignment | None = None, mo
     def on_window(read_s: float) -> None:
         report()
 
-    inputs = _Inputs(windows, alignment, current, summary, log, on_window, stop)
+    inputs = _Inputs(items, current, summary, on_window, stop)
     motion_csv = MotionCsv(csv) if csv is not None else None
     try:
         with FusedLogWriter(out, background=background, geometry=geometry) as writer:

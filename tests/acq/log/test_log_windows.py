@@ -206,6 +206,27 @@ def test_windows_read_in_a_child_process_are_the_same(dive):
     assert not reader.is_alive()
 
 
+def _gx3_spans(windows):
+    """A consumer's first step on each window (``then``), one window behind as fuse's alignment is:
+    (index, samples, first and last time) of each window but the last, then the next one's first time."""
+    before = None
+    for window in windows:
+        if before is not None:
+            yield before.index, len(before.gx3), float(before.gx3.t_s[0]), float(window.gx3.t_s[0])
+        before = window
+
+
+def test_then_runs_where_the_windows_are_made_and_gives_its_items(dive):
+    """iter_log_windows(then=f) gives the items of f(windows), the same from the reading child (where f
+    runs) as in this process, and the same as f of the plain windows."""
+    _, path, _ = dive
+    plain = list(_gx3_spans(iter(list(iter_log_windows(path, window_s=40.0)))))
+    here = list(iter_log_windows(path, window_s=40.0, then=_gx3_spans))
+    there = list(iter_log_windows(path, window_s=40.0, background=True, then=_gx3_spans))
+    assert here == there == plain and len(plain) >= 2
+    assert all(first < later for _, _, first, later in plain)
+
+
 def test_a_sample_without_device_time_host_stamps_its_windows_and_the_clock_resumes_after_it():
     """A device sample without a device time (an NMEA epoch that lost its time sentence) makes the
     windows whose buffer holds it host-stamped, as the whole-record reader does; once it has left
