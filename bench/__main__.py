@@ -1,5 +1,6 @@
 """Run every benchmark (``python -m bench``) or those named (``python -m bench gx3 nmea``); each
-writes its section of bench/RESULTS.md (``--no-write``: print only)."""
+writes its section of bench/RESULTS.md (``--no-write``: print only). polecal's packages are
+byte-compiled first, as an installation's are (:func:`bench.common.byte_compile_sources`)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import pkgutil
 import time
 
 import bench
-from bench.common import command_line, report, unpack, write_section
+from bench.common import byte_compile_sources, command_line, report, unpack, write_section
 
 
 def main() -> None:
@@ -20,6 +21,7 @@ def main() -> None:
     args = parser.parse_args()
     names = args.names or sorted(m.name[6:] for m in pkgutil.iter_modules(bench.__path__)
                                  if m.name.startswith("bench_"))
+    byte_compile_sources()
     for name in names:
         module = importlib.import_module(f"bench.bench_{name}")
         print(f"== {name}", flush=True)

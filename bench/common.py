@@ -116,6 +116,22 @@ def max_rss_bytes() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024.0
 
 
+PACKAGES = ("acq", "calib", "fusion", "polecal")
+
+
+def byte_compile_sources() -> None:
+    """Byte-compile polecal's packages in this checkout (``__pycache__``, ignored by git), as
+    ``pip install`` does for a user's copy, so that the commands the benchmarks run start as an
+    installed polecal does: a machine with ``PYTHONDONTWRITEBYTECODE`` set (this one) compiled
+    every module from source at each start instead — 0.25–0.35 s of a ``polecal fuse`` — while the
+    baselines (mcap, pynmea2, filterpy, dolfyn) start from the bytecode of their installation."""
+    import compileall
+
+    root = Path(__file__).resolve().parent.parent
+    for package in PACKAGES:
+        compileall.compile_dir(root / package, quiet=1)
+
+
 def report(results: list[Result]) -> None:
     for r in results:
         print(r.line(), flush=True)
