@@ -51,7 +51,6 @@ import bisect
 import math
 import multiprocessing
 import queue
-import signal
 import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -69,6 +68,7 @@ from acq.gx3.batch import decode_capture as gx3_decode_capture
 from acq.gx3.framer import _accept_set, _Grammar, _ScanState
 from acq.gx3.framer import scan as gx3_scan
 from acq.gx3.table import FLAG_LITTLE_ENDIAN
+from acq.helper_process import become_helper
 from acq.log.arrays import (
     PHINS_KEYS,
     adv_samples,
@@ -893,11 +893,10 @@ def read_channels(path, info: LogInfo, names: dict[str, str | None], *, batch: b
 
 def _serve_windows(conn, path, info: LogInfo, options: dict, then=None) -> None:
     """The child of :func:`_windows_from_child`: send ("window", w) for each window (or each item of
-    ``then`` of them), then ("end", None) or ("error", exception). Ctrl-C and SIGTERM are the
-    parent's to handle (a terminal, timeout or systemd signals the whole process group;
-    polecal.stop): ignored here; a gone parent ends it, and the parent's close() kills it."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    ``then`` of them), then ("end", None) or ("error", exception). A helper (:mod:`acq.helper_process`:
+    Ctrl-C and SIGTERM are the parent's, its priority below the parent's); a gone parent ends it,
+    and the parent's close() kills it."""
+    become_helper()
     try:
         windows = _windows(path, info, **options)
         for window in windows if then is None else then(windows):

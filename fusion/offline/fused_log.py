@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import multiprocessing
 import queue
-import signal
 import threading
 from collections import deque
 from dataclasses import dataclass
@@ -47,6 +46,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from acq.errors import LogFileError
+from acq.helper_process import become_helper
 from acq.log.foxglove_messages import foxglove_log, frame_transforms, frame_transforms_json
 from acq.log.writer import LogWriter, _json_bytes
 from acq.samples import AdvSamples
@@ -274,10 +274,9 @@ class _LocalSink:
 
 def _serve(conn, path: str) -> None:
     """The child of :class:`_ProcessSink`: open the log, write what comes, close it at the end of
-    the input (or when the parent is gone), report the first error. Ctrl-C and SIGTERM are the
-    parent's to handle (sent to the whole process group, they reach this child too: ignored)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    the input (or when the parent is gone), report the first error. A helper
+    (:mod:`acq.helper_process`: Ctrl-C and SIGTERM are the parent's, its priority below the parent's)."""
+    become_helper()
     try:
         log = LogWriter(path, overwrite=True, fsync=False, flush_interval_s=2.0)
     except Exception as exc:
