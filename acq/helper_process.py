@@ -5,9 +5,12 @@ the command's on a second core.
 A helper leaves Ctrl-C and SIGTERM to the command: a terminal, ``timeout`` or systemd signals the
 whole process group, and the command decides what is kept (:mod:`polecal.stop`). And it yields the
 CPU to the command, whose process is the run's critical path: with the reader, the writer and the
-command busy on two cores the command lost 0.35 s of a 1-hour ``polecal fuse`` waiting for a core,
-0.2 s at :data:`HELPER_NICENESS` (mean of 6 runs each, interleaved). A helper the command waits for
-gets the CPU anyway: the waiting command does not ask for it.
+command busy on two cores, the command waits for a core. The reader, a few windows ahead of the
+command, can wait most (:data:`READER_NICENESS`); the writer less (:data:`WRITER_NICENESS`): what it
+has not written when the fusion ends, the command waits for. On a 1-hour ``polecal fuse`` (6
+interleaved runs each) the command's wall beyond its CPU fell by 0.20 s with these two values, by
+0.12 s with 10 for both. A helper the command waits for gets the CPU anyway: the waiting command
+does not ask for it.
 """
 
 from __future__ import annotations
@@ -15,17 +18,19 @@ from __future__ import annotations
 import os
 import signal
 
-__all__ = ["HELPER_NICENESS", "become_helper"]
+__all__ = ["READER_NICENESS", "WRITER_NICENESS", "become_helper"]
 
-HELPER_NICENESS = 10
-"""Niceness a helper adds to its own (``os.nice``): below the command when both want a core."""
+READER_NICENESS = 10
+"""Niceness the log reader adds to its own (``os.nice``)."""
+WRITER_NICENESS = 5
+"""Niceness the fused-log writer adds to its own."""
 
 
-def become_helper() -> None:
-    """Ignore SIGINT and SIGTERM, and lower this process's priority by :data:`HELPER_NICENESS`."""
+def become_helper(niceness: int) -> None:
+    """Ignore SIGINT and SIGTERM, and lower this process's priority by ``niceness``."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     try:
-        os.nice(HELPER_NICENESS)
+        os.nice(niceness)
     except OSError:  # not allowed here: the helper runs at the command's priority
         pass

@@ -68,7 +68,7 @@ from acq.gx3.batch import decode_capture as gx3_decode_capture
 from acq.gx3.framer import _accept_set, _Grammar, _ScanState
 from acq.gx3.framer import scan as gx3_scan
 from acq.gx3.table import FLAG_LITTLE_ENDIAN
-from acq.helper_process import become_helper
+from acq.helper_process import READER_NICENESS, become_helper
 from acq.log.arrays import (
     PHINS_KEYS,
     adv_samples,
@@ -896,7 +896,7 @@ def _serve_windows(conn, path, info: LogInfo, options: dict, then=None) -> None:
     ``then`` of them), then ("end", None) or ("error", exception). A helper (:mod:`acq.helper_process`:
     Ctrl-C and SIGTERM are the parent's, its priority below the parent's); a gone parent ends it,
     and the parent's close() kills it."""
-    become_helper()
+    become_helper(READER_NICENESS)
     try:
         windows = _windows(path, info, **options)
         for window in windows if then is None else then(windows):

@@ -46,7 +46,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from acq.errors import LogFileError
-from acq.helper_process import become_helper
+from acq.helper_process import WRITER_NICENESS, become_helper
 from acq.log.foxglove_messages import foxglove_log, frame_transforms, frame_transforms_json
 from acq.log.writer import LogWriter, _json_bytes
 from acq.samples import AdvSamples
@@ -276,7 +276,7 @@ def _serve(conn, path: str) -> None:
     """The child of :class:`_ProcessSink`: open the log, write what comes, close it at the end of
     the input (or when the parent is gone), report the first error. A helper
     (:mod:`acq.helper_process`: Ctrl-C and SIGTERM are the parent's, its priority below the parent's)."""
-    become_helper()
+    become_helper(WRITER_NICENESS)
     try:
         log = LogWriter(path, overwrite=True, fsync=False, flush_interval_s=2.0)
     except Exception as exc:

@@ -470,18 +470,18 @@ def test_the_background_writer_writes_the_same_log_when_the_fusing_process_helps
 def test_the_helper_processes_leave_the_cpu_to_the_command(dive, tmp_path):
     """The writer and reader children run below the command's priority (acq.helper_process): the
     command's process is the run's critical path."""
-    from acq.helper_process import HELPER_NICENESS
+    from acq.helper_process import READER_NICENESS, WRITER_NICENESS
     from acq.log.windows import iter_log_windows
 
     own = os.getpriority(os.PRIO_PROCESS, 0)
     with FusedLogWriter(tmp_path / "fused.mcap", background=True) as writer:  # the child has started: it said so
-        assert os.getpriority(os.PRIO_PROCESS, writer._sink._process.pid) == min(own + HELPER_NICENESS, 19)
+        assert os.getpriority(os.PRIO_PROCESS, writer._sink._process.pid) == min(own + WRITER_NICENESS, 19)
     windows = iter_log_windows(dive[1], background=True)
     reader = windows.process
     deadline = time.monotonic() + 10.0
     while os.getpriority(os.PRIO_PROCESS, reader.pid) == own and time.monotonic() < deadline:
         time.sleep(0.01)
-    assert os.getpriority(os.PRIO_PROCESS, reader.pid) == min(own + HELPER_NICENESS, 19)
+    assert os.getpriority(os.PRIO_PROCESS, reader.pid) == min(own + READER_NICENESS, 19)
     windows.close()
 
 
