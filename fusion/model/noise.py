@@ -56,6 +56,20 @@ def white_variance(density, dt: float):
 
 _POSITIVE = frozenset(("gyro_white_radps_rthz", "accel_white_mps2_rthz", "bias_instability_tau_s"))
 """Noise fields that must be above zero (the filter divides by them); the others may be 0."""
+_CONFIG_KEYS = {
+    "gyro_white_radps_rthz": ("microstrain", "gyro_white_radps_rthz"),
+    "gyro_bias_instability_radps": ("microstrain", "gyro_bias_instability_radps"),
+    "gyro_bias_walk_radps2_rthz": ("microstrain", "gyro_bias_walk_radps2_rthz"),
+    "accel_white_mps2_rthz": ("microstrain", "accel_white_mps2_rthz"),
+    "accel_bias_instability_mps2": ("microstrain", "accel_bias_instability_mps2"),
+    "accel_bias_walk_mps3_rthz": ("microstrain", "accel_bias_walk_mps3_rthz"),
+    "bias_instability_tau_s": ("microstrain", "gyro_bias_instability_tau_s"),
+    "phins_gyro_white_radps_rthz": ("phins", "gyro_white_radps_rthz"),
+    "phins_accel_white_mps2_rthz": ("phins", "accel_white_mps2_rthz"),
+    "phins_velocity_mps": ("phins", "velocity_mps"),
+    "phins_attitude_rad": ("phins", "attitude_rad"),
+}
+"""Field → (config section, key of its ``[SECTION.noise]`` table) of the levels read from the config."""
 
 
 @dataclass(frozen=True)
@@ -103,23 +117,16 @@ class ImuNoise:
     def from_config(cls, config: Config | None = None, **overrides) -> ImuNoise:
         """Levels of ``[microstrain.noise]`` and ``[phins.noise]`` (default: the packaged config)."""
         config = config or load_config()
-        ms, ph = config.microstrain.noise, config.phins.noise
-        base = {name: getattr(ms, name) for name in (
-            "gyro_white_radps_rthz", "gyro_bias_instability_radps", "gyro_bias_walk_radps2_rthz",
-            "accel_white_mps2_rthz", "accel_bias_instability_mps2", "accel_bias_walk_mps3_rthz")}
-        if ms.gyro_bias_instability_tau_s > 0.0:  # 0: not configured, the filter keeps its default
-            base["bias_instability_tau_s"] = ms.gyro_bias_instability_tau_s
-        base.update(phins_gyro_white_radps_rthz=ph.gyro_white_radps_rthz,
-                    phins_accel_white_mps2_rthz=ph.accel_white_mps2_rthz, phins_velocity_mps=ph.velocity_mps,
-                    phins_attitude_rad=ph.attitude_rad)
+        base = {name: getattr(getattr(config, section).noise, key) for name, (section, key) in _CONFIG_KEYS.items()}
+        if not base["bias_instability_tau_s"] > 0.0:  # 0: not configured, the filter keeps its default
+            del base["bias_instability_tau_s"]
         unknown = sorted(set(overrides) - {f.name for f in dataclasses.fields(cls)})
         if unknown:
             raise FusionError(f"unknown noise parameter {unknown[0]!r}")
         for name, value in base.items():  # a config value its own range lets through (e.g. a white noise of 0)
             problem = None if name in overrides else cls._problem(name, value)
             if problem:
-                section, key = (("phins", name.removeprefix("phins_")) if name.startswith("phins_") else
-                                ("microstrain", "gyro_" + name if name == "bias_instability_tau_s" else name))
+                section, key = _CONFIG_KEYS[name]
                 raise ConfigError(f"{config.source}: [{section}.noise] {key} = {value!r}: noise parameter {name} "
                                   f"{problem}")
         return cls(**{**base, **overrides})
