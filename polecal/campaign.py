@@ -732,16 +732,20 @@ class CampaignProgress:
     def _finished(self, index: int, outcome: Outcome) -> None:
         self.finished_logs.add(index)
         self.fraction[index] = 1.0
-        if self.tty:
-            self.stream.write("\r\x1b[2K")
         if outcome.ok:
             line = f"ok      {outcome.log} -> {outcome.output} ({outcome.wall_s:.1f} s)"
         elif outcome.status == "interrupted":
             line = f"stopped {outcome.log}: {outcome.reason}"
         else:
             line = f"FAILED  {outcome.log}: {outcome.reason}"
-        self.stream.write(line + "\n")
+        self._say(line)
         self._status()
+
+    def _say(self, line: str) -> None:
+        """``line`` on a line of its own (on a terminal, in the place of the status line)."""
+        if self.tty:
+            self.stream.write("\r\x1b[2K")
+        self.stream.write(line + "\n")
 
     def _status(self) -> None:
         if not self.tty:
@@ -758,30 +762,24 @@ class CampaignProgress:
     def stopping(self) -> None:
         """The first Ctrl-C: say what happens next."""
         with self._lock:
-            if self.tty:
-                self.stream.write("\r\x1b[2K")
             what = "stop at their next window" if self.command == "fuse" else "finish, and no other starts"
-            self.stream.write(f"{self.command}: Ctrl-C: the running logs {what} (Ctrl-C again: at once)\n")
+            self._say(f"{self.command}: Ctrl-C: the running logs {what} (Ctrl-C again: at once)")
             self.stream.flush()
 
     def interrupted(self, outcomes: list[Outcome], summary: Path) -> int:
         """The end of a campaign stopped by Ctrl-C: the logs finished are kept; exit status 130."""
-        if self.tty:
-            self.stream.write("\r\x1b[2K")
         done = [o for o in outcomes if o.ok]
         left = [o for o in outcomes if o.status == "interrupted"]
-        self.stream.write(f"{self.command}: interrupted; {len(done)} of {len(outcomes)} logs done and kept, "
-                          f"{len(left)} not finished, nothing written for them; table: {summary}\n")
+        self._say(f"{self.command}: interrupted; {len(done)} of {len(outcomes)} logs done and kept, "
+                  f"{len(left)} not finished, nothing written for them; table: {summary}")
         self.stream.flush()
         return 130
 
     def done(self, outcomes: list[Outcome], summary: Path) -> int:
-        if self.tty:
-            self.stream.write("\r\x1b[2K")
         failed = [o for o in outcomes if not o.ok]
         wall = time.perf_counter() - self.started
-        self.stream.write(f"{self.command}: {len(outcomes) - len(failed)} of {len(outcomes)} logs done, "
-                          f"{len(failed)} failed, in {wall:.1f} s; table: {summary}\n")
+        self._say(f"{self.command}: {len(outcomes) - len(failed)} of {len(outcomes)} logs done, "
+                  f"{len(failed)} failed, in {wall:.1f} s; table: {summary}")
         for outcome in failed:
             self.stream.write(f"failed: {outcome.log}: {outcome.reason}\n")
         self.stream.flush()
