@@ -955,8 +955,8 @@ def _windows_from_child(path, info: LogInfo, options: dict, then=None) -> Iterat
 
 
 class _ChildWindows:
-    """The windows the receiving thread of :func:`_windows_from_child` puts in ``ready``, as an
-    iterator; :meth:`close` — at the end, on the child's error, or when the consumer closes or drops
+    """The windows (or ``then``'s items) the receiving thread of :func:`_windows_from_child` puts in
+    ``ready``, as an iterator; :meth:`close` — at the end, on the child's error, or when the consumer closes or drops
     it, even before its first window — stops the child and calls ``release()``."""
 
     def __init__(self, path, process, ready: queue.Queue, stop: threading.Event, release) -> None:
@@ -966,7 +966,7 @@ class _ChildWindows:
     def __iter__(self) -> _ChildWindows:
         return self
 
-    def __next__(self) -> LogWindow:
+    def __next__(self):
         if self.closed:
             raise StopIteration
         kind, value = self.ready.get()
