@@ -23,7 +23,8 @@ interpreter and imports included) is its own:
   :func:`fusion.product.current.current_ned`, without writing anything.
 
 Throughput is GX3 samples per wall-clock second of the whole command (start-up included).
-Each command runs once (one try each, polecal and the baselines alike).
+Each command runs :data:`TRIES` times, interleaved with the others, and its best try is kept
+(polecal and the baselines alike).
 Bounded memory shows as a peak RSS that stays flat from 20 min to 2 h, where the in-memory
 path grows with the duration; the child processes' largest peak RSS is reported beside it
 (``RUSAGE_CHILDREN``: forked, it counts the pages shared with the parent again).
@@ -32,6 +33,7 @@ path grows with the duration; the child processes' largest peak RSS is reported 
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 import tempfile
@@ -123,6 +125,32 @@ def _child(script: str, *args) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+TRIES = 3
+"""Tries of every command, interleaved (memory path, previous pipeline, fuse, floor; then again), so that
+the machine's load drifting over minutes hits them alike; the best wall and the best CPU time of each are
+kept, and the largest peak RSS."""
+
+
+def _tries(log: Path, tmp: str, tries: int) -> dict[str, dict]:
+    """Each command's runs on ``log``, interleaved: name → {"wall_s", "cpu_s", …: best of ``tries``}."""
+    runs: dict[str, list[dict]] = {"base": [], "previous": [], "fused": [], "floor": []}
+    for _ in range(tries):
+        runs["base"].append(_child(_MEMORY, log))
+        runs["previous"].append(_child(_FUSE, log, Path(tmp) / "fused.mcap", "previous"))
+        runs["fused"].append(_child(_FUSE, log, Path(tmp) / "fused.mcap", "batch"))
+        runs["floor"].append(_child(_FLOOR, log, Path(tmp) / "fused.mcap", Path(tmp) / "plain.mcap"))
+    for floor in runs["floor"]:
+        floor["wall_s"] = floor["read_s"] + floor["write_s"]
+        floor["cpu_s"] = floor["read_cpu_s"] + floor["write_cpu_s"]
+    best = {}
+    for name, tried in runs.items():
+        fastest = min(tried, key=lambda r: r["wall_s"])
+        best[name] = {**fastest, "cpu_s": min(r.get("cpu_s", math.inf) for r in tried),
+                      "rss": max(r["rss"] for r in tried) if "rss" in fastest else None,
+                      "child_rss": max(r.get("child_rss", 0) for r in tried)}
+    return best
+
+
 def run(quick: bool = False) -> list[Result]:
     durations = (600.0,) if quick else (1200.0, 3600.0, 7200.0)
     results = []
@@ -130,35 +158,34 @@ def run(quick: bool = False) -> list[Result]:
         for duration in durations:
             log = Path(tmp) / f"dive{duration:.0f}.mcap"
             subprocess.run([sys.executable, "-c", _MAKE, str(duration), str(log)], check=True)
-            base = _child(_MEMORY, log)
-            previous = _child(_FUSE, log, Path(tmp) / "fused.mcap", "previous")
-            fused = _child(_FUSE, log, Path(tmp) / "fused.mcap", "batch")
-            floor = _child(_FLOOR, log, Path(tmp) / "fused.mcap", Path(tmp) / "plain.mcap")
+            best = _tries(log, tmp, TRIES)
+            base, previous, fused, floor = best["base"], best["previous"], best["fused"], best["floor"]
             n = base["samples"]
             label = f"{duration / 60:.0f} min"
             results.append(Result(f"fuse {label} log: throughput", n / fused["wall_s"], "samples/s",
                                   baseline=n / previous["wall_s"], target="≥ 4× (35 000 samples/s)",
-                                  note="baseline: previous pipeline (stream decoders, json.dumps, one process)"))
-            io_s = floor["read_s"] + floor["write_s"]
+                                  note="baseline: previous pipeline (stream decoders, json.dumps, one process)",
+                                  tries=TRIES))
             results.append(Result(f"fuse {label} log: against the mcap read + write floor", n / fused["wall_s"],
-                                  "samples/s", baseline=n / io_s, target="≥ 1.33 (fuse ≤ 0.75 × the floor)",
+                                  "samples/s", baseline=n / floor["wall_s"], target="≥ 1.33 (fuse ≤ 0.75 × the floor)",
                                   note=f"floor: mcap reader {floor['read_s']:.1f} s for {floor['n_in']:,} messages"
                                        f" + Writer {floor['write_s']:.1f} s for {floor['n_out']:,}; fuse "
-                                       f"{fused['wall_s']:.1f} s incl. start-up"))
-            io_cpu = floor["read_cpu_s"] + floor["write_cpu_s"]
+                                       f"{fused['wall_s']:.1f} s incl. start-up", tries=TRIES))
             results.append(Result(f"fuse {label} log: CPU time against the mcap read + write floor",
-                                  n / fused["cpu_s"], "samples/CPU s", baseline=n / io_cpu,
+                                  n / fused["cpu_s"], "samples/CPU s", baseline=n / floor["cpu_s"],
                                   target="≥ 1.33 (fuse ≤ 0.75 × the floor)",
                                   note=f"CPU seconds (process_time, child processes included), robust to the "
                                        f"machine's load: fuse {fused['cpu_s']:.1f} s (its floor ratio "
-                                       f"{fused['cpu_s'] / io_cpu:.2f} × the floor), floor: reader "
-                                       f"{floor['read_cpu_s']:.1f} s + Writer {floor['write_cpu_s']:.1f} s"))
+                                       f"{fused['cpu_s'] / floor['cpu_s']:.2f} × the floor), floor: reader "
+                                       f"{floor['read_cpu_s']:.1f} s + Writer {floor['write_cpu_s']:.1f} s",
+                                  tries=TRIES))
             results.append(Result(f"fuse {label} log: in-memory path", n / base["wall_s"], "samples/s",
-                                  note="load_log_arrays + run_offline, no output"))
+                                  note="load_log_arrays + run_offline, no output", tries=TRIES))
             results.append(Result(f"fuse {label} log: peak RSS", fused["rss"] / 2**20, "MiB",
                                   baseline=base["rss"] / 2**20,
                                   note=f"baseline: in-memory; largest child {fused['child_rss'] / 2**20:.0f} MiB, "
-                                       f"previous pipeline {previous['rss'] / 2**20:.0f} MiB"))
+                                       f"previous pipeline {previous['rss'] / 2**20:.0f} MiB; the largest of "
+                                       f"{TRIES} tries each", tries=TRIES))
             log.unlink()
     return results
 
