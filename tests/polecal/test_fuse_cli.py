@@ -485,6 +485,32 @@ def test_the_helper_processes_leave_the_cpu_to_the_command(dive, tmp_path):
     windows.close()
 
 
+_BLAS_LIMITS = """
+import json, sys
+from threadpoolctl import threadpool_info
+from calib.config import load_config
+from fusion.offline.fuse_log import BLAS_THREADS, fuse_log
+blas = lambda: [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+seen = {"before": blas(), "BLAS_THREADS": BLAS_THREADS}
+fuse_log(sys.argv[1], sys.argv[2], config=load_config(), progress=lambda f, s: seen.setdefault("fusing", blas()))
+seen["after"] = blas()
+print(json.dumps(seen))
+"""
+
+
+def test_every_blas_library_runs_one_thread_while_fusing(dive, tmp_path):
+    """fuse_log limits BLAS (fusion.offline.fuse_log.BLAS_THREADS) in numpy's OpenBLAS and scipy's alike — two
+    libraries, and idle OpenBLAS threads spin — while it fuses, and lifts the limit after."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _BLAS_LIMITS, str(dive[1]), str(tmp_path / "fused.mcap")],
+                         capture_output=True, text=True, check=True)
+    seen = json.loads(out.stdout.strip().splitlines()[-1])
+    assert len(seen["fusing"]) == len(seen["before"]) >= 1
+    assert set(seen["fusing"]) == {seen["BLAS_THREADS"]} and seen["after"] == seen["before"]
+
+
 def test_the_background_writer_names_a_file_it_cannot_write(tmp_path):
     with pytest.raises(LogFileError, match="missing"):
         FusedLogWriter(tmp_path / "missing" / "fused.mcap", background=True)
