@@ -353,8 +353,8 @@ def test_sigterm_to_the_process_group_stops_as_ctrl_c_does(long_dive, tmp_path):
     time.sleep(3.0)  # (wherever it is then: before anything is fused, in the middle, or done)
     with contextlib.suppress(ProcessLookupError):
         os.killpg(proc.pid, signal.SIGTERM)
-    err = proc.stderr.read()
-    code = proc.wait(timeout=120)
+    err = proc.communicate(timeout=120)[1]  # (and closes the pipe)
+    code = proc.returncode
     assert code in (0, 130) and "unexpectedly" not in err and "Traceback" not in err, (code, err)
     if (tmp_path / "fused.mcap").exists():
         got = fused_rows(tmp_path / "fused.mcap")
