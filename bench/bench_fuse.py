@@ -33,7 +33,6 @@ path grows with the duration; the child processes' largest peak RSS is reported 
 from __future__ import annotations
 
 import json
-import math
 import subprocess
 import sys
 import tempfile
@@ -109,7 +108,7 @@ with open(out, "wb") as f:
     writer.finish()
 write_s, write_cpu = time.perf_counter() - t, time.process_time() - cpu
 print(json.dumps({"read_s": read_s, "write_s": write_s, "read_cpu_s": read_cpu, "write_cpu_s": write_cpu,
-                   "n_in": n_in, "n_out": len(messages)}))
+                  "wall_s": read_s + write_s, "cpu_s": read_cpu + write_cpu, "n_in": n_in, "n_out": len(messages)}))
 """
 
 _MAKE = """
@@ -139,15 +138,15 @@ def _tries(log: Path, tmp: str, tries: int) -> dict[str, dict]:
         runs["previous"].append(_child(_FUSE, log, Path(tmp) / "fused.mcap", "previous"))
         runs["fused"].append(_child(_FUSE, log, Path(tmp) / "fused.mcap", "batch"))
         runs["floor"].append(_child(_FLOOR, log, Path(tmp) / "fused.mcap", Path(tmp) / "plain.mcap"))
-    for floor in runs["floor"]:
-        floor["wall_s"] = floor["read_s"] + floor["write_s"]
-        floor["cpu_s"] = floor["read_cpu_s"] + floor["write_cpu_s"]
-    best = {}
-    for name, tried in runs.items():
-        fastest = min(tried, key=lambda r: r["wall_s"])
-        best[name] = {**fastest, "cpu_s": min(r.get("cpu_s", math.inf) for r in tried),
-                      "rss": max(r["rss"] for r in tried) if "rss" in fastest else None,
-                      "child_rss": max(r.get("child_rss", 0) for r in tried)}
+    return {name: _best(tried) for name, tried in runs.items()}
+
+
+def _best(tried: list[dict]) -> dict:
+    """The fastest try's figures, with the least CPU time and the largest peak RSS of all tries."""
+    best = dict(min(tried, key=lambda r: r["wall_s"]))
+    for key, pick in (("cpu_s", min), ("rss", max), ("child_rss", max)):
+        if key in best:
+            best[key] = pick(r[key] for r in tried)
     return best
 
 
