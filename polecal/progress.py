@@ -58,10 +58,11 @@ class Progress:
         self.stream.flush()
         self._drawn = True
 
-    def phase(self, label: str, detail: str = "") -> None:
-        """Start the next stage of the work, named ``label`` (drawn at once)."""
+    def phase(self, label: str, detail: str = "", fraction: float | None = None) -> None:
+        """Start the next stage of the work, named ``label``, drawn at once — with its bar at
+        ``fraction`` if it has one (a stage whose first redraw may come after it has ended)."""
         self.label = label
-        self.update(None, detail, force=True)
+        self.update(fraction, detail, force=True)
 
     def close(self) -> None:
         """Erase the line (if one was drawn)."""

@@ -116,8 +116,7 @@ def run(args: argparse.Namespace) -> int:
             from calib.config import to_dict
             from polecal.sim_log import write_sim_log
 
-            bar.label = f"simulate {args.scenario}: writing {args.out}"
-            bar.update(0.0, force=True)  # the writing's bar, drawn at once: a short write may end before its next draw
+            bar.phase(f"simulate {args.scenario}: writing {args.out}", fraction=0.0)
             outputs.write(staged, lambda p: write_sim_log(result, p, phins_protocol=args.phins_protocol,
                                                           config={**to_dict(config), "source": config.source},
                                                           progress=bar.update))
