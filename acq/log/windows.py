@@ -797,8 +797,11 @@ def iter_log_windows(path, *, window_s: float = WINDOW_S, margin_s: float = MARG
         raise LogFileError(f"{path}: none of /{gx3}/raw, /{phins}/raw, /{adv}/raw is in this log")
     options = {"window_s": window_s, "margin_s": margin_s, "slack_s": slack_s, "span": span, "names": names,
                "batch": batch, "adv_settings": adv_settings, "orientation": orientation}
-    if background:
-        return _windows_from_child(path, info, options, then)
+    return _windows_from_child(path, info, options, then) if background else _items(path, info, options, then)
+
+
+def _items(path, info: LogInfo, options: dict, then=None) -> Iterator:
+    """The windows of :func:`_windows`, or the items of ``then`` of them (:func:`iter_log_windows`)."""
     windows = _windows(path, info, **options)
     return windows if then is None else then(windows)
 
@@ -898,9 +901,8 @@ def _serve_windows(conn, path, info: LogInfo, options: dict, then=None) -> None:
     and the parent's close() kills it."""
     become_helper(READER_NICENESS)
     try:
-        windows = _windows(path, info, **options)
-        for window in windows if then is None else then(windows):
-            conn.send(("window", window))
+        for item in _items(path, info, options, then):
+            conn.send(("window", item))
         conn.send(("end", None))
     except OSError:
         pass
