@@ -6,7 +6,9 @@ each, ``--quick``: 5 min) written by :func:`polecal.sim_log.write_sim_log`. (A c
 here — were a quarter of the campaign.) Measured, wall
 clock from the command's start to its end (cluster start-up and shutdown included):
 ``polecal fuse LOG1 … LOG4 --out-dir DIR --workers 2`` (:mod:`polecal.campaign`: one task per
-log, each the streaming fusion in one worker process). Baselines, in the same process: the 4
+log, each the streaming fusion on one worker — with its reader and writer in child processes
+beside it when the machine has 2 CPUs per worker, :func:`polecal.campaign.reads_and_writes_beside`,
+else in the worker's process alone; the note says which). Baselines, in the same process: the 4
 logs fused one after the other
 
 * with ``polecal fuse LOG --out OUT.mcap``, as a user does today: each run reads and writes in
@@ -20,8 +22,10 @@ have its two cores to itself, and the scheduler gives the three processes of a o
 larger share than two workers: read the ratios with the load average printed beside them. On
 this machine's two cores two fusions at once each take 1.0–1.6 × as long as one alone (two plain
 ``fuse_log`` processes, no Dask), which bounds any campaign here. The last line prints that bound:
-with every core busy at the CPU a worker spends on a log (the in-process run's CPU seconds), a
-campaign fuses ``cores / CPU per log`` logs a second, against one by one's ``1 / wall per log``.
+with the cores the workers can keep busy (2 a worker when its tasks read and write beside it, else
+1; at most the machine's) busy at the CPU a worker spends on a log (the in-process run's CPU
+seconds), a campaign fuses ``busy cores / CPU per log`` logs a second, against one by one's
+``1 / wall per log``. Two workers can beat one by one by 1.7 × only where they have 4 cores.
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ import time
 from pathlib import Path
 
 from bench.common import Result, best_times
+from polecal.campaign import usable_cpus
 
 LOGS = 4
 WORKERS = 2
@@ -82,8 +87,12 @@ def run(quick: bool = False) -> list[Result]:
 
         t = best_times({"one_by_one": one_by_one, "single_process": single_process, "campaign": campaign}, tries)
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    note = f"{LOGS} logs of {duration / 60:g} min; load average {load} at the end"
+    cores = usable_cpus()
+    beside = cores >= 2 * WORKERS  # reads_and_writes_beside on a local cluster of WORKERS one-thread workers
+    busy = min(cores, 2 * WORKERS if beside else WORKERS)
+    tasks = ("each task read and wrote in child processes beside its worker" if beside
+             else "each task ran in its worker's process alone (fewer than 2 CPUs a worker)")
+    note = f"{LOGS} logs of {duration / 60:g} min; {cores} CPUs, {tasks}; load average {load} at the end"
     rate = LOGS * duration
     return [
         Result(f"campaign, {LOGS} logs on a local cluster of {WORKERS} workers", rate / t["campaign"],
@@ -92,9 +101,9 @@ def run(quick: bool = False) -> list[Result]:
         Result(f"campaign, {LOGS} logs, {WORKERS} workers, vs one by one in one process", rate / t["campaign"],
                "s of log per s", baseline=rate / t["single_process"], target="",
                note=f"baseline: one by one in one process, {t['single_process']:.1f} s; {note}", tries=tries),
-        Result(f"campaign bound: {cores} cores busy, a worker's CPU per log", cores * rate / min(single_cpu),
+        Result(f"campaign bound: {busy} cores busy, a worker's CPU per log", busy * rate / min(single_cpu),
                "s of log per s", baseline=rate / t["one_by_one"], target="",
-               note=f"no campaign here can beat one by one by more than this ratio: {cores} cores × "
+               note=f"no campaign here can beat one by one by more than this ratio: {busy} cores × "
                     f"{t['one_by_one'] / LOGS:.2f} s a log one by one (its reader and writer children already use "
                     f"a second core) / {min(single_cpu) / LOGS:.2f} CPU s a log in one process (a worker's task; "
                     f"cluster start and shutdown not counted); {note}", tries=tries),

@@ -3,11 +3,17 @@
 
 Each log is one task: the same streaming fusion (or fine alignment) that a one-log run does, on
 one worker, so a worker needs the memory of one single run whatever the number of logs, and no
-data comes back to the client but a summary row. The tasks run on an embedded
+data comes back to the client but a summary row. A fuse task reads and writes in two child
+processes beside its worker, as a one-log run does, when the worker may start processes and its
+machine has two CPUs for each task that can run there at once (:func:`reads_and_writes_beside`):
+with more cores than workers, each worker then keeps a second core busy; otherwise it runs in the
+worker's process alone, and the tasks together keep the cores busy. The tasks run on an embedded
 :class:`distributed.LocalCluster` (``--workers N`` processes of one thread each; default: the
-number of CPUs, at most the number of logs) or on a cluster the user already runs
-(``--scheduler ADDRESS``, e.g. ``tcp://10.0.0.5:8786``; its workers must see the logs and the
-output directory at the same paths and have polecal installed; the cluster is left running).
+number of CPUs, at most the number of logs; they are not daemonic, so that a task may start its
+reader and writer) or on a cluster the user already runs (``--scheduler ADDRESS``, e.g.
+``tcp://10.0.0.5:8786``; its workers must see the logs and the output directory at the same paths
+and have polecal installed; the cluster is left running; ``dask worker`` starts daemonic workers,
+whose tasks run in one process unless ``DASK_DISTRIBUTED__WORKER__DAEMON=False`` is set for them).
 
 Outputs, named after each log's file name without ``.mcap`` (``STEM``):
 
@@ -177,6 +183,8 @@ class Outcome:
     wall_s: float = math.nan
     wrote: bool = False
     """Whether its files were put in place (an ``align fine`` that refused the log writes its JSON)."""
+    beside: bool = False
+    """Whether it was read and written in child processes beside its worker (:func:`reads_and_writes_beside`)."""
 
     @property
     def ok(self) -> bool:
@@ -364,15 +372,49 @@ def allocate_as_one_run() -> bool:
     return bool(mapped) and bool(mallopt(M_TRIM_THRESHOLD, 2 * MMAP_THRESHOLD_MAX))
 
 
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask, where the system has one)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def reads_and_writes_beside(tasks_per_host: dict[str, int]) -> bool:
+    """Whether a fuse task on this worker reads and writes in two child processes, as a one-log run
+    does (:func:`fusion.offline.fuse_log.fuse_log`'s ``background``): when the worker's process may
+    start processes (it is not daemonic: ``distributed.worker.daemon``) and this machine has at least
+    two CPUs (:func:`usable_cpus`) for each task that can run on it at once — ``tasks_per_host``, the
+    cluster's threads per host when the campaign started (:func:`_tasks_per_host`); a host not in it
+    counts as one task per CPU. The children then fuse on a core that would otherwise idle; on a
+    machine whose cores the workers already fill, they would only compete with the other tasks."""
+    import multiprocessing
+
+    from distributed import get_worker
+    from distributed.comm import get_address_host
+
+    if multiprocessing.current_process().daemon:
+        return False
+    cpus = usable_cpus()
+    return cpus >= 2 * tasks_per_host.get(get_address_host(get_worker().address), cpus)
+
+
+def _tasks_per_host(client) -> dict[str, int]:
+    """The tasks the cluster of ``client`` can run at once on each of its hosts (its workers' threads)."""
+    tasks: dict[str, int] = {}
+    for worker in client.scheduler_info()["workers"].values():
+        tasks[worker["host"]] = tasks.get(worker["host"], 0) + int(worker["nthreads"])
+    return tasks
+
+
 def fuse_task(index: int, plan: dict) -> Outcome:
-    """One log of a fuse campaign, on a worker: what ``polecal fuse LOG --out …`` does (one
-    process: the worker's), with the options of ``plan`` (:func:`run_fuse_campaign`)."""
+    """One log of a fuse campaign, on a worker: what ``polecal fuse LOG --out …`` does, with the
+    options of ``plan`` (:func:`run_fuse_campaign`), in the worker's process or with its reader and
+    writer beside it (:func:`reads_and_writes_beside`)."""
     from fusion.offline.fuse_log import Alignment, fuse_log
     from fusion.offline.fused_log import CurrentExport
 
     allocate_as_one_run()
     started = time.perf_counter()
     outcome = Outcome(plan["log"], output=plan["shown"])
+    outcome.beside = reads_and_writes_beside(plan.get("tasks_per_host", {}))
     stop = _CampaignStop(plan.get("stop"))
     try:
         if stop.is_set():
@@ -390,7 +432,7 @@ def fuse_task(index: int, plan: dict) -> Outcome:
         with contextlib.redirect_stderr(io.StringIO()), outputs:
             summary = fuse_log(plan["path"], temp["out"], config=config, alignment=alignment, model=args["model"],
                                smooth=not args["no_smooth"], span=args["window"], csv=temp["csv"], export=stats,
-                               progress=_Reporter(index), run_config={"command": command}, background=False,
+                               progress=_Reporter(index), run_config={"command": command}, background=outcome.beside,
                                stop=stop)
             if summary.interrupted or _aborted(plan):
                 raise _Stopped  # a campaign keeps whole logs only: this one is fused again by a new run
@@ -591,11 +633,12 @@ def _client(scheduler: str | None, workers: int):
         # process group, start with SIGINT ignored and blocked (both inherited; Python keeps an ignored
         # SIGINT ignored), as does the cluster's event-loop thread, which spawns them. Blocked here too,
         # a Ctrl-C during the start stays pending (Linux discards no blocked signal) and comes once the
-        # cluster is up, below.
+        # cluster is up, below. Workers that are not daemonic may start a fuse task's reader and writer
+        # (reads_and_writes_beside); the nannies still stop them with the cluster.
         blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         interrupt = signal.signal(signal.SIGINT, signal.SIG_IGN)
         try:
-            with dask.config.set({"distributed.worker.profile.enabled": False,
+            with dask.config.set({"distributed.worker.profile.enabled": False, "distributed.worker.daemon": False,
                                   "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
                 cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                        dashboard_address=None, silence_logs=logging.ERROR)
@@ -650,8 +693,9 @@ def _run_tasks(args, workers: int, task, plans: list[dict], todo: list[int], out
     with _client(args.scheduler, workers) as client:
         client.subscribe_topic(TOPIC, progress.event)
         stop_name = f"polecal-stop-{os.getpid()}-{time.time_ns()}"
+        tasks_per_host = _tasks_per_host(client)
         for i in todo:
-            plans[i]["stop"] = stop_name
+            plans[i].update(stop=stop_name, tasks_per_host=tasks_per_host)
         futures = {client.submit(task, i, plans[i], key=f"polecal-{task.__name__}-{i}-{os.getpid()}-"
                                  f"{time.time_ns()}", pure=False, retries=0): i for i in todo}
 
@@ -733,7 +777,8 @@ class CampaignProgress:
         self.finished_logs.add(index)
         self.fraction[index] = 1.0
         if outcome.ok:
-            line = f"ok      {outcome.log} -> {outcome.output} ({outcome.wall_s:.1f} s)"
+            beside = ", read and written in child processes" if outcome.beside else ""
+            line = f"ok      {outcome.log} -> {outcome.output} ({outcome.wall_s:.1f} s{beside})"
         elif outcome.status == "interrupted":
             line = f"stopped {outcome.log}: {outcome.reason}"
         else:

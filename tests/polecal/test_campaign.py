@@ -87,6 +87,24 @@ def test_local_cluster_campaign_equals_one_by_one_and_reports_the_bad_log(logs, 
         assert "start 1" in row["flags"] and row["alignment"] == "config <defaults>"
 
 
+BESIDE = "read and written in child processes"
+"""What the line of a log fused with its reader and writer beside the worker says."""
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="a worker has a core to spare only with 2 CPUs")
+def test_a_worker_with_a_core_to_spare_reads_and_writes_beside_it_and_writes_the_same(logs, tmp_path, capsys):
+    _, good, _, ref = logs
+    cpus = len(os.sched_getaffinity(0))
+    for workers, beside in ((1, True), (cpus, False)):  # 2 CPUs per task, or 1 (the cores already full)
+        out = tmp_path / f"workers_{workers}"
+        code = main(["fuse", *map(str, good), "--out-dir", str(out), "--workers", str(workers),
+                     "--csv", "--current-csv"])
+        err = capsys.readouterr().err
+        assert code == 0, err
+        assert_same_as_one_by_one(ref, out, good)
+        assert err.count(BESIDE) == (2 if beside else 0), err
+
+
 def test_usage_errors_name_the_options(logs, capsys):
     tmp, good, _, _ = logs
     cases = [
@@ -157,8 +175,10 @@ def test_external_scheduler_campaigns_equal_one_by_one(logs, loopback_cluster, t
     out = tmp_path / "fused"
     code = main(["fuse", *map(str, good), "--out-dir", str(out), "--scheduler", loopback_cluster,
                  "--csv", "--current-csv", "--summary", str(tmp_path / "fuse.csv")])
-    assert code == 0, capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert code == 0, err
     assert_same_as_one_by_one(ref, out, good)
+    assert err.count("ok      ") == 2 and BESIDE not in err  # `dask worker` starts daemonic workers: no children
     assert {r["status"] for r in table(tmp_path / "fuse.csv").values()} == {"ok"}
 
     deck = write_sim_log(simulate("deck", 200.0, 1), tmp_path / "deck.mcap")
