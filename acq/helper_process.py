@@ -11,14 +11,23 @@ has not written when the fusion ends, the command waits for. On a 1-hour ``polec
 interleaved runs each) the command's wall beyond its CPU fell by 0.20 s with these two values, by
 0.12 s with 10 for both. A helper the command waits for gets the CPU anyway: the waiting command
 does not ask for it.
+
+And a helper ends with the command. A command killed outright (``kill -9``, the kernel's OOM
+killer, a Dask nanny restarting its worker) closes its ends of the pipes, but a forked helper holds
+copies of pipe ends too — the writer, forked after the reader, holds the reader's receiving end —
+so the reader blocked on a full pipe would wait forever, and the writer for a batch, both ignoring
+SIGTERM. Each helper watches its parent instead (:func:`become_helper`) and exits once it is gone.
 """
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import signal
+import threading
+import time
 
-__all__ = ["READER_NICENESS", "WRITER_NICENESS", "become_helper"]
+__all__ = ["PARENT_POLL_S", "READER_NICENESS", "WRITER_NICENESS", "become_helper"]
 
 READER_NICENESS = 10
 """Niceness the log reader adds to its own (``os.nice``)."""
@@ -26,11 +35,28 @@ WRITER_NICENESS = 5
 """Niceness the fused-log writer adds to its own."""
 
 
+PARENT_POLL_S = 0.5
+"""How often a helper looks whether its command is still there, s."""
+
+
 def become_helper(niceness: int) -> None:
-    """Ignore SIGINT and SIGTERM, and lower this process's priority by ``niceness``."""
+    """Ignore SIGINT and SIGTERM, lower this process's priority by ``niceness``, and exit (status 1)
+    once the parent process is gone (module docstring): a daemon thread polls :func:`os.getppid`,
+    which changes when the orphan is adopted (by init or a subreaper). The parent is the process that
+    started this one (:func:`multiprocessing.parent_process`), so one gone before this call counts too."""
+    parent = multiprocessing.parent_process()
+    watch = threading.Thread(target=_exit_when_orphaned, args=(parent.pid if parent else os.getppid(),),
+                             name="polecal-helper-watch", daemon=True)
+    watch.start()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     try:
         os.nice(niceness)
     except OSError:  # not allowed here: the helper runs at the command's priority
         pass
+
+
+def _exit_when_orphaned(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(PARENT_POLL_S)
+    os._exit(1)  # no one is left to read what it would send, or to wait for the file it writes
