@@ -623,35 +623,37 @@ def _client(scheduler: str | None, workers: int):
         with client:
             yield client
         return
-    try:
-        # no statistical profiler in the workers: the campaign has no dashboard to show its profiles, and
-        # it samples every task's stack (the framers no longer mind the frames it holds:
-        # tests/acq/test_framer_buffers.py). No MALLOC_TRIM_THRESHOLD_ in the workers' environment
-        # (Dask's default sets 65536; allocate_as_one_run says what it costs): glibc's own dynamic
-        # thresholds, as in a one-log run; a streaming task's memory is bounded anyway.
-        # Ctrl-C is the client's to handle (_execute): the worker processes, which share the terminal's
-        # process group, start with SIGINT ignored and blocked (both inherited; Python keeps an ignored
-        # SIGINT ignored), as does the cluster's event-loop thread, which spawns them. Blocked here too,
-        # a Ctrl-C during the start stays pending (Linux discards no blocked signal) and comes once the
-        # cluster is up, below. Workers that are not daemonic may start a fuse task's reader and writer
-        # (reads_and_writes_beside); the nannies still stop them with the cluster.
-        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-        interrupt = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    settings = {"distributed.worker.profile.enabled": False, "distributed.worker.daemon": False,
+                "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
+    with dask.config.set(settings):
         try:
-            with dask.config.set({"distributed.worker.profile.enabled": False, "distributed.worker.daemon": False,
-                                  "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+            # no statistical profiler in the workers: the campaign has no dashboard to show its profiles, and
+            # it samples every task's stack (the framers no longer mind the frames it holds:
+            # tests/acq/test_framer_buffers.py). No MALLOC_TRIM_THRESHOLD_ in the workers' environment
+            # (Dask's default sets 65536; allocate_as_one_run says what it costs): glibc's own dynamic
+            # thresholds, as in a one-log run; a streaming task's memory is bounded anyway.
+            # Ctrl-C is the client's to handle (_execute): the worker processes, which share the terminal's
+            # process group, start with SIGINT ignored and blocked (both inherited; Python keeps an ignored
+            # SIGINT ignored), as does the cluster's event-loop thread, which spawns them. Blocked here too,
+            # a Ctrl-C during the start stays pending (Linux discards no blocked signal) and comes once the
+            # cluster is up, below. Workers that are not daemonic may start a fuse task's reader and writer
+            # (reads_and_writes_beside); the nannies still stop them with the cluster. These settings hold for
+            # the cluster's life: a nanny that restarts a lost worker reads them again.
+            blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+            interrupt = signal.signal(signal.SIGINT, signal.SIG_IGN)
+            try:
                 cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                        dashboard_address=None, silence_logs=logging.ERROR)
-        except BaseException:
-            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
-            raise
-        finally:
-            signal.signal(signal.SIGINT, interrupt)
-    except (OSError, RuntimeError, TimeoutError) as exc:
-        raise PolecalError(f"cannot start a local Dask cluster of {workers} workers: {exc}") from None
-    with cluster, Client(cluster) as client:
-        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)  # a Ctrl-C during the start is raised now
-        yield client
+            except BaseException:
+                signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+                raise
+            finally:
+                signal.signal(signal.SIGINT, interrupt)
+        except (OSError, RuntimeError, TimeoutError) as exc:
+            raise PolecalError(f"cannot start a local Dask cluster of {workers} workers: {exc}") from None
+        with cluster, Client(cluster) as client:
+            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)  # a Ctrl-C during the start is raised now
+            yield client
 
 
 def _execute(command: str, task, plans: list[dict], early: dict[int, Outcome], args, summary: Path) -> int:
@@ -674,7 +676,7 @@ def _execute(command: str, task, plans: list[dict], early: dict[int, Outcome], a
                for i in range(len(plans))]
     write_summary(summary, ordered)
     if args.scheduler is None:  # the local workers are stopped now: remove what a stopped or lost one left
-        _discard_partial([p for p, o in zip(plans, ordered, strict=True) if not o.wrote])
+        _discard_partial(plans)  # (a log fused again after its worker was lost: its first try's files too)
     if interrupted:
         return progress.interrupted(ordered, summary)
     return progress.done(ordered, summary)

@@ -5,6 +5,7 @@ LocalCluster and on a `dask scheduler` + `dask worker` started here on loopback;
 cannot be fused is reported with its reason while the others complete.
 """
 
+import contextlib
 import csv
 import json
 import os
@@ -280,6 +281,39 @@ def test_the_embedded_cluster_leaves_the_trim_threshold_out_of_its_workers():
     with _client(None, 1) as client:
         assert set(client.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_").values()) == {None}
         assert set(client.run(os.environ.get, "OMP_NUM_THREADS").values()) == {"1"}  # Dask's other defaults stay
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="a worker has a core to spare only with 2 CPUs")
+def test_a_worker_killed_while_fusing_leaves_no_helper_and_its_log_is_fused_again_whole(tmp_path):
+    """kill -9 of a worker (as the OOM killer does) in the middle of a log that it reads and writes in
+    child processes: those end with it (acq.helper_process), the nanny starts a new worker, Dask runs
+    the log again, and the campaign ends with the same output as a one-log run and no partial file."""
+    import psutil
+
+    log = write_sim_log(simulate("dive", 240.0, 4), tmp_path / "dive_k.mcap", phins_protocol="stdbin")
+    assert main(["fuse", str(log), "--out", str(tmp_path / "one.mcap")]) == 0
+    out = tmp_path / "fused"
+    proc = subprocess.Popen([sys.executable, "-m", "polecal", "fuse", str(log), "--out-dir", str(out),
+                             "--workers", "1"], stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    command, helpers = psutil.Process(proc.pid), []
+    deadline = time.monotonic() + 120
+    while not helpers and proc.poll() is None and time.monotonic() < deadline:
+        for worker in command.children():
+            with contextlib.suppress(psutil.Error):
+                if kids := worker.children():  # its reader (or by now only its writer) runs: kill it
+                    helpers = kids
+                    worker.kill()
+                    break
+        time.sleep(0.02)
+    err = proc.communicate(timeout=180)[1]
+    assert helpers, f"no worker was seen with a child process: {err}"
+    assert proc.returncode == 0, err
+    psutil.wait_procs(helpers, timeout=10)
+    assert not [h for h in helpers if h.is_running() and h.status() != psutil.STATUS_ZOMBIE]
+    assert messages(out / log.name) == messages(tmp_path / "one.mcap")
+    assert sorted(p.name for p in out.iterdir()) == ["campaign.csv", log.name]  # no temporary file of the first try
+    assert f"{BESIDE})" in err  # the new worker, too, reads and writes beside itself
 
 
 def test_ctrl_c_keeps_the_logs_done_writes_the_table_and_shows_no_traceback(logs, tmp_path):
