@@ -129,16 +129,19 @@ def test_usage_errors_name_the_options(logs, capsys):
         assert code == 2 and message in err, (argv, err)
 
 
-def _dask(*args, cwd):
+def _dask(*args, cwd, env=None):
     exe = shutil.which("dask", path=os.path.dirname(sys.executable)) or shutil.which("dask")
     cmd = [exe] if exe else [sys.executable, "-m", "dask"]
     return subprocess.Popen([*cmd, *args], cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+                            env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path), **(env or {})})
 
 
 @pytest.fixture
-def loopback_cluster(tmp_path):
-    """A `dask scheduler` and a `dask worker` (2 processes of 1 thread) on 127.0.0.1, free ports."""
+def loopback_cluster(tmp_path, request):
+    """A `dask scheduler` and a `dask worker` (2 processes of 1 thread; or ``request.param``'s
+    ``workers`` processes, with ``env`` added to the worker's environment) on 127.0.0.1, free ports."""
+    spec = {"workers": 2, "env": {}, **getattr(request, "param", {})}
+    workers = spec["workers"]
     scheduler_file = tmp_path / "scheduler.json"
     procs = [_dask("scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
                    "--scheduler-file", str(scheduler_file), cwd=tmp_path)]
@@ -151,14 +154,15 @@ def loopback_cluster(tmp_path):
         address = json.loads(scheduler_file.read_text())["address"]
         assert address.startswith("tcp://127.0.0.1:")
         procs.append(_dask("worker", "--scheduler-file", str(scheduler_file), "--host", "127.0.0.1",
-                           "--nworkers", "2", "--nthreads", "1", "--no-dashboard", cwd=tmp_path))
+                           "--nworkers", str(workers), "--nthreads", "1", "--no-dashboard", cwd=tmp_path,
+                           env=spec["env"]))
         from distributed import Client
 
         with Client(address, timeout="30s") as client:
-            client.wait_for_workers(2, timeout=60)
+            client.wait_for_workers(workers, timeout=60)
         yield address
         with Client(address, timeout="30s") as client:  # the campaign left the cluster running
-            assert len(client.scheduler_info()["workers"]) == 2
+            assert len(client.scheduler_info()["workers"]) == workers
     finally:
         for proc in reversed(procs):  # worker first, then the scheduler
             proc.send_signal(signal.SIGINT)
@@ -202,6 +206,23 @@ def test_external_scheduler_campaigns_equal_one_by_one(logs, loopback_cluster, t
     refused = tmp_path / "cal" / f"{good[0].name[:-5]}.json"
     assert not refused.exists() and rows[str(good[0])]["output"] == ""  # the table names no file not written
     assert "1 of 2 logs done, 1 failed" in err
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="a worker has a core to spare only with 2 CPUs")
+@pytest.mark.parametrize("loopback_cluster", [{"workers": 1, "env": {"DASK_DISTRIBUTED__WORKER__DAEMON": "False"}}],
+                         indirect=True)
+def test_an_external_worker_that_may_start_processes_reads_and_writes_beside_itself(logs, loopback_cluster,
+                                                                                   tmp_path, capsys):
+    """README: `DASK_DISTRIBUTED__WORKER__DAEMON=False` lets a `dask worker`'s tasks start the reader and
+    writer — here one worker of one thread on a machine of at least 2 CPUs."""
+    _, good, _, ref = logs
+    out = tmp_path / "fused"
+    code = main(["fuse", *map(str, good), "--out-dir", str(out), "--scheduler", loopback_cluster,
+                 "--csv", "--current-csv"])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert_same_as_one_by_one(ref, out, good)
+    assert err.count(BESIDE) == 2, err
 
 
 def test_a_log_without_its_calibration_fails_named_and_nothing_runs(logs, tmp_path, capsys):
