@@ -392,8 +392,12 @@ def reads_and_writes_beside(tasks_per_host: dict[str, int]) -> bool:
 
     if multiprocessing.current_process().daemon:
         return False
+    try:
+        host = get_address_host(get_worker().address)
+    except ValueError:  # not on a Dask worker (a task called in the client's process): no cluster to count
+        host = None
     cpus = usable_cpus()
-    return cpus >= 2 * tasks_per_host.get(get_address_host(get_worker().address), cpus)
+    return cpus >= 2 * tasks_per_host.get(host, cpus)
 
 
 def _tasks_per_host(client) -> dict[str, int]:
@@ -659,7 +663,7 @@ def _client(scheduler: str | None, workers: int):
 def _execute(command: str, task, plans: list[dict], early: dict[int, Outcome], args, summary: Path) -> int:
     outcomes: dict[int, Outcome] = dict(early)
     todo = [i for i in range(len(plans)) if i not in early]
-    workers = args.workers or max(1, min(os.cpu_count() or 1, len(todo)))
+    workers = args.workers or max(1, min(usable_cpus(), len(todo)))
     progress = CampaignProgress(command, [p["log"] for p in plans])
     for i in early:
         progress.finished(i, outcomes[i])
