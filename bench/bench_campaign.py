@@ -38,7 +38,7 @@ import time
 from pathlib import Path
 
 from bench.common import Result, best_times
-from polecal.campaign import usable_cpus
+from polecal.campaign import core_to_spare, usable_cpus
 
 LOGS = 4
 WORKERS = 2
@@ -88,7 +88,7 @@ def run(quick: bool = False) -> list[Result]:
         t = best_times({"one_by_one": one_by_one, "single_process": single_process, "campaign": campaign}, tries)
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     cores = usable_cpus()
-    beside = cores >= 2 * WORKERS  # reads_and_writes_beside on a local cluster of WORKERS one-thread workers
+    beside = core_to_spare(cores, WORKERS)  # as reads_and_writes_beside decides for WORKERS one-thread workers
     busy = min(cores, 2 * WORKERS if beside else WORKERS)
     tasks = ("each task read and wrote in child processes beside its worker" if beside
              else "each task ran in its worker's process alone (fewer than 2 CPUs a worker)")

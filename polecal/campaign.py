@@ -69,8 +69,9 @@ from acq.errors import PolecalError
 from polecal.commands.options import positive_int
 from polecal.outputs import StagedOutputs, check_output, write_json
 
-__all__ = ["SUMMARY_COLUMNS", "TOPIC", "CampaignProgress", "Outcome", "allocate_as_one_run", "extend_parser",
-           "log_stem", "route", "run_align_campaign", "run_fuse_campaign", "write_summary"]
+__all__ = ["SUMMARY_COLUMNS", "TOPIC", "CampaignProgress", "Outcome", "allocate_as_one_run", "core_to_spare",
+           "extend_parser", "log_stem", "reads_and_writes_beside", "route", "run_align_campaign", "run_fuse_campaign",
+           "usable_cpus", "write_summary"]
 
 STOP_POLL_S = 0.2
 """Least time between two questions of a task to the scheduler whether the campaign was stopped, s."""
@@ -397,7 +398,13 @@ def reads_and_writes_beside(tasks_per_host: dict[str, int]) -> bool:
     except ValueError:  # not on a Dask worker (a task called in the client's process): no cluster to count
         host = None
     cpus = usable_cpus()
-    return cpus >= 2 * tasks_per_host.get(host, cpus)
+    return core_to_spare(cpus, tasks_per_host.get(host, cpus))
+
+
+def core_to_spare(cpus: int, tasks: int) -> bool:
+    """Whether ``cpus`` CPUs give each of ``tasks`` fuse tasks running at once a second core for its
+    reader and writer (:func:`reads_and_writes_beside`)."""
+    return cpus >= 2 * tasks
 
 
 def _tasks_per_host(client) -> dict[str, int]:
@@ -610,14 +617,24 @@ def run_align_campaign(args) -> int:
     return _execute("align fine", align_task, plans, {}, args, summary)
 
 
+LOCAL_CLUSTER_SETTINGS = {"distributed.worker.profile.enabled": False, "distributed.worker.daemon": False,
+                          "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
+"""Dask configuration of the embedded cluster, held for its whole life (a nanny that restarts a lost
+worker reads it again). No statistical profiler in the workers: the campaign has no dashboard to
+show its profiles, and it samples every task's stack (the framers no longer mind the frames it
+holds: tests/acq/test_framer_buffers.py). Workers that are not daemonic, so that a fuse task may
+start its reader and writer (:func:`reads_and_writes_beside`); the nannies still stop them with the
+cluster. No ``MALLOC_TRIM_THRESHOLD_`` in the workers' environment (Dask's default sets 65536;
+:func:`allocate_as_one_run` says what it costs): glibc's own dynamic thresholds, as in a one-log
+run; a streaming task's memory is bounded anyway."""
+
+
 @contextlib.contextmanager
 def _client(scheduler: str | None, workers: int):
     """A Dask client: of the cluster at ``scheduler`` (left running), or of a local cluster of
     ``workers`` single-threaded processes (closed at the end)."""
-    import logging
-
     import dask
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     if scheduler is not None:
         try:
@@ -627,37 +644,39 @@ def _client(scheduler: str | None, workers: int):
         with client:
             yield client
         return
-    settings = {"distributed.worker.profile.enabled": False, "distributed.worker.daemon": False,
-                "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
-    with dask.config.set(settings):
+    with dask.config.set(LOCAL_CLUSTER_SETTINGS):
         try:
-            # no statistical profiler in the workers: the campaign has no dashboard to show its profiles, and
-            # it samples every task's stack (the framers no longer mind the frames it holds:
-            # tests/acq/test_framer_buffers.py). No MALLOC_TRIM_THRESHOLD_ in the workers' environment
-            # (Dask's default sets 65536; allocate_as_one_run says what it costs): glibc's own dynamic
-            # thresholds, as in a one-log run; a streaming task's memory is bounded anyway.
-            # Ctrl-C is the client's to handle (_execute): the worker processes, which share the terminal's
-            # process group, start with SIGINT ignored and blocked (both inherited; Python keeps an ignored
-            # SIGINT ignored), as does the cluster's event-loop thread, which spawns them. Blocked here too,
-            # a Ctrl-C during the start stays pending (Linux discards no blocked signal) and comes once the
-            # cluster is up, below. Workers that are not daemonic may start a fuse task's reader and writer
-            # (reads_and_writes_beside); the nannies still stop them with the cluster. These settings hold for
-            # the cluster's life: a nanny that restarts a lost worker reads them again.
-            blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-            interrupt = signal.signal(signal.SIGINT, signal.SIG_IGN)
-            try:
-                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                       dashboard_address=None, silence_logs=logging.ERROR)
-            except BaseException:
-                signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
-                raise
-            finally:
-                signal.signal(signal.SIGINT, interrupt)
+            cluster, blocked = _start_local_cluster(workers)
         except (OSError, RuntimeError, TimeoutError) as exc:
             raise PolecalError(f"cannot start a local Dask cluster of {workers} workers: {exc}") from None
         with cluster, Client(cluster) as client:
             signal.pthread_sigmask(signal.SIG_SETMASK, blocked)  # a Ctrl-C during the start is raised now
             yield client
+
+
+def _start_local_cluster(workers: int):
+    """A :class:`distributed.LocalCluster` of ``workers`` single-threaded processes, started with
+    SIGINT blocked in this thread; returns it and the signal mask to restore once the client is up.
+
+    Ctrl-C is the client's to handle (:func:`_execute`): the worker processes, which share the
+    terminal's process group, start with SIGINT ignored and blocked (both inherited; Python keeps an
+    ignored SIGINT ignored), as does the cluster's event-loop thread, which spawns them. Blocked here
+    too, a Ctrl-C during the start stays pending (Linux discards no blocked signal) and comes once
+    the mask is restored."""
+    import logging
+
+    from distributed import LocalCluster
+
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    interrupt = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                            silence_logs=logging.ERROR), blocked
+    except BaseException:
+        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+        raise
+    finally:
+        signal.signal(signal.SIGINT, interrupt)
 
 
 def _execute(command: str, task, plans: list[dict], early: dict[int, Outcome], args, summary: Path) -> int:

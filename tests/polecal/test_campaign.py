@@ -88,11 +88,13 @@ def test_local_cluster_campaign_equals_one_by_one_and_reports_the_bad_log(logs, 
         assert "start 1" in row["flags"] and row["alignment"] == "config <defaults>"
 
 
+needs_two_cpus = pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2,
+                                    reason="a worker has a core to spare only with 2 CPUs")
 BESIDE = "read and written in child processes"
 """What the line of a log fused with its reader and writer beside the worker says."""
 
 
-@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="a worker has a core to spare only with 2 CPUs")
+@needs_two_cpus
 def test_a_worker_with_a_core_to_spare_reads_and_writes_beside_it_and_writes_the_same(logs, tmp_path, capsys):
     _, good, _, ref = logs
     cpus = len(os.sched_getaffinity(0))
@@ -208,7 +210,7 @@ def test_external_scheduler_campaigns_equal_one_by_one(logs, loopback_cluster, t
     assert "1 of 2 logs done, 1 failed" in err
 
 
-@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="a worker has a core to spare only with 2 CPUs")
+@needs_two_cpus
 @pytest.mark.parametrize("loopback_cluster", [{"workers": 1, "env": {"DASK_DISTRIBUTED__WORKER__DAEMON": "False"}}],
                          indirect=True)
 def test_an_external_worker_that_may_start_processes_reads_and_writes_beside_itself(logs, loopback_cluster,
@@ -304,12 +306,14 @@ def test_the_embedded_cluster_leaves_the_trim_threshold_out_of_its_workers():
         assert set(client.run(os.environ.get, "OMP_NUM_THREADS").values()) == {"1"}  # Dask's other defaults stay
 
 
-@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="a worker has a core to spare only with 2 CPUs")
+@needs_two_cpus
 def test_a_worker_killed_while_fusing_leaves_no_helper_and_its_log_is_fused_again_whole(tmp_path):
     """kill -9 of a worker (as the OOM killer does) in the middle of a log that it reads and writes in
     child processes: those end with it (acq.helper_process), the nanny starts a new worker, Dask runs
     the log again, and the campaign ends with the same output as a one-log run and no partial file."""
     import psutil
+
+    from tests.processes import wait_ended
 
     log = write_sim_log(simulate("dive", 240.0, 4), tmp_path / "dive_k.mcap", phins_protocol="stdbin")
     assert main(["fuse", str(log), "--out", str(tmp_path / "one.mcap")]) == 0
@@ -330,8 +334,7 @@ def test_a_worker_killed_while_fusing_leaves_no_helper_and_its_log_is_fused_agai
     err = proc.communicate(timeout=180)[1]
     assert helpers, f"no worker was seen with a child process: {err}"
     assert proc.returncode == 0, err
-    psutil.wait_procs(helpers, timeout=10)
-    assert not [h for h in helpers if h.is_running() and h.status() != psutil.STATUS_ZOMBIE]
+    assert not wait_ended(helpers, 10.0)
     assert messages(out / log.name) == messages(tmp_path / "one.mcap")
     assert sorted(p.name for p in out.iterdir()) == ["campaign.csv", log.name]  # no temporary file of the first try
     assert f"{BESIDE})" in err  # the new worker, too, reads and writes beside itself

@@ -496,7 +496,6 @@ time.sleep(120)
 """
 
 
-@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="reads the processes' states in /proc")
 def test_the_helper_processes_end_when_the_command_is_killed(dive, tmp_path):
     """A command killed outright (kill -9, the OOM killer) leaves no helper behind (acq.helper_process):
     the reader blocked on its full pipe, whose receiving end the writer holds, and the writer waiting
@@ -505,32 +504,23 @@ def test_the_helper_processes_end_when_the_command_is_killed(dive, tmp_path):
     import subprocess
     import sys
 
+    import psutil
+
     from acq.helper_process import PARENT_POLL_S
+    from tests.processes import wait_ended
 
     command = subprocess.Popen([sys.executable, "-c", _HELPERS_THEN_WAIT, str(dive[1]), str(tmp_path / "fused.mcap")],
                                stdout=subprocess.PIPE, text=True)
-    helpers = [int(pid) for pid in command.stdout.readline().split()]
+    helpers = [psutil.Process(int(pid)) for pid in command.stdout.readline().split()]
     time.sleep(1.0)  # the reader has filled the pipe
-    assert len(helpers) == 2 and all(_alive(pid) for pid in helpers)
+    assert len(helpers) == 2 and all(h.is_running() for h in helpers)
     command.send_signal(signal.SIGKILL)
     command.wait()
     command.stdout.close()
-    deadline = time.monotonic() + 20 * PARENT_POLL_S
-    while any(_alive(pid) for pid in helpers) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    left = [pid for pid in helpers if _alive(pid)]
-    for pid in left:
-        os.kill(pid, signal.SIGKILL)
+    left = wait_ended(helpers, 20 * PARENT_POLL_S)
+    for helper in left:
+        helper.kill()
     assert not left, "a helper outlived its command"
-
-
-def _alive(pid: int) -> bool:
-    """Whether process ``pid`` runs (an orphan that ended is reaped by init: gone)."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
 
 
 _BLAS_LIMITS = """
