@@ -60,6 +60,7 @@ from typing import NamedTuple
 import numpy as np
 from mcap.reader import SeekingReader
 
+from acq.array_pipe import array_connection
 from acq.clock.discipline import OfflineDiscipline
 from acq.clock.tick_unwrap import TickUnwrapper
 from acq.device.streams import SECONDS_PER_DAY, make_stream
@@ -900,6 +901,7 @@ def _serve_windows(conn, path, info: LogInfo, options: dict, then=None) -> None:
     Ctrl-C and SIGTERM are the parent's, its priority below the parent's); a gone parent ends it,
     and the parent's close() kills it."""
     become_helper(READER_NICENESS)
+    conn = array_connection(conn)
     try:
         for item in _items(path, info, options, then):
             conn.send(("window", item))
@@ -933,6 +935,7 @@ def _windows_from_child(path, info: LogInfo, options: dict, then=None) -> Iterat
                           daemon=True)
     process.start()
     send.close()
+    receive = array_connection(receive)
     ready: queue.Queue = queue.Queue(maxsize=READ_AHEAD)
     stop = threading.Event()
 

@@ -45,6 +45,7 @@ from typing import IO
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from acq.array_pipe import array_connection
 from acq.errors import LogFileError
 from acq.helper_process import WRITER_NICENESS, become_helper
 from acq.log.foxglove_messages import foxglove_log, frame_transforms, frame_transforms_json
@@ -277,6 +278,7 @@ def _serve(conn, path: str) -> None:
     the input (or when the parent is gone), report the first error. A helper
     (:mod:`acq.helper_process`: Ctrl-C and SIGTERM are the parent's, its priority below the parent's)."""
     become_helper(WRITER_NICENESS)
+    conn = array_connection(conn)
     try:
         log = LogWriter(path, overwrite=True, fsync=False, flush_interval_s=2.0)
     except Exception as exc:
@@ -321,10 +323,11 @@ class _ProcessSink:
 
     def __init__(self, path: Path):
         ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
-        self._conn, child = ctx.Pipe()
+        conn, child = ctx.Pipe()
         self._process = ctx.Process(target=_serve, args=(child, str(path)), name="polecal-fused-writer")
         self._process.start()
         child.close()
+        self._conn = array_connection(conn)
         self._closed = False
         self._failed = False
         self._finishing = False
