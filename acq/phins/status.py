@@ -54,9 +54,16 @@ class BitTable:
         self.name = name
         self.bits = MappingProxyType(dict(sorted(bits.items())))
         self._by_name = {v: k for k, v in self.bits.items()} | {f"{name}_BIT{b}": b for b in range(32)}
-        # flag names of every value of each of the 4 bytes of a word, for decode_bits
-        self._by_byte = tuple(tuple(tuple(self.flag(8 * k + b) for b in range(8) if v >> b & 1)
-                                    for v in range(256)) for k in range(4))
+        self._by_byte: tuple[tuple[tuple[str, ...], ...], ...] | None = None
+
+    def byte_flags(self) -> tuple[tuple[tuple[str, ...], ...], ...]:
+        """Per byte k of a word (0 = least significant) and value v, the names of the flags v sets,
+        for :func:`decode_bits`; built at first use (the six tables take 7 ms, which every command
+        importing this module paid at start-up)."""
+        if self._by_byte is None:
+            self._by_byte = tuple(tuple(tuple(self.flag(8 * k + b) for b in range(8) if v >> b & 1)
+                                        for v in range(256)) for k in range(4))
+        return self._by_byte
 
     def flag(self, bit: int) -> str:
         """Name of ``bit`` (published name, else ``<name>_BIT<bit>``)."""
@@ -152,7 +159,7 @@ def decode_bits(word: int, table: BitTable) -> tuple[str, ...]:
     word = int(word)
     if not 0 <= word <= 0xFFFFFFFF:
         raise ValueError(f"{table.name} status word {word:#x} does not fit in 32 bits")
-    b0, b1, b2, b3 = table._by_byte
+    b0, b1, b2, b3 = table.byte_flags()
     return b0[word & 0xFF] + b1[word >> 8 & 0xFF] + b2[word >> 16 & 0xFF] + b3[word >> 24]
 
 

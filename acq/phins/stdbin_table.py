@@ -532,17 +532,13 @@ HEADER_SI = (
 
 def _mask_tables(group: str) -> tuple[np.ndarray, np.ndarray]:
     """Per mask byte k and value v: total size of its blocks and whether it has unknown bits."""
+    bit_set = (np.arange(256)[:, None] >> np.arange(8) & 1).astype(bool)  # (value, bit of the byte)
     size = np.zeros((4, 256), dtype=np.int64)
     unknown = np.zeros((4, 256), dtype=bool)
     for k in range(4):
-        for v in range(256):
-            for i in range(8):
-                if v >> i & 1:
-                    block = _BY_BIT[group].get(8 * k + i)
-                    if block is None:
-                        unknown[k, v] = True
-                    else:
-                        size[k, v] += block.size
+        blocks = [_BY_BIT[group].get(8 * k + i) for i in range(8)]
+        size[k] = bit_set @ np.array([0 if b is None else b.size for b in blocks], dtype=np.int64)
+        unknown[k] = bit_set[:, [b is None for b in blocks]].any(axis=1)
     return size, unknown
 
 
