@@ -17,6 +17,10 @@ killer, a Dask nanny restarting its worker) closes its ends of the pipes, but a 
 copies of pipe ends too — the writer, forked after the reader, holds the reader's receiving end —
 so the reader blocked on a full pipe would wait forever, and the writer for a batch, both ignoring
 SIGTERM. Each helper watches its parent instead (:func:`become_helper`) and exits once it is gone.
+
+:func:`start_helper` starts one: a forked child (spawned where the system cannot fork) that
+becomes a helper and talks with the command through a pipe whose ends carry arrays out of band
+(:mod:`acq.array_pipe`).
 """
 
 from __future__ import annotations
@@ -26,8 +30,11 @@ import os
 import signal
 import threading
 import time
+from collections.abc import Callable
 
-__all__ = ["PARENT_POLL_S", "READER_NICENESS", "WRITER_NICENESS", "become_helper"]
+from acq.array_pipe import array_connection
+
+__all__ = ["PARENT_POLL_S", "READER_NICENESS", "WRITER_NICENESS", "become_helper", "start_helper"]
 
 READER_NICENESS = 10
 """Niceness the log reader adds to its own (``os.nice``)."""
@@ -37,6 +44,25 @@ WRITER_NICENESS = 5
 
 PARENT_POLL_S = 0.5
 """How often a helper looks whether its command is still there, s."""
+
+
+def start_helper(target: Callable, args: tuple, *, name: str, niceness: int, duplex: bool, daemon: bool):
+    """Start process ``name`` running ``target(connection, *args)`` as a helper (:func:`become_helper`
+    with ``niceness``), ``connection`` its end of a new pipe — one way, from the helper, unless
+    ``duplex`` — and return ``(process, this process's end)``, both ends wrapped by
+    :func:`~acq.array_pipe.array_connection`. A ``daemon`` helper is terminated when the command
+    exits (:class:`multiprocessing.Process`)."""
+    context = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
+    mine, theirs = context.Pipe(duplex=duplex)  # one way: (receiving end, sending end)
+    process = context.Process(target=_run_helper, args=(target, theirs, niceness, *args), name=name, daemon=daemon)
+    process.start()
+    theirs.close()
+    return process, array_connection(mine)
+
+
+def _run_helper(target: Callable, connection, niceness: int, *args) -> None:
+    become_helper(niceness)
+    target(array_connection(connection), *args)
 
 
 def become_helper(niceness: int) -> None:

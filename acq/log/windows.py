@@ -49,7 +49,6 @@ from __future__ import annotations
 
 import bisect
 import math
-import multiprocessing
 import queue
 import threading
 from collections.abc import Callable, Iterator
@@ -60,7 +59,6 @@ from typing import NamedTuple
 import numpy as np
 from mcap.reader import SeekingReader
 
-from acq.array_pipe import array_connection
 from acq.clock.discipline import OfflineDiscipline
 from acq.clock.tick_unwrap import TickUnwrapper
 from acq.device.streams import SECONDS_PER_DAY, make_stream
@@ -69,7 +67,7 @@ from acq.gx3.batch import decode_capture as gx3_decode_capture
 from acq.gx3.framer import _accept_set, _Grammar, _ScanState
 from acq.gx3.framer import scan as gx3_scan
 from acq.gx3.table import FLAG_LITTLE_ENDIAN
-from acq.helper_process import READER_NICENESS, become_helper
+from acq.helper_process import READER_NICENESS, start_helper
 from acq.log.arrays import (
     PHINS_KEYS,
     adv_samples,
@@ -900,8 +898,6 @@ def _serve_windows(conn, path, info: LogInfo, options: dict, then=None) -> None:
     ``then`` of them), then ("end", None) or ("error", exception). A helper (:mod:`acq.helper_process`:
     Ctrl-C and SIGTERM are the parent's, its priority below the parent's); a gone parent ends it,
     and the parent's close() kills it."""
-    become_helper(READER_NICENESS)
-    conn = array_connection(conn)
     try:
         for item in _items(path, info, options, then):
             conn.send(("window", item))
@@ -929,13 +925,8 @@ def _windows_from_child(path, info: LogInfo, options: dict, then=None) -> Iterat
     that starts now (before the first window is asked for: the consumer may prepare meanwhile); a
     receiving thread holds up to :data:`READ_AHEAD` of them, so the child decodes on while the
     consumer works."""
-    ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
-    receive, send = ctx.Pipe(duplex=False)
-    process = ctx.Process(target=_serve_windows, args=(send, path, info, options, then), name="polecal-log-reader",
-                          daemon=True)
-    process.start()
-    send.close()
-    receive = array_connection(receive)
+    process, receive = start_helper(_serve_windows, (path, info, options, then), name="polecal-log-reader",
+                                    niceness=READER_NICENESS, duplex=False, daemon=True)
     ready: queue.Queue = queue.Queue(maxsize=READ_AHEAD)
     stop = threading.Event()
 

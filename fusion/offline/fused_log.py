@@ -34,7 +34,6 @@ where the input was cut into chunks (:class:`CurrentStream`).
 
 from __future__ import annotations
 
-import multiprocessing
 import queue
 import threading
 from collections import deque
@@ -45,9 +44,8 @@ from typing import IO
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from acq.array_pipe import array_connection
 from acq.errors import LogFileError
-from acq.helper_process import WRITER_NICENESS, become_helper
+from acq.helper_process import WRITER_NICENESS, start_helper
 from acq.log.foxglove_messages import foxglove_log, frame_transforms, frame_transforms_json
 from acq.log.writer import LogWriter, _json_bytes
 from acq.samples import AdvSamples
@@ -277,8 +275,6 @@ def _serve(conn, path: str) -> None:
     """The child of :class:`_ProcessSink`: open the log, write what comes, close it at the end of
     the input (or when the parent is gone), report the first error. A helper
     (:mod:`acq.helper_process`: Ctrl-C and SIGTERM are the parent's, its priority below the parent's)."""
-    become_helper(WRITER_NICENESS)
-    conn = array_connection(conn)
     try:
         log = LogWriter(path, overwrite=True, fsync=False, flush_interval_s=2.0)
     except Exception as exc:
@@ -322,12 +318,8 @@ class _ProcessSink:
     waiting (memory stays bounded). An error there is raised here at the next write or at :meth:`close`."""
 
     def __init__(self, path: Path):
-        ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
-        conn, child = ctx.Pipe()
-        self._process = ctx.Process(target=_serve, args=(child, str(path)), name="polecal-fused-writer")
-        self._process.start()
-        child.close()
-        self._conn = array_connection(conn)
+        self._process, self._conn = start_helper(_serve, (str(path),), name="polecal-fused-writer",
+                                                 niceness=WRITER_NICENESS, duplex=True, daemon=False)
         self._closed = False
         self._failed = False
         self._finishing = False

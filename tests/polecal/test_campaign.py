@@ -19,6 +19,7 @@ import pytest
 from mcap.reader import make_reader
 
 from fusion.sim import simulate
+from polecal.campaign import usable_cpus
 from polecal.cli import main
 from polecal.sim_log import write_sim_log
 
@@ -88,7 +89,7 @@ def test_local_cluster_campaign_equals_one_by_one_and_reports_the_bad_log(logs, 
         assert "start 1" in row["flags"] and row["alignment"] == "config <defaults>"
 
 
-needs_two_cpus = pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2,
+needs_two_cpus = pytest.mark.skipif(usable_cpus() < 2,
                                     reason="a worker has a core to spare only with 2 CPUs")
 BESIDE = "read and written in child processes"
 """What the line of a log fused with its reader and writer beside the worker says."""
@@ -97,7 +98,7 @@ BESIDE = "read and written in child processes"
 @needs_two_cpus
 def test_a_worker_with_a_core_to_spare_reads_and_writes_beside_it_and_writes_the_same(logs, tmp_path, capsys):
     _, good, _, ref = logs
-    cpus = len(os.sched_getaffinity(0))
+    cpus = usable_cpus()
     for workers, beside in ((1, True), (cpus, False)):  # 2 CPUs per task, or 1 (the cores already full)
         out = tmp_path / f"workers_{workers}"
         code = main(["fuse", *map(str, good), "--out-dir", str(out), "--workers", str(workers),
